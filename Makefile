@@ -1,0 +1,43 @@
+# Two commands: `make demo` (the main job on the embedded simulated data) and `make test`.
+# Each creates .venv and installs the project when missing.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test test-slow lint format bench system-deps clean
+
+$(STAMP): pyproject.toml
+	@$(MAKE) --no-print-directory system-deps
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -e '.[dev,open3d]'
+	touch $(STAMP)
+
+# open3d needs the system library libusb-1.0-0 (Debian); installed when missing and root.
+system-deps:
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    (apt-get update -qq && apt-get install -y -qq libusb-1.0-0) >/dev/null; \
+	  else echo "warning: libusb-1.0-0 missing (needed by open3d): apt-get install libusb-1.0-0"; fi; \
+	fi
+
+demo: $(STAMP)
+	$(BIN)/forestdata demo --out demo-output
+
+lint: $(STAMP)
+	$(BIN)/ruff format --check .
+	$(BIN)/ruff check .
+
+format: $(STAMP)
+	$(BIN)/ruff format .
+	$(BIN)/ruff check --fix .
+
+test: $(STAMP) lint
+	$(BIN)/pytest -q
+
+test-slow: $(STAMP)
+	$(BIN)/pytest -q -m slow
+
+clean:
+	rm -rf demo-output build dist *.egg-info

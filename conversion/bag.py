@@ -1,0 +1,368 @@
+"""Reading bags with rosbags (no ROS install): ROS 1 (.bag, possibly split) and ROS 2 folders.
+
+- ``find_trajectories(bag_dir)`` groups the bags of a folder into trajectories (one episode each).
+- ``BagSet`` opens one trajectory's bags, summarises its topics, and resolves a profile's topic
+  roles (``resolve_roles``) with errors that list what the bag has and what the profile expects.
+- ``BagSet.messages(roles)`` streams ``(role, stamp_s, msg)`` in log-time order, never loading a
+  bag whole; a message that fails to deserialise is counted in ``BagSet.corrupt`` and skipped.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from forestdata.conversion.profile import Profile
+
+VELODYNE_TYPES = {
+    "velodyne_msgs/msg/VelodynePacket": "builtin_interfaces/Time stamp\nuint8[1206] data\n",
+    "velodyne_msgs/msg/VelodyneScan": "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
+}
+
+
+class BagError(RuntimeError):
+    """A bag cannot be read, or does not hold what the profile needs; the message says why."""
+
+
+class MissingTopicError(BagError):
+    pass
+
+
+def typestore():
+    """rosbags' latest ROS 2 typestore plus the velodyne_msgs types."""
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    ts = get_typestore(Stores.LATEST)
+    for name, text in VELODYNE_TYPES.items():
+        ts.register(get_types_from_msg(text, name))
+    return ts
+
+
+# --- finding trajectories ------------------------------------------------------------------------
+
+_SPLIT = re.compile(r"^(?P<stem>.+)_(?P<k>\d+)$")
+
+
+@dataclass
+class Trajectory:
+    name: str  # the bag stem without split suffix: the key into sites.yaml
+    paths: list[Path]
+
+
+def _bag_span(path: Path) -> tuple[float, float]:
+    from rosbags.rosbag1 import Reader
+
+    with Reader(path) as r:
+        return r.start_time * 1e-9, r.end_time * 1e-9
+
+
+def find_trajectories(bag_dir: Path, sites: dict | None = None) -> list[Trajectory]:
+    """The trajectories in ``bag_dir``: ROS 2 folders (with ``metadata.yaml``), single ROS 1
+    bags, and split ROS 1 bags ``<stem>_0.bag, <stem>_1.bag, ...`` of one trajectory.
+
+    Split bags are grouped when ``sites`` names ``<stem>`` (and not the file stems), or, without
+    such a hint, when the indices run 0, 1, 2, ... and each bag starts within 1 s after the
+    previous one ends. ``bag_dir`` may also be a single bag file or ROS 2 folder.
+    """
+    bag_dir = Path(bag_dir)
+    sites = sites or {}
+    if bag_dir.is_file() and bag_dir.suffix == ".bag":
+        return [Trajectory(bag_dir.stem, [bag_dir])]
+    if (bag_dir / "metadata.yaml").is_file():
+        return [Trajectory(bag_dir.name, [bag_dir])]
+    if not bag_dir.is_dir():
+        raise BagError(f"{bag_dir}: no such bag file or folder")
+    out: list[Trajectory] = []
+    for d in sorted(p for p in bag_dir.iterdir() if (p / "metadata.yaml").is_file()):
+        out.append(Trajectory(d.name, [d]))
+    bags = sorted(bag_dir.glob("*.bag"))
+    groups: dict[str, list[tuple[int, Path]]] = {}
+    for b in bags:
+        m = _SPLIT.match(b.stem)
+        if m and b.stem not in sites:
+            groups.setdefault(m["stem"], []).append((int(m["k"]), b))
+    grouped: set[Path] = set()
+    for stem, members in groups.items():
+        members.sort()
+        idx = [k for k, _ in members]
+        if len(members) < 2 or idx != list(range(len(members))):
+            continue
+        paths = [p for _, p in members]
+        if stem not in sites:
+            try:
+                spans = [_bag_span(p) for p in paths]
+            except Exception:
+                continue
+            if not all(0 <= b[0] - a[1] <= 1.0 for a, b in zip(spans, spans[1:], strict=False)):
+                continue
+        out.append(Trajectory(stem, paths))
+        grouped.update(paths)
+    out += [Trajectory(b.stem, [b]) for b in bags if b not in grouped]
+    if not out:
+        raise BagError(f"{bag_dir}: holds no ROS 1 bag (*.bag) and no ROS 2 bag folder")
+    return sorted(out, key=lambda t: t.name)
+
+
+def read_sites_file(bag_dir: Path) -> dict:
+    """``sites.yaml`` beside the bags: ``{stem: {site, trajectory}}`` (empty when absent)."""
+    bag_dir = Path(bag_dir)
+    path = (bag_dir if bag_dir.is_dir() else bag_dir.parent) / "sites.yaml"
+    if not path.is_file():
+        return {}
+    data = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(data, dict):
+        raise BagError(f"{path}: expected a mapping bag stem -> {{site, trajectory}}")
+    return data
+
+
+# --- one trajectory ------------------------------------------------------------------------------
+
+
+@dataclass
+class TopicSummary:
+    topic: str
+    msgtype: str
+    count: int
+    start: float  # s, bag log time
+    end: float
+
+    @property
+    def rate(self) -> float:
+        span = self.end - self.start
+        return (self.count - 1) / span if self.count > 1 and span > 0 else 0.0
+
+
+def _repaired_ros2(path: Path, fmt: str) -> Path:
+    """A temp copy of a ROS 2 bag folder whose metadata names serialization format ``fmt``
+    where the original leaves it empty (data files are linked, not copied)."""
+    tmp = Path(tempfile.mkdtemp(prefix="forestdata-repaired-")) / path.name
+    tmp.mkdir()
+    meta = yaml.safe_load((path / "metadata.yaml").read_text())
+    info = meta["rosbag2_bagfile_information"]
+    for t in info.get("topics_with_message_count", []):
+        if not t["topic_metadata"].get("serialization_format"):
+            t["topic_metadata"]["serialization_format"] = fmt
+    (tmp / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    for f in path.iterdir():
+        if f.name != "metadata.yaml":
+            target = tmp / f.name
+            if f.suffix == ".db3":  # sqlite3 keeps the format per topic too: patch a copy
+                shutil.copy(f, target)
+                import sqlite3
+
+                con = sqlite3.connect(target)
+                con.execute(
+                    "UPDATE topics SET serialization_format=? WHERE serialization_format=''",
+                    (fmt,),
+                )
+                con.commit()
+                con.close()
+            else:
+                target.symlink_to(f.absolute())
+    return tmp
+
+
+class BagSet:
+    """One trajectory's bags, opened with rosbags' ``AnyReader``. Use as a context manager.
+
+    ``assume_serialization``: for ROS 2 bags whose metadata leaves the serialization format empty
+    (rosbags refuses them), read them as this format (``cdr``, the ROS 2 default) from a patched
+    temporary copy of the metadata. Without it such a bag raises ``BagError`` saying so.
+    """
+
+    def __init__(self, paths: list[Path], assume_serialization: str | None = None) -> None:
+        self.paths = [Path(p) for p in paths]
+        self.assume_serialization = assume_serialization
+        self.corrupt = 0
+        self._tmp: Path | None = None
+
+    def __enter__(self) -> BagSet:
+        from rosbags.highlevel import AnyReader
+
+        for p in self.paths:
+            if not p.exists():
+                raise BagError(f"{p}: no such bag")
+        paths = self.paths
+        if self.assume_serialization and len(paths) == 1 and (paths[0] / "metadata.yaml").exists():
+            self._tmp = _repaired_ros2(paths[0], self.assume_serialization)
+            paths = [self._tmp]
+        try:
+            self.reader = AnyReader(paths, default_typestore=typestore())
+            self.reader.open()
+        except Exception as e:  # rosbags raises several types for broken bags
+            names = ", ".join(str(p) for p in self.paths)
+            hint = ""
+            if "Serialization format" in str(e):
+                hint = (
+                    " (the bag's metadata leaves the serialization format empty; "
+                    "pass --assume-serialization cdr to read it as CDR)"
+                )
+            raise BagError(f"{names}: cannot open bag: {e}{hint}") from e
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.reader.close()
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp.parent, ignore_errors=True)
+
+    @property
+    def start_time(self) -> float:
+        return self.reader.start_time * 1e-9
+
+    @property
+    def end_time(self) -> float:
+        return self.reader.end_time * 1e-9
+
+    def topics(self) -> list[TopicSummary]:
+        """One summary per topic: type, message count, log-time span (s) and rate (Hz)."""
+        out = []
+        for topic, info in sorted(self.reader.topics.items()):
+            starts = []
+            ends = []
+            for c in info.connections:
+                # per-connection timing is not in the index of every format: use the bag span
+                starts.append(self.reader.start_time)
+                ends.append(self.reader.end_time)
+            out.append(
+                TopicSummary(topic, info.msgtype, int(info.msgcount), min(starts) * 1e-9,
+                             max(ends) * 1e-9)
+            )
+        return out
+
+    def topic_spans(self) -> list[TopicSummary]:
+        """Like ``topics`` but with each topic's own first/last log time (reads the index)."""
+        out = []
+        for topic, info in sorted(self.reader.topics.items()):
+            first = last = None
+            n = 0
+            for _, t, _ in self.reader.messages(connections=info.connections):
+                first = t if first is None else first
+                last = t
+                n += 1
+            out.append(
+                TopicSummary(topic, info.msgtype, n, (first or 0) * 1e-9, (last or 0) * 1e-9)
+            )
+        return out
+
+    def resolve_roles(self, profile: Profile) -> tuple[dict[str, str], dict[str, str]]:
+        """Map the profile's topic roles to this bag's topics.
+
+        Returns ``(roles, notes)``: role -> topic, and role -> how it was matched (or why not).
+        Raises ``MissingTopicError`` when a required role finds no topic, listing the bag's
+        topics and types and what the profile expects.
+        """
+        have = {t: i.msgtype for t, i in self.reader.topics.items()}
+        roles: dict[str, str] = {}
+        notes: dict[str, str] = {}
+        for role, spec in profile.topics.items():
+            name = spec["topic"]
+            if name and name in have:
+                if have[name] not in spec["types"]:
+                    raise MissingTopicError(
+                        f"{self._names()}: topic {name} (role {role}) has type {have[name]}, "
+                        f"the profile accepts {spec['types']}"
+                    )
+                roles[role] = name
+                notes[role] = "by name"
+        taken = set(roles.values())
+        for role, spec in profile.topics.items():
+            if role in roles:
+                continue
+            if not spec["match_by_type"]:
+                notes[role] = f"not found (profile topic {spec['topic']!r}, matched by name only)"
+                continue
+            cands = sorted(t for t, ty in have.items() if ty in spec["types"] and t not in taken)
+            if len(cands) == 1:
+                roles[role] = cands[0]
+                taken.add(cands[0])
+                notes[role] = (
+                    f"by type {have[cands[0]]} (profile topic {spec['topic']!r} not in bag; "
+                    f"set topics.{role}.topic: {cands[0]})"
+                )
+            elif len(cands) > 1:
+                notes[role] = f"ambiguous: {cands} all have an accepted type; set topics.{role}.topic"
+            else:
+                notes[role] = f"not found (profile expects {spec['topic']!r} of {spec['types']})"
+        missing = [r for r, s in profile.topics.items() if s["required"] and r not in roles]
+        if missing:
+            lines = [f"{self._names()}: required role(s) {missing} not found in the bag."]
+            lines.append("The bag has:")
+            lines += [f"  {t}  [{ty}]" for t, ty in sorted(have.items())]
+            lines.append(f"The profile '{profile.name}' expects:")
+            for r in missing:
+                s = profile.topics[r]
+                lines.append(f"  {r}: topic {s['topic']!r} of type {s['types']} ({notes[r]})")
+            raise MissingTopicError("\n".join(lines))
+        return roles, notes
+
+    def _names(self) -> str:
+        return ", ".join(str(p) for p in self.paths)
+
+    def count(self, topic: str) -> int:
+        return int(self.reader.topics[topic].msgcount) if topic in self.reader.topics else 0
+
+    def messages(self, roles: dict[str, str]) -> Iterator[tuple[str, float, object]]:
+        """Stream ``(role, log_time_s, message)`` for the given role -> topic map, in log time.
+
+        A message that cannot be deserialised is skipped and counted in ``self.corrupt``; a bag
+        whose data ends early (truncated) raises ``BagError`` naming the file.
+        """
+        by_topic = {t: r for r, t in roles.items()}
+        conns = [c for c in self.reader.connections if c.topic in by_topic]
+        try:
+            for conn, t, raw in self.reader.messages(connections=conns):
+                try:
+                    msg = self.reader.deserialize(raw, conn.msgtype)
+                except Exception:
+                    self.corrupt += 1
+                    continue
+                yield by_topic[conn.topic], t * 1e-9, msg
+        except BagError:
+            raise
+        except Exception as e:
+            raise BagError(f"{self._names()}: reading failed (truncated or corrupt bag?): {e}") from e
+
+
+def stamp_of(msg: object, log_time: float) -> float:
+    """The message's header stamp in seconds, or the log time for header-less messages."""
+    h = getattr(msg, "header", None)
+    if h is None:
+        return log_time
+    s = h.stamp.sec + 1e-9 * h.stamp.nanosec
+    return s if s > 0 else log_time
+
+
+def sha256(path: Path) -> str:
+    """Checksum of a bag file, or of a ROS 2 folder's files in name order."""
+    import hashlib
+
+    h = hashlib.sha256()
+    files = sorted(p for p in Path(path).rglob("*") if p.is_file()) if Path(path).is_dir() else [
+        Path(path)
+    ]
+    for f in files:
+        with open(f, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def static_transforms(bag: BagSet, topic: str) -> dict[tuple[str, str], np.ndarray]:
+    """``(parent, child) -> 4x4`` pose of child in parent, from a tf_static topic."""
+    from forestdata.geometry import transform_from_quat
+
+    out: dict[tuple[str, str], np.ndarray] = {}
+    for _, _, msg in bag.messages({"tf_static": topic}):
+        for tr in msg.transforms:
+            r, p = tr.transform.rotation, tr.transform.translation
+            out[(tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))] = (
+                transform_from_quat(np.array([r.w, r.x, r.y, r.z]), np.array([p.x, p.y, p.z]))
+            )
+    return out

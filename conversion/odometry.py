@@ -1,0 +1,235 @@
+"""Lidar odometry: kiss-icp (deskewed) then a point-to-plane refinement against a local map.
+
+Frames: ``L0`` is the lidar frame at the first scan; ``LidarOdometry.register`` returns the pose
+``T_L0_L`` of the lidar at the scan's ``stamp`` (its latest point: kiss-icp deskews to the end
+of the scan) and the deskewed points in the lidar frame at that time.
+
+Refinement (``refine``): kiss-icp's point-to-point ICP locks onto ring lines on smooth,
+pitching ground (kiss-icp issue 151) and overestimates forward motion. Each kiss-icp pose is
+therefore refined by Open3D ``registration_icp`` with ``TransformationEstimationPointToPlane``
+of the deskewed scan against a local map of the last refined scans (normals estimated on the
+accumulated map, where the rings are dense), starting from the previous refined pose times
+kiss-icp's relative motion.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from forestdata.conversion.lidar import Scan
+
+
+class OdometryError(RuntimeError):
+    pass
+
+
+def _open3d():
+    try:
+        import open3d as o3d
+    except Exception as e:  # ImportError, or OSError for a missing libusb-1.0
+        raise OdometryError(
+            f"the refinement stage needs Open3D, which cannot be imported ({e}). Install it "
+            "(pip install 'forestdata[open3d]'; on Debian/Ubuntu also apt-get install "
+            "libusb-1.0-0), or pass --no-refine to convert with kiss-icp alone (less accurate "
+            "labels)."
+        ) from e
+    return o3d
+
+
+class LidarOdometry:
+    """kiss-icp plus optional Open3D point-to-plane refinement, one scan at a time."""
+
+    def __init__(self, odometry: dict, refinement: dict | None) -> None:
+        from kiss_icp.config import load_config
+        from kiss_icp.kiss_icp import KissICP
+
+        cfg = load_config(None)
+        self.min_range = float(odometry["min_range"])
+        self.max_range = float(odometry["max_range"])
+        # kiss-icp filters ranges itself: give it a slightly wider band so that the frame it
+        # returns keeps every point we pass (and our intensity array stays aligned)
+        cfg.data.max_range = self.max_range + 1.0
+        cfg.data.min_range = max(0.0, self.min_range - 0.5)
+        cfg.data.deskew = bool(odometry["deskew"])
+        cfg.mapping.voxel_size = float(odometry["voxel_size"])
+        cfg.mapping.max_points_per_voxel = int(odometry["max_points_per_voxel"])
+        self.kiss = KissICP(cfg)
+        self.deskew = cfg.data.deskew
+        self.refinement = refinement if refinement and refinement.get("enabled") else None
+        self.o3d = _open3d() if self.refinement else None
+        self._map: deque = deque(maxlen=int(refinement["map_scans"]) if self.refinement else 1)
+        self._target = None
+        self._since_target = 0
+        self._kiss_prev: np.ndarray | None = None
+        self.pose = np.eye(4)  # refined (or kiss-icp) pose of the last scan, T_L0_L
+        self.equal_time_scans = 0
+
+    def register(self, scan: Scan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Register one scan. Returns ``(T_L0_L, deskewed points (M,3), keep mask (N,))``:
+        the points are those of ``scan.points[keep]``, deskewed to ``scan.stamp``."""
+        r = np.linalg.norm(scan.points, axis=1)
+        keep = (r >= self.min_range) & (r <= self.max_range)
+        pts = np.ascontiguousarray(scan.points[keep], dtype=np.float64)
+        t = scan.times[keep]
+        if pts.shape[0] < 10:
+            raise OdometryError(f"scan at {scan.stamp:.3f} s has {pts.shape[0]} points in range")
+        # all-equal per-point times abort the whole process inside kiss-icp (SOPHUS_ENSURE):
+        # pass no timestamps then (no deskewing for that scan)
+        if self.deskew and np.ptp(t) > 0:
+            frame, _ = self.kiss.register_frame(pts, np.ascontiguousarray(t - t.min()))
+        else:
+            if self.deskew:
+                self.equal_time_scans += 1
+            frame, _ = self.kiss.register_frame(pts, np.array([], dtype=np.float64))
+        frame = np.asarray(frame)
+        if frame.shape[0] != pts.shape[0]:  # kiss-icp dropped points after all: use raw ones
+            frame = pts
+        kiss_pose = np.array(self.kiss.last_pose, copy=True)
+        if self._kiss_prev is None:
+            pose = kiss_pose
+        else:
+            guess = self.pose @ np.linalg.inv(self._kiss_prev) @ kiss_pose
+            pose = self._refine(frame, guess) if self.refinement else guess
+        self._kiss_prev = kiss_pose
+        self.pose = pose
+        if self.refinement:
+            self._add_to_map(frame, pose)
+        return pose, frame, keep
+
+    # --- refinement -------------------------------------------------------------------------
+
+    def _cloud(self, pts: np.ndarray):
+        o3d = self.o3d
+        pc = o3d.geometry.PointCloud()
+        pc.points = o3d.utility.Vector3dVector(pts)
+        return pc
+
+    def _add_to_map(self, frame: np.ndarray, pose: np.ndarray) -> None:
+        s = self.refinement
+        near = frame[np.linalg.norm(frame, axis=1) <= float(s["max_range"])]
+        pc = self._cloud(near).voxel_down_sample(float(s["map_voxel_size"]))
+        pc.transform(pose)
+        self._map.append(np.asarray(pc.points))
+        self._since_target += 1
+        # rebuild the target (downsampled map + normals) every few scans: normals need density
+        if self._target is None or self._since_target >= max(1, len(self._map) // 3):
+            o3d = self.o3d
+            target = self._cloud(np.concatenate(list(self._map))).voxel_down_sample(
+                float(s["map_voxel_size"])
+            )
+            target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.8, max_nn=20))
+            self._target = target
+            self._since_target = 0
+
+    def _refine(self, frame: np.ndarray, guess: np.ndarray) -> np.ndarray:
+        o3d, s = self.o3d, self.refinement
+        if self._target is None:
+            return guess
+        near = frame[np.linalg.norm(frame, axis=1) <= float(s["max_range"])]
+        src = self._cloud(near).voxel_down_sample(float(s["voxel_size"]))
+        reg = o3d.pipelines.registration
+        result = reg.registration_icp(
+            src,
+            self._target,
+            float(s["max_correspondence"]),
+            guess,
+            reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=float(s["max_correspondence"]))),
+            reg.ICPConvergenceCriteria(max_iteration=20),
+        )
+        if result.fitness < 0.2:  # too few matches: keep kiss-icp's motion
+            return guess
+        return np.array(result.transformation)
+
+
+# --- gravity -------------------------------------------------------------------------------------
+
+
+def gravity_rotation(
+    t: np.ndarray,
+    acc: np.ndarray,
+    gyro: np.ndarray,
+    R_base_imu: np.ndarray,
+    t_start: float,
+    still_seconds: float,
+    gyro_still: float,
+) -> tuple[np.ndarray, str]:
+    """Rotation ``R_map_base0`` that levels the base at ``t_start`` (zero yaw), and the method.
+
+    From the mean specific force over the first window of ``still_seconds`` near ``t_start``
+    (within 2 s before or after) in which the gyro stays below ``gyro_still`` (rad/s) and the
+    force norm is within 0.5 m/s^2 of 9.81 (the robot stands still: the force is -gravity).
+    Without such a window: the mean force over the 0.5 s around ``t_start`` (method
+    ``mean_force_moving``). Accelerometer data ``acc``, ``gyro`` (K, 3) in the IMU frame.
+    """
+    from forestdata.geometry import rotation_between
+
+    if len(t) == 0:
+        return np.eye(3), "none (no IMU)"
+    f_base = acc @ R_base_imu.T
+    w = np.linalg.norm(gyro, axis=1)
+    sel = (t >= t_start - 2.0) & (t <= t_start + 2.0 + still_seconds)
+    idx = np.flatnonzero(sel)
+    if idx.size:
+        hz = max(1, int(round(still_seconds * len(t) / max(t[-1] - t[0], 1e-9))))
+        still = (w[idx] < gyro_still) & (np.abs(np.linalg.norm(f_base[idx], axis=1) - 9.81) < 0.5)
+        run = np.convolve(still.astype(float), np.ones(hz), "valid")
+        ok = np.flatnonzero(run >= hz)
+        if ok.size:
+            j = idx[ok[0]]
+            g = f_base[j : j + hz].mean(axis=0)
+            return rotation_between(g, [0.0, 0.0, 1.0]), "still_imu"
+    sel = np.abs(t - t_start) <= 0.25
+    g = f_base[sel].mean(axis=0) if sel.any() else f_base[:10].mean(axis=0)
+    return rotation_between(g, [0.0, 0.0, 1.0]), "mean_force_moving"
+
+
+def scan_failures(
+    stamps: np.ndarray,
+    base_poses: np.ndarray,
+    gyro_t: np.ndarray,
+    gyro_base: np.ndarray,
+    wheel_t: np.ndarray,
+    wheel_v: np.ndarray,
+    settings: dict,
+) -> tuple[np.ndarray, dict]:
+    """Flag scan intervals ``(stamps[k-1], stamps[k]]`` where the odometry is implausible.
+
+    Checks: speed above ``max_speed`` or rotation rate above ``max_rate`` (jumps); mean
+    disagreement between the odometry rotation rate and the gyro (base frame) above
+    ``max_gyro_disagreement`` rad/s; between odometry forward speed and wheel odometry above
+    ``max_wheel_disagreement`` m/s (when wheel odometry exists). Returns a bool array (K,)
+    (entry 0 False) and counts per reason.
+    """
+    from forestdata.geometry import invert_transform, so3_log
+
+    k = len(stamps)
+    bad = np.zeros(k, dtype=bool)
+    counts = {"jump": 0, "gyro": 0, "wheel": 0}
+    if k < 2:
+        return bad, counts
+    dt = np.diff(stamps)
+    rel = invert_transform(base_poses[:-1]) @ base_poses[1:]
+    speed = np.linalg.norm(rel[:, :3, 3], axis=1) / dt
+    rotvec = so3_log(rel[:, :3, :3])
+    rate = np.linalg.norm(rotvec, axis=1) / dt
+    jump = (speed > settings["max_speed"]) | (rate > settings["max_rate"])
+    gyro_bad = np.zeros(k - 1, dtype=bool)
+    if len(gyro_t) > 1:
+        c = np.concatenate([[0.0], np.cumsum(0.5 * (gyro_base[1:] + gyro_base[:-1])
+                                             * np.diff(gyro_t)[:, None], axis=0)])
+        lo = np.stack([np.interp(stamps[:-1], gyro_t, c[:, i]) for i in range(3)], 1)
+        hi = np.stack([np.interp(stamps[1:], gyro_t, c[:, i]) for i in range(3)], 1)
+        covered = (stamps[:-1] >= gyro_t[0]) & (stamps[1:] <= gyro_t[-1])
+        diff = np.linalg.norm(rotvec - (hi - lo), axis=1) / dt
+        gyro_bad = covered & (diff > settings["max_gyro_disagreement"])
+    wheel_bad = np.zeros(k - 1, dtype=bool)
+    if len(wheel_t) > 1:
+        mid = 0.5 * (stamps[:-1] + stamps[1:])
+        vw = np.interp(mid, wheel_t, wheel_v)
+        covered = (mid >= wheel_t[0]) & (mid <= wheel_t[-1])
+        wheel_bad = covered & (np.abs(rel[:, 0, 3] / dt - vw) > settings["max_wheel_disagreement"])
+    bad[1:] = jump | gyro_bad | wheel_bad
+    counts = {"jump": int(jump.sum()), "gyro": int(gyro_bad.sum()), "wheel": int(wheel_bad.sum())}
+    return bad, counts

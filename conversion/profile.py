@@ -1,0 +1,154 @@
+"""Conversion profiles: what a robot's bags hold and how to turn them into episodes.
+
+A profile is a YAML file (the shipped ones live in ``conversion/profiles/``). A user with
+another robot writes a profile, not code. Keys (all but ``topics.lidar`` optional; defaults
+below in ``DEFAULTS``):
+
+- ``topics``: role -> ``{topic: NAME or null, types: [msgtype, ...], required: bool,
+  match_by_type: bool}``. Roles: ``lidar``, ``imu``, ``camera``, ``command``,
+  ``wheel_odometry``, ``ground_truth``, ``terrain``, ``tf_static``. A role takes the topic of
+  that name if the bag has it, else (with ``match_by_type``) the one topic of an accepted type
+  not taken by another role.
+- ``frames``: TF frame names ``base``, ``lidar``, ``imu``, ``camera`` (used with ``/tf_static``).
+- ``extrinsics``: sensor -> pose of the sensor in ``base`` as ``[x, y, z, qw, qx, qy, qz]``
+  (m, unit quaternion); a sensor left out is read from the bag's static transforms.
+- ``lidar``: ``model`` (velodyne-decoder model name for packet bags), ``min_range``,
+  ``max_range`` (m).
+- ``odometry``: kiss-icp and failure-detection settings (see ``conversion.odometry``).
+- ``refinement``: point-to-plane refinement settings (see ``conversion.refine``).
+- ``heightmap``: ``cells``, ``size_m``, ``map_radius_m``, ``max_scans``.
+- ``camera``: ``image_size``; ``command_timeout`` (s); ``imu_timeout`` (s);
+  ``gravity``: ``still_seconds``, ``gyro_still`` (rad/s).
+- ``sites``: bag stem -> ``{site, trajectory}``; ``terrain_classes``: names in index order.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+ROLES: tuple[str, ...] = (
+    "lidar",
+    "imu",
+    "camera",
+    "command",
+    "wheel_odometry",
+    "ground_truth",
+    "terrain",
+    "tf_static",
+)
+
+DEFAULTS: dict[str, Any] = {
+    "frames": {"base": "base_link", "lidar": "velodyne", "imu": "imu_link", "camera": "camera_link"},
+    "extrinsics": {},
+    "lidar": {"model": "HDL32E", "min_range": 1.0, "max_range": 60.0},
+    "odometry": {
+        "voxel_size": 0.5,
+        "max_range": 40.0,
+        "min_range": 1.0,
+        "deskew": True,
+        "max_points_per_voxel": 20,
+        # failure detection
+        "max_speed": 3.0,  # m/s: faster motion between scans is a jump
+        "max_rate": 3.0,  # rad/s
+        "max_gyro_disagreement": 0.35,  # rad/s between scan rotation and integrated gyro
+        "max_wheel_disagreement": 1.0,  # m/s between scan speed and wheel odometry
+    },
+    "refinement": {
+        "enabled": True,
+        "voxel_size": 0.2,
+        "map_voxel_size": 0.2,
+        "map_scans": 10,
+        "max_correspondence": 0.5,
+        "max_range": 25.0,
+        "imu_attitude_weight": 0.02,
+    },
+    "heightmap": {"cells": 64, "size_m": 2.0, "map_radius_m": 2.5, "max_scans": 60},
+    "camera": {"image_size": 64},
+    "command_timeout": 0.5,
+    "imu_timeout": 0.05,
+    "lidar_timeout": 0.25,
+    "gravity": {"still_seconds": 1.0, "gyro_still": 0.05},
+    "sites": {},
+    "terrain_classes": [],
+}
+
+
+class ProfileError(ValueError):
+    """A profile file is malformed."""
+
+
+@dataclass
+class Profile:
+    name: str
+    topics: dict[str, dict]
+    settings: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
+
+    def __getitem__(self, key: str) -> Any:
+        return self.settings[key]
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "topics": self.topics, **self.settings}
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict) and k not in ("sites", "extrinsics"):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def shipped_profiles() -> list[str]:
+    """Names of the profiles shipped with forestdata."""
+    folder = resources.files("forestdata.conversion") / "profiles"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml"))
+
+
+def load_profile(name_or_path: str | Path) -> Profile:
+    """A shipped profile by name (``montmorency``, ``simulator``) or a YAML file by path."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") or path.exists():
+        if not path.is_file():
+            raise ProfileError(f"profile file {path} does not exist")
+        text, source = path.read_text(), str(path)
+    else:
+        res = resources.files("forestdata.conversion") / "profiles" / f"{name_or_path}.yaml"
+        if not res.is_file():
+            raise ProfileError(
+                f"no shipped profile '{name_or_path}' (shipped: {', '.join(shipped_profiles())}); "
+                "pass a YAML file path to use your own"
+            )
+        text, source = res.read_text(), f"shipped:{name_or_path}"
+    try:
+        raw = yaml.safe_load(text) or {}
+    except yaml.YAMLError as e:
+        raise ProfileError(f"{source}: not valid YAML: {e}") from e
+    if not isinstance(raw, dict) or "topics" not in raw:
+        raise ProfileError(f"{source}: a profile needs a 'topics' mapping (roles: {ROLES})")
+    topics = {}
+    for role, spec in raw["topics"].items():
+        if role not in ROLES:
+            raise ProfileError(f"{source}: unknown topic role '{role}' (roles: {', '.join(ROLES)})")
+        spec = dict(spec or {})
+        if not spec.get("types"):
+            raise ProfileError(f"{source}: topics.{role} needs a 'types' list")
+        topics[role] = {
+            "topic": spec.get("topic"),
+            "types": list(spec["types"]),
+            "required": bool(spec.get("required", role == "lidar")),
+            "match_by_type": bool(spec.get("match_by_type", role not in ("ground_truth", "terrain"))),
+        }
+    if "lidar" not in topics:
+        raise ProfileError(f"{source}: topics.lidar is required")
+    settings = _merge(DEFAULTS, {k: v for k, v in raw.items() if k not in ("name", "topics")})
+    return Profile(name=str(raw.get("name", path.stem)), topics=topics, settings=settings,
+                   source=source)

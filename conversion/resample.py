@@ -1,0 +1,65 @@
+"""Resampling measurements onto the 0.1 s grid (``schema``: frame ``t`` holds what was measured
+over ``(t - dt, t]`` and the command applied over ``[t, t + dt)``).
+
+All functions take sorted sample times (s) and grid times ``grid`` (N,) and are vectorised.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def clean_stamps(t: np.ndarray, max_jump: float = 5.0) -> tuple[np.ndarray, dict]:
+    """Indices that sort samples by stamp and drop duplicates / non-finite stamps.
+
+    Returns ``(order, counts)``: ``order`` indexes the kept samples in time order; ``counts``
+    has ``out_of_order`` (samples whose stamp is below their predecessor's), ``duplicate`` and
+    ``clock_jumps`` (gaps above ``max_jump`` s, kept: frames inside the gap become unavailable
+    through staleness).
+    """
+    t = np.asarray(t, dtype=np.float64)
+    finite = np.isfinite(t)
+    out_of_order = int(np.sum(np.diff(t[finite]) < 0)) if finite.sum() > 1 else 0
+    idx = np.flatnonzero(finite)
+    idx = idx[np.argsort(t[idx], kind="stable")]
+    keep = np.ones(len(idx), dtype=bool)
+    if len(idx) > 1:
+        keep[1:] = np.diff(t[idx]) > 0
+    order = idx[keep]
+    jumps = int(np.sum(np.diff(t[order]) > max_jump)) if len(order) > 1 else 0
+    return order, {
+        "out_of_order": out_of_order,
+        "duplicate": int((~keep).sum()),
+        "non_finite": int((~finite).sum()),
+        "clock_jumps": jumps,
+    }
+
+
+def window_mean(t: np.ndarray, values: np.ndarray, grid: np.ndarray, dt: float):
+    """Mean of ``values`` (K, D) over each window ``(g - dt, g]``; returns ``(mean (N, D),
+    present (N,))`` where ``present`` is false for windows without a sample."""
+    lo = np.searchsorted(t, grid - dt, side="right")
+    hi = np.searchsorted(t, grid, side="right")
+    c = np.concatenate([np.zeros((1, values.shape[1])), np.cumsum(values, axis=0)])
+    n = hi - lo
+    mean = (c[hi] - c[lo]) / np.maximum(n, 1)[:, None]
+    return mean, n > 0
+
+
+def latest_in_window(t: np.ndarray, grid: np.ndarray, dt: float) -> np.ndarray:
+    """Index of the latest sample in ``(g - dt, g]`` per grid time, ``-1`` where none."""
+    hi = np.searchsorted(t, grid, side="right") - 1
+    ok = (hi >= 0) & (t[np.maximum(hi, 0)] > grid - dt)
+    return np.where(ok, hi, -1)
+
+
+def hold_command(t: np.ndarray, cmd: np.ndarray, grid: np.ndarray, timeout: float) -> np.ndarray:
+    """Zero-order hold of the latest command at or before each grid time, zero once it is older
+    than ``timeout`` s (the robot's command timeout). ``cmd`` (K, 2); returns (N, 2)."""
+    out = np.zeros((len(grid), cmd.shape[1]))
+    if len(t) == 0:
+        return out
+    i = np.searchsorted(t, grid, side="right") - 1
+    ok = (i >= 0) & (grid - t[np.maximum(i, 0)] <= timeout)
+    out[ok] = cmd[i[ok]]
+    return out

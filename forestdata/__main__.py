@@ -1,0 +1,3 @@
+from forestdata.cli import run
+
+run()

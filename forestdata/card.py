@@ -1,0 +1,51 @@
+"""The dataset card (``README.md`` of a dataset root) from the template in ``cards/``."""
+
+from __future__ import annotations
+
+from importlib.resources import files
+from string import Template
+
+from forestdata import __version__
+from forestdata.schema import FPS, MODALITIES, Schema
+
+
+def template(name: str) -> Template:
+    """A card template shipped in ``cards/`` (installed as ``forestdata.cards``)."""
+    return Template(files("forestdata.cards").joinpath(name).read_text())
+
+
+def dataset_card(
+    meta: dict, *, license: str = "apache-2.0", robot_type: str = "husky", description: str = ""
+) -> str:
+    """Render the dataset card from the forestdata episode metadata."""
+    episodes = meta["episodes"]
+    schema = Schema.from_dict(meta["schema"])
+    frames = sum(e["num_frames"] for e in episodes)
+    avail = {
+        m: sum(e["quality"]["modality_fraction"][m] * e["num_frames"] for e in episodes) / frames
+        for m in MODALITIES
+    }
+    return template("dataset_card.md").substitute(
+        license=license,
+        repo_id=meta["repo_id"],
+        description=description or "Multimodal off-road robot episodes.",
+        codebase_version=meta["codebase_version"],
+        fps=FPS,
+        version=__version__,
+        robot_type=robot_type,
+        num_episodes=len(episodes),
+        sites=", ".join(sorted({e["site"] for e in episodes})),
+        duration_min=f"{frames / FPS / 60:.1f}",
+        num_frames=frames,
+        with_truth="yes" if schema.with_truth else "no",
+        availability_rows="\n".join(f"| {m} | {avail[m]:.3f} |" for m in MODALITIES),
+        episode_rows="\n".join(
+            f"| {e['episode_index']} | {e['trajectory']} | {e['site']} | {e['duration_s']:.1f} "
+            f"| {e['quality']['heightmap_coverage']:.3f} |"
+            for e in episodes
+        ),
+        feature_rows="\n".join(
+            f"| `{f.key}` | {f.dtype} | {tuple(f.shape)} | {f.unit} | {f.description} |"
+            for f in schema.features.values()
+        ),
+    )

@@ -1,0 +1,239 @@
+"""Reading a forestdata dataset: the LeRobotDataset, the episode metadata, model-ready windows.
+
+``load_episodes(root)`` opens the dataset with lerobot (``.lerobot``) and reads the forestdata
+episode metadata (``.episodes``: trajectory, site, quality per episode). For training, the
+frames are preloaded once into memory as numpy arrays (``.arrays(ep)``; camera frames decoded
+from PNG once, kept as uint8), so that the training loop never decodes an image: ``.windows``
+returns a torch ``Dataset`` of fixed-length windows cut from those arrays.
+
+Time indices: window item ``[k]`` is dataset frame ``start + k`` of its episode, so
+``action[k]`` is the command applied over ``[t_k, t_k + dt)`` and every observation ``[k]`` was
+measured over ``(t_k - dt, t_k]`` (see ``forestdata.schema``).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from forestdata.dataset import read_episode_meta
+from forestdata.schema import MODALITIES, MODEL_MODALITIES, Schema
+
+IMAGE_KEY = "observation.images.front"
+HEIGHTMAP_MASK_KEY = "observation.lidar.heightmap_mask"
+
+
+def _column_numpy(column, shape: tuple[int, ...]) -> np.ndarray:
+    """A fixed-shape (nested) list column of a parquet table as an array ``(N, *shape)``."""
+    import pyarrow as pa
+
+    arr = column.combine_chunks()
+    if isinstance(arr, pa.ExtensionArray):
+        arr = arr.storage
+    while pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type):
+        arr = arr.flatten()
+    return np.array(arr.to_numpy(zero_copy_only=False)).reshape(-1, *shape)  # writable copy
+
+
+def _decode_images(column) -> np.ndarray:
+    """PNG bytes (LeRobot ``image`` struct column) to uint8 ``(N, 3, H, W)`` RGB."""
+    import cv2
+
+    images = []
+    for item in column.to_pylist():
+        bgr = cv2.imdecode(np.frombuffer(item["bytes"], dtype=np.uint8), cv2.IMREAD_COLOR)
+        images.append(bgr[:, :, ::-1].transpose(2, 0, 1))
+    return np.ascontiguousarray(np.stack(images))
+
+
+@dataclass
+class ForestDataset:
+    """A loaded forestdata dataset.
+
+    ``episodes[i]`` is the metadata of episode ``i`` (``episode_index``, ``trajectory``,
+    ``site``, ``num_frames``, ``quality``...). Arrays are read from the parquet files on first
+    use and kept in memory.
+    """
+
+    root: Path
+    schema: Schema
+    episodes: list[dict]
+    repo_id: str
+    _arrays: dict[int, dict[str, np.ndarray]] | None = field(default=None, repr=False)
+    _lerobot: object | None = field(default=None, repr=False)
+
+    @property
+    def lerobot(self):
+        """The dataset opened by lerobot's own reader (``LeRobotDataset``)."""
+        if self._lerobot is None:
+            from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+            self._lerobot = LeRobotDataset(self.repo_id, root=self.root)
+        return self._lerobot
+
+    @property
+    def trajectories(self) -> list[str]:
+        return [e["trajectory"] for e in self.episodes]
+
+    @property
+    def sites(self) -> list[str]:
+        return sorted({e["site"] for e in self.episodes})
+
+    def select(
+        self,
+        sites: list[str] | None = None,
+        trajectories: list[str] | None = None,
+        exclude_trajectories: list[str] | None = None,
+    ) -> list[int]:
+        """Episode indices of the given sites / trajectories, minus the excluded trajectories."""
+        known = set(self.trajectories)
+        for t in (trajectories or []) + (exclude_trajectories or []):
+            if t not in known:
+                raise KeyError(f"{self.root}: no trajectory '{t}' (have {sorted(known)})")
+        for s in sites or []:
+            if s not in self.sites:
+                raise KeyError(f"{self.root}: no site '{s}' (have {self.sites})")
+        return [
+            e["episode_index"]
+            for e in self.episodes
+            if (sites is None or e["site"] in sites)
+            and (trajectories is None or e["trajectory"] in trajectories)
+            and e["trajectory"] not in (exclude_trajectories or [])
+        ]
+
+    def _load(self) -> dict[int, dict[str, np.ndarray]]:
+        if self._arrays is None:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+
+            files = sorted((self.root / "data").glob("*/*.parquet"))
+            if not files:
+                raise FileNotFoundError(f"{self.root}/data: no parquet files")
+            table = pa.concat_tables([pq.read_table(f) for f in files])
+            order = np.argsort(table.column("index").to_numpy())
+            table = table.take(order)
+            ep_index = table.column("episode_index").to_numpy()
+            columns = {}
+            for key, f in self.schema.features.items():
+                col = table.column(key)
+                columns[key] = (
+                    _decode_images(col) if f.dtype == "image" else _column_numpy(col, f.shape)
+                )
+            self._arrays = {}
+            for e in self.episodes:
+                i = e["episode_index"]
+                sel = np.flatnonzero(ep_index == i)
+                self._arrays[i] = {k: v[sel[0] : sel[-1] + 1] for k, v in columns.items()}
+        return self._arrays
+
+    def arrays(self, episode_index: int) -> dict[str, np.ndarray]:
+        """All features of one episode, ``key -> (N, *shape)`` (camera: uint8 ``(N, 3, H, W)``)."""
+        return self._load()[episode_index]
+
+    def stats(self, episode_indices: list[int]) -> dict[str, dict[str, np.ndarray]]:
+        """Normalisation statistics over the given episodes only, from available frames only.
+
+        Keys: the model modality names (``MODEL_MODALITIES``) and ``action``; each holds
+        ``mean`` and ``std`` per channel (last axis for vectors, channel axis for images and
+        heightmaps; heightmap cells outside the mask are left out; camera in [0, 1]).
+        """
+        if not episode_indices:
+            raise ValueError("stats need at least one episode")
+        eps = [self.arrays(i) for i in episode_indices]
+        out = {}
+        actions = np.concatenate([e["action"] for e in eps])
+        out["action"] = {"mean": actions.mean(0), "std": actions.std(0)}
+        for name, (key, flag) in MODEL_MODALITIES.items():
+            j = MODALITIES.index(flag)
+            if key == IMAGE_KEY:
+                sums, sq, count = np.zeros(3), np.zeros(3), 0
+                for e in eps:
+                    x = e[key][e["observation.available"][:, j]].astype(np.float64) / 255.0
+                    sums += x.sum(axis=(0, 2, 3))
+                    sq += (x**2).sum(axis=(0, 2, 3))
+                    count += x.shape[0] * x.shape[2] * x.shape[3]
+                mean = sums / max(count, 1)
+                std = np.sqrt(np.maximum(sq / max(count, 1) - mean**2, 0.0))
+            elif key == "observation.lidar.heightmap":
+                chans = [[] for _ in range(3)]
+                for e in eps:
+                    keep = e["observation.available"][:, j]
+                    x, m = e[key][keep], e[HEIGHTMAP_MASK_KEY][keep]
+                    for c in range(3):
+                        chans[c].append(x[:, c][m])
+                vals = [np.concatenate(c) if c else np.zeros(0) for c in chans]
+                mean = np.array([v.mean() if v.size else 0.0 for v in vals])
+                std = np.array([v.std() if v.size else 1.0 for v in vals])
+            else:
+                x = np.concatenate([e[key][e["observation.available"][:, j]] for e in eps])
+                mean = x.mean(0) if len(x) else np.zeros(x.shape[1:])
+                std = x.std(0) if len(x) else np.ones(x.shape[1:])
+            out[name] = {"mean": np.asarray(mean, np.float32), "std": np.asarray(std, np.float32)}
+        for v in out.values():
+            v["std"] = np.maximum(v["std"], 1e-6).astype(np.float32)
+            v["mean"] = v["mean"].astype(np.float32)
+        return out
+
+    def windows(self, episode_indices: list[int], length: int, stride: int = 1) -> WindowDataset:
+        """Fixed-length windows ``(T=length, ...)`` cut from the given episodes."""
+        return WindowDataset({i: self.arrays(i) for i in episode_indices}, length, stride)
+
+    def memory_bytes(self) -> int:
+        """Bytes held by the preloaded arrays."""
+        return sum(a.nbytes for ep in self._load().values() for a in ep.values())
+
+
+class WindowDataset:
+    """A torch-style dataset of windows; item = dict of tensors with a leading time axis ``T``.
+
+    Keys: ``action`` (T, 2); the model modalities ``linear_velocity`` (T, 3),
+    ``angular_velocity`` (T, 4), ``accelerometer`` (T, 3), ``lidar`` (T, 3, n, n) float32,
+    ``camera`` (T, 3, H, W) float32 in [0, 1]; ``lidar_mask`` (T, n, n) bool; ``available``
+    (T, 5) bool in ``MODALITIES`` order; ``pose_position`` (T, 3), ``pose_orientation`` (T, 4);
+    ``episode`` and ``start`` (ints).
+    """
+
+    def __init__(self, arrays: dict[int, dict[str, np.ndarray]], length: int, stride: int = 1):
+        if length < 1 or stride < 1:
+            raise ValueError(f"window length and stride must be >= 1, got {length}, {stride}")
+        self.arrays, self.length = arrays, length
+        self.index = [
+            (ep, s)
+            for ep, a in arrays.items()
+            for s in range(0, len(a["action"]) - length + 1, stride)
+        ]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict:
+        import torch
+
+        ep, s = self.index[i]
+        a, sl = self.arrays[ep], slice(s, s + self.length)
+        item = {name: torch.from_numpy(a[key][sl]) for name, (key, _) in MODEL_MODALITIES.items()}
+        item["camera"] = item["camera"].float().div_(255.0)
+        item["action"] = torch.from_numpy(a["action"][sl])
+        item["lidar_mask"] = torch.from_numpy(a[HEIGHTMAP_MASK_KEY][sl])
+        item["available"] = torch.from_numpy(a["observation.available"][sl])
+        item["pose_position"] = torch.from_numpy(a["pose.position"][sl])
+        item["pose_orientation"] = torch.from_numpy(a["pose.orientation"][sl])
+        item["episode"], item["start"] = ep, s
+        return item
+
+
+def load_episodes(root: str | os.PathLike) -> ForestDataset:
+    """Open a forestdata dataset root (written by ``forestdata.dataset``)."""
+    root = Path(root)
+    if not (root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"{root} is not a LeRobot dataset (no meta/info.json)")
+    meta = read_episode_meta(root)
+    return ForestDataset(
+        root=root,
+        schema=Schema.from_dict(meta["schema"]),
+        episodes=meta["episodes"],
+        repo_id=meta["repo_id"],
+    )

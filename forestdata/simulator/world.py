@@ -1,0 +1,311 @@
+"""The simulated forest of one site: heightfield, terrain patches, trunks, rocks and branches.
+
+World frame ``world``: x east, y north, z up (gravity along -z), origin at the site's south-west
+corner at height 0. The world is a pure function of the site preset (its ``world_seed``), so every
+trajectory of a site drives through the same forest.
+
+Grids are indexed ``[row, col] = [iy, ix]`` with cell centres at ``(ix + 0.5) * res``,
+``(iy + 0.5) * res``; height is interpolated bilinearly between cell centres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import yaml
+from scipy import ndimage
+
+from forestdata.simulator import terrain as T
+
+SITES_PACKAGE = "forestdata.simulator"
+
+
+@dataclass(frozen=True)
+class SiteConfig:
+    """A site preset (one YAML file under ``forestdata/simulator/sites/``).
+
+    Lengths in metres, angles in degrees, densities per hectare.
+    """
+
+    name: str
+    description: str = ""
+    world_seed: int = 0
+    size_m: float = 60.0  # the site is a square of this side
+    resolution_m: float = 0.1  # heightfield cell size
+    # Terrain shape: a tilted plane (the site's overall incline) plus hills plus fine roughness.
+    incline_deg: float = 0.0
+    incline_direction_deg: float = 0.0  # direction of steepest ascent, counter-clockwise from +x
+    hill_amplitude_m: float = 0.5
+    hill_wavelength_m: float = 20.0
+    roughness_m: float = 0.01  # std of the fine (0.3 m scale) ground roughness
+    # Terrain classes: patches from a noisy Voronoi tessellation, or parallel stripes.
+    layout: str = "patches"  # "patches" or "stripes"
+    patch_size_m: float = 8.0
+    mix: dict[str, float] = field(default_factory=lambda: {"packed_soil": 1.0})
+    stripe_order: tuple[str, ...] = ()
+    # Obstacles.
+    tree_density: float = 300.0
+    trunk_radius_m: tuple[float, float] = (0.1, 0.3)
+    rock_density: float = 200.0
+    rock_radius_m: tuple[float, float] = (0.08, 0.3)
+    branch_density: float = 150.0
+    branch_length_m: tuple[float, float] = (0.8, 2.5)
+    branch_radius_m: tuple[float, float] = (0.03, 0.07)
+    # Light (camera).
+    sun_elevation_deg: float = 40.0
+    sun_azimuth_deg: float = 120.0
+    brightness: float = 1.0
+    # Defaults of a run.
+    trajectories: int = 4
+    minutes: float = 1.0
+    # Driver: cruise speed range (m/s), turn rate scale (rad/s).
+    cruise_speed: tuple[float, float] = (0.5, 1.0)
+    turn_rate: float = 0.8
+
+    @classmethod
+    def from_dict(cls, data: dict, source: str = "<dict>") -> SiteConfig:
+        """Build from a parsed YAML mapping; unknown keys or bad classes are errors naming
+        ``source``."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{source}: unknown site keys {unknown}; known: {sorted(known)}")
+        if "name" not in data:
+            raise ValueError(f"{source}: a site needs a 'name'")
+        kwargs = dict(data)
+        for key in ("trunk_radius_m", "rock_radius_m", "branch_length_m", "branch_radius_m"):
+            if key in kwargs:
+                kwargs[key] = tuple(float(v) for v in kwargs[key])
+        if "stripe_order" in kwargs:
+            kwargs["stripe_order"] = tuple(kwargs["stripe_order"])
+        site = cls(**kwargs)
+        for name in list(site.mix) + list(site.stripe_order):
+            if name not in T.TERRAIN_INDEX:
+                raise ValueError(
+                    f"{source}: unknown terrain class {name!r}; known: {', '.join(T.TERRAIN_NAMES)}"
+                )
+        if site.layout not in ("patches", "stripes"):
+            raise ValueError(f"{source}: layout must be 'patches' or 'stripes', not {site.layout!r}")
+        if site.layout == "stripes" and not site.stripe_order:
+            raise ValueError(f"{source}: layout 'stripes' needs a 'stripe_order' list")
+        return site
+
+
+def site_names() -> list[str]:
+    """Names of the bundled site presets."""
+    folder = resources.files(SITES_PACKAGE) / "sites"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".yaml"))
+
+
+def load_site(name_or_path: str | Path) -> SiteConfig:
+    """Load a bundled preset by name (e.g. ``maple-grove``) or a site YAML file by path."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml") and path.exists():
+        text, source = path.read_text(), str(path)
+    else:
+        resource = resources.files(SITES_PACKAGE) / "sites" / f"{name_or_path}.yaml"
+        if not resource.is_file():
+            raise ValueError(f"unknown site {name_or_path!r}; bundled sites: {site_names()}")
+        text, source = resource.read_text(), str(resource)
+    data = yaml.safe_load(text)
+    if not isinstance(data, dict):
+        raise ValueError(f"{source}: a site file must hold a mapping")
+    return SiteConfig.from_dict(data, source)
+
+
+def _smooth_noise(rng: np.random.Generator, n: int, sigma_cells: float) -> np.ndarray:
+    """Gaussian-filtered white noise on an ``n x n`` grid, zero mean, unit std, periodic."""
+    noise = ndimage.gaussian_filter(rng.standard_normal((n, n)), sigma_cells, mode="wrap")
+    return (noise - noise.mean()) / max(noise.std(), 1e-12)
+
+
+@dataclass
+class World:
+    """The static world of one site (see the module docstring for frames and grids)."""
+
+    site: SiteConfig
+    res: float
+    height: np.ndarray  # (n, n) float32, m: ground surface incl. rocks and branches
+    terrain: np.ndarray  # (n, n) uint8: terrain class index
+    obstacle: np.ndarray  # (n, n) uint8: NO_OBSTACLE / ROCK / BRANCH
+    texture: np.ndarray  # (n, n) float32 in about [-1, 1]: visual texture of the ground
+    trunks: np.ndarray  # (K, 3) float64: x, y, radius (vertical cylinders)
+    trunk_height: np.ndarray  # (K,) m above the ground at the trunk
+    bump: np.ndarray  # (n, n) float32, m: height of rocks and branches above the base ground
+
+    @property
+    def size(self) -> float:
+        return self.res * self.height.shape[0]
+
+    # --- vectorised queries (x, y arrays in world metres) ---
+    def height_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Bilinear ground height (m) at world points; clamped at the border."""
+        n = self.height.shape[0]
+        gx = np.clip(np.asarray(x) / self.res - 0.5, 0.0, n - 1.001)
+        gy = np.clip(np.asarray(y) / self.res - 0.5, 0.0, n - 1.001)
+        ix = gx.astype(np.int32)
+        iy = gy.astype(np.int32)
+        fx = (gx - ix).astype(np.float32)
+        fy = (gy - iy).astype(np.float32)
+        flat = self.height.ravel()
+        i00 = iy * n + ix
+        h00 = flat[i00]
+        h01 = flat[i00 + 1]
+        h10 = flat[i00 + n]
+        h11 = flat[i00 + n + 1]
+        h0 = h00 + fx * (h01 - h00)
+        h1 = h10 + fx * (h11 - h10)
+        return h0 + fy * (h1 - h0)
+
+    def cell_index(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Flat index of the grid cell holding each world point (clamped)."""
+        n = self.height.shape[0]
+        ix = np.clip((np.asarray(x) / self.res).astype(np.int32), 0, n - 1)
+        iy = np.clip((np.asarray(y) / self.res).astype(np.int32), 0, n - 1)
+        return iy * n + ix
+
+    def terrain_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Terrain class index at world points."""
+        return self.terrain.ravel()[self.cell_index(x, y)]
+
+    def obstacle_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Obstacle material (0 none, 1 rock, 2 branch) at world points."""
+        return self.obstacle.ravel()[self.cell_index(x, y)]
+
+    def normal_at(self, x: np.ndarray, y: np.ndarray, eps: float | None = None) -> np.ndarray:
+        """Unit surface normals (..., 3) from central differences of the heightfield."""
+        e = self.res if eps is None else eps
+        dhdx = (self.height_at(x + e, y) - self.height_at(x - e, y)) / (2 * e)
+        dhdy = (self.height_at(x, y + e) - self.height_at(x, y - e)) / (2 * e)
+        nrm = np.stack([-dhdx, -dhdy, np.ones_like(dhdx)], axis=-1)
+        return nrm / np.linalg.norm(nrm, axis=-1, keepdims=True)
+
+    def trunks_near(self, x: float, y: float, radius: float) -> np.ndarray:
+        """Indices of trunks whose centre is within ``radius`` of (x, y)."""
+        d2 = (self.trunks[:, 0] - x) ** 2 + (self.trunks[:, 1] - y) ** 2
+        return np.flatnonzero(d2 < radius**2)
+
+
+_WORLDS: dict[str, World] = {}
+
+
+def build_world(site: SiteConfig) -> World:
+    """Generate the site's world from its preset (deterministic in ``site.world_seed``).
+
+    Worlds are cached per process (by the preset's full content)."""
+    key = repr(site)
+    if key not in _WORLDS:
+        if len(_WORLDS) >= 4:
+            _WORLDS.pop(next(iter(_WORLDS)))
+        _WORLDS[key] = _build_world(site)
+    return _WORLDS[key]
+
+
+def _build_world(site: SiteConfig) -> World:
+    rng = np.random.default_rng([site.world_seed, 7031])
+    res = site.resolution_m
+    n = int(round(site.size_m / res))
+    c = (np.arange(n) + 0.5) * res
+    xx, yy = np.meshgrid(c, c)  # [iy, ix]
+
+    # Base ground: incline + hills + fine roughness.
+    a = np.radians(site.incline_direction_deg)
+    base = np.tan(np.radians(site.incline_deg)) * (xx * np.cos(a) + yy * np.sin(a))
+    # Hills: noise on a coarse grid (cheap for large sigma), upsampled bilinearly.
+    coarse = max(8, int(site.size_m / 1.0))
+    hills = _smooth_noise(rng, coarse, site.hill_wavelength_m / 1.0 / 4.0)
+    hills = ndimage.zoom(hills, n / coarse, order=1, mode="grid-wrap", grid_mode=True)[:n, :n]
+    base = base + site.hill_amplitude_m * hills
+    base = base + site.roughness_m * _smooth_noise(rng, n, 0.3 / res / 2)
+
+    # Terrain classes.
+    names = list(site.mix)
+    weights = np.array([site.mix[k] for k in names], dtype=float)
+    weights = weights / weights.sum()
+    wx = 0.35 * site.patch_size_m * _smooth_noise(rng, n, site.patch_size_m / res / 3)
+    wy = 0.35 * site.patch_size_m * _smooth_noise(rng, n, site.patch_size_m / res / 3)
+    if site.layout == "stripes":
+        order = [T.terrain_index(k) for k in site.stripe_order]
+        u = (xx + wx * 0.5) * np.cos(a) + (yy + wy * 0.5) * np.sin(a)
+        stripe = np.floor(u / site.patch_size_m).astype(int) % len(order)
+        terrain = np.asarray(order, dtype=np.uint8)[stripe]
+    else:
+        from scipy.spatial import cKDTree
+
+        n_seeds = max(4, int((site.size_m / site.patch_size_m) ** 2 * 1.3))
+        seeds = rng.uniform(0, site.size_m, size=(n_seeds, 2))
+        labels = rng.choice([T.terrain_index(k) for k in names], size=n_seeds, p=weights)
+        pts = np.stack([(xx + wx).ravel(), (yy + wy).ravel()], axis=1)
+        _, nearest = cKDTree(seeds).query(pts, workers=1)
+        terrain = labels[nearest].reshape(n, n).astype(np.uint8)
+
+    # Rocks (half-ellipsoid bumps) and fallen branches (ridges), rasterised into a bump map.
+    area_ha = (site.size_m / 100.0) ** 2
+    bump = np.zeros((n, n), dtype=np.float32)
+    obstacle = np.zeros((n, n), dtype=np.uint8)
+    for _ in range(rng.poisson(site.rock_density * area_ha)):
+        cx, cy = rng.uniform(0, site.size_m, 2)
+        r = rng.uniform(*site.rock_radius_m)
+        h = r * rng.uniform(0.4, 0.8)
+        i0, i1 = max(0, int((cy - r) / res)), min(n, int((cy + r) / res) + 2)
+        j0, j1 = max(0, int((cx - r) / res)), min(n, int((cx + r) / res) + 2)
+        dx = (c[j0:j1][None, :] - cx) / r
+        dy = (c[i0:i1][:, None] - cy) / r
+        q = 1.0 - dx**2 - dy**2
+        hh = np.where(q > 0, h * np.sqrt(np.clip(q, 0, 1)), 0.0).astype(np.float32)
+        sub = bump[i0:i1, j0:j1]
+        obstacle[i0:i1, j0:j1][hh > 0.005] = T.ROCK
+        np.maximum(sub, hh, out=sub)
+    for _ in range(rng.poisson(site.branch_density * area_ha)):
+        cx, cy = rng.uniform(0, site.size_m, 2)
+        length = rng.uniform(*site.branch_length_m)
+        r = rng.uniform(*site.branch_radius_m)
+        ang = rng.uniform(0, np.pi)
+        ux, uy = np.cos(ang), np.sin(ang)
+        ext = length / 2 + r
+        i0, i1 = max(0, int((cy - ext) / res)), min(n, int((cy + ext) / res) + 2)
+        j0, j1 = max(0, int((cx - ext) / res)), min(n, int((cx + ext) / res) + 2)
+        px = c[j0:j1][None, :] - cx
+        py = c[i0:i1][:, None] - cy
+        along = np.clip(px * ux + py * uy, -length / 2, length / 2)
+        d = np.hypot(px - along * ux, py - along * uy)
+        # a cylinder lying on the ground, widened to at least one cell so it is resolved
+        rr = max(r, 0.6 * res)
+        q = 1.0 - (d / rr) ** 2
+        hh = np.where(q > 0, r + r * np.sqrt(np.clip(q, 0, 1)), 0.0).astype(np.float32)
+        sub = bump[i0:i1, j0:j1]
+        obstacle[i0:i1, j0:j1][hh > 0.005] = T.BRANCH
+        np.maximum(sub, hh, out=sub)
+
+    # Trunks: a Poisson disc-ish process (rejection of too-close pairs).
+    n_trees = rng.poisson(site.tree_density * area_ha)
+    trunks: list[tuple[float, float, float]] = []
+    for _ in range(n_trees * 3):
+        if len(trunks) >= n_trees:
+            break
+        x, y = rng.uniform(0, site.size_m, 2)
+        r = rng.uniform(*site.trunk_radius_m)
+        if trunks:
+            arr = np.asarray(trunks)
+            if np.min(np.hypot(arr[:, 0] - x, arr[:, 1] - y) - arr[:, 2]) < r + 1.2:
+                continue
+        trunks.append((x, y, r))
+    trunk_arr = np.asarray(trunks, dtype=np.float64).reshape(-1, 3)
+    trunk_height = rng.uniform(8.0, 20.0, size=len(trunk_arr))
+
+    texture = 0.6 * _smooth_noise(rng, n, 0.6) + 0.4 * _smooth_noise(rng, n, 3.0)
+    height = (base + bump).astype(np.float32)
+    return World(
+        site=site,
+        res=res,
+        height=height,
+        terrain=terrain,
+        obstacle=obstacle,
+        texture=np.clip(texture / 2.0, -1, 1).astype(np.float32),
+        trunks=trunk_arr,
+        trunk_height=trunk_height,
+        bump=bump,
+    )

@@ -1,0 +1,263 @@
+"""Configuration of the zoo's models and of training: typed settings with defaults in one place.
+
+A configuration is a ``ModelConfig`` (network sizes, fusion, objective, loss weights) plus a
+``TrainConfig`` (optimiser, batch, sequence length, schedule). Presets fill both; a YAML/JSON
+file or ``key=value`` overrides change single fields (``model.belief_size=100``,
+``train.steps=500``, or an unqualified field name when it is unambiguous).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+#: The five model modalities, in the order of ``observation.available``.
+MODALITY_NAMES: tuple[str, ...] = (
+    "linear_velocity",
+    "angular_velocity",
+    "accelerometer",
+    "lidar",
+    "camera",
+)
+#: Sizes of the vector modalities.
+VECTOR_SIZES: dict[str, int] = {"linear_velocity": 3, "angular_velocity": 4, "accelerometer": 3}
+IMAGE_MODALITIES: tuple[str, ...] = ("lidar", "camera")
+
+
+@dataclass
+class ModelConfig:
+    """The network and objective of one RSSM / MRSSM.
+
+    ``fusion``: ``poe`` (product of Gaussian experts, the MRSSM) or ``concat`` (one posterior
+    network reading the concatenated encoder outputs, the ``rssm-concat`` baseline).
+    ``objective``: ``elbo`` (full set only), ``mvae`` (full set + sub-sampled set, each with its
+    own reconstruction and KL), ``newelbo`` (the paper's eq. "newelbo").
+    """
+
+    belief_size: int = 200  # deterministic GRU state h
+    state_size: int = 30  # stochastic state s
+    hidden_size: int = 200  # MLP widths of the transition, experts and vector decoders
+    embedding_size: int = 1024  # image encoder output before its expert head
+    conv_depth: int = 32  # channels of the first conv layer (doubles per layer, PlaNet)
+    image_size: int = 64  # side of the camera and heightmap inputs inside the model (avg-pooled)
+    min_std: float = 0.1  # floor of every Gaussian standard deviation
+    modalities: tuple[str, ...] = MODALITY_NAMES
+    fusion: str = "poe"
+    objective: str = "newelbo"
+    # KL: "free_nats" (PlaNet: max(KL, free_nats) per step) or "balance" (DreamerV2/3)
+    kl_mode: str = "free_nats"
+    free_nats: float = 3.0
+    kl_balance: float = 0.8  # weight of the prior-training side when kl_mode == "balance"
+    kl_scale: float = 1.0  # beta
+    # lambda_i of the reconstruction terms, per modality
+    loss_weights: dict[str, float] = field(
+        default_factory=lambda: {
+            "linear_velocity": 1.0,
+            "angular_velocity": 1.0,
+            "accelerometer": 1.0,
+            "lidar": 1.0,
+            "camera": 1.0,
+        }
+    )
+    kendall_norm: int = 1  # norm of the quaternion error (Kendall & Cipolla 2017 use L1)
+
+    def validate(self) -> None:
+        if self.fusion not in ("poe", "concat"):
+            raise ValueError(f"model.fusion must be 'poe' or 'concat', not {self.fusion!r}")
+        if self.objective not in ("elbo", "mvae", "newelbo"):
+            raise ValueError(
+                f"model.objective must be 'elbo', 'mvae' or 'newelbo', not {self.objective!r}"
+            )
+        if self.fusion == "concat" and self.objective != "elbo":
+            raise ValueError("fusion 'concat' needs all modalities: only objective 'elbo' fits")
+        if self.kl_mode not in ("free_nats", "balance"):
+            raise ValueError(f"model.kl_mode must be 'free_nats' or 'balance': {self.kl_mode!r}")
+        unknown = set(self.modalities) - set(MODALITY_NAMES)
+        if unknown:
+            raise ValueError(f"unknown modalities {sorted(unknown)}; known: {MODALITY_NAMES}")
+        if self.image_size < 8 or self.image_size & (self.image_size - 1):
+            raise ValueError(f"model.image_size must be a power of two >= 8: {self.image_size}")
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation settings. Units: steps are gradient steps; lengths are frames (0.1 s)."""
+
+    steps: int = 100_000
+    batch_size: int = 50
+    seq_len: int = 50
+    lr: float = 1e-3
+    adam_eps: float = 1e-4
+    grad_clip: float = 1000.0  # max global gradient norm (PlaNet)
+    seed: int = 0
+    log_every: int = 50
+    checkpoint_every: int = 1000
+    device: str = "auto"  # "auto": CUDA when present, CPU otherwise
+    threads: int = 0  # torch CPU threads; 0 leaves torch's default
+
+
+@dataclass
+class Config:
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["model"]["modalities"] = list(self.model.modalities)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Config:
+        model = dict(d.get("model", {}))
+        if "modalities" in model:
+            model["modalities"] = tuple(model["modalities"])
+        cfg = cls(ModelConfig(**model), TrainConfig(**d.get("train", {})))
+        cfg.model.validate()
+        return cfg
+
+
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    # unit and learning tests: seconds per step on 2 cores
+    "tiny": {
+        "model": {
+            "belief_size": 32,
+            "state_size": 8,
+            "hidden_size": 32,
+            "embedding_size": 64,
+            "conv_depth": 4,
+            "image_size": 16,
+            "free_nats": 1.0,
+        },
+        "train": {
+            "batch_size": 8,
+            "seq_len": 16,
+            "steps": 300,
+            "lr": 3e-3,
+            "log_every": 10,
+            "checkpoint_every": 100,
+        },
+    },
+    # leave-one-trajectory-out studies on a 2-core machine (see BENCHMARKS.md)
+    "cpu": {
+        "model": {
+            "belief_size": 64,
+            "state_size": 16,
+            "hidden_size": 64,
+            "embedding_size": 128,
+            "conv_depth": 8,
+            "image_size": 32,
+        },
+        "train": {
+            "batch_size": 16,
+            "seq_len": 32,
+            "steps": 3000,
+            "lr": 1e-3,
+            "log_every": 25,
+            "checkpoint_every": 500,
+        },
+    },
+    # PlaNet sizes
+    "paper": {"model": {}, "train": {}},
+}
+
+
+def _set_field(obj: Any, name: str, value: Any) -> None:
+    fields = {f.name: f for f in dataclasses.fields(obj)}
+    if name not in fields:
+        raise KeyError(f"{type(obj).__name__} has no field {name!r}; fields: {sorted(fields)}")
+    current = getattr(obj, name)
+    if isinstance(value, str) and not isinstance(current, str):
+        value = _parse_value(value)
+    if isinstance(current, tuple) and isinstance(value, str | list):
+        value = tuple(value.split(",")) if isinstance(value, str) else tuple(value)
+    if isinstance(current, dict) and isinstance(value, dict):
+        value = {**current, **value}
+    if isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    setattr(obj, name, value)
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
+    """Apply ``{"model.belief_size": 100, "steps": 10, ...}`` to ``cfg`` in place.
+
+    A key is ``section.field`` or a bare field name that exists in exactly one section.
+    """
+    for key, value in overrides.items():
+        if "." in key:
+            section, name = key.split(".", 1)
+            if section not in ("model", "train"):
+                raise KeyError(f"override {key!r}: section must be 'model' or 'train'")
+            _set_field(getattr(cfg, section), name, value)
+            continue
+        owners = [s for s in ("model", "train") if hasattr(getattr(cfg, s), key)]
+        if len(owners) != 1:
+            raise KeyError(f"override {key!r}: no such field (or ambiguous); use model./train.")
+        _set_field(getattr(cfg, owners[0]), key, value)
+    cfg.model.validate()
+    return cfg
+
+
+def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict) and k in ("model", "train"):
+            out.update(flatten(v, f"{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def load_config_file(path: Path) -> dict[str, Any]:
+    """Read a YAML or JSON override file: ``{model: {...}, train: {...}}`` or flat keys."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"config file {path} does not exist")
+    text = path.read_text()
+    if path.suffix in (".yaml", ".yml"):
+        import yaml
+
+        data = yaml.safe_load(text) or {}
+    else:
+        data = json.loads(text)
+    if not isinstance(data, dict):
+        raise ValueError(f"config file {path}: expected a mapping at the top level")
+    return flatten(data)
+
+
+def make_config(
+    preset: str = "paper",
+    entry_overrides: dict[str, Any] | None = None,
+    config_file: Path | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> Config:
+    """Preset, then the zoo entry's settings, then a config file, then ``key=value`` overrides."""
+    if preset not in PRESETS:
+        raise KeyError(f"unknown preset {preset!r}; presets: {sorted(PRESETS)}")
+    cfg = Config()
+    apply_overrides(cfg, flatten(PRESETS[preset]))
+    apply_overrides(cfg, entry_overrides or {})
+    if config_file is not None:
+        apply_overrides(cfg, load_config_file(config_file))
+    apply_overrides(cfg, overrides or {})
+    return cfg
+
+
+def parse_overrides(items: list[str] | None) -> dict[str, Any]:
+    """``["model.belief_size=64", "steps=10"]`` -> dict (values parsed as JSON when possible)."""
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} must be key=value")
+        key, value = item.split("=", 1)
+        out[key.strip()] = _parse_value(value.strip())
+    return out

@@ -1,0 +1,200 @@
+"""Inference API: load a trained model, filter a sequence to a state, predict futures.
+
+    from forestdata.models import load_model
+    model = load_model("runs/mrssm-newelbo")          # the folder ``forestdata train`` wrote
+    state = model.filter(window, modalities=("camera",))  # window: loader layout, (T, ...)
+    out = model.predict(state, actions)               # actions (N, H, 2): N candidate sequences
+    out["linear_velocity"]   # (N, H, 3) m/s, base frame, frames t+1..t+H
+    out["angular_velocity"]  # (N, H, 4) unit quaternions, relative rotation per step
+
+Time indices: ``filter`` ends at the last frame ``t`` of the window; ``actions[:, k]`` is
+``a_{t+k}`` (applied over ``[t+k, t+k+1)``), so ``out[..][:, k]`` is the feature of frame
+``t+k+1``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from forestdata.models.baselines import action_windows
+from forestdata.models.config import Config
+from forestdata.models.data import ModelInputs, Normalizer, collate, prepare_inputs
+from forestdata.models.distributions import integrate_poses, quaternion_normalize
+from forestdata.models.rssm import MRSSM, Filtered
+from forestdata.schema import DT
+
+CONFIG_FILE = "config.json"
+STATS_FILE = "normalization.json"
+WEIGHTS_FILE = "model.pt"
+META_FILE = "meta.json"
+
+
+def pick_device(name: str = "auto") -> torch.device:
+    """``auto``: CUDA when present, CPU otherwise."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+@dataclass
+class LatentState:
+    """The filtered state at frame ``t``: belief ``h_t`` ``(B, belief)`` and ``s_t`` ``(B, state)``."""
+
+    belief: torch.Tensor
+    state: torch.Tensor
+
+
+class DynamicsModel:
+    """A trained RSSM / MRSSM with its normalisation, ready for filtering and prediction."""
+
+    def __init__(
+        self,
+        model: MRSSM,
+        normalizer: Normalizer,
+        config: Config,
+        name: str = "model",
+        device: torch.device | str = "cpu",
+    ) -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.normalizer = normalizer
+        self.config = config
+        self.name = name
+        self.required: tuple[str, ...] = (
+            tuple(config.model.modalities) if config.model.fusion == "concat" else ()
+        )
+        self.ablation = config.model.fusion == "poe"
+
+    # -- inputs ------------------------------------------------------------------------------
+    def inputs(self, window: dict, modalities: tuple[str, ...] | None = None) -> ModelInputs:
+        """Model inputs of a window (``(T, ...)`` or batched ``(B, T, ...)``), with the
+        availability restricted to ``modalities`` (default: all the model knows)."""
+        if window["action"].dim() == 2:
+            window = collate([window])
+        inp = prepare_inputs(
+            window,
+            self.normalizer,
+            self.model.modalities,
+            self.config.model.image_size,
+            self.device,
+        )
+        if modalities is not None:
+            unknown = set(modalities) - set(self.model.modalities)
+            if unknown and self.config.model.fusion == "concat":
+                raise ValueError(f"{self.name}: needs all of {self.model.modalities}")
+            keep = torch.tensor([m in modalities for m in self.model.modalities], device=self.device)
+            inp.available = inp.available & keep
+        return inp
+
+    # -- filtering ---------------------------------------------------------------------------
+    @torch.no_grad()
+    def filter_sequence(self, window: dict, modalities: tuple[str, ...] | None = None) -> Filtered:
+        """Posterior means at every frame of the window (``(B, T, ...)``)."""
+        inp = self.inputs(window, modalities)
+        return self.model.filter(inp, sample=False)
+
+    @torch.no_grad()
+    def filter(self, window: dict, modalities: tuple[str, ...] | None = None) -> LatentState:
+        """Filter a sequence under a modality subset to the state at its last frame."""
+        f = self.filter_sequence(window, modalities)
+        return LatentState(f.beliefs[:, -1], f.states[:, -1])
+
+    # -- prediction --------------------------------------------------------------------------
+    @torch.no_grad()
+    def predict(
+        self, state: LatentState, actions: torch.Tensor, images: bool = False
+    ) -> dict[str, torch.Tensor]:
+        """Predict ``H`` steps for ``N`` candidate action sequences at once.
+
+        ``actions``: ``(N, H, 2)`` (or ``(H, 2)``) raw commands ``[m/s, rad/s]``; a state of
+        batch 1 is shared by all candidates. Returns ``linear_velocity`` ``(N, H, 3)`` m/s,
+        ``angular_velocity`` ``(N, H, 4)`` unit quaternions and, with ``images``, ``camera``
+        ``(N, H, 3, S, S)`` in [0, 1] and ``lidar`` ``(N, H, 3, S, S)`` in dataset units
+        (for the modalities the model has).
+        """
+        actions = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
+        if actions.dim() == 2:
+            actions = actions[None]
+        n = actions.shape[0]
+        h, s = state.belief.to(self.device), state.state.to(self.device)
+        if h.shape[0] == 1 and n > 1:
+            h, s = h.expand(n, -1), s.expand(n, -1)
+        beliefs, states = self.model.imagine(h, s, self.normalizer.normalize("action", actions))
+        wanted = [m for m in ("linear_velocity", "angular_velocity") if m in self.model.modalities]
+        if images:
+            wanted += [m for m in ("camera", "lidar") if m in self.model.modalities]
+        if "linear_velocity" not in wanted or "angular_velocity" not in wanted:
+            raise ValueError(f"{self.name}: the model does not decode both velocities")
+        dec = self.model.decode(beliefs, states, tuple(wanted))
+        out = {
+            "linear_velocity": self.normalizer.denormalize("linear_velocity", dec["linear_velocity"]),
+            "angular_velocity": quaternion_normalize(dec["angular_velocity"]),
+        }
+        for m in ("camera", "lidar"):
+            if m in dec:
+                out[m] = self.normalizer.denormalize(m, dec[m])
+        return out
+
+    @torch.no_grad()
+    def predict_poses(
+        self,
+        state: LatentState,
+        actions: torch.Tensor,
+        position: torch.Tensor,
+        orientation: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predicted map-frame poses at ``t+1..t+H`` from the pose at ``t`` (``(3,)``/``(4,)``
+        or ``(N, .)``): positions ``(N, H, 3)``, orientations ``(N, H, 4)``."""
+        out = self.predict(state, actions)
+        n = out["linear_velocity"].shape[0]
+        p = torch.as_tensor(position, dtype=torch.float32, device=self.device).expand(n, 3)
+        q = torch.as_tensor(orientation, dtype=torch.float32, device=self.device).expand(n, 4)
+        return integrate_poses(p, q, out["linear_velocity"], out["angular_velocity"], DT)
+
+    @torch.no_grad()
+    def predict_episode(
+        self,
+        window: dict,
+        condition: tuple[str, ...],
+        starts: np.ndarray,
+        horizon: int,
+        chunk: int = 1024,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The evaluator's interface (see ``baselines``): filter the whole episode once with the
+        condition's modalities, then roll the prior from the posterior at every start ``t``."""
+        f = self.filter_sequence(window, condition)
+        starts_t = torch.as_tensor(starts, device=self.device)
+        actions = action_windows(window["action"].float().to(self.device), starts, horizon)
+        lins, rots = [], []
+        for i in range(0, len(starts), chunk):
+            sl = slice(i, i + chunk)
+            st = LatentState(f.beliefs[0, starts_t[sl]], f.states[0, starts_t[sl]])
+            out = self.predict(st, actions[sl])
+            lins.append(out["linear_velocity"].cpu())
+            rots.append(out["angular_velocity"].cpu())
+        return torch.cat(lins), torch.cat(rots)
+
+    # -- loading -----------------------------------------------------------------------------
+    @classmethod
+    def load(cls, folder: str | Path, device: str = "auto") -> DynamicsModel:
+        """Load the model that ``forestdata train`` wrote into ``folder``."""
+        folder = Path(folder)
+        for f in (CONFIG_FILE, STATS_FILE, WEIGHTS_FILE):
+            if not (folder / f).is_file():
+                raise FileNotFoundError(f"{folder}: no {f}; is this a trained model folder?")
+        config = Config.from_dict(json.loads((folder / CONFIG_FILE).read_text()))
+        meta = json.loads((folder / META_FILE).read_text()) if (folder / META_FILE).is_file() else {}
+        dev = pick_device(device)
+        model = MRSSM(config.model)
+        model.load_state_dict(torch.load(folder / WEIGHTS_FILE, map_location=dev, weights_only=True))
+        return cls(model, Normalizer.load(folder / STATS_FILE), config, meta.get("model", "model"), dev)
+
+
+def load_model(folder: str | Path, device: str = "auto") -> DynamicsModel:
+    """Load a trained model from its folder in one call (``DynamicsModel.load``)."""
+    return DynamicsModel.load(folder, device)

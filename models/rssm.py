@@ -1,0 +1,226 @@
+"""The recurrent state-space model of the zoo: PlaNet's RSSM with multimodal experts (MRSSM).
+
+One class serves every learned zoo entry; ``ModelConfig.fusion`` picks the posterior:
+
+- ``poe``: product of Gaussian experts, the transition prior as the prior expert and one expert
+  per modality computed from its observation alone (the MRSSM, Tremblay et al.);
+- ``concat``: one posterior network reading ``h_t`` and the concatenated encoder outputs
+  (PlaNet's posterior with a multimodal encoder; the ``rssm-concat`` baseline).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from forestdata.models.config import IMAGE_MODALITIES, VECTOR_SIZES, ModelConfig
+from forestdata.models.data import ModelInputs
+from forestdata.models.distributions import product_of_experts
+from forestdata.models.networks import ConvDecoder, ConvEncoder, mlp
+
+
+@dataclass
+class Filtered:
+    """Output of ``MRSSM.filter`` for ``T`` steps, each ``(B, T, ...)``."""
+
+    beliefs: torch.Tensor  # h_t
+    states: torch.Tensor  # s_t ~ q(s_t | O_<=t, a_<t)
+    prior_mean: torch.Tensor  # p(s_t | h_t)
+    prior_std: torch.Tensor
+    post_mean: torch.Tensor  # q(s_t | O_<=t, a_<t)
+    post_std: torch.Tensor
+
+
+class MRSSM(nn.Module):
+    """Multimodal recurrent state-space model.
+
+    Time indices. Dataset frame ``t`` holds ``o_t`` measured over ``(t-dt, t]`` and the action
+    ``a_t`` applied over ``[t, t+dt)``, so at step ``t``::
+
+        h_t = GRU(h_{t-1}, f(s_{t-1}, a_{t-1}))                  deterministic belief
+        p(s_t | h_t)            = N(prior_mean_t, prior_std_t)    transition prior
+        q_i(s_t | o^i_t)        = N(mu_i, sigma_i)                expert of modality i
+        q(s_t | O_<=t, a_<t)   ∝ p(s_t | h_t) * prod_{i present at t} q_i(s_t | o^i_t)
+        p(o^i_t | h_t, s_t)                                       decoder of modality i
+
+        frame:     t-1                t                  t+1
+        obs:     o_{t-1} ──► s_{t-1}  o_t ──► s_t
+        belief:  h_{t-1} ────────────► h_t ──────────────► h_{t+1}
+        action:          a_{t-1} ────┘          a_t ──────┘
+
+    At the first step of a window ``(h_{-1}, s_{-1}, a_{-1})`` are zeros, so the first prior is
+    a learned constant. Prediction from the posterior at ``t`` with actions ``a_t..a_{t+H-1}``
+    gives the priors of ``t+1..t+H``; decoding them predicts the velocity features of frames
+    ``t+1..t+H``.
+    """
+
+    def __init__(self, cfg: ModelConfig) -> None:
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        self.modalities = tuple(cfg.modalities)
+        b, s, hid, emb = cfg.belief_size, cfg.state_size, cfg.hidden_size, cfg.embedding_size
+        self.state_action = nn.Sequential(nn.Linear(s + 2, hid), nn.ELU())  # f(s, a)
+        self.gru = nn.GRUCell(hid, b)
+        self.prior_net = mlp(b, hid, 2 * s, layers=1)
+        self.encoders = nn.ModuleDict()
+        self.decoders = nn.ModuleDict()
+        embed_sizes = {}
+        for m in self.modalities:
+            if m in IMAGE_MODALITIES:
+                channels = 4 if m == "lidar" else 3  # the heightmap carries its mask channel
+                self.encoders[m] = ConvEncoder(channels, cfg.image_size, cfg.conv_depth, emb)
+                self.decoders[m] = ConvDecoder(b + s, 3, cfg.image_size, cfg.conv_depth)
+                embed_sizes[m] = emb
+            else:
+                self.encoders[m] = nn.Sequential(mlp(VECTOR_SIZES[m], hid, hid, layers=1), nn.ELU())
+                self.decoders[m] = mlp(b + s, hid, VECTOR_SIZES[m], layers=2)
+                embed_sizes[m] = hid
+        if cfg.fusion == "poe":
+            self.experts = nn.ModuleDict(
+                {m: mlp(embed_sizes[m], hid, 2 * s, layers=1) for m in self.modalities}
+            )
+        else:
+            self.posterior_net = mlp(b + sum(embed_sizes.values()), hid, 2 * s, layers=1)
+        # Kendall & Cipolla's learned log-weight of the quaternion loss
+        self.quaternion_log_weight = nn.Parameter(torch.zeros(()))
+        # the quaternion decoder's output is scaled by the training statistics of the feature
+        self.register_buffer("quat_mean", torch.tensor([1.0, 0.0, 0.0, 0.0]))
+        self.register_buffer("quat_std", torch.ones(4))
+
+    def set_quaternion_statistics(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Scale of the ``angular_velocity`` decoder: ``q = mean + std * output``."""
+        self.quat_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.quat_std.copy_(torch.as_tensor(std, dtype=torch.float32))
+
+    # -- pieces -----------------------------------------------------------------------------
+    def _gaussian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, raw = x.chunk(2, dim=-1)
+        return mean, F.softplus(raw) + self.cfg.min_std
+
+    def transition(
+        self, belief: torch.Tensor, state: torch.Tensor, action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``h_t = GRU(h_{t-1}, f(s_{t-1}, a_{t-1}))`` and the prior ``p(s_t | h_t)``.
+
+        Returns ``(h_t, prior_mean, prior_std)``; inputs ``(N, belief)``, ``(N, state)``,
+        ``(N, 2)`` normalised action.
+        """
+        h = self.gru(self.state_action(torch.cat([state, action], -1)), belief)
+        mean, std = self._gaussian(self.prior_net(h))
+        return h, mean, std
+
+    def embed(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Encoder features of every modality for all ``(B, T)`` frames in one batched pass."""
+        out = {}
+        for m in self.modalities:
+            x = obs[m]
+            b, t = x.shape[:2]
+            out[m] = self.encoders[m](x.reshape(b * t, *x.shape[2:])).view(b, t, -1)
+        return out
+
+    def expert_params(
+        self, embeddings: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(mu_i, sigma_i)`` of every modality expert: ``(M, B, T, state)`` each (``poe``)."""
+        means, stds = [], []
+        for m in self.modalities:
+            mu, sd = self._gaussian(self.experts[m](embeddings[m]))
+            means.append(mu)
+            stds.append(sd)
+        return torch.stack(means), torch.stack(stds)
+
+    def initial(self, batch: int, device: torch.device | str) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(h_{-1}, s_{-1})`` = zeros."""
+        return (
+            torch.zeros(batch, self.cfg.belief_size, device=device),
+            torch.zeros(batch, self.cfg.state_size, device=device),
+        )
+
+    # -- filtering ---------------------------------------------------------------------------
+    def filter(
+        self,
+        inputs: ModelInputs,
+        mask: torch.Tensor | None = None,
+        embeddings: dict[str, torch.Tensor] | None = None,
+        start: tuple[torch.Tensor, torch.Tensor] | None = None,
+        sample: bool = True,
+    ) -> Filtered:
+        """Posterior filtering over a window: ``q(s_t | O_<=t, a_<t)`` for ``t = 0..T-1``.
+
+        ``mask`` ``(B, T, M)`` bool says which experts are fused at each step (default: the
+        inputs' availability). A modality that is masked out is never read. ``start`` is
+        ``(h_{-1}, s_{-1})`` (default zeros, with ``a_{-1} = 0``); when given, ``a_{-1}`` is
+        taken as zero too. ``sample``: draw ``s_t`` from the posterior (training) or take its
+        mean (evaluation).
+        """
+        mask = inputs.available if mask is None else mask
+        if embeddings is None:
+            embeddings = self.embed(inputs.obs)
+        b, t = mask.shape[:2]
+        device = mask.device
+        if self.cfg.fusion == "poe":
+            e_mean, e_std = self.expert_params(embeddings)  # (M, B, T, S)
+        else:
+            concat = torch.cat(
+                [embeddings[m] * mask[..., j : j + 1] for j, m in enumerate(self.modalities)], -1
+            )
+        h, s = self.initial(b, device) if start is None else start
+        a_prev = torch.zeros(b, 2, device=device)
+        out: dict[str, list[torch.Tensor]] = {k: [] for k in Filtered.__dataclass_fields__}
+        for k in range(t):
+            h, p_mean, p_std = self.transition(h, s, a_prev)
+            if self.cfg.fusion == "poe":
+                means = torch.cat([p_mean[None], e_mean[:, :, k]], 0)  # (1 + M, B, S)
+                stds = torch.cat([p_std[None], e_std[:, :, k]], 0)
+                present = torch.cat([torch.ones(1, b, dtype=torch.bool, device=device),
+                                     mask[:, k].T], 0)  # (1 + M, B)
+                q_mean, q_std = product_of_experts(means, stds, present)
+            else:
+                q_mean, q_std = self._gaussian(self.posterior_net(torch.cat([h, concat[:, k]], -1)))
+            s = q_mean + q_std * torch.randn_like(q_std) if sample else q_mean
+            for name, v in zip(
+                out, (h, s, p_mean, p_std, q_mean, q_std), strict=True
+            ):
+                out[name].append(v)
+            a_prev = inputs.action[:, k]
+        return Filtered(**{k: torch.stack(v, 1) for k, v in out.items()})
+
+    # -- prediction --------------------------------------------------------------------------
+    def imagine(
+        self,
+        belief: torch.Tensor,
+        state: torch.Tensor,
+        actions: torch.Tensor,
+        sample: bool = False,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Roll the prior open-loop from ``(h_t, s_t)`` ``(N, ...)`` with normalised actions
+        ``a_t..a_{t+H-1}`` ``(N, H, 2)``. Returns ``(h, s)`` of steps ``t+1..t+H``: ``(N, H, .)``;
+        ``s`` is the prior mean unless ``sample``."""
+        hs, ss = [], []
+        h, s = belief, state
+        for k in range(actions.shape[1]):
+            h, mean, std = self.transition(h, s, actions[:, k])
+            s = mean + std * torch.randn_like(std) if sample else mean
+            hs.append(h)
+            ss.append(s)
+        return torch.stack(hs, 1), torch.stack(ss, 1)
+
+    def decode(
+        self, beliefs: torch.Tensor, states: torch.Tensor, modalities: tuple[str, ...] | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Means of ``p(o^i_t | h_t, s_t)`` for ``(B, T, .)`` beliefs and states, in model space
+        (normalised; ``angular_velocity`` is a quaternion ``mean + std * output``, not unit-norm:
+        normalise it to use it)."""
+        feat = torch.cat([beliefs, states], -1)
+        b, t = feat.shape[:2]
+        out = {}
+        for m in modalities or self.modalities:
+            y = self.decoders[m](feat.reshape(b * t, -1))
+            if m == "angular_velocity":
+                y = self.quat_mean + self.quat_std * y
+            out[m] = y.view(b, t, *y.shape[1:])
+        return out

@@ -1,0 +1,301 @@
+"""Training a zoo entry: ``forestdata train --model NAME --data ROOT --out DIR``.
+
+The output folder holds ``model.pt`` (weights), ``config.json`` (the full config),
+``normalization.json`` (statistics of the training episodes only), ``meta.json`` (model name,
+data, trajectories, timing), ``checkpoint.pt`` (weights + optimiser + RNG state, for
+``--resume``), ``curves.csv`` / ``curves.png`` (every loss term) and ``model_card.md``.
+
+Determinism: batches are drawn with a numpy generator and the model's noise with torch's, both
+seeded by ``train.seed`` and saved in the checkpoint, so a resumed run continues the same
+sequence as an uninterrupted one (on the same device).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import platform
+import time
+from datetime import UTC, datetime
+from importlib.resources import files
+from pathlib import Path
+from string import Template
+from typing import Any
+
+import numpy as np
+import torch
+
+from forestdata.loader import load_episodes
+from forestdata.models.config import MODALITY_NAMES, Config, make_config
+from forestdata.models.data import Normalizer, collate, prepare_inputs
+from forestdata.models.objectives import compute_losses
+from forestdata.models.predictor import (
+    CONFIG_FILE,
+    META_FILE,
+    STATS_FILE,
+    WEIGHTS_FILE,
+    pick_device,
+)
+from forestdata.models.rssm import MRSSM
+from forestdata.models.zoo import get_entry
+
+CHECKPOINT_FILE = "checkpoint.pt"
+CURVES_CSV = "curves.csv"
+CURVES_PNG = "curves.png"
+CARD_FILE = "model_card.md"
+RESULTS_BEGIN, RESULTS_END = "<!-- results -->", "<!-- /results -->"
+
+
+def _present_modalities(ds, episodes: list[int], wanted: tuple[str, ...]) -> tuple[str, ...]:
+    """The modalities of ``wanted`` available in at least one training frame."""
+    any_avail = np.zeros(len(MODALITY_NAMES), dtype=bool)
+    for e in episodes:
+        any_avail |= ds.arrays(e)["observation.available"].any(0)
+    return tuple(m for m in wanted if any_avail[MODALITY_NAMES.index(m)])
+
+
+def _save_checkpoint(path: Path, model, opt, step: int, rng, rows: list[dict]) -> None:
+    tmp = path.with_suffix(".tmp")
+    torch.save(
+        {
+            "model": model.state_dict(),
+            "optimizer": opt.state_dict(),
+            "step": step,
+            "numpy_rng": rng.bit_generator.state,
+            "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+            "curves": rows,
+        },
+        tmp,
+    )
+    tmp.replace(path)
+
+
+def _write_curves(out: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    keys = list(rows[0])
+    with open(out / CURVES_CSV, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def plot_curves(out: Path, rows: list[dict]) -> None:
+    """One panel per logged term against the step, into ``curves.png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [k for k in rows[0] if k not in ("step", "time_s")]
+    cols = 4
+    nrows = (len(keys) + cols - 1) // cols
+    fig, axes = plt.subplots(nrows, cols, figsize=(4 * cols, 2.6 * nrows), squeeze=False)
+    steps = [r["step"] for r in rows]
+    for ax, k in zip(axes.flat, keys, strict=False):
+        ax.plot(steps, [r[k] for r in rows])
+        ax.set_title(k, fontsize=9)
+        ax.set_xlabel("step", fontsize=8)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(keys) :]:
+        ax.axis("off")
+    fig.tight_layout()
+    fig.savefig(out / CURVES_PNG, dpi=80)
+    plt.close(fig)
+
+
+def card_template() -> Template:
+    """The model card template ``cards/model_card.md`` (installed as ``forestdata.cards``)."""
+    try:
+        text = files("forestdata.cards").joinpath("model_card.md").read_text()
+    except (ModuleNotFoundError, FileNotFoundError):
+        text = (Path(__file__).resolve().parents[1] / "cards" / "model_card.md").read_text()
+    return Template(text)
+
+
+def write_model_card(out: Path, results: str | None = None) -> Path:
+    """Render ``model_card.md`` from the folder's config and meta; ``results``: markdown for
+    the results section (kept from the existing card when ``None``)."""
+    out = Path(out)
+    cfg = json.loads((out / CONFIG_FILE).read_text())
+    meta = json.loads((out / META_FILE).read_text())
+    old = (out / CARD_FILE).read_text() if (out / CARD_FILE).is_file() else ""
+    if results is None and RESULTS_BEGIN in old:
+        results = old.split(RESULTS_BEGIN, 1)[1].split(RESULTS_END, 1)[0].strip()
+    final = meta.get("final_losses", {})
+    text = card_template().substitute(
+        model=meta["model"],
+        description=meta["description"],
+        date=meta["date"],
+        data_root=meta["data_root"],
+        sites=", ".join(meta["sites"]),
+        train_trajectories=", ".join(meta["train_trajectories"]),
+        excluded_trajectories=", ".join(meta["excluded_trajectories"]) or "none",
+        train_frames=meta["train_frames"],
+        modalities=", ".join(cfg["model"]["modalities"]),
+        fusion=cfg["model"]["fusion"],
+        objective=cfg["model"]["objective"],
+        preset=meta["preset"],
+        steps=meta["steps_done"],
+        device=meta["device"],
+        wall_time_min=f"{meta['wall_time_s'] / 60:.1f}",
+        parameters=meta["parameters"],
+        final_losses="\n".join(f"| {k} | {v:.4f} |" for k, v in final.items()) or "| - | - |",
+        config=json.dumps(cfg, indent=1),
+        results_begin=RESULTS_BEGIN,
+        results=results or "Not evaluated yet (`forestdata eval`).",
+        results_end=RESULTS_END,
+    )
+    (out / CARD_FILE).write_text(text)
+    return out / CARD_FILE
+
+
+def train(
+    model_name: str,
+    data_root: str | Path,
+    out_dir: str | Path,
+    preset: str = "cpu",
+    exclude_trajectories: list[str] | None = None,
+    sites: list[str] | None = None,
+    steps: int | None = None,
+    resume: bool = False,
+    config_file: Path | None = None,
+    overrides: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> Path:
+    """Train zoo entry ``model_name`` on the episodes of ``data_root`` (minus the excluded
+    trajectories; only ``sites`` when given) and write the model folder ``out_dir``."""
+    entry = get_entry(model_name)
+    if not entry.learned:
+        raise ValueError(f"{model_name!r} is a baseline with nothing to train; evaluate it directly")
+    out = Path(out_dir)
+    ckpt_path = out / CHECKPOINT_FILE
+    if resume and ckpt_path.is_file():
+        cfg = Config.from_dict(json.loads((out / CONFIG_FILE).read_text()))
+        if steps is not None:
+            cfg.train.steps = steps
+        old_meta = json.loads((out / META_FILE).read_text())
+        exclude_trajectories = old_meta["excluded_trajectories"]
+        sites = old_meta["site_filter"]
+    else:
+        cfg = make_config(preset, entry.settings, config_file, overrides)
+        if steps is not None:
+            cfg.train.steps = steps
+        old_meta = None
+    data_root = Path(data_root)
+    ds = load_episodes(data_root)
+    episodes = ds.select(sites=sites, exclude_trajectories=exclude_trajectories)
+    if not episodes:
+        raise ValueError(f"{data_root}: no training episodes left after the selection")
+    if old_meta is None:
+        cfg.model.modalities = _present_modalities(ds, episodes, tuple(cfg.model.modalities))
+        if not cfg.model.modalities:
+            raise ValueError(f"{data_root}: the training episodes hold no available modality")
+    tc = cfg.train
+    if tc.threads:
+        torch.set_num_threads(tc.threads)
+    device = pick_device(tc.device)
+    windows = ds.windows(episodes, length=tc.seq_len)
+    if len(windows) == 0:
+        raise ValueError(f"{data_root}: no training episode has {tc.seq_len} frames (seq_len)")
+
+    out.mkdir(parents=True, exist_ok=True)
+    normalizer = (
+        Normalizer.load(out / STATS_FILE) if old_meta else Normalizer(ds.stats(episodes))
+    )
+    normalizer.save(out / STATS_FILE)
+    (out / CONFIG_FILE).write_text(json.dumps(cfg.to_dict(), indent=1))
+
+    torch.manual_seed(tc.seed)
+    rng = np.random.default_rng(tc.seed)
+    model = MRSSM(cfg.model)
+    qs = normalizer.stats["angular_velocity"]
+    model.set_quaternion_statistics(torch.as_tensor(qs["mean"]), torch.as_tensor(qs["std"]))
+    model.to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=tc.lr, eps=tc.adam_eps)
+    step, rows = 0, []
+    if old_meta is not None:
+        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        step, rows = ck["step"], ck["curves"]
+        rng.bit_generator.state = ck["numpy_rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        if ck["cuda_rng"] is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(ck["cuda_rng"])
+
+    meta = {
+        "model": model_name,
+        "description": entry.description,
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "data_root": str(data_root.resolve()),
+        "sites": sorted({ds.episodes[e]["site"] for e in episodes}),
+        "site_filter": sites,
+        "train_trajectories": [ds.episodes[e]["trajectory"] for e in episodes],
+        "excluded_trajectories": list(exclude_trajectories or []),
+        "train_frames": int(sum(len(ds.arrays(e)["action"]) for e in episodes)),
+        "preset": old_meta["preset"] if old_meta else preset,
+        "device": str(device),
+        "machine": f"{platform.machine()} {platform.processor()} {torch.get_num_threads()} threads",
+        "parameters": int(sum(p.numel() for p in model.parameters())),
+        "steps_done": step,
+        "wall_time_s": old_meta["wall_time_s"] if old_meta else 0.0,
+    }
+    t_start = time.perf_counter()
+    wall0 = meta["wall_time_s"]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=tc.steps, initial=step, desc=model_name, dynamic_ncols=True)
+    model.train()
+    last_terms: dict[str, float] = {}
+    while step < tc.steps:
+        idx = rng.integers(len(windows), size=tc.batch_size)
+        batch = collate([windows[int(i)] for i in idx])
+        inputs = prepare_inputs(
+            batch, normalizer, model.modalities, cfg.model.image_size, device
+        )
+        total, terms, metrics = compute_losses(model, inputs)
+        opt.zero_grad(set_to_none=True)
+        total.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+        opt.step()
+        step += 1
+        if step % tc.log_every == 0 or step == tc.steps or step == 1:
+            last_terms = {"loss": total.item(), **{k: v.item() for k, v in terms.items()}}
+            row = {
+                "step": step,
+                "time_s": wall0 + time.perf_counter() - t_start,
+                **last_terms,
+                **{k: float(v) for k, v in metrics.items()},
+                "grad_norm": float(grad_norm),
+            }
+            rows.append(row)
+            if bar is not None:
+                short = {k.replace("recon_", "").replace("_velocity", "_v"): f"{v:.3g}"
+                         for k, v in last_terms.items()}
+                bar.set_postfix(short, refresh=False)
+        if bar is not None:
+            bar.update(1)
+        if step % tc.checkpoint_every == 0 or step == tc.steps:
+            _save_checkpoint(ckpt_path, model, opt, step, rng, rows)
+            torch.save(model.state_dict(), out / WEIGHTS_FILE)
+            _write_curves(out, rows)
+    if bar is not None:
+        bar.close()
+    if not (out / WEIGHTS_FILE).is_file() or step == 0:
+        torch.save(model.state_dict(), out / WEIGHTS_FILE)
+    meta["steps_done"] = step
+    meta["wall_time_s"] = wall0 + time.perf_counter() - t_start
+    meta["final_losses"] = last_terms or (rows[-1] if rows else {})
+    meta["final_losses"] = {
+        k: v for k, v in meta["final_losses"].items() if k not in ("step", "time_s")
+    }
+    (out / META_FILE).write_text(json.dumps(meta, indent=1))
+    _write_curves(out, rows)
+    if rows:
+        plot_curves(out, rows)
+    write_model_card(out)
+    return out

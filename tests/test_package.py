@@ -1,0 +1,83 @@
+"""Packaging and CLI: the wheel holds every subpackage; the CLI answers."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+from synthetic import make_episode
+
+from forestdata.dataset import write_dataset
+from forestdata.schema import Schema
+
+REPO = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+
+def test_wheel_contains_every_subpackage_and_imports(tmp_path):
+    src = tmp_path / "src"
+    src.mkdir()
+    for name in ("forestdata", "models", "conversion", "cards"):
+        shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy(REPO / name, src / name)
+    out = tmp_path / "dist"
+    subprocess.run(
+        [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(out), str(src)],
+        check=True, capture_output=True,
+    )
+    wheel = next(out.glob("forestdata-*.whl"))
+    names = zipfile.ZipFile(wheel).namelist()
+    for needed in (
+        "forestdata/__init__.py", "forestdata/schema.py", "forestdata/simulator/__init__.py",
+        "forestdata/models/__init__.py", "forestdata/conversion/__init__.py",
+        "forestdata/cards/dataset_card.md",
+    ):
+        assert needed in names, needed
+    assert not any(n.startswith(("models/", "conversion/", "cards/", "tests/")) for n in names)
+    target = tmp_path / "site"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target),
+         str(wheel)],
+        check=True, capture_output=True,
+    )
+    code = (
+        "import forestdata, forestdata.models, forestdata.conversion, forestdata.simulator;"
+        "from forestdata.card import template; template('dataset_card.md');"
+        "print(forestdata.__file__, forestdata.models.__file__)"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", f"import sys; sys.path.insert(0, {str(target)!r}); {code}"],
+        cwd=tmp_path, check=True, capture_output=True, text=True,
+    )
+    assert r.stdout.count(str(target)) == 2, r.stdout
+
+
+def test_editable_install_imports_subpackages():
+    r = subprocess.run(
+        [sys.executable, "-c", "import forestdata.models, forestdata.conversion, forestdata.cards"],
+        cwd="/", capture_output=True, text=True,
+    )
+    assert r.returncode == 0, r.stderr
+
+
+def test_cli_version_and_info(tmp_path):
+    r = subprocess.run([BIN / "forestdata", "--version"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.startswith("forestdata ")
+    schema = Schema()
+    root = write_dataset(
+        tmp_path / "ds",
+        [make_episode(schema, 20, 0, "maple-01", site="maple-grove"),
+         make_episode(schema, 10, 1, "maple-02", site="maple-grove")],
+        schema,
+    )
+    r = subprocess.run([BIN / "forestdata", "info", str(root)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "episodes     2" in r.stdout and "maple-grove" in r.stdout and "maple-02" in r.stdout
+    assert "3.0 s" not in r.stdout and "(30 frames at 10 fps)" in r.stdout
+    assert "odometry_failures=0" in r.stdout
+    r = subprocess.run([BIN / "forestdata", "info", str(tmp_path)], capture_output=True, text=True)
+    assert r.returncode != 0 and "not a finished forestdata dataset" in (r.stdout + r.stderr)
