@@ -18,12 +18,13 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-
 from forestdata.conversion.profile import Profile
 
 VELODYNE_TYPES = {
     "velodyne_msgs/msg/VelodynePacket": "builtin_interfaces/Time stamp\nuint8[1206] data\n",
-    "velodyne_msgs/msg/VelodyneScan": "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n",
+    "velodyne_msgs/msg/VelodyneScan": (
+        "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n"
+    ),
 }
 
 
@@ -37,7 +38,7 @@ class MissingTopicError(BagError):
 
 def typestore():
     """rosbags' latest ROS 2 typestore plus the velodyne_msgs types."""
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     ts = get_typestore(Stores.LATEST)
     for name, text in VELODYNE_TYPES.items():
@@ -220,24 +221,10 @@ class BagSet:
     def end_time(self) -> float:
         return self.reader.end_time * 1e-9
 
-    def topics(self) -> list[TopicSummary]:
-        """One summary per topic: type, message count, log-time span (s) and rate (Hz)."""
-        out = []
-        for topic, info in sorted(self.reader.topics.items()):
-            starts = []
-            ends = []
-            for c in info.connections:
-                # per-connection timing is not in the index of every format: use the bag span
-                starts.append(self.reader.start_time)
-                ends.append(self.reader.end_time)
-            out.append(
-                TopicSummary(topic, info.msgtype, int(info.msgcount), min(starts) * 1e-9,
-                             max(ends) * 1e-9)
-            )
-        return out
-
     def topic_spans(self) -> list[TopicSummary]:
-        """Like ``topics`` but with each topic's own first/last log time (reads the index)."""
+        """One summary per topic: type, message count, first/last log time (s), rate (Hz).
+
+        Reads every message's raw bytes once (no deserialisation)."""
         out = []
         for topic, info in sorted(self.reader.topics.items()):
             first = last = None
@@ -287,7 +274,9 @@ class BagSet:
                     f"set topics.{role}.topic: {cands[0]})"
                 )
             elif len(cands) > 1:
-                notes[role] = f"ambiguous: {cands} all have an accepted type; set topics.{role}.topic"
+                notes[role] = (
+                    f"ambiguous: {cands} all have an accepted type; set topics.{role}.topic"
+                )
             else:
                 notes[role] = f"not found (profile expects {spec['topic']!r} of {spec['types']})"
         missing = [r for r, s in profile.topics.items() if s["required"] and r not in roles]
@@ -327,7 +316,9 @@ class BagSet:
         except BagError:
             raise
         except Exception as e:
-            raise BagError(f"{self._names()}: reading failed (truncated or corrupt bag?): {e}") from e
+            raise BagError(
+                f"{self._names()}: reading failed (truncated or corrupt bag?): {e}"
+            ) from e
 
 
 def stamp_of(msg: object, log_time: float) -> float:
@@ -344,9 +335,11 @@ def sha256(path: Path) -> str:
     import hashlib
 
     h = hashlib.sha256()
-    files = sorted(p for p in Path(path).rglob("*") if p.is_file()) if Path(path).is_dir() else [
-        Path(path)
-    ]
+    files = (
+        sorted(p for p in Path(path).rglob("*") if p.is_file())
+        if Path(path).is_dir()
+        else [Path(path)]
+    )
     for f in files:
         with open(f, "rb") as fh:
             for chunk in iter(lambda: fh.read(1 << 20), b""):

@@ -69,8 +69,10 @@ class RollingMap:
     def query(self, position: np.ndarray, yaw: float, cells: int, size_m: float):
         """``heightmap(...)`` of the map around ``position`` with heading ``yaw``."""
         if not self.scans:
-            return (np.full((3, cells, cells), FILL_VALUE, np.float32),
-                    np.zeros((cells, cells), dtype=bool))
+            return (
+                np.full((3, cells, cells), FILL_VALUE, np.float32),
+                np.zeros((cells, cells), dtype=bool),
+            )
         pts = np.concatenate([p for p, _ in self.scans]).astype(np.float64)
         inten = np.concatenate([i for _, i in self.scans])
         half_diag = size_m / np.sqrt(2.0) + 0.01

@@ -68,29 +68,42 @@ class PacketDecoder:
         if not msg.packets:
             return None
         pv = vd.PacketVector(
-            [vd.VelodynePacket(p.stamp.sec + 1e-9 * p.stamp.nanosec, bytes(p.data)) for p in msg.packets]
+            [
+                vd.VelodynePacket(p.stamp.sec + 1e-9 * p.stamp.nanosec, bytes(p.data))
+                for p in msg.packets
+            ]
         )
         stamp, pts = self.decoder.decode(pv, as_pcl_structs=False)
         if pts is None or len(pts) == 0:
             return None
         # columns: x y z intensity time(relative to stamp.host) column ring return_type
-        return _finish(pts[:, :3], pts[:, 3], stamp.host + pts[:, 4].astype(np.float64),
-                       stamp.host, self.min_range, self.max_range)
+        return _finish(
+            pts[:, :3],
+            pts[:, 3],
+            stamp.host + pts[:, 4].astype(np.float64),
+            stamp.host,
+            self.min_range,
+            self.max_range,
+        )
 
 
 def pointcloud2_array(msg) -> np.ndarray:
-    """A PointCloud2 message as a numpy structured array (fields, offsets, point_step, endianness)."""
+    """A PointCloud2 message as a structured array (fields, offsets, point_step, endianness)."""
     order = ">" if msg.is_bigendian else "<"
     names, formats, offsets = [], [], []
     for f in msg.fields:
         if f.datatype not in _PC2_TYPES:
             raise LidarError(f"PointCloud2 field '{f.name}' has unknown datatype {f.datatype}")
         names.append(f.name)
-        formats.append((order + _PC2_TYPES[f.datatype], (f.count,)) if f.count > 1 else
-                       order + _PC2_TYPES[f.datatype])
+        formats.append(
+            (order + _PC2_TYPES[f.datatype], (f.count,))
+            if f.count > 1
+            else order + _PC2_TYPES[f.datatype]
+        )
         offsets.append(f.offset)
-    dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets,
-                      "itemsize": msg.point_step})
+    dtype = np.dtype(
+        {"names": names, "formats": formats, "offsets": offsets, "itemsize": msg.point_step}
+    )
     n = msg.width * msg.height
     data = np.asarray(msg.data, dtype=np.uint8)
     if msg.height > 1 and msg.row_step != msg.width * msg.point_step:  # padded rows

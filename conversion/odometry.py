@@ -17,7 +17,6 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
-
 from forestdata.conversion.lidar import Scan
 
 
@@ -135,7 +134,9 @@ class LidarOdometry:
             self._target,
             float(s["max_correspondence"]),
             guess,
-            reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=float(s["max_correspondence"]))),
+            reg.TransformationEstimationPointToPlane(
+                reg.TukeyLoss(k=float(s["max_correspondence"]))
+            ),
             reg.ICPConvergenceCriteria(max_iteration=20),
         )
         if result.fitness < 0.2:  # too few matches: keep kiss-icp's motion
@@ -217,8 +218,8 @@ def scan_failures(
     jump = (speed > settings["max_speed"]) | (rate > settings["max_rate"])
     gyro_bad = np.zeros(k - 1, dtype=bool)
     if len(gyro_t) > 1:
-        c = np.concatenate([[0.0], np.cumsum(0.5 * (gyro_base[1:] + gyro_base[:-1])
-                                             * np.diff(gyro_t)[:, None], axis=0)])
+        inc = 0.5 * (gyro_base[1:] + gyro_base[:-1]) * np.diff(gyro_t)[:, None]
+        c = np.concatenate([np.zeros((1, 3)), np.cumsum(inc, axis=0)])
         lo = np.stack([np.interp(stamps[:-1], gyro_t, c[:, i]) for i in range(3)], 1)
         hi = np.stack([np.interp(stamps[1:], gyro_t, c[:, i]) for i in range(3)], 1)
         covered = (stamps[:-1] >= gyro_t[0]) & (stamps[1:] <= gyro_t[-1])

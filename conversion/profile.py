@@ -19,6 +19,7 @@ below in ``DEFAULTS``):
 - ``heightmap``: ``cells``, ``size_m``, ``map_radius_m``, ``max_scans``.
 - ``camera``: ``image_size``; ``command_timeout`` (s); ``imu_timeout`` (s);
   ``gravity``: ``still_seconds``, ``gyro_still`` (rad/s).
+- ``labels``: ``smooth_scans`` (odd; 0 = off), see ``pipeline.smooth_positions``.
 - ``sites``: bag stem -> ``{site, trajectory}``; ``terrain_classes``: names in index order.
 """
 
@@ -44,7 +45,12 @@ ROLES: tuple[str, ...] = (
 )
 
 DEFAULTS: dict[str, Any] = {
-    "frames": {"base": "base_link", "lidar": "velodyne", "imu": "imu_link", "camera": "camera_link"},
+    "frames": {
+        "base": "base_link",
+        "lidar": "velodyne",
+        "imu": "imu_link",
+        "camera": "camera_link",
+    },
     "extrinsics": {},
     "lidar": {"model": "HDL32E", "min_range": 1.0, "max_range": 60.0},
     "odometry": {
@@ -73,6 +79,8 @@ DEFAULTS: dict[str, Any] = {
     "command_timeout": 0.5,
     "imu_timeout": 0.05,
     "lidar_timeout": 0.25,
+    # velocity labels: positions smoothed over this many scans (Savitzky-Golay, quadratic)
+    "labels": {"smooth_scans": 7},
     "gravity": {"still_seconds": 1.0, "gyro_still": 0.05},
     "sites": {},
     "terrain_classes": [],
@@ -100,7 +108,11 @@ class Profile:
 def _merge(base: dict, over: dict) -> dict:
     out = copy.deepcopy(base)
     for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict) and k not in ("sites", "extrinsics"):
+        if (
+            isinstance(v, dict)
+            and isinstance(out.get(k), dict)
+            and k not in ("sites", "extrinsics")
+        ):
             out[k] = _merge(out[k], v)
         else:
             out[k] = v
@@ -145,10 +157,13 @@ def load_profile(name_or_path: str | Path) -> Profile:
             "topic": spec.get("topic"),
             "types": list(spec["types"]),
             "required": bool(spec.get("required", role == "lidar")),
-            "match_by_type": bool(spec.get("match_by_type", role not in ("ground_truth", "terrain"))),
+            "match_by_type": bool(
+                spec.get("match_by_type", role not in ("ground_truth", "terrain"))
+            ),
         }
     if "lidar" not in topics:
         raise ProfileError(f"{source}: topics.lidar is required")
     settings = _merge(DEFAULTS, {k: v for k, v in raw.items() if k not in ("name", "topics")})
-    return Profile(name=str(raw.get("name", path.stem)), topics=topics, settings=settings,
-                   source=source)
+    return Profile(
+        name=str(raw.get("name", path.stem)), topics=topics, settings=settings, source=source
+    )

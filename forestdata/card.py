@@ -6,6 +6,7 @@ from importlib.resources import files
 from string import Template
 
 from forestdata import __version__
+from forestdata.dataset import availability_fraction
 from forestdata.schema import FPS, MODALITIES, Schema
 
 
@@ -21,10 +22,7 @@ def dataset_card(
     episodes = meta["episodes"]
     schema = Schema.from_dict(meta["schema"])
     frames = sum(e["num_frames"] for e in episodes)
-    avail = {
-        m: sum(e["quality"]["modality_fraction"][m] * e["num_frames"] for e in episodes) / frames
-        for m in MODALITIES
-    }
+    avail = availability_fraction(episodes)
     return template("dataset_card.md").substitute(
         license=license,
         repo_id=meta["repo_id"],

@@ -54,3 +54,16 @@ def info(root: Path = typer.Argument(..., help="Dataset root (a LeRobot v3.0 dat
 
 
 # --- subcommands of the other parts: one registration line each ---
+from forestdata.conversion import cli as conversion_cli  # noqa: E402
+
+app.command("inspect")(conversion_cli.inspect)
+app.command("convert")(conversion_cli.convert)
+app.command("map")(conversion_cli.map)
+from forestdata.simulator import cli as simulator_cli  # noqa: E402
+
+app.command("simulate")(simulator_cli.simulate)
+from forestdata.models import cli as models_cli  # noqa: E402
+
+app.command("zoo")(models_cli.zoo)
+app.command("train")(models_cli.train)
+app.command("eval")(models_cli.eval)

@@ -70,7 +70,9 @@ def _fill_for(f: Feature) -> np.ndarray:
     return np.full(f.shape, f.fill, dtype=f.dtype)
 
 
-def validate_episode(episode: Episode, schema: Schema, name: str = "episode") -> dict[str, np.ndarray]:
+def validate_episode(
+    episode: Episode, schema: Schema, name: str = "episode"
+) -> dict[str, np.ndarray]:
     """Check an episode against the schema and return its frames with fill values applied.
 
     Raises ``DatasetValidationError`` naming the key, the expected and the received
@@ -298,6 +300,15 @@ def write_dataset(
         for episode in episodes:
             writer.add_episode(episode)
     return writer.root
+
+
+def availability_fraction(episodes: list[dict]) -> dict[str, float]:
+    """Fraction of frames holding each modality, pooled over episode metadata entries."""
+    frames = sum(e["num_frames"] for e in episodes)
+    return {
+        m: sum(e["quality"]["modality_fraction"][m] * e["num_frames"] for e in episodes) / frames
+        for m in MODALITIES
+    }
 
 
 def read_episode_meta(root: str | os.PathLike) -> dict:

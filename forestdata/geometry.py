@@ -190,14 +190,16 @@ def rot_z(yaw: np.ndarray) -> np.ndarray:
     """Rotations ``(..., 3, 3)`` about z by ``yaw`` radians."""
     yaw = np.asarray(yaw, dtype=np.float64)
     c, s, o, i = np.cos(yaw), np.sin(yaw), np.zeros_like(yaw), np.ones_like(yaw)
-    return np.stack([np.stack([c, -s, o], -1), np.stack([s, c, o], -1), np.stack([o, o, i], -1)], -2)
+    return np.stack(
+        [np.stack([c, -s, o], -1), np.stack([s, c, o], -1), np.stack([o, o, i], -1)], -2
+    )
 
 
 # --- SE(3) -----------------------------------------------------------------------------------
 
 
 def make_transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """4x4 transforms ``(..., 4, 4)`` from rotations ``(..., 3, 3)`` and translations ``(..., 3)``."""
+    """4x4 transforms ``(..., 4, 4)`` from rotations ``(..., 3, 3)`` and translations."""
     R, p = np.asarray(R, dtype=np.float64), np.asarray(p, dtype=np.float64)
     T = np.zeros(np.broadcast_shapes(R.shape[:-2], p.shape[:-1]) + (4, 4))
     T[..., :3, :3] = R

@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from forestdata.dataset import read_episode_meta
-from forestdata.schema import FPS, MODALITIES
+from forestdata.dataset import availability_fraction, read_episode_meta
+from forestdata.schema import FPS
 
 
 def summarize(root: str | os.PathLike) -> str:
@@ -20,11 +20,7 @@ def summarize(root: str | os.PathLike) -> str:
         f"sites        {', '.join(sorted({e['site'] for e in eps}))}",
         f"duration     {frames / FPS / 60:.1f} min ({frames} frames at {FPS} fps)",
         f"truth.*      {'yes' if meta['schema']['with_truth'] else 'no'}",
-        "availability "
-        + "  ".join(
-            f"{m} {sum(e['quality']['modality_fraction'][m] * e['num_frames'] for e in eps) / frames:.3f}"
-            for m in MODALITIES
-        ),
+        "availability " + "  ".join(f"{m} {v:.3f}" for m, v in availability_fraction(eps).items()),
         "",
         f"{'ep':>3}  {'trajectory':<24} {'site':<20} {'dur s':>7}  quality",
     ]

@@ -210,18 +210,34 @@ class WindowDataset:
         return len(self.index)
 
     def __getitem__(self, i: int) -> dict:
+        return self.batch([i], squeeze=True)
+
+    def batch(self, indices: list[int], squeeze: bool = False) -> dict:
+        """Windows ``indices`` stacked into tensors ``(B, T, ...)`` with one copy per key.
+
+        Faster than a DataLoader's per-item collate: the camera is converted to float once
+        per batch. ``squeeze`` drops the batch axis (a single item).
+        """
         import torch
 
-        ep, s = self.index[i]
-        a, sl = self.arrays[ep], slice(s, s + self.length)
-        item = {name: torch.from_numpy(a[key][sl]) for name, (key, _) in MODEL_MODALITIES.items()}
+        picks = [self.index[i] for i in indices]
+        keys = {name: key for name, (key, _) in MODEL_MODALITIES.items()}
+        keys.update(
+            action="action",
+            lidar_mask=HEIGHTMAP_MASK_KEY,
+            available="observation.available",
+            pose_position="pose.position",
+            pose_orientation="pose.orientation",
+        )
+        item = {}
+        for name, key in keys.items():
+            x = np.stack([self.arrays[ep][key][s : s + self.length] for ep, s in picks])
+            item[name] = torch.from_numpy(x[0] if squeeze else x)
         item["camera"] = item["camera"].float().div_(255.0)
-        item["action"] = torch.from_numpy(a["action"][sl])
-        item["lidar_mask"] = torch.from_numpy(a[HEIGHTMAP_MASK_KEY][sl])
-        item["available"] = torch.from_numpy(a["observation.available"][sl])
-        item["pose_position"] = torch.from_numpy(a["pose.position"][sl])
-        item["pose_orientation"] = torch.from_numpy(a["pose.orientation"][sl])
-        item["episode"], item["start"] = ep, s
+        episodes = [ep for ep, _ in picks]
+        starts = [s for _, s in picks]
+        item["episode"] = episodes[0] if squeeze else torch.tensor(episodes)
+        item["start"] = starts[0] if squeeze else torch.tensor(starts)
         return item
 
 

@@ -129,7 +129,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "embedding_size": 64,
             "conv_depth": 4,
             "image_size": 16,
-            "free_nats": 1.0,
+            "kl_mode": "balance",
+            "free_nats": 0.0,
         },
         "train": {
             "batch_size": 8,
@@ -149,6 +150,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "embedding_size": 128,
             "conv_depth": 8,
             "image_size": 32,
+            "kl_mode": "balance",
+            "free_nats": 0.0,
         },
         "train": {
             "batch_size": 16,

@@ -16,8 +16,10 @@ each with its own beliefs, priors, posteriors and states.
 Terms (each averaged over the ``B x T`` frames, zero where a modality is absent):
 ``recon_full_<modality>``, ``kl_full``, and for ``mvae``/``newelbo`` ``recon_sub_<modality>``,
 ``kl_sub``. Reconstruction terms are negative log-likelihoods: Gaussian with unit variance in
-normalised units (``0.5 * squared error``, constants dropped) times ``lambda_i``; the
-quaternion term is Kendall & Cipolla's loss with a learned weight.
+normalised units (``0.5 * squared error`` summed over a vector's components, constants
+dropped; for images averaged over pixels and channels, so that one image weighs like one
+vector) times ``lambda_i``; the quaternion term is Kendall & Cipolla's loss with a learned
+weight.
 """
 
 from __future__ import annotations
@@ -72,7 +74,7 @@ def reconstruction_nll(
             err = (pred - target).pow(2)
             if m in inputs.weights:
                 err = err * inputs.weights[m]
-            nll = 0.5 * err.flatten(2).sum(-1)
+            nll = 0.5 * err.flatten(2).mean(-1)
         else:
             nll = 0.5 * (pred - target).pow(2).sum(-1)
         w = mask[..., j].to(nll.dtype)
@@ -107,25 +109,63 @@ def kl_term(
     return cfg.kl_scale * loss, raw.mean().detach()
 
 
+def elbo_terms(
+    model: MRSSM,
+    f: Filtered,
+    inputs: ModelInputs,
+    full: torch.Tensor,
+    sub: torch.Tensor | None,
+) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+    """The named terms of ``model.cfg.objective`` from filtered rows: rows ``[0, B)`` of ``f``
+    filtered the full set (mask ``full`` ``(B, T, M)``), rows ``[B, 2B)`` the sub-sampled set
+    (mask ``sub``; absent for ``elbo``). Returns ``(terms, metrics)``."""
+    cfg = model.cfg
+    b = full.shape[0]
+    rf, rs = slice(0, b), slice(b, 2 * b)
+    terms: dict[str, torch.Tensor] = {}
+    metrics: dict[str, torch.Tensor] = {}
+    for m, v in reconstruction_nll(model, f, inputs, full, rf).items():
+        terms[f"recon_full_{m}"] = v
+    terms["kl_full"], metrics["kl_full_raw"] = kl_term(
+        cfg, f.post_mean[rf], f.post_std[rf], f.prior_mean[rf], f.prior_std[rf]
+    )
+    if cfg.objective == "elbo":
+        return terms, metrics
+    assert sub is not None
+    if cfg.objective == "mvae":
+        recon_mask, q_rows = sub, rs  # ELBO(Õ): reconstruct Õ, own posterior
+    else:
+        recon_mask, q_rows = full, rf  # ELBO(O | Õ): reconstruct O, full-set posterior
+    for m, v in reconstruction_nll(model, f, inputs, recon_mask, rs).items():
+        terms[f"recon_sub_{m}"] = v
+    terms["kl_sub"], metrics["kl_sub_raw"] = kl_term(
+        cfg, f.post_mean[q_rows], f.post_std[q_rows], f.prior_mean[rs], f.prior_std[rs]
+    )
+    return terms, metrics
+
+
 def compute_losses(
-    model: MRSSM, inputs: ModelInputs, generator: torch.Generator | None = None
+    model: MRSSM,
+    inputs: ModelInputs,
+    generator: torch.Generator | None = None,
+    subset: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
     """The objective of ``model.cfg.objective`` on one batch.
 
-    Returns ``(total, terms, metrics)``: ``terms`` the named loss terms (``total`` is their
-    sum), ``metrics`` extra figures to log (raw KL before free nats, the quaternion weight).
+    ``subset`` ``(B, M)`` bool fixes ``Ĩ`` per sequence (default: drawn by
+    ``sample_subsets``). Returns ``(total, terms, metrics)``: ``terms`` the named loss terms
+    (``total`` is their sum), ``metrics`` extra figures to log (raw KL before free nats, the
+    quaternion weight, the mean subset size).
     """
     cfg = model.cfg
     full = inputs.available  # (B, T, M)
-    b = full.shape[0]
     embeddings = model.embed(inputs.obs)
-    terms: dict[str, torch.Tensor] = {}
-    metrics: dict[str, torch.Tensor] = {}
+    sub = None
     if cfg.objective == "elbo":
         f = model.filter(inputs, full, embeddings)
-        rows_full = slice(0, b)
     else:
-        subset = sample_subsets(full, generator)  # (B, M)
+        if subset is None:
+            subset = sample_subsets(full, generator)  # (B, M)
         sub = full & subset[:, None, :]
         both = ModelInputs(
             obs={},
@@ -136,29 +176,9 @@ def compute_losses(
         )
         emb2 = {m: torch.cat([e, e]) for m, e in embeddings.items()}
         f = model.filter(both, both.available, emb2)  # rows [0, B): full set, [B, 2B): subset
-        rows_full, rows_sub = slice(0, b), slice(b, 2 * b)
+    terms, metrics = elbo_terms(model, f, inputs, full, sub)
+    if subset is not None:
         metrics["subset_size"] = subset.float().sum(1).mean()
-
-    for m, v in reconstruction_nll(model, f, inputs, full, rows_full).items():
-        terms[f"recon_full_{m}"] = v
-    terms["kl_full"], metrics["kl_full_raw"] = kl_term(
-        cfg, f.post_mean[rows_full], f.post_std[rows_full],
-        f.prior_mean[rows_full], f.prior_std[rows_full],
-    )
-    if cfg.objective == "mvae":
-        for m, v in reconstruction_nll(model, f, inputs, sub, rows_sub).items():
-            terms[f"recon_sub_{m}"] = v
-        terms["kl_sub"], metrics["kl_sub_raw"] = kl_term(
-            cfg, f.post_mean[rows_sub], f.post_std[rows_sub],
-            f.prior_mean[rows_sub], f.prior_std[rows_sub],
-        )
-    elif cfg.objective == "newelbo":
-        for m, v in reconstruction_nll(model, f, inputs, full, rows_sub).items():
-            terms[f"recon_sub_{m}"] = v
-        terms["kl_sub"], metrics["kl_sub_raw"] = kl_term(
-            cfg, f.post_mean[rows_full], f.post_std[rows_full],
-            f.prior_mean[rows_sub], f.prior_std[rows_sub],
-        )
     metrics["quaternion_log_weight"] = model.quaternion_log_weight.detach()
     total = torch.stack(list(terms.values())).sum()
     return total, terms, metrics

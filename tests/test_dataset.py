@@ -33,8 +33,14 @@ def written(tmp_path_factory) -> tuple[Path, list[Episode]]:
     root = tmp_path_factory.mktemp("ds") / "forest"
     patterns = ("all", "mixed", "lidar-never")
     episodes = [
-        make_episode(SCHEMA, n, seed=i, trajectory=f"traj-{i}", site=("a", "a", "b")[i],
-                     available=_availability(n, p))
+        make_episode(
+            SCHEMA,
+            n,
+            seed=i,
+            trajectory=f"traj-{i}",
+            site=("a", "a", "b")[i],
+            available=_availability(n, p),
+        )
         for i, (n, p) in enumerate(zip(LENGTHS, patterns, strict=True))
     ]
     write_dataset(root, episodes, SCHEMA)
@@ -175,10 +181,13 @@ def test_stats_use_chosen_episodes_and_available_frames_only(written):
     np.testing.assert_allclose(stats["action"]["mean"], ep.frames["action"].mean(0), rtol=1e-5)
     m = ep.frames["observation.lidar.heightmap_mask"]
     np.testing.assert_allclose(
-        stats["lidar"]["mean"][0], ep.frames["observation.lidar.heightmap"][:, 0][m].mean(),
+        stats["lidar"]["mean"][0],
+        ep.frames["observation.lidar.heightmap"][:, 0][m].mean(),
         rtol=1e-4,
     )
-    assert not np.allclose(fd.stats([0])["linear_velocity"]["mean"], stats["linear_velocity"]["mean"])
+    assert not np.allclose(
+        fd.stats([0])["linear_velocity"]["mean"], stats["linear_velocity"]["mean"]
+    )
 
 
 # ---------------------------------------------------------------- bad input
@@ -199,7 +208,9 @@ def test_wrong_shape(tmp_path):
     def mutate(ep):
         ep.frames["observation.velocity.linear"] = np.zeros((12, 4), np.float32)
 
-    _bad(tmp_path, mutate, r"'observation.velocity.linear' expected shape \(N=12, 3\), got \(12, 4\)")
+    _bad(
+        tmp_path, mutate, r"'observation.velocity.linear' expected shape \(N=12, 3\), got \(12, 4\)"
+    )
 
 
 def test_wrong_dtype(tmp_path):
@@ -220,7 +231,11 @@ def test_nan_where_available(tmp_path):
     def mutate(ep):
         ep.frames["observation.imu.linear_acceleration"][7, 1] = np.nan
 
-    _bad(tmp_path, mutate, "'observation.imu.linear_acceleration' holds a non-finite value at frame 7")
+    _bad(
+        tmp_path,
+        mutate,
+        "'observation.imu.linear_acceleration' holds a non-finite value at frame 7",
+    )
 
 
 def test_nan_where_unavailable_is_filled(tmp_path):

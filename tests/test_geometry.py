@@ -92,8 +92,9 @@ def test_velocity_labels_closed_form():
     np.testing.assert_allclose(lin[1:, 0], chord * np.cos(w * dt / 2), atol=1e-10)
     np.testing.assert_allclose(lin[1:, 1], chord * np.sin(w * dt / 2), atol=1e-10)
     np.testing.assert_allclose(lin[1:, 2], 0, atol=1e-12)
-    np.testing.assert_allclose(ang[1:], np.tile([np.cos(w * dt / 2), 0, 0, np.sin(w * dt / 2)],
-                                                (n - 1, 1)), atol=1e-10)
+    np.testing.assert_allclose(
+        ang[1:], np.tile([np.cos(w * dt / 2), 0, 0, np.sin(w * dt / 2)], (n - 1, 1)), atol=1e-10
+    )
     np.testing.assert_allclose(ang[0], [1, 0, 0, 0])
     np.testing.assert_allclose(lin[0], 0)
 

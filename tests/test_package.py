@@ -26,23 +26,46 @@ def test_wheel_contains_every_subpackage_and_imports(tmp_path):
         shutil.copy(REPO / name, src / name)
     out = tmp_path / "dist"
     subprocess.run(
-        [sys.executable, "-m", "build", "--wheel", "--no-isolation", "--outdir", str(out), str(src)],
-        check=True, capture_output=True,
+        [
+            sys.executable,
+            "-m",
+            "build",
+            "--wheel",
+            "--no-isolation",
+            "--outdir",
+            str(out),
+            str(src),
+        ],
+        check=True,
+        capture_output=True,
     )
     wheel = next(out.glob("forestdata-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
     for needed in (
-        "forestdata/__init__.py", "forestdata/schema.py", "forestdata/simulator/__init__.py",
-        "forestdata/models/__init__.py", "forestdata/conversion/__init__.py",
+        "forestdata/__init__.py",
+        "forestdata/schema.py",
+        "forestdata/simulator/__init__.py",
+        "forestdata/models/__init__.py",
+        "forestdata/conversion/__init__.py",
         "forestdata/cards/dataset_card.md",
     ):
         assert needed in names, needed
     assert not any(n.startswith(("models/", "conversion/", "cards/", "tests/")) for n in names)
     target = tmp_path / "site"
     subprocess.run(
-        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(target),
-         str(wheel)],
-        check=True, capture_output=True,
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "-q",
+            "--no-deps",
+            "--target",
+            str(target),
+            str(wheel),
+        ],
+        check=True,
+        capture_output=True,
     )
     code = (
         "import forestdata, forestdata.models, forestdata.conversion, forestdata.simulator;"
@@ -51,7 +74,10 @@ def test_wheel_contains_every_subpackage_and_imports(tmp_path):
     )
     r = subprocess.run(
         [sys.executable, "-c", f"import sys; sys.path.insert(0, {str(target)!r}); {code}"],
-        cwd=tmp_path, check=True, capture_output=True, text=True,
+        cwd=tmp_path,
+        check=True,
+        capture_output=True,
+        text=True,
     )
     assert r.stdout.count(str(target)) == 2, r.stdout
 
@@ -59,7 +85,9 @@ def test_wheel_contains_every_subpackage_and_imports(tmp_path):
 def test_editable_install_imports_subpackages():
     r = subprocess.run(
         [sys.executable, "-c", "import forestdata.models, forestdata.conversion, forestdata.cards"],
-        cwd="/", capture_output=True, text=True,
+        cwd="/",
+        capture_output=True,
+        text=True,
     )
     assert r.returncode == 0, r.stderr
 
@@ -70,8 +98,10 @@ def test_cli_version_and_info(tmp_path):
     schema = Schema()
     root = write_dataset(
         tmp_path / "ds",
-        [make_episode(schema, 20, 0, "maple-01", site="maple-grove"),
-         make_episode(schema, 10, 1, "maple-02", site="maple-grove")],
+        [
+            make_episode(schema, 20, 0, "maple-01", site="maple-grove"),
+            make_episode(schema, 10, 1, "maple-02", site="maple-grove"),
+        ],
         schema,
     )
     r = subprocess.run([BIN / "forestdata", "info", str(root)], capture_output=True, text=True)

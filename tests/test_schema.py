@@ -33,9 +33,11 @@ def test_features_match_dataset_md():
     text = DATASET_MD.read_text()
     for k in truth:
         assert f"`{k}`" in text, k
-    assert "`velocity_linear, velocity_angular, imu, lidar, camera`" in text.replace("[", "`").replace(
-        "]", "`"
-    ) or ", ".join(MODALITIES) in text
+    assert (
+        "`velocity_linear, velocity_angular, imu, lidar, camera`"
+        in text.replace("[", "`").replace("]", "`")
+        or ", ".join(MODALITIES) in text
+    )
 
 
 def test_schema_roundtrip_and_flags():

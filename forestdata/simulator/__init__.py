@@ -1,0 +1,37 @@
+"""The forest simulator: Montmorency-style bags (Husky, HDL-32E, camera, IMU) with ground truth.
+
+Public API: :func:`simulate_site` (bags of a site), :func:`simulate_trajectory` (one bag),
+:func:`simulate_drive` (true motion only), :func:`load_site`, :func:`site_names`,
+:func:`build_world`, ``TERRAIN_NAMES``. Imports are lazy so ``import forestdata`` stays light.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "TERRAIN_NAMES",
+    "SimSettings",
+    "Faults",
+    "Window",
+    "build_world",
+    "load_site",
+    "simulate_drive",
+    "simulate_site",
+    "simulate_trajectory",
+    "site_names",
+]
+
+
+def __getattr__(name: str):
+    if name in ("simulate_site", "simulate_trajectory", "simulate_drive", "SimSettings", "Faults", "Window"):
+        from forestdata.simulator import simulate
+
+        return getattr(simulate, name)
+    if name in ("load_site", "site_names", "build_world"):
+        from forestdata.simulator import world
+
+        return getattr(world, name)
+    if name == "TERRAIN_NAMES":
+        from forestdata.simulator.terrain import TERRAIN_NAMES
+
+        return TERRAIN_NAMES
+    raise AttributeError(name)

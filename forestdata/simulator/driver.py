@@ -38,6 +38,18 @@ class TeleopDriver:
         self.goal = (0.0, 0.0)
         self.until = 0.0
         self.behaviour = "stop"
+        self._check = (0.0, 0.0, 0.0)  # (t, x, y) of the last progress check
+
+    def _stuck(self, t: float, x: float, y: float) -> bool:
+        """True when the operator sees no progress for 2 s while pushing the stick."""
+        t_c, x_c, y_c = self._check
+        if abs(self.v) < 0.2 or self.behaviour == "reverse":
+            self._check = (t, x, y)
+            return False
+        if t - t_c < 2.0:
+            return False
+        self._check = (t, x, y)
+        return math.hypot(x - x_c, y - y_c) < 0.3
 
     def _draw(self, t: float) -> None:
         rng = self.rng
@@ -61,6 +73,10 @@ class TeleopDriver:
         """The command (linear m/s, angular rad/s) at time ``t`` s given the true planar pose."""
         if t >= self.until:
             self._draw(t)
+        if self._stuck(t, x, y):  # back off and turn
+            sign = 1.0 if self.rng.random() < 0.5 else -1.0
+            self.behaviour, self.goal = "reverse", (-0.3, sign * 0.5 * self.turn)
+            self.until = t + 2.0
         v_goal, w_goal = self.goal
         # Border: turn back toward the centre of the site.
         size = self.world.size
@@ -71,15 +87,22 @@ class TeleopDriver:
             if abs(err) > 0.5:
                 v_goal, w_goal = 0.25, math.copysign(0.8 * self.turn, err)
         # Trunks ahead: slow down and turn away (the operator sees them).
-        if v_goal > 0.05:
+        if (v_goal > 0.05 or self.behaviour == "turn_in_place") and self.behaviour != "reverse":
             cy, sy = math.cos(yaw), math.sin(yaw)
             for k in self.world.trunks_near(x, y, 3.0):
                 tx, ty, tr = self.world.trunks[k]
                 fwd = (tx - x) * cy + (ty - y) * sy
                 lat = -(tx - x) * sy + (ty - y) * cy
-                if 0.0 < fwd < 2.2 and abs(lat) < tr + 0.65:
+                if -0.2 < fwd < 2.2 and abs(lat) < tr + 0.65:
                     away = -1.0 if lat > 0 else 1.0
-                    v_goal = 0.0 if fwd < 0.9 else 0.25
+                    # too close to turn in place: back off first
+                    if fwd < tr + 0.75:  # too close to turn: commit to backing off
+                        self.behaviour, self.goal = "reverse", (-0.25, away * 0.5 * self.turn)
+                        self.until = t + 1.5
+                        v_goal, w_goal = self.goal
+                        break
+                    if self.behaviour != "turn_in_place":
+                        v_goal = 0.0 if fwd < 1.0 else 0.25
                     w_goal = away * 0.8 * self.turn
                     break
         # Stick ramps, noise and dead band.

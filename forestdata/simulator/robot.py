@@ -120,7 +120,9 @@ class Trajectory:
 
 def euler_to_matrix(roll, pitch, yaw) -> np.ndarray:
     """Rotation matrices ``Rz(yaw) Ry(pitch) Rx(roll)``, shape ``S + (3, 3)``."""
-    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw)))
+    roll, pitch, yaw = np.broadcast_arrays(
+        *(np.asarray(a, dtype=np.float64) for a in (roll, pitch, yaw))
+    )
     cr, sr = np.cos(roll), np.sin(roll)
     cp, sp = np.cos(pitch), np.sin(pitch)
     cy, sy = np.cos(yaw), np.sin(yaw)

@@ -22,8 +22,9 @@ class TerrainClass:
     - ``slip_velocity``: slip speed (m/s) at which the traction force reaches ~76 % of its peak
       (``F = friction * N * tanh(slip / slip_velocity)``); soft ground has a large value.
     - ``rolling_resistance``: rolling resistance coefficient (force / normal load).
-    - ``lateral_ratio``: lateral (skid) friction relative to ``friction``; > 1 resists turning.
-    - ``color``: linear RGB in [0, 1]; ``texture``: relative contrast of the ground texture;
+    - ``lateral_ratio``: lateral (skid) friction relative to ``friction``; with the Husky's wheel
+      geometry a skid-steer turns freely below ~1.08 and locks up above it.
+    - ``color``: RGB in [0, 1] (as displayed); ``texture``: relative contrast of the ground texture;
       ``gloss``: specular highlight strength (wet or icy surfaces).
     - ``reflectivity``: lidar intensity (0-255) at normal incidence.
     """
@@ -40,11 +41,11 @@ class TerrainClass:
 
 
 TERRAIN_CLASSES: tuple[TerrainClass, ...] = (
-    TerrainClass("packed_soil", 0.80, 0.08, 0.035, 0.90, (0.42, 0.33, 0.22), 0.25, 0.0, 45.0),
-    TerrainClass("rock", 0.90, 0.06, 0.030, 0.95, (0.52, 0.52, 0.50), 0.35, 0.1, 75.0),
-    TerrainClass("moss", 0.50, 0.16, 0.085, 1.05, (0.22, 0.42, 0.12), 0.30, 0.0, 22.0),
-    TerrainClass("mud", 0.32, 0.26, 0.150, 1.15, (0.24, 0.17, 0.10), 0.15, 0.5, 10.0),
-    TerrainClass("ice", 0.12, 0.10, 0.012, 0.85, (0.84, 0.89, 0.95), 0.10, 0.8, 110.0),
+    TerrainClass("packed_soil", 0.80, 0.08, 0.035, 1.02, (0.42, 0.33, 0.22), 0.25, 0.0, 45.0),
+    TerrainClass("rock", 0.90, 0.06, 0.030, 1.03, (0.52, 0.52, 0.50), 0.35, 0.1, 75.0),
+    TerrainClass("moss", 0.50, 0.16, 0.085, 1.07, (0.22, 0.42, 0.12), 0.30, 0.0, 22.0),
+    TerrainClass("mud", 0.40, 0.20, 0.120, 1.075, (0.24, 0.17, 0.10), 0.15, 0.5, 10.0),
+    TerrainClass("ice", 0.12, 0.15, 0.012, 0.97, (0.84, 0.89, 0.95), 0.10, 0.8, 110.0),
 )
 TERRAIN_NAMES: tuple[str, ...] = tuple(c.name for c in TERRAIN_CLASSES)
 TERRAIN_INDEX: dict[str, int] = {name: i for i, name in enumerate(TERRAIN_NAMES)}

@@ -88,7 +88,9 @@ class SiteConfig:
                     f"{source}: unknown terrain class {name!r}; known: {', '.join(T.TERRAIN_NAMES)}"
                 )
         if site.layout not in ("patches", "stripes"):
-            raise ValueError(f"{source}: layout must be 'patches' or 'stripes', not {site.layout!r}")
+            raise ValueError(
+                f"{source}: layout must be 'patches' or 'stripes', not {site.layout!r}"
+            )
         if site.layout == "stripes" and not site.stripe_order:
             raise ValueError(f"{source}: layout 'stripes' needs a 'stripe_order' list")
         return site

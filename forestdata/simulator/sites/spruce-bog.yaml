@@ -10,7 +10,7 @@ hill_wavelength_m: 14.0
 roughness_m: 0.015
 layout: patches
 patch_size_m: 6.0
-mix: {mud: 0.35, moss: 0.40, ice: 0.10, packed_soil: 0.15}
+mix: {mud: 0.28, moss: 0.45, ice: 0.10, packed_soil: 0.17}
 tree_density: 250
 trunk_radius_m: [0.06, 0.18]
 rock_density: 80

@@ -1,0 +1,112 @@
+"""Commands ``forestdata inspect``, ``convert`` and ``map`` (registered in ``forestdata.cli``).
+
+Heavy imports live inside the functions so that ``forestdata --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def inspect(
+    bag: Path = typer.Argument(..., help="A ROS 1 .bag, a ROS 2 bag folder, or a folder of bags."),
+    profile: str = typer.Option("simulator", help="Profile name (shipped) or YAML file."),
+    assume_serialization: str = typer.Option(
+        None,
+        help="Read ROS 2 bags whose metadata leaves the serialization format empty as this "
+        "format (cdr).",
+    ),
+) -> None:
+    """List topics, types, counts, rates, time span, and the profile roles each topic fills."""
+    from forestdata.conversion.bag import BagError, find_trajectories, read_sites_file
+    from forestdata.conversion.inspect import inspect_bag
+    from forestdata.conversion.profile import load_profile
+
+    prof = load_profile(profile)
+    try:
+        for traj in find_trajectories(bag, read_sites_file(bag)):
+            typer.echo(inspect_bag(traj, prof, assume_serialization))
+    except BagError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from e
+
+
+def convert(
+    bag_dir: Path = typer.Argument(..., help="Folder of bags (or one bag / ROS 2 folder)."),
+    out_root: Path = typer.Argument(..., help="Dataset root to write (must not exist)."),
+    profile: str = typer.Option("simulator", help="Profile name (shipped) or YAML file."),
+    jobs: int = typer.Option(1, help="Bags converted in parallel processes."),
+    resume: bool = typer.Option(
+        False,
+        help="Reuse the finished per-bag caches of an interrupted run (work dir beside OUT_ROOT).",
+    ),
+    site: str = typer.Option(
+        None, help="Site name for bags that sites.yaml and the profile do not name."
+    ),
+    refine: bool = typer.Option(
+        True,
+        help="Point-to-plane refinement (needs Open3D); "
+        "--no-refine uses kiss-icp alone (less accurate labels).",
+    ),
+    image_size: int = typer.Option(None, help="Camera image side in pixels (default: profile)."),
+    max_seconds: float = typer.Option(None, help="Convert only the first seconds of each bag."),
+    assume_serialization: str = typer.Option(
+        None, help="Serialization format for ROS 2 bags whose metadata leaves it empty (cdr)."
+    ),
+    overwrite: bool = typer.Option(False, help="Replace OUT_ROOT once the new one is complete."),
+    keep_work: bool = typer.Option(False, help="Keep the per-bag caches after writing."),
+    report: bool = typer.Option(
+        True, help="Write a report figure per episode under OUT_ROOT/reports/."
+    ),
+    repo_id: str = typer.Option("local/forestdata", help="LeRobot repo id of the dataset."),
+) -> None:
+    """Convert bags to a forestdata (LeRobot v3.0) dataset: one episode per trajectory."""
+    from forestdata.conversion.bag import BagError
+    from forestdata.conversion.convert import convert as run
+    from forestdata.conversion.odometry import OdometryError
+    from forestdata.conversion.pipeline import ConversionError, Options
+    from forestdata.conversion.profile import ProfileError
+
+    opts = Options(
+        refine=refine,
+        assume_serialization=assume_serialization,
+        image_size=image_size,
+        max_seconds=max_seconds,
+    )
+    try:
+        root = run(
+            bag_dir,
+            out_root,
+            profile,
+            jobs=jobs,
+            resume=resume,
+            site=site,
+            options=opts,
+            overwrite=overwrite,
+            keep_work=keep_work,
+            repo_id=repo_id,
+            report=report,
+        )
+    except (BagError, ProfileError, ConversionError, OdometryError, FileExistsError) as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from e
+    if report:
+        typer.echo(f"reports: {root / 'reports'}")
+    typer.echo(f"wrote {root}")
+
+
+def map(  # noqa: A001 - the command's name
+    root: Path = typer.Argument(..., help="Dataset root written by `forestdata convert`."),
+    episode: int = typer.Argument(..., help="Episode index."),
+    out: Path = typer.Argument(..., help="Point cloud file (.ply, .pcd, .xyz)."),
+    bag_dir: Path = typer.Option(None, help="Folder of the source bags (default: recorded)."),
+    voxel: float = typer.Option(0.1, help="Voxel size of the exported map, m."),
+    profile: str = typer.Option(None, help="Profile (default: the one the episode used)."),
+) -> None:
+    """Export an episode's registered lidar map (gravity-aligned map frame) as a point cloud."""
+    from forestdata.conversion.mapping import export_map
+
+    n = export_map(root, episode, out, bag_dir=bag_dir, voxel=voxel, profile=profile)
+    typer.echo(f"wrote {out} ({n} points)")

@@ -1,0 +1,173 @@
+"""``convert``: a folder of bags -> a dataset, bags in parallel processes, resumable.
+
+Layout while converting ``OUT_ROOT``: the work dir ``OUT_ROOT.parent/.OUT_ROOT.name.work/``
+holds one finished cache folder per trajectory (``pipeline.process_trajectory``); only once
+every trajectory has its cache is the dataset written (by the foundation's ``DatasetWriter``,
+which writes into a temporary sibling and renames it into place). So an interrupted run leaves
+no ``OUT_ROOT``, and ``--resume`` reuses the finished caches (a cache is reused only if it was
+made from the same source files, profile and settings). The work dir is removed after a
+successful write unless ``keep_work`` is set.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict
+from pathlib import Path
+
+from forestdata.conversion.bag import BagError, find_trajectories, read_sites_file
+from forestdata.conversion.pipeline import Options, load_cache, process_trajectory
+from forestdata.conversion.profile import Profile, load_profile
+
+
+def work_dir_for(out_root: Path) -> Path:
+    out_root = Path(out_root).absolute()
+    return out_root.parent / f".{out_root.name}.work"
+
+
+def _fingerprint(traj, profile: Profile, options: Options, site: str) -> dict:
+    files = []
+    for p in traj.paths:
+        st = p.stat() if p.is_file() else None
+        files.append([str(p.absolute()), st.st_size if st else None, st.st_mtime if st else None])
+    return {
+        "files": files,
+        "profile": profile.to_dict(),
+        "options": asdict(options) | {"progress": None},
+        "site": site,
+    }
+
+
+def resolve_sites(trajs, profile: Profile, sites_file: dict, site_flag: str | None) -> dict:
+    """trajectory stem -> ``(site, trajectory name)``: sites.yaml beside the bags, then the
+    profile's ``sites``, then ``--site``; an episode without a site is an error."""
+    out = {}
+    for t in trajs:
+        entry = sites_file.get(t.name) or profile["sites"].get(t.name)
+        if entry:
+            out[t.name] = (str(entry["site"]), str(entry.get("trajectory", t.name)))
+        elif site_flag:
+            out[t.name] = (site_flag, t.name)
+        else:
+            raise BagError(
+                f"no site for bag '{t.name}': add it to sites.yaml beside the bags "
+                f"({{{t.name}: {{site: NAME, trajectory: NAME}}}}), to the profile's 'sites', "
+                "or pass --site NAME"
+            )
+    return out
+
+
+def _run_one(args):
+    traj, profile, work, site, name, options, position, fp = args
+    folder = process_trajectory(traj, profile, work, site, name, options, position)
+    (folder / "fingerprint.json").write_text(json.dumps(fp, default=str))
+    return name, str(folder)
+
+
+def convert(
+    bag_dir: Path,
+    out_root: Path,
+    profile: str | Path | Profile = "simulator",
+    jobs: int = 1,
+    resume: bool = False,
+    site: str | None = None,
+    options: Options | None = None,
+    overwrite: bool = False,
+    keep_work: bool = False,
+    repo_id: str = "local/forestdata",
+    with_truth: bool | None = None,
+    report: bool = False,
+) -> Path:
+    """Convert every trajectory in ``bag_dir`` and write the dataset at ``out_root``."""
+    from tqdm import tqdm
+
+    from forestdata.dataset import DatasetWriter
+    from forestdata.schema import Schema
+
+    options = options or Options()
+    profile = profile if isinstance(profile, Profile) else load_profile(profile)
+    out_root = Path(out_root).absolute()
+    if out_root.exists() and not overwrite:
+        raise FileExistsError(f"{out_root} already exists; pass --overwrite to replace it")
+    sites_file = read_sites_file(Path(bag_dir))
+    trajs = find_trajectories(Path(bag_dir), sites_file)
+    names = resolve_sites(trajs, profile, sites_file, site)
+    work = work_dir_for(out_root)
+    if work.exists() and not resume:
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+
+    todo, done = [], {}
+    for i, t in enumerate(trajs):
+        s, name = names[t.name]
+        fp = _fingerprint(t, profile, options, s)
+        folder = work / name
+        if (
+            resume
+            and (folder / "episode.json").is_file()
+            and (folder / "fingerprint.json").is_file()
+        ):
+            if json.loads((folder / "fingerprint.json").read_text()) == json.loads(
+                json.dumps(fp, default=str)
+            ):
+                done[name] = folder
+                continue
+        todo.append((t, profile, work, s, name, options, i + 1 if jobs > 1 else 1, fp))
+
+    overall = tqdm(
+        total=len(trajs),
+        initial=len(done),
+        desc="bags",
+        unit="bag",
+        position=0,
+        disable=not options.progress,
+    )
+    if jobs > 1 and len(todo) > 1:
+        import multiprocessing as mp
+
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+            futures = [ex.submit(_run_one, a) for a in todo]
+            for f in as_completed(futures):
+                name, folder = f.result()
+                done[name] = Path(folder)
+                overall.update(1)
+    else:
+        for a in todo:
+            name, folder = _run_one(a)
+            done[name] = Path(folder)
+            overall.update(1)
+    overall.close()
+
+    metas = [json.loads((done[names[t.name][1]] / "episode.json").read_text()) for t in trajs]
+    truth = all(m["has_truth"] for m in metas) if with_truth is None else with_truth
+    if truth and not all(m["has_truth"] for m in metas):
+        raise BagError("--with-truth: not every bag has a ground-truth topic")
+    image_size = {m["settings"]["image_size"] for m in metas}
+    if len(image_size) != 1:
+        raise BagError(f"episodes were converted with different image sizes {image_size}")
+    schema = Schema(
+        image_size=image_size.pop(),
+        heightmap_cells=int(profile["heightmap"]["cells"]),
+        with_truth=truth,
+        terrain_names=tuple(profile["terrain_classes"]),
+    )
+    report_dir = work / "reports"
+    if report:
+        from forestdata.conversion.report import episode_figure
+
+        for t in trajs:
+            name = names[t.name][1]
+            episode_figure(done[name], report_dir / f"{name}.png")
+    desc = f"Converted from {len(trajs)} bag(s) with profile '{profile.name}'."
+    with DatasetWriter(
+        out_root, schema, repo_id=repo_id, overwrite=overwrite, description=desc
+    ) as writer:
+        for t in tqdm(trajs, desc="writing", unit="episode", disable=not options.progress):
+            writer.add_episode(load_cache(done[names[t.name][1]], schema))
+    if report:
+        shutil.move(str(report_dir), str(out_root / "reports"))
+    if not keep_work:
+        shutil.rmtree(work, ignore_errors=True)
+    return out_root

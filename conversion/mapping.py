@@ -1,0 +1,82 @@
+"""``forestdata map``: an episode's registered lidar map as a point cloud file (Open3D).
+
+The scans are read again from the source bags and placed with the episode's poses
+(``pose.position`` / ``pose.orientation`` at the 0.1 s grid), interpolated on SE(3) at each
+point's own time: the map is deskewed by construction. Points are in the episode's
+gravity-aligned map frame; the cloud is voxel-downsampled.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from forestdata.conversion.bag import BagError, BagSet
+from forestdata.conversion.lidar import make_decoder
+from forestdata.conversion.odometry import _open3d
+from forestdata.conversion.profile import load_profile
+
+from forestdata.geometry import interpolate_poses, transform_from_quat
+from forestdata.schema import DT
+
+
+def export_map(
+    root: Path,
+    episode: int,
+    out: Path,
+    bag_dir: Path | None = None,
+    voxel: float = 0.1,
+    profile: str | None = None,
+) -> int:
+    """Write the map of episode ``episode`` of dataset ``root`` to ``out``; returns its size."""
+    import pyarrow.parquet as pq
+
+    from forestdata.dataset import read_episode_meta
+
+    o3d = _open3d()
+    meta = read_episode_meta(root)
+    eps = [e for e in meta["episodes"] if e["episode_index"] == episode]
+    if not eps:
+        raise BagError(f"{root}: no episode {episode}")
+    ep = eps[0]
+    settings = ep["settings"]
+    paths = [Path(p) for p in settings["source_paths"]]
+    if bag_dir is not None:
+        paths = [Path(bag_dir) / p.name for p in paths]
+    prof = load_profile(profile or ep["profile"] or "simulator")
+    cols = ["episode_index", "frame_index", "pose.position", "pose.orientation"]
+    table = pq.read_table(
+        Path(root) / "data", columns=cols, filters=[("episode_index", "=", episode)]
+    )
+    order = np.argsort(table.column("frame_index").to_numpy())
+    pos = np.stack(table.column("pose.position").to_numpy(zero_copy_only=False))[order]
+    quat = np.stack(table.column("pose.orientation").to_numpy(zero_copy_only=False))[order]
+    grid = ep["quality"].get("grid_start", None)
+    T_map_B = transform_from_quat(quat, pos)
+    T_BL = np.asarray(settings["T_base_lidar"])
+    grid_t = float(settings.get("grid_start", grid or 0.0)) + DT * np.arange(len(pos))
+    clouds = []
+    with BagSet(paths, settings.get("assume_serialization")) as bag:
+        topic = settings["roles"]["lidar"]
+        decoder = make_decoder(bag.reader.topics[topic].msgtype, prof["lidar"])
+        for _, _, msg in bag.messages({"lidar": topic}):
+            scan = decoder.decode(msg)
+            if scan is None:
+                continue
+            inside = (scan.times >= grid_t[0]) & (scan.times <= grid_t[-1])
+            if not inside.any():
+                continue
+            P = interpolate_poses(grid_t, T_map_B, scan.times[inside]) @ T_BL  # per point
+            pts = np.einsum("nij,nj->ni", P[:, :3, :3], scan.points[inside]) + P[:, :3, 3]
+            pc = o3d.geometry.PointCloud()
+            pc.points = o3d.utility.Vector3dVector(pts)
+            clouds.append(np.asarray(pc.voxel_down_sample(voxel).points))
+    if not clouds:
+        raise BagError(f"{paths}: no lidar scan inside episode {episode}")
+    pc = o3d.geometry.PointCloud()
+    pc.points = o3d.utility.Vector3dVector(np.concatenate(clouds))
+    pc = pc.voxel_down_sample(voxel)
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    if not o3d.io.write_point_cloud(str(out), pc):
+        raise BagError(f"{out}: Open3D could not write the point cloud (use .ply, .pcd or .xyz)")
+    return len(pc.points)

@@ -1,0 +1,70 @@
+"""``forestdata simulate``: write simulated forest-robot bags (heavy imports inside)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+
+def _window(text: str, option: str) -> tuple[float, float]:
+    try:
+        a, b = (float(v) for v in text.split(":"))
+    except ValueError as err:
+        raise typer.BadParameter(f"{option} wants START:END in seconds, got {text!r}") from err
+    if b <= a:
+        raise typer.BadParameter(f"{option}: END must be after START in {text!r}")
+    return a, b
+
+
+def simulate(
+    out_dir: Path = typer.Argument(..., help="Output folder for the bags and sites.yaml."),
+    site: str = typer.Option("maple-grove", help="Site preset name, or a site YAML file."),
+    trajectories: int = typer.Option(None, help="Number of trajectories (default: the preset's)."),
+    minutes: float = typer.Option(None, help="Minutes per trajectory (default: the preset's)."),
+    seed: int = typer.Option(0, help="Random seed; the output is deterministic for a seed."),
+    format: str = typer.Option("ros1", "--format", help="ros1 (.bag) or ros2 (MCAP folder)."),
+    lidar: str = typer.Option("packets", help="packets (VelodyneScan) or pointcloud2."),
+    split_seconds: float = typer.Option(None, help="Split ROS 1 bags every S seconds."),
+    dropout: list[str] = typer.Option(
+        [], help="Sensor dropout MODALITY:START:END (s), modality lidar|camera|imu|odom|cmd."
+    ),
+    night: list[str] = typer.Option([], help="Camera night window START:END (s)."),
+    truncate: bool = typer.Option(False, help="Fault: cut the last bag file mid-record."),
+    corrupt: bool = typer.Option(False, help="Fault: one corrupted lidar and camera message."),
+    lidar_column_step: int = typer.Option(
+        1, help="Cast every k-th lidar firing column only (fast, low-resolution tests)."
+    ),
+    first_index: int = typer.Option(0, help="Index of the first trajectory."),
+) -> None:
+    """Simulate a forest robot (Husky + HDL-32E + camera + IMU) and write one bag per trajectory."""
+    from forestdata.simulator.lidar import LidarSettings
+    from forestdata.simulator.simulate import Faults, SimSettings, Window, simulate_site
+
+    drops: dict[str, list] = {}
+    for text in dropout:
+        name, _, rest = text.partition(":")
+        a, b = _window(rest, "--dropout")
+        drops.setdefault(name, []).append(Window(a, b))
+    faults = Faults(
+        dropouts=drops,
+        night=[Window(*_window(t, "--night")) for t in night],
+        truncate=truncate,
+        corrupt=corrupt,
+    )
+    try:
+        settings = SimSettings(
+            fmt=format,
+            lidar_mode=lidar,
+            split_seconds=split_seconds,
+            lidar=LidarSettings(column_step=lidar_column_step),
+            faults=faults,
+        )
+        paths = simulate_site(
+            out_dir, site, trajectories, minutes, seed, settings, first_index=first_index
+        )
+    except (ValueError, FileExistsError) as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from err
+    for p in paths:
+        typer.echo(str(p))

@@ -1,0 +1,132 @@
+"""``forestdata zoo`` / ``train`` / ``eval``: the model zoo's commands (heavy imports inside)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+
+def zoo() -> None:
+    """List the model zoo: one line per entry."""
+    from forestdata.models.zoo import describe
+
+    typer.echo(describe())
+
+
+def train(
+    model: str = typer.Option(..., "--model", help="Zoo entry (see `forestdata zoo`)."),
+    data: Path = typer.Option(..., "--data", help="Dataset root."),
+    out: Path = typer.Option(..., "--out", help="Output folder of the trained model."),
+    preset: str = typer.Option("cpu", "--preset", help="tiny, cpu or paper."),
+    exclude_trajectory: list[str] = typer.Option(
+        None, "--exclude-trajectory", help="Trajectory left out of training (repeatable)."
+    ),
+    site: list[str] = typer.Option(None, "--site", help="Train on these sites only."),
+    steps: int = typer.Option(None, "--steps", help="Gradient steps (default: the preset's)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue from OUT/checkpoint.pt."),
+    config: Path = typer.Option(None, "--config", help="YAML/JSON file of overrides."),
+    set_: list[str] = typer.Option(
+        None, "--set", help="Override a setting: model.belief_size=64, train.lr=3e-4 ..."
+    ),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+) -> None:
+    """Train a zoo model; writes weights, config, statistics, curves and a model card."""
+    from forestdata.models.config import parse_overrides
+    from forestdata.models.train import train as run
+
+    folder = run(
+        model,
+        data,
+        out,
+        preset=preset,
+        exclude_trajectories=exclude_trajectory or None,
+        sites=site or None,
+        steps=steps,
+        resume=resume,
+        config_file=config,
+        overrides=parse_overrides(set_),
+        progress=not quiet,
+    )
+    typer.echo(f"trained {model}: {folder}")
+
+
+def eval(  # noqa: A001 - the command's name
+    model: list[str] = typer.Option(..., "--model", help="Zoo entries (repeatable)."),
+    data: Path = typer.Option(..., "--data", help="Dataset root."),
+    out: Path = typer.Option(..., "--out", help="Results folder."),
+    loo: bool = typer.Option(False, "--loo", help="Leave-one-trajectory-out over a site."),
+    fold: int = typer.Option(None, "--fold", help="Run one LOO fold only (then --collect)."),
+    collect: bool = typer.Option(False, "--collect", help="Merge the fold results in OUT."),
+    site: str = typer.Option(None, "--site", help="Evaluated site (default: the largest)."),
+    preset: str = typer.Option("cpu", "--preset", help="Preset of the models trained per fold."),
+    steps: int = typer.Option(None, "--steps", help="Training steps per fold."),
+    checkpoint: Path = typer.Option(
+        None, "--checkpoint", help="Without --loo: the trained folder of a learned model."
+    ),
+    trajectory: list[str] = typer.Option(
+        None, "--trajectory", help="Without --loo: evaluated trajectories (default: all)."
+    ),
+    horizon: list[str] = typer.Option(None, "--horizon", help="1s and/or 3s (default both)."),
+    condition: list[str] = typer.Option(None, "--condition", help="Conditions (default all)."),
+    stride: int = typer.Option(1, "--stride", help="Evaluate every STRIDE-th start frame."),
+    set_: list[str] = typer.Option(None, "--set", help="Training overrides for LOO folds."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
+) -> None:
+    """Evaluate zoo models with the paper's protocol (pose error at 1 s / 3 s)."""
+    from forestdata.models import evaluate as ev
+    from forestdata.models.config import parse_overrides
+
+    conditions = _pick(ev.CONDITIONS, condition, "condition")
+    horizons = _pick(ev.HORIZONS, horizon, "horizon")
+    if loo or collect:
+        if not collect or fold is not None:
+            from forestdata.loader import load_episodes
+
+            _, trajs = ev.fold_trajectories(load_episodes(data), site)
+            folds = [fold] if fold is not None else range(len(trajs))
+            for k in folds:
+                path = ev.run_fold(
+                    model, data, out, k, site=site, preset=preset, steps=steps,
+                    overrides=parse_overrides(set_), conditions=conditions, horizons=horizons,
+                    stride=stride, progress=not quiet,
+                )
+                typer.echo(f"fold {k}: {path}")
+            if fold is not None and not collect:
+                return
+        results = ev.collect(out)
+        typer.echo((Path(out) / "results.md").read_text())
+        typer.echo(f"results: {Path(out) / 'results.json'}")
+        del results
+        return
+    if len(model) != 1:
+        raise typer.BadParameter("without --loo, evaluate one --model (with --checkpoint)")
+    from forestdata.loader import load_episodes
+
+    ds = load_episodes(data)
+    episodes = ds.select(trajectories=trajectory or None)
+    predictor = ev.get_predictor(model[0], checkpoint)
+    res = ev.evaluate_predictor(predictor, ds, episodes, conditions, horizons, stride)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {
+        c: {h: {k: v for k, v in r.items() if k != "pose_error"} for h, r in hs.items()}
+        for c, hs in res.items()
+    }
+    (out / f"{model[0]}.json").write_text(json.dumps({"summary": summary, "errors": res}))
+    table = ev.summary_markdown(model[0], summary)
+    (out / f"{model[0]}.md").write_text(table)
+    if checkpoint is not None:
+        from forestdata.models.train import write_model_card
+
+        write_model_card(checkpoint, results=table)
+    typer.echo(table)
+
+
+def _pick(table: dict, names: list[str] | None, what: str) -> dict:
+    if not names:
+        return dict(table)
+    bad = [n for n in names if n not in table]
+    if bad:
+        raise typer.BadParameter(f"unknown {what} {bad}; choose from {list(table)}")
+    return {n: table[n] for n in names}

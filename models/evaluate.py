@@ -1,0 +1,327 @@
+"""The paper's evaluation protocol: pose error at a horizon, leave-one-trajectory-out folds.
+
+For a start frame ``t`` and horizon ``H``: filter with the posterior up to ``t`` using only the
+condition's modalities, roll the prior open-loop with the commanded actions ``a_t..a_{t+H-1}``,
+decode linear and angular velocity at each step and integrate them from the TRUE pose at ``t``
+(``pose.*``): ``p_{k+1} = p_k + R_k v_{k+1} dt``, ``R_{k+1} = R_k q_{k+1}``. The error is the
+Euclidean norm of the translation error of the pose at ``t+H`` (metres). Baselines answer the
+same interface (``control`` integrates the action, ``constant-velocity`` holds the last measured
+velocity).
+
+Leave-one-trajectory-out: fold ``K`` of a site holds out its ``K``-th trajectory (sorted by
+name), trains on every other trajectory of the dataset, evaluates on the held-out one
+(``run_fold``); ``collect`` merges the fold files into per-fold and pooled statistics
+(median, quartiles, mean, RMSE; headline = average over folds of the median), markdown
+tables, ``results.json`` and violin plots.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from forestdata.loader import load_episodes
+from forestdata.models.config import MODALITY_NAMES
+from forestdata.models.distributions import integrate_poses
+from forestdata.schema import DT
+
+CONDITIONS: dict[str, tuple[str, ...]] = {
+    "all": MODALITY_NAMES,
+    "vision": ("camera",),
+    "proprioception": ("linear_velocity", "angular_velocity", "accelerometer"),
+    "lidar": ("lidar",),
+    "no-camera": ("linear_velocity", "angular_velocity", "accelerometer", "lidar"),
+    "exteroception": ("camera", "lidar"),
+}
+HORIZONS: dict[str, int] = {"1s": 10, "3s": 30}
+#: Frames of context before the first evaluated start (the filter's warm-up), 1 s.
+MIN_CONTEXT = 10
+
+
+def episode_window(ds, episode: int) -> dict:
+    """The whole episode as one window (the loader's layout, ``(N, ...)`` tensors)."""
+    n = len(ds.arrays(episode)["action"])
+    return ds.windows([episode], length=n, stride=n)[0]
+
+
+def start_frames(n_frames: int, horizon: int, stride: int = 1, min_context: int = MIN_CONTEXT):
+    """Start frames ``t`` with ``t + horizon`` inside the episode."""
+    return np.arange(min(min_context, max(n_frames - horizon - 1, 0)), n_frames - horizon, stride)
+
+
+def pose_errors(
+    predictor, window: dict, condition: tuple[str, ...], horizon: int, stride: int = 1
+) -> dict[str, np.ndarray]:
+    """Translation error (m) of the predicted pose at ``t+H`` for every start ``t``, and the
+    mean linear-velocity error (m/s) over the horizon. Returns ``{"starts", "pose_error",
+    "velocity_error"}``."""
+    n = len(window["action"])
+    starts = start_frames(n, horizon, stride)
+    if len(starts) == 0:
+        return {k: np.zeros(0) for k in ("starts", "pose_error", "velocity_error")}
+    lin, rot = predictor.predict_episode(window, condition, starts, horizon)
+    pos = window["pose_position"].double()
+    ori = window["pose_orientation"].double()
+    idx = torch.as_tensor(starts)
+    pred, _ = integrate_poses(pos[idx], ori[idx], lin.double(), rot.double(), DT)
+    err = (pred[:, -1] - pos[idx + horizon]).norm(dim=-1)
+    future = idx[:, None] + 1 + torch.arange(horizon)[None]
+    vel_true = window["linear_velocity"].double()[future]
+    vel_ok = window["available"][future][..., MODALITY_NAMES.index("linear_velocity")]
+    verr = ((lin.double() - vel_true).norm(dim=-1) * vel_ok).sum(1) / vel_ok.sum(1).clamp_min(1)
+    return {"starts": starts, "pose_error": err.numpy(), "velocity_error": verr.numpy()}
+
+
+def summarize(errors: np.ndarray) -> dict[str, float]:
+    """Median, first and third quartiles, mean and RMSE of an error sample (metres)."""
+    e = np.asarray(errors, dtype=float)
+    if e.size == 0:
+        return {"n": 0, "median": float("nan"), "q1": float("nan"), "q3": float("nan"),
+                "mean": float("nan"), "rmse": float("nan")}
+    q1, med, q3 = np.percentile(e, [25, 50, 75])
+    return {"n": int(e.size), "median": float(med), "q1": float(q1), "q3": float(q3),
+            "mean": float(e.mean()), "rmse": float(np.sqrt((e**2).mean()))}
+
+
+def applicable(predictor, condition: tuple[str, ...]) -> bool:
+    """A predictor is evaluated under a condition if it has the modalities it requires; the
+    ones without ablation support (``rssm-concat``, and the baselines, whose predictions are the
+    same under every condition) only under ``all``."""
+    if not set(predictor.required) <= set(condition):
+        return False
+    return predictor.ablation or tuple(condition) == CONDITIONS["all"]
+
+
+def get_predictor(name: str, folder: Path | None = None, device: str = "auto"):
+    """A baseline by name, or the trained model in ``folder``."""
+    from forestdata.models.zoo import baseline, get_entry
+
+    if not get_entry(name).learned:
+        return baseline(name)
+    from forestdata.models.predictor import load_model
+
+    if folder is None:
+        raise ValueError(f"{name} is a learned model: give its trained folder")
+    return load_model(folder, device)
+
+
+def evaluate_predictor(
+    predictor,
+    ds,
+    episodes: list[int],
+    conditions: dict[str, tuple[str, ...]] | None = None,
+    horizons: dict[str, int] | None = None,
+    stride: int = 1,
+) -> dict[str, dict[str, Any]]:
+    """Errors of one predictor on some episodes: ``{condition: {horizon: {...}}}`` with the
+    pooled error lists and their summary."""
+    conditions = conditions or CONDITIONS
+    horizons = horizons or HORIZONS
+    out: dict[str, dict[str, Any]] = {}
+    windows = {e: episode_window(ds, e) for e in episodes}
+    for cname, cond in conditions.items():
+        if not applicable(predictor, cond):
+            continue
+        out[cname] = {}
+        for hname, h in horizons.items():
+            pe, ve = [], []
+            for e in episodes:
+                r = pose_errors(predictor, windows[e], cond, h, stride)
+                pe.append(r["pose_error"])
+                ve.append(r["velocity_error"])
+            pe_all, ve_all = np.concatenate(pe), np.concatenate(ve)
+            out[cname][hname] = {
+                "pose_error": pe_all.tolist(),
+                "velocity_error_mean": float(ve_all.mean()) if ve_all.size else float("nan"),
+                **summarize(pe_all),
+            }
+    return out
+
+
+def fold_trajectories(ds, site: str | None) -> tuple[str, list[str]]:
+    """The evaluated site (the one with most frames when ``None``) and its trajectories, sorted."""
+    if site is None:
+        frames: dict[str, int] = {}
+        for e in ds.episodes:
+            frames[e["site"]] = frames.get(e["site"], 0) + int(e["num_frames"])
+        site = max(frames, key=frames.get)
+    trajs = sorted(e["trajectory"] for e in ds.episodes if e["site"] == site)
+    if not trajs:
+        raise KeyError(f"{ds.root}: no trajectory at site {site!r} (sites: {ds.sites})")
+    return site, trajs
+
+
+def run_fold(
+    models: list[str],
+    data_root: str | Path,
+    out_dir: str | Path,
+    fold: int,
+    site: str | None = None,
+    preset: str = "cpu",
+    steps: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    conditions: dict[str, tuple[str, ...]] | None = None,
+    horizons: dict[str, int] | None = None,
+    stride: int = 1,
+    progress: bool = True,
+) -> Path:
+    """Leave-one-trajectory-out fold ``fold``: train each learned model without the held-out
+    trajectory (reusing a finished model folder), evaluate every model on it, and write
+    ``out_dir/folds/<fold>-<trajectory>.json``."""
+    from forestdata.models.train import train
+    from forestdata.models.zoo import get_entry
+
+    ds = load_episodes(data_root)
+    site, trajs = fold_trajectories(ds, site)
+    if not 0 <= fold < len(trajs):
+        raise IndexError(f"fold {fold} out of range: site {site} has {len(trajs)} trajectories")
+    held = trajs[fold]
+    fold_dir = Path(out_dir) / "folds"
+    fold_dir.mkdir(parents=True, exist_ok=True)
+    record: dict[str, Any] = {"site": site, "fold": fold, "trajectory": held, "models": {}}
+    episodes = ds.select(trajectories=[held])
+    for name in models:
+        folder = None
+        if get_entry(name).learned:
+            folder = fold_dir / f"{fold}-{held}" / name
+            meta = folder / "meta.json"
+            done = meta.is_file() and (
+                steps is None or json.loads(meta.read_text())["steps_done"] >= steps
+            )
+            if not done:
+                train(name, data_root, folder, preset=preset, exclude_trajectories=[held],
+                      steps=steps, resume=True, overrides=overrides, progress=progress)
+        predictor = get_predictor(name, folder)
+        record["models"][name] = evaluate_predictor(
+            predictor, ds, episodes, conditions, horizons, stride
+        )
+    path = fold_dir / f"{fold}-{held}.json"
+    path.write_text(json.dumps(record))
+    return path
+
+
+def collect(out_dir: str | Path) -> dict[str, Any]:
+    """Merge the fold files of ``out_dir/folds``: per-fold and pooled statistics, the headline
+    (average over folds of the median), ``results.json``, ``results.md`` and violin plots."""
+    out = Path(out_dir)
+    files = sorted((out / "folds").glob("*.json"), key=lambda p: int(p.stem.split("-", 1)[0]))
+    if not files:
+        raise FileNotFoundError(f"{out}/folds: no fold results to collect")
+    folds = [json.loads(f.read_text()) for f in files]
+    results: dict[str, Any] = {"site": folds[0]["site"], "folds": [], "models": {}}
+    pooled: dict[tuple[str, str, str], list[float]] = {}
+    per_fold: dict[tuple[str, str, str], list[dict]] = {}
+    for f in folds:
+        results["folds"].append({"fold": f["fold"], "trajectory": f["trajectory"]})
+        for model, conds in f["models"].items():
+            for cname, hs in conds.items():
+                for hname, r in hs.items():
+                    key = (model, cname, hname)
+                    pooled.setdefault(key, []).extend(r["pose_error"])
+                    stats = {k: r[k] for k in ("n", "median", "q1", "q3", "mean", "rmse")}
+                    per_fold.setdefault(key, []).append(
+                        {"fold": f["fold"], "trajectory": f["trajectory"], **stats}
+                    )
+    for (model, cname, hname), errs in pooled.items():
+        folds_stats = per_fold[(model, cname, hname)]
+        medians = [s["median"] for s in folds_stats if s["n"]]
+        entry = {
+            "pooled": summarize(np.asarray(errs)),
+            "per_fold": folds_stats,
+            "headline_median": float(np.mean(medians)) if medians else float("nan"),
+        }
+        results["models"].setdefault(model, {}).setdefault(cname, {})[hname] = entry
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    (out / "results.md").write_text(results_markdown(results))
+    plot_violins(out, pooled)
+    return results
+
+
+def results_markdown(results: dict[str, Any]) -> str:
+    """Markdown tables: headline and pooled statistics per horizon, then per fold."""
+    lines = [f"# Leave-one-trajectory-out results, site {results['site']}", ""]
+    lines.append("Folds: " + ", ".join(f"{f['fold']}={f['trajectory']}" for f in results["folds"]))
+    hnames = sorted({h for m in results["models"].values() for c in m.values() for h in c})
+    for h in hnames:
+        lines += ["", f"## Horizon {h}: final translation error (m)", "",
+                  "| model | condition | headline (mean of fold medians) | pooled median | q1 "
+                  "| q3 | mean | RMSE | n |", "|---|---|---|---|---|---|---|---|---|"]
+        for model, conds in results["models"].items():
+            for cname, hs in conds.items():
+                if h not in hs:
+                    continue
+                r, p = hs[h], hs[h]["pooled"]
+                lines.append(
+                    f"| {model} | {cname} | {r['headline_median']:.3f} | {p['median']:.3f} | "
+                    f"{p['q1']:.3f} | {p['q3']:.3f} | {p['mean']:.3f} | {p['rmse']:.3f} | "
+                    f"{p['n']} |"
+                )
+        lines += ["", f"### Per fold, horizon {h} (median m)", ""]
+        fold_names = [f"{f['fold']}:{f['trajectory']}" for f in results["folds"]]
+        lines += ["| model | condition | " + " | ".join(fold_names) + " |",
+                  "|---|---|" + "---|" * len(fold_names)]
+        for model, conds in results["models"].items():
+            for cname, hs in conds.items():
+                if h not in hs:
+                    continue
+                by_fold = {s["fold"]: s["median"] for s in hs[h]["per_fold"]}
+                cells = [f"{by_fold[f['fold']]:.3f}" if f["fold"] in by_fold else "-"
+                         for f in results["folds"]]
+                lines.append(f"| {model} | {cname} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_violins(out: Path, pooled: dict[tuple[str, str, str], list[float]]) -> list[Path]:
+    """One violin plot per horizon (``violin_<h>.png``): error distribution per model and
+    condition, quartiles dotted, the median written on top."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    for h in sorted({k[2] for k in pooled}):
+        keys = [k for k in pooled if k[2] == h and len(pooled[k]) > 1]
+        if not keys:
+            continue
+        data = [np.asarray(pooled[k]) for k in keys]
+        fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(keys)), 4))
+        parts = ax.violinplot(data, showextrema=False)
+        for body in parts["bodies"]:
+            body.set_alpha(0.6)
+        for i, d in enumerate(data, start=1):
+            q1, med, q3 = np.percentile(d, [25, 50, 75])
+            ax.hlines([q1, q3], i - 0.2, i + 0.2, linestyles="dotted", colors="k")
+            ax.hlines(med, i - 0.25, i + 0.25, colors="k")
+            ax.text(i, np.max(d), f"{med:.3f}", ha="center",
+                    va="bottom", fontsize=8)
+        ax.set_xticks(range(1, len(keys) + 1))
+        ax.set_xticklabels([f"{m}\n{c}" for m, c, _ in keys], fontsize=7, rotation=30)
+        ax.set_ylabel(f"final translation error at {h} (m)")
+        fig.tight_layout()
+        path = out / f"violin_{h}.png"
+        fig.savefig(path, dpi=90)
+        plt.close(fig)
+        paths.append(path)
+    return paths
+
+
+def summary_markdown(model: str, summary: dict[str, dict[str, dict]]) -> str:
+    """A markdown table of one model's statistics per condition and horizon."""
+    lines = [
+        f"Final translation error (m) of `{model}`:",
+        "",
+        "| condition | horizon | median | q1 | q3 | mean | RMSE | n |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for cname, hs in summary.items():
+        for hname, r in hs.items():
+            lines.append(
+                f"| {cname} | {hname} | {r['median']:.3f} | {r['q1']:.3f} | {r['q3']:.3f} "
+                f"| {r['mean']:.3f} | {r['rmse']:.3f} | {r['n']} |"
+            )
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,305 @@
+"""Conversion units: profiles, bag reading, inspect, lidar decoding, heightmaps, resampling."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_conversion_synthetic import Motion, write_bag
+
+from forestdata.conversion.bag import (
+    BagError,
+    BagSet,
+    MissingTopicError,
+    Trajectory,
+    find_trajectories,
+)
+from forestdata.conversion.heightmap import RollingMap, heightmap
+from forestdata.conversion.inspect import inspect_bag
+from forestdata.conversion.lidar import PacketDecoder, PointCloud2Decoder, pointcloud2_array
+from forestdata.conversion.profile import ProfileError, load_profile, shipped_profiles
+from forestdata.conversion.resample import (
+    clean_stamps,
+    hold_command,
+    latest_in_window,
+    window_mean,
+)
+
+NEBULA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "velodyne-nebula"
+if not NEBULA.exists():
+    NEBULA = Path("/work/shared/realdata/velodyne-nebula")
+VLP16 = NEBULA / "vlp16" / "1673400471837873222"
+VLP32 = NEBULA / "vlp32" / "1713492677464078412"
+VLS128 = NEBULA / "vls128" / "1614315746471294674"
+needs_nebula = pytest.mark.skipif(not VLP16.exists(), reason="shared/realdata not present")
+
+
+@pytest.fixture(scope="module")
+def small_bag(tmp_path_factory) -> Path:
+    return write_bag(tmp_path_factory.mktemp("bags") / "run_00.bag", Motion(duration=2.0))
+
+
+# --- profiles ---------------------------------------------------------------------------------
+
+
+def test_shipped_profiles_load():
+    assert {"montmorency", "simulator"} <= set(shipped_profiles())
+    p = load_profile("montmorency")
+    assert p.topics["lidar"]["types"] == ["velodyne_msgs/msg/VelodyneScan"]
+    assert p["lidar"]["model"] == "HDL32E"
+    assert load_profile("simulator")["terrain_classes"][0] == "packed_soil"
+
+
+def test_profile_errors(tmp_path):
+    with pytest.raises(ProfileError, match="no shipped profile 'nope'"):
+        load_profile("nope")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("topics:\n  sonar: {types: [x/msg/Y]}\n")
+    with pytest.raises(ProfileError, match="unknown topic role 'sonar'"):
+        load_profile(bad)
+    bad.write_text("topics:\n  imu: {types: [sensor_msgs/msg/Imu]}\n")
+    with pytest.raises(ProfileError, match="topics.lidar is required"):
+        load_profile(bad)
+
+
+def test_user_profile_overrides_defaults(tmp_path):
+    f = tmp_path / "robot.yaml"
+    f.write_text(
+        "name: myrobot\ntopics:\n  lidar: {topic: /points, types: [sensor_msgs/msg/PointCloud2]}\n"
+        "odometry: {voxel_size: 0.3}\n"
+    )
+    p = load_profile(f)
+    assert p.name == "myrobot"
+    assert p["odometry"]["voxel_size"] == 0.3
+    assert p["odometry"]["max_range"] == 40.0  # default kept
+
+
+# --- bags ---------------------------------------------------------------------------------------
+
+
+def test_roles_by_name_and_by_type(small_bag):
+    prof = load_profile("simulator")  # expects /velodyne_packets: the bag has /velodyne_points
+    with BagSet([small_bag]) as bag:
+        roles, notes = bag.resolve_roles(prof)
+    assert roles["lidar"] == "/velodyne_points"
+    assert "by type" in notes["lidar"] and "set topics.lidar.topic" in notes["lidar"]
+    assert roles["imu"] == "/imu/data" and notes["imu"] == "by name"
+    assert roles["ground_truth"] == "/ground_truth/odom"
+    assert "terrain" not in roles
+
+
+def test_missing_required_topic_lists_bag_and_profile(tmp_path):
+    bag = write_bag(tmp_path / "noimu.bag", Motion(duration=1.0), drop_topics=("/imu/data",))
+    with BagSet([bag]) as b, pytest.raises(MissingTopicError) as e:
+        b.resolve_roles(load_profile("simulator"))
+    msg = str(e.value)
+    assert "['imu']" in msg and "/velodyne_points  [sensor_msgs/msg/PointCloud2]" in msg
+    assert "imu: topic '/imu/data' of type ['sensor_msgs/msg/Imu']" in msg
+    assert str(bag) in msg
+
+
+def test_inspect_reports_topics_rates_and_roles(small_bag):
+    text = inspect_bag(Trajectory("run_00", [small_bag]), load_profile("simulator"))
+    line = next(ln for ln in text.splitlines() if ln.startswith("/imu/data"))
+    assert "sensor_msgs/msg/Imu" in line and " 200 " in line and "100.00" in line
+    assert line.rstrip().endswith("imu")
+    assert "set topics.lidar.topic: /velodyne_points" in text
+
+
+def test_truncated_and_missing_bags_give_clear_errors(tmp_path, small_bag):
+    cut = tmp_path / "cut.bag"
+    data = small_bag.read_bytes()
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(BagError, match="cut.bag"):
+        with BagSet([cut]) as b:
+            for _ in b.messages({"imu": "/imu/data"}):
+                pass
+    with pytest.raises(BagError, match="no such bag"):
+        with BagSet([tmp_path / "nothing.bag"]):
+            pass
+    junk = tmp_path / "junk.bag"
+    junk.write_bytes(b"not a bag at all")
+    with pytest.raises(BagError, match="junk.bag: cannot open bag"):
+        with BagSet([junk]):
+            pass
+
+
+def test_find_trajectories_groups_split_bags(tmp_path):
+    # split parts of one run: contiguous in time
+    write_bag(tmp_path / "a_01_0.bag", Motion(duration=1.0), t0=1000.0, with_camera=False)
+    write_bag(tmp_path / "a_01_1.bag", Motion(duration=1.0), t0=1001.0, with_camera=False)
+    # two different runs named like split parts, far apart in time: not grouped
+    write_bag(tmp_path / "b_00.bag", Motion(duration=1.0), t0=5000.0, with_camera=False)
+    write_bag(tmp_path / "b_01.bag", Motion(duration=1.0), t0=9000.0, with_camera=False)
+    trajs = {t.name: [p.name for p in t.paths] for t in find_trajectories(tmp_path)}
+    assert trajs == {"a_01": ["a_01_0.bag", "a_01_1.bag"], "b_00": ["b_00.bag"],
+                     "b_01": ["b_01.bag"]}
+    # sites.yaml naming the file stems overrides the grouping
+    trajs = find_trajectories(tmp_path, sites={"a_01_0": {}, "a_01_1": {}})
+    assert {t.name for t in trajs} >= {"a_01_0", "a_01_1"}
+
+
+# --- lidar --------------------------------------------------------------------------------------
+
+
+@needs_nebula
+@pytest.mark.parametrize(
+    "path, model, topic, fmt, min_points",
+    [
+        (VLP16, "VLP16", "/velodyne_packets", None, 10000),
+        (VLP32, "VLP32C", "/sensing/lidar/front/velodyne_packets", None, 20000),
+        (VLS128, "VLS128", "/velodyne_packets", "cdr", 100000),
+    ],
+)
+def test_real_velodyne_packets_decode(path, model, topic, fmt, min_points):
+    dec = PacketDecoder(model, min_range=0.3, max_range=200.0)
+    with BagSet([path], assume_serialization=fmt) as bag:
+        scans = [dec.decode(m) for _, _, m in bag.messages({"lidar": topic})]
+    scans = [s for s in scans if s is not None]
+    assert len(scans) >= 3
+    for s in scans:
+        assert s.points.shape[0] > min_points
+        assert np.isfinite(s.points).all()
+        span = s.times.max() - s.times.min()
+        assert 0.03 < span < 0.11  # one turn at 10 Hz (the VLS-128 bag: a partial turn)
+        assert s.stamp == s.times.max()
+    # indoors: returns within a room-sized range, some above and some below the sensor
+    r = np.linalg.norm(scans[0].points, axis=1)
+    assert np.median(r) < 30
+    assert (scans[0].points[:, 2] > 0).any() and (scans[0].points[:, 2] < 0).any()
+
+
+@needs_nebula
+def test_vls128_bag_refused_with_clear_error_without_fallback():
+    with pytest.raises(BagError, match="--assume-serialization cdr"):
+        with BagSet([VLS128]):
+            pass
+
+
+def test_unknown_velodyne_model():
+    with pytest.raises(ValueError, match="unknown Velodyne model 'HDL99'"):
+        PacketDecoder("HDL99")
+
+
+def _pc2(ts, rec: np.ndarray, bigendian=False, extra_pad=0):
+    PF = ts.types["sensor_msgs/msg/PointField"]
+    code = {"f4": 7, "f8": 8, "u2": 4, "u4": 6}
+    fields, off = [], 0
+    for name in rec.dtype.names:
+        fields.append(PF(name=name, offset=rec.dtype.fields[name][1], datatype=code[
+            rec.dtype[name].str[1:]], count=1))
+        off += 1
+    data = rec.tobytes()
+    step = rec.dtype.itemsize
+    H = ts.types["std_msgs/msg/Header"]
+    hdr = H(stamp=ts.types["builtin_interfaces/msg/Time"](sec=100, nanosec=500_000_000),
+            frame_id="l")
+    return ts.types["sensor_msgs/msg/PointCloud2"](
+        header=hdr, height=1, width=len(rec), fields=fields, is_bigendian=bigendian,
+        point_step=step, row_step=step * len(rec), data=np.frombuffer(data, np.uint8),
+        is_dense=True)
+
+
+@pytest.mark.parametrize("endian", ["<", ">"])
+def test_pointcloud2_fields_offsets_endianness_time(endian):
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.LATEST)
+    # padded layout: x y z at 0/4/8, 4 pad bytes, intensity float64 at 16, ring u2, time f4
+    dt = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time"],
+                   "formats": [endian + "f4"] * 3 + [endian + "f8", endian + "u2", endian + "f4"],
+                   "offsets": [0, 4, 8, 16, 24, 28], "itemsize": 36})
+    rec = np.zeros(5, dtype=dt)
+    rec["x"] = [1, 2, 3, 4, np.nan]
+    rec["y"], rec["z"] = 2.0, 0.5
+    rec["intensity"] = [10, 20, 30, 40, 50]
+    rec["time"] = [0.0, 0.01, 0.02, 0.03, 0.04]
+    msg = _pc2(ts, rec, bigendian=endian == ">")
+    a = pointcloud2_array(msg)
+    np.testing.assert_array_equal(a["ring"], 0)
+    scan = PointCloud2Decoder(min_range=0.1, max_range=100).decode(msg)
+    assert len(scan.points) == 4  # the NaN point is dropped
+    np.testing.assert_allclose(scan.points[:, 0], [1, 2, 3, 4])
+    np.testing.assert_allclose(scan.intensity, [10, 20, 30, 40])
+    np.testing.assert_allclose(scan.times, 100.5 + np.array([0, 0.01, 0.02, 0.03]), atol=1e-6)
+    assert scan.stamp == pytest.approx(100.53)
+
+
+def test_pointcloud2_integer_ns_times_and_all_nan():
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.LATEST)
+    rec = np.zeros(3, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("t", "<u4")])
+    rec["x"] = 5.0
+    rec["t"] = [0, 50_000_000, 99_000_000]  # Ouster style: ns relative to header.stamp
+    scan = PointCloud2Decoder().decode(_pc2(ts, rec))
+    np.testing.assert_allclose(scan.times - 100.5, [0, 0.05, 0.099], atol=1e-6)
+    rec["x"] = np.nan
+    assert PointCloud2Decoder().decode(_pc2(ts, rec)) is None
+
+
+# --- heightmap ------------------------------------------------------------------------------------
+
+
+def test_heightmap_closed_form_plane_and_orientation():
+    # a plane z = 0.1 * x in the map frame, dense points
+    g = np.arange(-1.5, 1.5, 0.01)
+    X, Y = np.meshgrid(g, g)
+    pts = np.stack([X.ravel(), Y.ravel(), 0.1 * X.ravel()], 1)
+    inten = np.where(pts[:, 1] > 0, 50.0, 10.0)
+    pos = np.array([0.0, 0.0, -0.3])
+    h, m = heightmap(pts, inten, pos, yaw=0.0, cells=8, size_m=2.0)
+    assert m.all()
+    # row 0 = front (x = +0.875 m), col 0 = left (y > 0)
+    assert h[0, 0, 3] == pytest.approx(0.1 * 0.875 + 0.3, abs=2e-3)
+    assert h[0, 7, 3] == pytest.approx(0.1 * -0.875 + 0.3, abs=2e-3)
+    assert h[2, 3, 0] == pytest.approx(50.0) and h[2, 3, 7] == pytest.approx(10.0)
+    assert h[1].max() < 0.01  # std within a 25 cm cell of a 10 % slope
+    # turned left by 90 degrees: front is +y, left is -x
+    h90, _ = heightmap(pts, inten, pos, yaw=np.pi / 2, cells=8, size_m=2.0)
+    assert h90[0, 0, 0] == pytest.approx(0.1 * -0.875 + 0.3, abs=2e-3)
+    assert h90[2, 0, 4] == pytest.approx(50.0)  # front row: +y side
+
+
+def test_heightmap_empty_cells_are_masked_with_fill():
+    pts = np.array([[0.05, 0.05, 0.2], [0.06, 0.04, 0.4]])
+    h, m = heightmap(pts, np.array([1.0, 3.0]), np.zeros(3), 0.0, cells=4, size_m=2.0)
+    assert m.sum() == 1
+    r, c = np.argwhere(m)[0]
+    assert (r, c) == (1, 1)
+    assert h[0, r, c] == pytest.approx(0.3) and h[1, r, c] == pytest.approx(0.1)
+    assert h[2, r, c] == pytest.approx(2.0)
+    assert (h[:, ~m] == 0).all()
+
+
+def test_rolling_map_is_bounded():
+    rm = RollingMap(max_scans=3, radius=1.0)
+    for k in range(10):
+        rm.add(np.random.default_rng(k).uniform(-5, 5, (1000, 3)), np.ones(1000), np.zeros(3))
+    assert len(rm.scans) == 3
+    assert all(np.linalg.norm(p[:, :2], axis=1).max() <= 1.0 for p, _ in rm.scans)
+
+
+# --- resampling -----------------------------------------------------------------------------------
+
+
+def test_window_mean_and_latest():
+    t = np.array([0.01, 0.05, 0.12, 0.31])
+    v = np.array([[1.0], [3.0], [5.0], [7.0]])
+    grid = np.array([0.1, 0.2, 0.3, 0.4])
+    mean, ok = window_mean(t, v, grid, 0.1)
+    np.testing.assert_allclose(mean[:2, 0], [2.0, 5.0])
+    assert ok.tolist() == [True, True, False, True]
+    assert latest_in_window(t, grid, 0.1).tolist() == [1, 2, -1, 3]
+
+
+def test_hold_command_with_timeout():
+    t = np.array([0.0, 0.05])
+    cmd = np.array([[1.0, 0.1], [0.5, 0.2]])
+    out = hold_command(t, cmd, np.array([-0.1, 0.0, 0.1, 0.5, 0.6]), timeout=0.5)
+    np.testing.assert_allclose(out, [[0, 0], [1.0, 0.1], [0.5, 0.2], [0.5, 0.2], [0, 0]])
+
+
+def test_clean_stamps_sorts_and_drops_duplicates():
+    order, c = clean_stamps(np.array([1.0, 0.5, 0.5, np.nan, 2.0, 20.0]))
+    assert order.tolist() == [1, 0, 4, 5]
+    assert c == {"out_of_order": 1, "duplicate": 1, "non_finite": 1, "clock_jumps": 1}

@@ -1,0 +1,186 @@
+"""End-to-end conversion of synthetic bags (ROS 1 and ROS 2, PointCloud2) to a dataset."""
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from test_conversion_synthetic import Motion, write_bag
+
+from forestdata.conversion.bag import BagError, Trajectory
+from forestdata.conversion.convert import convert, work_dir_for
+from forestdata.conversion.odometry import OdometryError
+from forestdata.conversion.pipeline import Options, process_trajectory
+from forestdata.conversion.profile import load_profile
+from forestdata.schema import MODALITIES
+
+
+def _profile():
+    p = load_profile("simulator")
+    p.topics["lidar"]["topic"] = "/velodyne_points"
+    return p
+
+
+@pytest.fixture(scope="module")
+def converted(tmp_path_factory):
+    """Two trajectories: a ROS 1 bag with faults, a ROS 2 MCAP bag; converted with --jobs 2."""
+    d = tmp_path_factory.mktemp("bags")
+    write_bag(d / "maple_00.bag", Motion(duration=5.0), nan_scans=(25,),
+              equal_time_scans=(30,), duplicate_imu=True)
+    write_bag(d / "maple_01", Motion(duration=4.0, w=-0.2), ros2=True, t0=1_700_000_100.0)
+    (d / "sites.yaml").write_text(yaml.safe_dump({
+        "maple_00": {"site": "maple-grove", "trajectory": "maple-grove-00"},
+        "maple_01": {"site": "maple-grove", "trajectory": "maple-grove-01"}}))
+    out = tmp_path_factory.mktemp("out") / "ds"
+    root = convert(d, out, _profile(), jobs=2, options=Options(progress=False), report=True)
+    return d, root
+
+
+def test_dataset_loads_with_lerobot_and_features_are_valid(converted):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    _, root = converted
+    ds = LeRobotDataset("local/forestdata", root=root)
+    assert ds.num_episodes == 2
+    keys = set(ds.features)
+    for k in ("action", "observation.velocity.linear", "observation.velocity.angular",
+              "observation.imu.linear_acceleration", "observation.lidar.heightmap",
+              "observation.lidar.heightmap_mask", "observation.images.front",
+              "observation.available", "pose.position", "pose.orientation",
+              "truth.velocity.linear", "truth.pose.position", "truth.terrain"):
+        assert k in keys
+    item = ds[20]
+    assert tuple(item["observation.lidar.heightmap"].shape) == (3, 64, 64)
+    assert tuple(item["observation.images.front"].shape) == (3, 64, 64)
+    q = item["observation.velocity.angular"].numpy()
+    assert abs(np.linalg.norm(q) - 1) < 1e-4 and q[0] >= 0
+    assert item["observation.available"].numpy().all()
+    assert (root / "reports" / "maple-grove-00.png").is_file()
+    assert not work_dir_for(root).exists()
+
+
+def test_dataset_loads_with_project_loader(converted):
+    loader = pytest.importorskip("forestdata.loader")
+    _, root = converted
+    fd = loader.load_episodes(root)
+    assert [e["trajectory"] for e in fd.episodes] == ["maple-grove-00", "maple-grove-01"]
+    a = fd.arrays(0)
+    assert a["observation.lidar.heightmap"].shape[1:] == (3, 64, 64)
+    w = fd.windows([0, 1], length=8)
+    assert w[0]["lidar"].shape == (8, 3, 64, 64)
+
+
+def test_labels_close_to_truth_and_quality_recorded(converted):
+    from forestdata.dataset import read_episode_meta
+
+    _, root = converted
+    meta = read_episode_meta(root)
+    for ep in meta["episodes"]:
+        q = ep["quality"]
+        t = q["truth"]
+        # loose bounds on a sparse 16-beam synthetic scan (BENCHMARKS.md has the real figures)
+        assert t["forward_velocity_rmse"] < 0.12, t
+        assert t["yaw_rate_rmse"] < 0.05, t
+        assert t["endpoint_drift_pct"] < 8.0, t
+        assert q["heightmap_coverage"] > 0.3  # 16 beams: sparse near field
+        assert q["gravity_method"] == "still_imu"
+        assert ep["settings"]["extrinsics"]["imu"] == "tf_static"
+    faulty = meta["episodes"][0]["quality"]["input"]
+    assert faulty["lidar"]["empty"] == 1  # the all-NaN scan
+    assert faulty["lidar"]["equal_time_scans"] == 1
+    assert faulty["imu"]["duplicate"] == 50
+
+
+def test_imu_rotated_into_base_and_heightmap_levelled(converted):
+    import pyarrow.parquet as pq
+
+    _, root = converted
+    t = pq.read_table(next((root / "data").rglob("*.parquet")))
+    ep = t.column("episode_index").to_numpy()
+    acc = np.stack(t.column("observation.imu.linear_acceleration").to_numpy(zero_copy_only=False))
+    still = acc[(ep == 0)][:8]  # the first 0.8 s the robot stands still on a slope
+    # specific force at rest in base: +g mostly along base z (the IMU is mounted yawed by 90 deg)
+    assert np.all(still[:, 2] > 9.5)
+    assert np.all(np.abs(still[:, :2]) < 1.5)
+    hm = t.column("observation.lidar.heightmap").to_numpy(zero_copy_only=False)
+    mask = t.column("observation.lidar.heightmap_mask").to_numpy(zero_copy_only=False)
+    z = np.stack([np.stack(h[0]) for h in hm[:40]])
+    m = np.stack([np.stack(x) for x in mask[:40]])
+    # the base sits on the ground: mean z of the cells near the robot is close to 0
+    assert abs(np.median(z[:, 24:40, 24:40][m[:, 24:40, 24:40]])) < 0.06
+
+
+def test_stationary_robot_gives_zero_velocity(tmp_path):
+    bag = write_bag(tmp_path / "still.bag", Motion(v=0.0, w=0.0, duration=3.0), with_camera=False)
+    folder = process_trajectory(Trajectory("still", [bag]), _profile(), tmp_path / "work", "s",
+                                "still", Options(progress=False))
+    v = np.load(folder / "observation.velocity.linear.npy")
+    avail = np.load(folder / "observation.available.npy")
+    assert avail[1:, 0].all()
+    assert np.abs(v).max() < 0.02
+    assert not avail[:, MODALITIES.index("camera")].any()  # no camera topic: never available
+
+
+def test_interrupted_run_leaves_no_dataset_and_resume_skips_finished(tmp_path):
+    d = tmp_path / "bags"
+    d.mkdir()
+    write_bag(d / "r_00.bag", Motion(duration=2.5), with_camera=False)
+    (d / "r_01.bag").write_bytes(b"garbage: an interrupted copy")
+    out = tmp_path / "ds"
+    with pytest.raises(BagError, match="r_01.bag"):
+        convert(d, out, _profile(), site="s", options=Options(progress=False))
+    assert not out.exists()  # nothing half-written is taken for a dataset
+    cache = work_dir_for(out) / "r_00" / "episode.json"
+    assert cache.is_file()
+    stamp = cache.stat().st_mtime_ns
+    write_bag(d / "r_01.bag.tmp", Motion(duration=2.5), with_camera=False).rename(d / "r_01.bag")
+    root = convert(d, out, _profile(), site="s", resume=True, options=Options(progress=False),
+                   keep_work=True)
+    assert len(json.loads((root / "meta" / "forestdata_episodes.json").read_text())["episodes"]) == 2
+    assert cache.stat().st_mtime_ns == stamp  # r_00 was not converted again
+
+
+def test_missing_site_is_an_error(tmp_path):
+    write_bag(tmp_path / "x_00.bag", Motion(duration=1.0), with_camera=False)
+    with pytest.raises(BagError, match="no site for bag 'x_00'"):
+        convert(tmp_path, tmp_path / "ds", _profile(), options=Options(progress=False))
+
+
+def test_refinement_without_open3d_fails_clearly(tmp_path, monkeypatch):
+    bag = write_bag(tmp_path / "o.bag", Motion(duration=1.0), with_camera=False)
+    monkeypatch.setitem(sys.modules, "open3d", None)  # makes `import open3d` fail
+    with pytest.raises(OdometryError, match="--no-refine"):
+        process_trajectory(Trajectory("o", [bag]), _profile(), tmp_path / "w", "s", "o",
+                           Options(progress=False))
+    folder = process_trajectory(Trajectory("o", [bag]), _profile(), tmp_path / "w", "s", "o",
+                                Options(progress=False, refine=False))
+    assert (folder / "episode.json").is_file()
+
+
+def test_cli_inspect_and_convert(tmp_path):
+    from typer.testing import CliRunner
+
+    from forestdata.cli import app
+
+    bag = write_bag(tmp_path / "c_00.bag", Motion(duration=2.0), with_camera=False)
+    r = CliRunner().invoke(app, ["inspect", str(bag)])
+    assert r.exit_code == 0, r.output
+    assert "/velodyne_points" in r.output and "lidar" in r.output
+    prof = tmp_path / "p.yaml"
+    prof.write_text(yaml.safe_dump({"name": "p", "topics": {
+        "lidar": {"topic": "/velodyne_points", "types": ["sensor_msgs/msg/PointCloud2"]},
+        "imu": {"topic": "/imu/data", "types": ["sensor_msgs/msg/Imu"], "required": True},
+        "command": {"topic": "/cmd_vel", "types": ["geometry_msgs/msg/Twist"]},
+        "tf_static": {"topic": "/tf_static", "types": ["tf2_msgs/msg/TFMessage"]}}}))
+    r = CliRunner().invoke(app, ["convert", str(tmp_path), str(tmp_path / "ds"), "--profile",
+                                 str(prof), "--site", "here", "--no-report"])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "ds" / "meta" / "info.json").is_file()
+    r = CliRunner().invoke(app, ["map", str(tmp_path / "ds"), "0", str(tmp_path / "m.ply"),
+                                 "--profile", str(prof)])
+    assert r.exit_code == 0, r.output
+    assert Path(tmp_path / "m.ply").stat().st_size > 1000
+    r = CliRunner().invoke(app, ["convert", str(tmp_path / "nothing"), str(tmp_path / "d2")])
+    assert r.exit_code == 2 and "no such bag" in r.output

@@ -1,0 +1,139 @@
+"""Closed-form checks of the zoo's building blocks: product of experts, Gaussian KL,
+quaternions, Kendall's loss, pose integration, configuration."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from forestdata.models.config import make_config, parse_overrides
+from forestdata.models.distributions import (
+    integrate_poses,
+    kendall_quaternion_loss,
+    kl_gaussian,
+    product_of_experts,
+    quaternion_multiply,
+    quaternion_normalize,
+    quaternion_rotate,
+    yaw_quaternion,
+)
+
+torch.set_num_threads(1)
+
+
+def _rot_matrix(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def test_product_of_two_gaussians_matches_closed_form():
+    m1, s1, m2, s2 = 1.0, 2.0, -3.0, 0.5
+    mean, std = product_of_experts(torch.tensor([[m1], [m2]]), torch.tensor([[s1], [s2]]))
+    p1, p2 = 1 / s1**2, 1 / s2**2
+    assert mean.item() == pytest.approx((p1 * m1 + p2 * m2) / (p1 + p2))
+    assert std.item() == pytest.approx((p1 + p2) ** -0.5)
+
+
+def test_absent_expert_changes_nothing():
+    g = torch.Generator().manual_seed(0)
+    means = torch.randn(3, 5, 4, generator=g)  # (E, B, D)
+    stds = torch.rand(3, 5, 4, generator=g) + 0.1
+    mask = torch.tensor([[True] * 5, [True, False, True, False, True], [True] * 5])
+    mean, std = product_of_experts(means, stds, mask)
+    for b in range(5):
+        present = mask[:, b]
+        ref_m, ref_s = product_of_experts(means[present, b], stds[present, b])
+        torch.testing.assert_close(mean[b], ref_m)
+        torch.testing.assert_close(std[b], ref_s)
+    # an absent expert with a huge precision would dominate if it leaked in
+    stds2 = stds.clone()
+    stds2[1, 1] = 1e-4
+    mean2, _ = product_of_experts(means, stds2, mask)
+    torch.testing.assert_close(mean2[1], mean[1])
+
+
+def test_kl_gaussian_closed_form_and_zero_for_equal():
+    mq, sq, mp, sp = 0.3, 0.7, -1.2, 1.9
+    ref = math.log(sp / sq) + (sq**2 + (mq - mp) ** 2) / (2 * sp**2) - 0.5
+    kl = kl_gaussian(*(torch.tensor([[v, v]]) for v in (mq, sq, mp, sp)))
+    assert kl.item() == pytest.approx(2 * ref, rel=1e-5)  # summed over the 2 dimensions
+    m, s = torch.randn(4, 3), torch.rand(4, 3) + 0.2
+    torch.testing.assert_close(kl_gaussian(m, s, m, s), torch.zeros(4))
+
+
+def test_quaternion_composition_is_matrix_product():
+    rng = np.random.default_rng(1)
+    q, r = rng.normal(size=(2, 4))
+    q, r = q / np.linalg.norm(q), r / np.linalg.norm(r)
+    qr = quaternion_multiply(torch.tensor(q), torch.tensor(r)).numpy()
+    np.testing.assert_allclose(_rot_matrix(qr), _rot_matrix(q) @ _rot_matrix(r), atol=1e-12)
+    v = rng.normal(size=3)
+    np.testing.assert_allclose(
+        quaternion_rotate(torch.tensor(q), torch.tensor(v)).numpy(), _rot_matrix(q) @ v, atol=1e-12
+    )
+    # two yaw rotations compose to their sum
+    a, b = torch.tensor(0.4, dtype=torch.float64), torch.tensor(-1.1, dtype=torch.float64)
+    torch.testing.assert_close(
+        quaternion_multiply(yaw_quaternion(a), yaw_quaternion(b)), yaw_quaternion(a + b)
+    )
+    # hemisphere convention
+    assert quaternion_normalize(torch.tensor([-2.0, 0.0, 0.0, 0.0]))[0] == 1.0
+
+
+def test_kendall_loss_closed_form():
+    q_true = torch.tensor([1.0, 0.0, 0.0, 0.0])
+    q_pred = torch.tensor([2.0, 0.0, 0.0, 2.0])  # normalised: (1, 0, 0, 1)/sqrt(2)
+    s = torch.tensor(0.5)
+    err_l1 = abs(1 - 1 / math.sqrt(2)) + 1 / math.sqrt(2)
+    assert kendall_quaternion_loss(q_pred, q_true, s, norm=1).item() == pytest.approx(
+        err_l1 * math.exp(-0.5) + 0.5
+    )
+    err_l2 = math.sqrt((1 - 1 / math.sqrt(2)) ** 2 + 0.5)
+    assert kendall_quaternion_loss(q_pred, q_true, s, norm=2).item() == pytest.approx(
+        err_l2 * math.exp(-0.5) + 0.5
+    )
+    # scale invariance of the prediction, zero error at the truth
+    assert kendall_quaternion_loss(5 * q_true, q_true, torch.tensor(0.0)).item() == 0.0
+
+
+def test_integrate_poses_circle():
+    """Constant forward speed v and yaw rate w: positions follow the discrete arc."""
+    v, w, dt, h = 1.0, 0.5, 0.1, 30
+    lin = torch.tensor([[v, 0.0, 0.0]], dtype=torch.float64).expand(1, h, 3)
+    rot = yaw_quaternion(torch.full((1, h), w * dt, dtype=torch.float64))
+    p0 = torch.tensor([[1.0, 2.0, 0.0]], dtype=torch.float64)
+    q0 = yaw_quaternion(torch.tensor([0.3], dtype=torch.float64))
+    pos, ori = integrate_poses(p0, q0, lin, rot, dt)
+    yaw, p = 0.3, np.array([1.0, 2.0, 0.0])
+    for k in range(h):
+        p = p + v * dt * np.array([math.cos(yaw), math.sin(yaw), 0.0])  # R_k v_{k+1} dt
+        yaw += w * dt
+        np.testing.assert_allclose(pos[0, k].numpy(), p, atol=1e-9)
+    torch.testing.assert_close(ori[0, -1], yaw_quaternion(torch.tensor(yaw, dtype=torch.float64)))
+
+
+def test_config_presets_and_overrides():
+    cfg = make_config("paper")
+    m, t = cfg.model, cfg.train
+    assert (m.belief_size, m.state_size, m.hidden_size, m.image_size) == (200, 30, 200, 64)
+    assert (t.batch_size, t.seq_len) == (50, 50)
+    cfg = make_config(
+        "tiny",
+        {"model.objective": "mvae"},
+        overrides=parse_overrides(["belief_size=40", "train.steps=7", "model.kl_mode=balance"]),
+    )
+    assert cfg.model.belief_size == 40 and cfg.train.steps == 7
+    assert cfg.model.objective == "mvae" and cfg.model.kl_mode == "balance"
+    with pytest.raises(KeyError, match="no such field"):
+        make_config("tiny", overrides={"nonsense": 1})
+    with pytest.raises(ValueError, match="concat"):
+        make_config("tiny", {"model.fusion": "concat", "model.objective": "newelbo"})

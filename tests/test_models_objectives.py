@@ -1,0 +1,170 @@
+"""The ELBO variants by construction on a tiny model: which posterior and prior enter each KL,
+which modalities each reconstruction covers, what truly missing modalities touch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from forestdata.models.config import MODALITY_NAMES, make_config
+from forestdata.models.data import STAT_NAMES, Normalizer, prepare_inputs
+from forestdata.models.distributions import kl_gaussian
+from forestdata.models.objectives import compute_losses, elbo_terms, kl_term, sample_subsets
+from forestdata.models.rssm import MRSSM, Filtered
+
+torch.set_num_threads(1)
+B, T = 3, 5
+LIN, CAM = MODALITY_NAMES.index("linear_velocity"), MODALITY_NAMES.index("camera")
+
+
+def _normalizer() -> Normalizer:
+    sizes = {"action": 2, "angular_velocity": 4}
+    return Normalizer(
+        {n: {"mean": np.zeros(sizes.get(n, 3)), "std": np.ones(sizes.get(n, 3))} for n in STAT_NAMES}
+    )
+
+
+def _batch(seed: int = 0, available: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    quat = torch.nn.functional.normalize(
+        torch.randn(B, T, 4, generator=g) * 0.1 + torch.tensor([1.0, 0, 0, 0]), dim=-1
+    )
+    return {
+        "action": torch.randn(B, T, 2, generator=g),
+        "linear_velocity": torch.randn(B, T, 3, generator=g),
+        "angular_velocity": quat,
+        "accelerometer": torch.randn(B, T, 3, generator=g),
+        "lidar": torch.randn(B, T, 3, 16, 16, generator=g),
+        "lidar_mask": torch.rand(B, T, 16, 16, generator=g) > 0.3,
+        "camera": torch.rand(B, T, 3, 16, 16, generator=g),
+        "available": torch.ones(B, T, 5, dtype=torch.bool) if available is None else available,
+    }
+
+
+def _model(objective: str, **settings) -> MRSSM:
+    torch.manual_seed(0)
+    cfg = make_config("tiny", {"model.objective": objective, **settings})
+    return MRSSM(cfg.model)
+
+
+def _inputs(model: MRSSM, batch: dict) -> object:
+    return prepare_inputs(batch, _normalizer(), model.modalities, model.cfg.image_size)
+
+
+def _grad_norm(loss: torch.Tensor, module: torch.nn.Module) -> float:
+    grads = torch.autograd.grad(loss, list(module.parameters()), retain_graph=True, allow_unused=True)
+    return sum(float(g.abs().sum()) for g in grads if g is not None)
+
+
+def _camera_only() -> torch.Tensor:
+    subset = torch.zeros(B, 5, dtype=torch.bool)
+    subset[:, CAM] = True
+    return subset
+
+
+def test_terms_are_named_and_sum_to_the_loss():
+    for objective, n_terms in (("elbo", 6), ("mvae", 12), ("newelbo", 12)):
+        model = _model(objective)
+        total, terms, metrics = compute_losses(model, _inputs(model, _batch()))
+        assert len(terms) == n_terms
+        assert {f"recon_full_{m}" for m in MODALITY_NAMES} <= set(terms)
+        assert "kl_full" in terms and "kl_full_raw" in metrics
+        torch.testing.assert_close(total, torch.stack(list(terms.values())).sum())
+        if objective != "elbo":
+            assert {f"recon_sub_{m}" for m in MODALITY_NAMES} | {"kl_sub"} <= set(terms)
+
+
+def test_newelbo_kl_uses_full_posterior_and_subsampled_prior():
+    """Hand-made filtered rows: KL_sub must be KL(q_full || p_sub) for the new ELBO and
+    KL(q_sub || p_sub) for the MVAE ELBO."""
+    g = torch.Generator().manual_seed(3)
+    s = 8
+
+    def gauss():
+        return torch.randn(2 * B, T, s, generator=g), torch.rand(2 * B, T, s, generator=g) + 0.2
+
+    pm, ps = gauss()
+    qm, qs = gauss()
+    f = Filtered(torch.randn(2 * B, T, 32, generator=g), torch.randn(2 * B, T, s, generator=g),
+                 pm, ps, qm, qs)
+    full = torch.ones(B, T, 5, dtype=torch.bool)
+    sub = full & _camera_only()[:, None]
+    for objective, q_rows in (("newelbo", slice(0, B)), ("mvae", slice(B, 2 * B))):
+        model = _model(objective, **{"model.kl_mode": "free_nats", "model.free_nats": 0.0})
+        terms, _ = elbo_terms(model, f, _inputs(model, _batch()), full, sub)
+        expected = kl_gaussian(qm[q_rows], qs[q_rows], pm[B:], ps[B:]).mean()
+        torch.testing.assert_close(terms["kl_sub"], expected)
+        torch.testing.assert_close(
+            terms["kl_full"], kl_gaussian(qm[:B], qs[:B], pm[:B], ps[:B]).mean()
+        )
+
+
+def test_newelbo_reconstructs_all_present_modalities_from_the_subsampled_state():
+    batch = _batch()
+    for objective in ("mvae", "newelbo"):
+        model = _model(objective)
+        inputs = _inputs(model, batch)
+        total, terms, _ = compute_losses(model, inputs, subset=_camera_only())
+        lin_expert = model.experts["linear_velocity"]
+        cam_expert = model.experts["camera"]
+        if objective == "mvae":
+            # only the sub-sampled modalities are reconstructed, with the subset's own posterior
+            assert terms["recon_sub_linear_velocity"].item() == 0.0
+            assert terms["recon_sub_camera"].item() > 0.0
+            assert _grad_norm(terms["kl_sub"], lin_expert) == 0.0
+        else:
+            # every present modality is reconstructed from the camera-only state ...
+            assert terms["recon_sub_linear_velocity"].item() > 0.0
+            # ... which trains the camera expert to predict velocities
+            assert _grad_norm(terms["recon_sub_linear_velocity"], cam_expert) > 0.0
+            # the state came from the camera alone: the velocity expert is not in it
+            assert _grad_norm(terms["recon_sub_linear_velocity"], lin_expert) == 0.0
+            # the KL term's posterior is the full set's: the velocity expert is in it
+            assert _grad_norm(terms["kl_sub"], lin_expert) > 0.0
+
+
+def test_truly_missing_modalities_are_neither_encoded_nor_reconstructed():
+    available = torch.ones(B, T, 5, dtype=torch.bool)
+    available[:, :, LIN] = False
+    a, b = _batch(0, available), _batch(0, available)
+    b["linear_velocity"] = b["linear_velocity"] * 100 + 7  # what a missing field holds is unread
+    for objective in ("elbo", "mvae", "newelbo"):
+        model = _model(objective)
+        torch.manual_seed(1)
+        _, terms_a, _ = compute_losses(model, _inputs(model, a))
+        torch.manual_seed(1)
+        _, terms_b, _ = compute_losses(model, _inputs(model, b))
+        for k in terms_a:
+            torch.testing.assert_close(terms_a[k], terms_b[k])
+        assert terms_a["recon_full_linear_velocity"].item() == 0.0
+    subsets = sample_subsets(available)
+    assert not subsets[:, LIN].any() and subsets.any(1).all()
+
+
+def test_subsets_are_nonempty_and_cover_all_subsets():
+    available = torch.ones(4000, 2, 3, dtype=torch.bool)
+    g = torch.Generator().manual_seed(0)
+    subsets = sample_subsets(available, g)
+    assert subsets.any(1).all()
+    codes = (subsets.long() * torch.tensor([1, 2, 4])).sum(1)
+    counts = torch.bincount(codes, minlength=8)
+    assert counts[0] == 0
+    assert (counts[1:] > 4000 / 7 * 0.8).all()  # uniform over the 7 non-empty subsets
+
+
+def test_free_nats_and_balance():
+    q_mean, q_std = torch.zeros(2, 3, 4), torch.ones(2, 3, 4)
+    p_mean, p_std = torch.full((2, 3, 4), 0.5), torch.ones(2, 3, 4)  # KL = 4 * 0.125 = 0.5
+    cfg = make_config("tiny", {"model.kl_mode": "free_nats", "model.free_nats": 3.0}).model
+    loss, raw = kl_term(cfg, q_mean, q_std, p_mean, p_std)
+    assert raw.item() == pytest.approx(0.5) and loss.item() == pytest.approx(3.0)
+    cfg.kl_mode, cfg.free_nats = "balance", 0.0
+    p_mean.requires_grad_(True)
+    loss, _ = kl_term(cfg, q_mean.requires_grad_(True), q_std, p_mean, p_std)
+    assert loss.item() == pytest.approx(0.5)
+    gp, gq = torch.autograd.grad(loss, [p_mean, q_mean])
+    # d KL / d mean_p = (mean_p - mean_q) / std^2 per element, split alpha : 1 - alpha
+    n = 2 * 3
+    torch.testing.assert_close(gp, torch.full_like(gp, 0.8 * 0.5 / n))
+    torch.testing.assert_close(gq, torch.full_like(gq, -0.2 * 0.5 / n))

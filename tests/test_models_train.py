@@ -1,0 +1,172 @@
+"""Training, the model folder, resume, the inference API and the CLI, on a small generated
+dataset where the achieved velocity depends on the terrain seen by the camera."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from forestdata.cli import app
+from forestdata.loader import load_episodes
+from forestdata.models import load_model
+from forestdata.models.evaluate import CONDITIONS, episode_window, evaluate_predictor
+from forestdata.models.synthetic import write_traction_dataset
+from forestdata.models.train import train
+from forestdata.models.zoo import ZOO, baseline
+
+torch.set_num_threads(1)
+FAST = {
+    "train.batch_size": 4,
+    "train.seq_len": 8,
+    "train.log_every": 1,
+    "train.checkpoint_every": 3,
+    "train.threads": 1,
+}
+
+
+@pytest.fixture(scope="module")
+def toy_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("toy") / "data"
+    return write_traction_dataset(root, episodes=4, frames=250, image_size=32, heightmap_cells=16)
+
+
+@pytest.fixture(scope="module")
+def fast_model(toy_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "fast"
+    train("mrssm-newelbo", toy_root, out, preset="tiny", exclude_trajectories=["toy-3"],
+          steps=6, overrides=FAST, progress=False)
+    return out
+
+
+def test_learning_reduces_every_term_and_beats_control(toy_root, tmp_path):
+    out = train("mrssm-newelbo", toy_root, tmp_path / "m", preset="tiny", steps=300,
+                exclude_trajectories=["toy-3"], overrides={"train.threads": 1}, progress=False)
+    rows = list(csv.DictReader(open(out / "curves.csv")))
+    terms = [k for k in rows[0] if k.startswith(("recon_", "kl_")) and not k.endswith("_raw")]
+    assert len(terms) == 12
+    for k in terms + ["loss"]:
+        first = np.mean([float(r[k]) for r in rows[:2]])
+        last = np.mean([float(r[k]) for r in rows[-3:]])
+        assert last < first, f"{k} did not decrease: {first:.4f} -> {last:.4f}"
+    ds = load_episodes(toy_root)
+    held = ds.select(trajectories=["toy-3"])
+    conds = {"all": CONDITIONS["all"], "vision": CONDITIONS["vision"]}
+    model = evaluate_predictor(load_model(out, "cpu"), ds, held, conds, {"1s": 10})
+    control = evaluate_predictor(baseline("control"), ds, held, conds, {"1s": 10})
+    for c in conds:
+        assert model[c]["1s"]["velocity_error_mean"] < 0.8 * control["all"]["1s"][
+            "velocity_error_mean"
+        ], (c, model[c]["1s"]["velocity_error_mean"], control["all"]["1s"]["velocity_error_mean"])
+
+
+def test_model_folder_contents(fast_model, toy_root):
+    for f in ("model.pt", "config.json", "normalization.json", "meta.json", "checkpoint.pt",
+              "curves.csv", "curves.png", "model_card.md"):
+        assert (fast_model / f).is_file(), f
+    ds = load_episodes(toy_root)
+    stats = json.loads((fast_model / "normalization.json").read_text())
+    train_stats = ds.stats(ds.select(exclude_trajectories=["toy-3"]))
+    all_stats = ds.stats(ds.select())
+    np.testing.assert_allclose(stats["action"]["mean"], train_stats["action"]["mean"], rtol=1e-6)
+    assert not np.allclose(stats["action"]["mean"], all_stats["action"]["mean"], rtol=1e-6)
+    cfg = json.loads((fast_model / "config.json").read_text())
+    assert cfg["model"]["objective"] == "newelbo" and cfg["model"]["fusion"] == "poe"
+    assert cfg["train"]["batch_size"] == 4
+    card = (fast_model / "model_card.md").read_text()
+    assert "mrssm-newelbo" in card and "toy-0, toy-1, toy-2" in card and "toy-3" in card
+    assert "## Intended use" in card and "Not evaluated yet" in card and "${" not in card
+
+
+def test_resume_and_seed_are_deterministic(toy_root, tmp_path, fast_model):
+    kw = dict(preset="tiny", exclude_trajectories=["toy-3"], overrides=FAST, progress=False)
+    train("mrssm-newelbo", toy_root, tmp_path / "b", steps=3, **kw)
+    train("mrssm-newelbo", toy_root, tmp_path / "b", steps=6, resume=True, **kw)
+    a = torch.load(fast_model / "model.pt", weights_only=True)
+    b = torch.load(tmp_path / "b" / "model.pt", weights_only=True)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    rows = list(csv.DictReader(open(tmp_path / "b" / "curves.csv")))
+    assert [int(r["step"]) for r in rows] == [1, 2, 3, 4, 5, 6]
+
+
+def test_inference_api(fast_model, toy_root):
+    model = load_model(fast_model, "cpu")
+    ds = load_episodes(toy_root)
+    window = ds.windows(ds.select(trajectories=["toy-3"]), length=20)[0]
+    state = model.filter(window, modalities=("camera",))
+    assert state.belief.shape == (1, 32) and state.state.shape == (1, 8)
+    actions = torch.zeros(7, 5, 2)
+    actions[:, :, 0] = torch.linspace(0.0, 1.5, 7)[:, None]
+    out = model.predict(state, actions, images=True)
+    assert out["linear_velocity"].shape == (7, 5, 3)
+    assert out["angular_velocity"].shape == (7, 5, 4)
+    assert out["camera"].shape == (7, 5, 3, 16, 16) and out["lidar"].shape == (7, 5, 3, 16, 16)
+    torch.testing.assert_close(out["angular_velocity"].norm(dim=-1), torch.ones(7, 5))
+    one = model.predict(state, actions[3])  # a single sequence = the batched row
+    torch.testing.assert_close(one["linear_velocity"][0], out["linear_velocity"][3])
+    assert not torch.allclose(out["linear_velocity"][0], out["linear_velocity"][-1])
+    # the modality subset matters
+    other = model.filter(window, modalities=("linear_velocity", "angular_velocity"))
+    assert not torch.allclose(other.state, state.state)
+    pos, ori = model.predict_poses(state, actions, window["pose_position"][-1],
+                                   window["pose_orientation"][-1])
+    assert pos.shape == (7, 5, 3) and ori.shape == (7, 5, 4)
+
+
+def test_baseline_and_concat_entries(toy_root, tmp_path):
+    with pytest.raises(ValueError, match="baseline"):
+        train("control", toy_root, tmp_path / "c", preset="tiny", steps=1, progress=False)
+    out = train("rssm-concat", toy_root, tmp_path / "concat", preset="tiny", steps=2,
+                overrides=FAST, progress=False)
+    m = load_model(out, "cpu")
+    assert m.config.model.fusion == "concat" and not m.ablation
+    ds = load_episodes(toy_root)
+    res = evaluate_predictor(m, ds, [0], None, {"1s": 10}, stride=20)
+    assert list(res) == ["all"]  # no ablation for the concatenation baseline
+    assert set(ZOO) == {"control", "constant-velocity", "rssm-concat", "mrssm-mvae",
+                        "mrssm-newelbo"}
+
+
+def test_cli_zoo_train_eval_loo(toy_root, tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(app, ["zoo"])
+    assert r.exit_code == 0 and all(name in r.output for name in ZOO)
+    sets = [x for k, v in FAST.items() for x in ("--set", f"{k}={v}")]
+    r = runner.invoke(app, ["train", "--model", "mrssm-mvae", "--data", str(toy_root), "--out",
+                            str(tmp_path / "mvae"), "--preset", "tiny", "--steps", "2",
+                            "--exclude-trajectory", "toy-0", "--quiet", *sets])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "mvae" / "meta.json").read_text())["steps_done"] == 2
+    r = runner.invoke(app, ["eval", "--model", "mrssm-mvae", "--checkpoint", str(tmp_path / "mvae"),
+                            "--data", str(toy_root), "--out", str(tmp_path / "ev"),
+                            "--trajectory", "toy-0", "--horizon", "1s", "--stride", "10"])
+    assert r.exit_code == 0, r.output
+    assert "| vision | 1s |" in r.output
+    assert "| vision | 1s |" in (tmp_path / "mvae" / "model_card.md").read_text()
+    loo = ["eval", "--model", "control", "--model", "mrssm-newelbo", "--data", str(toy_root),
+           "--out", str(tmp_path / "loo"), "--loo", "--preset", "tiny", "--steps", "2",
+           "--horizon", "1s", "--horizon", "3s", "--stride", "10", "--quiet", *sets]
+    for k in (0, 1):
+        r = runner.invoke(app, [*loo, "--fold", str(k)])
+        assert r.exit_code == 0, r.output
+    r = runner.invoke(app, [*loo[:7], "--collect"])
+    assert r.exit_code == 0, r.output
+    res = json.loads((tmp_path / "loo" / "results.json").read_text())
+    assert [f["trajectory"] for f in res["folds"]] == ["toy-0", "toy-1"]
+    entry = res["models"]["mrssm-newelbo"]["vision"]["3s"]
+    medians = [f["median"] for f in entry["per_fold"]]
+    assert entry["headline_median"] == pytest.approx(np.mean(medians))
+    assert set(res["models"]["control"]) == {"all"}
+    assert (tmp_path / "loo" / "violin_1s.png").is_file()
+    assert "mrssm-newelbo | vision" in (tmp_path / "loo" / "results.md").read_text()
+
+
+def test_episode_window_is_whole_episode(toy_root):
+    ds = load_episodes(toy_root)
+    w = episode_window(ds, 1)
+    assert w["action"].shape == (250, 2) and w["start"] == 0
