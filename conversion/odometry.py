@@ -63,28 +63,34 @@ class LidarOdometry:
         self._since_target = 0
         self._kiss_prev: np.ndarray | None = None
         self.pose = np.eye(4)  # refined (or kiss-icp) pose of the last scan, T_L0_L
+        self._prev_pose = np.eye(4)
+        self._skewed = False
+        self._t_range = (0.0, 0.0)
+        self.subsample = max(1, int(odometry.get("subsample", 1)))
         self.equal_time_scans = 0
 
-    def register(self, scan: Scan) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Register one scan. Returns ``(T_L0_L, deskewed points (M,3), keep mask (N,))``:
-        the points are those of ``scan.points[keep]``, deskewed to ``scan.stamp``."""
+    def register(self, scan: Scan) -> np.ndarray:
+        """Register one scan; returns its pose ``T_L0_L`` at ``scan.stamp``.
+
+        kiss-icp gets every ``subsample``-th point in range (it voxelizes at ``voxel_size``
+        anyway); ``deskew_points`` deskews any subset of the scan with the final motion.
+        """
         r = np.linalg.norm(scan.points, axis=1)
-        keep = (r >= self.min_range) & (r <= self.max_range)
+        keep = np.flatnonzero((r >= self.min_range) & (r <= self.max_range))[:: self.subsample]
         pts = np.ascontiguousarray(scan.points[keep], dtype=np.float64)
         t = scan.times[keep]
         if pts.shape[0] < 10:
             raise OdometryError(f"scan at {scan.stamp:.3f} s has {pts.shape[0]} points in range")
         # all-equal per-point times abort the whole process inside kiss-icp (SOPHUS_ENSURE):
         # pass no timestamps then (no deskewing for that scan)
-        if self.deskew and np.ptp(t) > 0:
+        self._skewed = bool(self.deskew and np.ptp(scan.times) > 0)
+        if self._skewed:
             frame, _ = self.kiss.register_frame(pts, np.ascontiguousarray(t - t.min()))
         else:
             if self.deskew:
                 self.equal_time_scans += 1
             frame, _ = self.kiss.register_frame(pts, np.array([], dtype=np.float64))
         frame = np.asarray(frame)
-        if frame.shape[0] != pts.shape[0]:  # kiss-icp dropped points after all: use raw ones
-            frame = pts
         kiss_pose = np.array(self.kiss.last_pose, copy=True)
         if self._kiss_prev is None:
             pose = kiss_pose
@@ -92,10 +98,36 @@ class LidarOdometry:
             guess = self.pose @ np.linalg.inv(self._kiss_prev) @ kiss_pose
             pose = self._refine(frame, guess) if self.refinement else guess
         self._kiss_prev = kiss_pose
-        self.pose = pose
+        self._prev_pose, self.pose = self.pose, pose
+        self._t_range = (float(scan.times.min()), float(scan.times.max()))
         if self.refinement:
             self._add_to_map(frame, pose)
-        return pose, frame, keep
+        return pose
+
+    def deskew_points(self, points: np.ndarray, times: np.ndarray) -> np.ndarray:
+        """Points of the last registered scan (lidar frame at their own times) moved into the
+        lidar frame at the scan's stamp, assuming constant motion over the scan (the motion
+        of the last scan interval, as kiss-icp does)."""
+        from forestdata.geometry import se3_log
+
+        lo, hi = self._t_range
+        if not self._skewed or hi <= lo or len(points) == 0:
+            return points
+        xi = se3_log(np.linalg.inv(self._prev_pose) @ self.pose)  # motion over one scan
+        rho, w = xi[:3], xi[3:]
+        s = ((times - lo) / (hi - lo) - 1.0)[:, None]  # in [-1, 0]: 0 at the stamp
+        # rotation by s * w (Rodrigues, per point) plus translation s * rho (first order: the
+        # translation's rotation coupling is below a millimetre over one 0.1 s scan)
+        th = np.linalg.norm(w)
+        if th < 1e-12:
+            return points + s * rho
+        k = w / th
+        a = s * th
+        c, sn = np.cos(a), np.sin(a)
+        kxp = np.cross(k, points)
+        kdp = points @ k
+        rot = points * c + kxp * sn + np.outer(kdp, k) * (1.0 - c)
+        return rot + s * rho
 
     # --- refinement -------------------------------------------------------------------------
 
@@ -113,12 +145,12 @@ class LidarOdometry:
         self._map.append(np.asarray(pc.points))
         self._since_target += 1
         # rebuild the target (downsampled map + normals) every few scans: normals need density
-        if self._target is None or self._since_target >= max(1, len(self._map) // 3):
+        if self._target is None or self._since_target >= int(s["rebuild_every"]):
             o3d = self.o3d
             target = self._cloud(np.concatenate(list(self._map))).voxel_down_sample(
                 float(s["map_voxel_size"])
             )
-            target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.8, max_nn=20))
+            target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.8, max_nn=15))
             self._target = target
             self._since_target = 0
 
@@ -137,7 +169,7 @@ class LidarOdometry:
             reg.TransformationEstimationPointToPlane(
                 reg.TukeyLoss(k=float(s["max_correspondence"]))
             ),
-            reg.ICPConvergenceCriteria(max_iteration=20),
+            reg.ICPConvergenceCriteria(max_iteration=int(s["max_iterations"])),
         )
         if result.fitness < 0.2:  # too few matches: keep kiss-icp's motion
             return guess
@@ -155,16 +187,19 @@ def gravity_rotation(
     t_start: float,
     still_seconds: float,
     gyro_still: float,
+    orientation: np.ndarray | None = None,
 ) -> tuple[np.ndarray, str]:
     """Rotation ``R_map_base0`` that levels the base at ``t_start`` (zero yaw), and the method.
 
     From the mean specific force over the first window of ``still_seconds`` near ``t_start``
     (within 2 s before or after) in which the gyro stays below ``gyro_still`` (rad/s) and the
     force norm is within 0.5 m/s^2 of 9.81 (the robot stands still: the force is -gravity).
-    Without such a window: the mean force over the 0.5 s around ``t_start`` (method
-    ``mean_force_moving``). Accelerometer data ``acc``, ``gyro`` (K, 3) in the IMU frame.
+    Without such a window: the IMU's own orientation estimate at ``t_start`` when the messages
+    carry one (``orientation`` (K, 4) w, x, y, z of the IMU in a gravity-aligned frame; method
+    ``imu_orientation``), else the mean force over the 0.5 s around ``t_start`` (method
+    ``mean_force_moving``: tilted by accelerations). ``acc``, ``gyro`` (K, 3) in the IMU frame.
     """
-    from forestdata.geometry import rotation_between
+    from forestdata.geometry import quat_to_matrix, rot_z, rotation_between, yaw_of
 
     if len(t) == 0:
         return np.eye(3), "none (no IMU)"
@@ -181,6 +216,11 @@ def gravity_rotation(
             j = idx[ok[0]]
             g = f_base[j : j + hz].mean(axis=0)
             return rotation_between(g, [0.0, 0.0, 1.0]), "still_imu"
+    if orientation is not None and len(orientation):
+        q = orientation[int(np.argmin(np.abs(t - t_start)))]
+        if np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 0.01:
+            R_w_b = quat_to_matrix(q) @ R_base_imu.T
+            return rot_z(-yaw_of(R_w_b)) @ R_w_b, "imu_orientation"
     sel = np.abs(t - t_start) <= 0.25
     g = f_base[sel].mean(axis=0) if sel.any() else f_base[:10].mean(axis=0)
     return rotation_between(g, [0.0, 0.0, 1.0]), "mean_force_moving"
@@ -199,8 +239,9 @@ def scan_failures(
 
     Checks: speed above ``max_speed`` or rotation rate above ``max_rate`` (jumps); mean
     disagreement between the odometry rotation rate and the gyro (base frame) above
-    ``max_gyro_disagreement`` rad/s; between odometry forward speed and wheel odometry above
-    ``max_wheel_disagreement`` m/s (when wheel odometry exists). Returns a bool array (K,)
+    ``max_gyro_disagreement`` rad/s; odometry forward speed above the wheel odometry's by more
+    than ``max_wheel_disagreement`` m/s (when wheel odometry exists; one-sided, since wheels
+    that slip read high, which is no odometry failure). Returns a bool array (K,)
     (entry 0 False) and counts per reason.
     """
     from forestdata.geometry import invert_transform, so3_log
@@ -230,7 +271,10 @@ def scan_failures(
         mid = 0.5 * (stamps[:-1] + stamps[1:])
         vw = np.interp(mid, wheel_t, wheel_v)
         covered = (mid >= wheel_t[0]) & (mid <= wheel_t[-1])
-        wheel_bad = covered & (np.abs(rel[:, 0, 3] / dt - vw) > settings["max_wheel_disagreement"])
+        # one-sided: wheels that slip turn faster than the robot moves, which is no lidar
+        # failure; lidar motion well beyond the wheels' is
+        v_lidar = np.abs(rel[:, 0, 3] / dt)
+        wheel_bad = covered & (v_lidar - np.abs(vw) > settings["max_wheel_disagreement"])
     bad[1:] = jump | gyro_bad | wheel_bad
     counts = {"jump": int(jump.sum()), "gyro": int(gyro_bad.sum()), "wheel": int(wheel_bad.sum())}
     return bad, counts

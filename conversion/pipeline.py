@@ -213,6 +213,7 @@ def process_trajectory(
         T_map_L0 = None
         grid0 = None
         lidar_timeout = float(profile["lidar_timeout"])
+        near_r2 = (float(hm_cfg["map_radius_m"]) + 1.0) ** 2
         bar = tqdm(
             total=bag.count(roles["lidar"]),
             desc=f"{trajectory} lidar",
@@ -240,7 +241,7 @@ def process_trajectory(
                 continue
             t_odo = time.perf_counter()
             try:
-                T_L0_L, frame, keep = odo.register(scan)
+                T_L0_L = odo.register(scan)
             except Exception as e:  # a scan kiss-icp cannot use
                 if type(e).__name__ == "OdometryError" and "Open3D" in str(e):
                     raise
@@ -257,6 +258,7 @@ def process_trajectory(
                     scan.stamp,
                     float(profile["gravity"]["still_seconds"]),
                     float(profile["gravity"]["gyro_still"]),
+                    imu[:, 7:11],
                 )
                 T_map_L0 = make_transform(R_grav, np.zeros(3)) @ T_BL
                 grid0 = scan.stamp
@@ -285,8 +287,10 @@ def process_trajectory(
                         hm_file.append(h)
                         mask_file.append(m)
                         hm_ok.append(s1 - s0 <= lidar_timeout and bool(m.any()))
-            pts_map = frame @ T_map_L[:3, :3].T + T_map_L[:3, 3]
-            hmap.add(pts_map, scan.intensity[keep], T_map_B[:3, 3])
+            # full-resolution points near the robot, deskewed, into the map
+            near = np.einsum("ij,ij->i", scan.points[:, :2], scan.points[:, :2]) <= near_r2
+            pts = odo.deskew_points(scan.points[near], scan.times[near])
+            hmap.add(pts @ T_map_L[:3, :3].T + T_map_L[:3, 3], scan.intensity[near], T_map_B[:3, 3])
             _stage(stage, "heightmap", t_hm)
             stamps.append(scan.stamp)
             poses.append(T_map_B)
@@ -313,7 +317,10 @@ def process_trajectory(
 
         # --- pass 3: camera -----------------------------------------------------------------
         images = np.lib.format.open_memmap(
-            tmp / "observation.images.front.npy", mode="w+", dtype=np.uint8, shape=(n, 3, cam_size, cam_size)
+            tmp / "observation.images.front.npy",
+            mode="w+",
+            dtype=np.uint8,
+            shape=(n, 3, cam_size, cam_size),
         )
         cam_ok = np.zeros(n, dtype=bool)
         cam_counts = {"images": 0, "corrupt": 0}
@@ -349,8 +356,11 @@ def process_trajectory(
     bad_scan, fail_counts = scan_failures(
         stamps_a, poses_a, imu_t, gyro_base, wheel[:, 0], wheel[:, 1], profile["odometry"]
     )
-    smoothed = smooth_positions(stamps_a, poses_a, int(profile["labels"]["smooth_scans"]))
-    P = interpolate_poses(stamps_a, smoothed, grid)
+    label_poses, fusion_quality, rejected = label_trajectory(
+        stamps_a, poses_a, imu_t, gyro_base, acc @ T_BI[:3, :3].T, profile["labels"]
+    )
+    bad_scan |= rejected
+    P = interpolate_poses(stamps_a, label_poses, grid)
     lin, ang = velocity_labels(P, DT)
     # a frame's velocity is valid when (t-dt, t] lies inside the scan span, between scans no
     # further apart than the lidar timeout, and no scan interval touching it failed
@@ -381,6 +391,7 @@ def process_trajectory(
         "pose.orientation": matrix_to_quat(P[:, :3, :3]).astype(np.float32),
     }
     quality = {
+        "label_trajectory": fusion_quality,
         "odometry_failures": fail_counts,
         "odometry_failed_frames": int((~vel_ok[1:]).sum()),
         "gravity_method": gravity_method,
@@ -438,6 +449,54 @@ def process_trajectory(
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)
     return final
+
+
+def label_trajectory(stamps, poses, imu_t, gyro_base, acc_base, settings: dict):
+    """The base poses at the scan stamps that the labels are computed from.
+
+    With an IMU (and ``settings['fusion']``): lidar-inertial smoothing (``fusion``): fused
+    attitude, RTS-smoothed positions; scans the innovation gate rejects are returned as a mask.
+    Without: positions smoothed by ``smooth_positions`` over ``smooth_scans`` scans.
+    Returns ``(poses (K, 4, 4), quality dict, rejected (K,) bool)``.
+    """
+    from forestdata.conversion.fusion import fuse_attitude, smooth_positions_imu
+
+    k = len(stamps)
+    if settings.get("fusion", True) and len(imu_t) > 10 and k > 5:
+        R, bias = fuse_attitude(stamps, poses, imu_t, gyro_base, float(settings["tau"]))
+        p, _, rejected = smooth_positions_imu(
+            stamps,
+            poses[:, :3, 3],
+            imu_t,
+            acc_base,
+            R,
+            sigma_lidar=float(settings["sigma_lidar"]),
+            sigma_acc=float(settings["sigma_acc"]),
+            sigma_bias=float(settings["sigma_bias"]),
+            gate=float(settings["gate"]),
+        )
+        # mean specific force in the map frame: +g up when the map is level (check)
+        f_map = np.einsum("nij,nj->ni", R, _at(stamps, imu_t, acc_base))
+        tilt = float(
+            np.degrees(np.arccos(np.clip(f_map.mean(0)[2] / np.linalg.norm(f_map.mean(0)), -1, 1)))
+        )
+        q = {
+            "method": "lidar_imu_smoother",
+            "gyro_bias": bias.tolist(),
+            "rejected_scans": int(rejected.sum()),
+            "gravity_tilt_check_deg": tilt,
+        }
+        return make_transform(R, p), q, rejected
+    out = smooth_positions(stamps, poses, int(settings["smooth_scans"]))
+    return (
+        out,
+        {"method": "savgol", "smooth_scans": int(settings["smooth_scans"])},
+        np.zeros(k, dtype=bool),
+    )
+
+
+def _at(tq, t, y):
+    return np.stack([np.interp(tq, t, y[:, i]) for i in range(y.shape[1])], axis=1)
 
 
 def smooth_positions(stamps: np.ndarray, poses: np.ndarray, window: int) -> np.ndarray:

@@ -19,7 +19,7 @@ below in ``DEFAULTS``):
 - ``heightmap``: ``cells``, ``size_m``, ``map_radius_m``, ``max_scans``.
 - ``camera``: ``image_size``; ``command_timeout`` (s); ``imu_timeout`` (s);
   ``gravity``: ``still_seconds``, ``gyro_still`` (rad/s).
-- ``labels``: ``smooth_scans`` (odd; 0 = off), see ``pipeline.smooth_positions``.
+- ``labels``: the label trajectory (``pipeline.label_trajectory``, ``conversion.fusion``).
 - ``sites``: bag stem -> ``{site, trajectory}``; ``terrain_classes``: names in index order.
 """
 
@@ -54,22 +54,25 @@ DEFAULTS: dict[str, Any] = {
     "extrinsics": {},
     "lidar": {"model": "HDL32E", "min_range": 1.0, "max_range": 60.0},
     "odometry": {
-        "voxel_size": 0.5,
+        "voxel_size": 1.0,  # kiss-icp only seeds the refinement: coarse and fast
         "max_range": 40.0,
         "min_range": 1.0,
         "deskew": True,
         "max_points_per_voxel": 20,
+        "subsample": 2,  # kiss-icp gets every k-th point (it voxelizes anyway)
         # failure detection
         "max_speed": 3.0,  # m/s: faster motion between scans is a jump
         "max_rate": 3.0,  # rad/s
         "max_gyro_disagreement": 0.35,  # rad/s between scan rotation and integrated gyro
-        "max_wheel_disagreement": 1.0,  # m/s between scan speed and wheel odometry
+        "max_wheel_disagreement": 1.0,  # m/s of scan speed above the wheel odometry
     },
     "refinement": {
         "enabled": True,
-        "voxel_size": 0.2,
-        "map_voxel_size": 0.2,
+        "voxel_size": 0.25,
+        "map_voxel_size": 0.25,
         "map_scans": 10,
+        "rebuild_every": 4,
+        "max_iterations": 12,  # scans between rebuilds of the target map (and its normals)
         "max_correspondence": 0.5,
         "max_range": 25.0,
         "imu_attitude_weight": 0.02,
@@ -80,7 +83,16 @@ DEFAULTS: dict[str, Any] = {
     "imu_timeout": 0.05,
     "lidar_timeout": 0.25,
     # velocity labels: positions smoothed over this many scans (Savitzky-Golay, quadratic)
-    "labels": {"smooth_scans": 7},
+    # label trajectory: lidar-IMU smoother (conversion.fusion), or without IMU Savitzky-Golay
+    "labels": {
+        "fusion": True,
+        "tau": 1.0,  # s, attitude: gyro over lidar time constant
+        "sigma_lidar": 0.04,  # m per scan
+        "sigma_acc": 0.1,  # m/s^2
+        "sigma_bias": 0.02,  # m/s^2 / sqrt(s)
+        "gate": 6.0,  # sigmas
+        "smooth_scans": 7,
+    },
     "gravity": {"still_seconds": 1.0, "gyro_still": 0.05},
     "sites": {},
     "terrain_classes": [],

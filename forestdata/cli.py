@@ -67,3 +67,19 @@ from forestdata.models import cli as models_cli  # noqa: E402
 app.command("zoo")(models_cli.zoo)
 app.command("train")(models_cli.train)
 app.command("eval")(models_cli.eval)
+
+
+@app.command()
+def demo(
+    out: Path = typer.Option(Path("demo-output"), "--out", help="Output folder (resumable)."),
+    site: str = typer.Option("maple-grove", "--site", help="Simulated site preset."),
+    trajectories: int = typer.Option(4, "--trajectories", help="Trajectories (= LOO folds)."),
+    minutes: float = typer.Option(1.0, "--minutes", help="Minutes per trajectory."),
+    preset: str = typer.Option("tiny", "--preset", help="Model preset (tiny, cpu, paper)."),
+    steps: int = typer.Option(300, "--steps", help="Training steps per model and fold."),
+    jobs: int = typer.Option(2, "--jobs", help="Parallel conversion processes."),
+) -> None:
+    """The main job on the embedded default data: simulate -> convert -> train -> evaluate."""
+    from forestdata.demo import run_demo
+
+    run_demo(out, site, trajectories, minutes, preset=preset, steps=steps, jobs=jobs)

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-
 from forestdata.models.config import MODALITY_NAMES
 from forestdata.models.distributions import yaw_quaternion
+
 from forestdata.schema import DT
 
 

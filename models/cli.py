@@ -88,9 +88,18 @@ def eval(  # noqa: A001 - the command's name
             folds = [fold] if fold is not None else range(len(trajs))
             for k in folds:
                 path = ev.run_fold(
-                    model, data, out, k, site=site, preset=preset, steps=steps,
-                    overrides=parse_overrides(set_), conditions=conditions, horizons=horizons,
-                    stride=stride, progress=not quiet,
+                    model,
+                    data,
+                    out,
+                    k,
+                    site=site,
+                    preset=preset,
+                    steps=steps,
+                    overrides=parse_overrides(set_),
+                    conditions=conditions,
+                    horizons=horizons,
+                    stride=stride,
+                    progress=not quiet,
                 )
                 typer.echo(f"fold {k}: {path}")
             if fold is not None and not collect:
@@ -116,6 +125,10 @@ def eval(  # noqa: A001 - the command's name
     (out / f"{model[0]}.json").write_text(json.dumps({"summary": summary, "errors": res}))
     table = ev.summary_markdown(model[0], summary)
     (out / f"{model[0]}.md").write_text(table)
+    if episodes:
+        ev.plot_velocity_predictions(
+            predictor, ev.episode_window(ds, episodes[0]), out / f"velocity_{model[0]}.png"
+        )
     if checkpoint is not None:
         from forestdata.models.train import write_model_card
 

@@ -156,7 +156,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "train": {
             "batch_size": 16,
             "seq_len": 32,
-            "steps": 3000,
+            "steps": 2000,
             "lr": 1e-3,
             "log_every": 25,
             "checkpoint_every": 500,

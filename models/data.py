@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-
 from forestdata.models.config import IMAGE_MODALITIES, MODALITY_NAMES
 
 #: Names with normalisation statistics (loader ``stats`` names).
@@ -124,19 +123,23 @@ def prepare_inputs(
         x = batch[m].to(device).float()
         present = available[..., j]
         if m in IMAGE_MODALITIES:
+            # pool first (cheaper), then normalise: a per-channel affine map commutes with
+            # averaging
             keep = present.view(*present.shape, 1, 1, 1)
-            x = torch.where(keep, normalizer.normalize(m, x), torch.zeros_like(x))
             if m == "lidar":
                 mask = batch["lidar_mask"].to(device).float().unsqueeze(2)  # (B, T, 1, n, n)
-                x = x * mask
                 pooled_mask = _pool(mask, image_size)
                 # mean over the occupied cells of each pooled cell
-                pooled = _pool(x, image_size) / pooled_mask.clamp_min(1e-6)
-                obs[m] = torch.cat([pooled, pooled_mask], dim=2)
-                targets[m] = pooled
+                x = _pool(x * mask, image_size) / pooled_mask.clamp_min(1e-6)
+                x = torch.where(keep, normalizer.normalize(m, x), torch.zeros_like(x))
+                x = x * (pooled_mask > 0)
+                obs[m] = torch.cat([x, pooled_mask], dim=2)
+                targets[m] = x
                 weights[m] = pooled_mask
             else:
-                obs[m] = targets[m] = _pool(x, image_size)
+                x = _pool(x, image_size)
+                x = torch.where(keep, normalizer.normalize(m, x), torch.zeros_like(x))
+                obs[m] = targets[m] = x
         else:
             keep = present.unsqueeze(-1)
             xn = torch.where(keep, normalizer.normalize(m, x), torch.zeros_like(x))

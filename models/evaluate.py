@@ -23,10 +23,10 @@ from typing import Any
 
 import numpy as np
 import torch
-
-from forestdata.loader import load_episodes
 from forestdata.models.config import MODALITY_NAMES
 from forestdata.models.distributions import integrate_poses
+
+from forestdata.loader import load_episodes
 from forestdata.schema import DT
 
 CONDITIONS: dict[str, tuple[str, ...]] = {
@@ -80,18 +80,34 @@ def summarize(errors: np.ndarray) -> dict[str, float]:
     """Median, first and third quartiles, mean and RMSE of an error sample (metres)."""
     e = np.asarray(errors, dtype=float)
     if e.size == 0:
-        return {"n": 0, "median": float("nan"), "q1": float("nan"), "q3": float("nan"),
-                "mean": float("nan"), "rmse": float("nan")}
+        return {
+            "n": 0,
+            "median": float("nan"),
+            "q1": float("nan"),
+            "q3": float("nan"),
+            "mean": float("nan"),
+            "rmse": float("nan"),
+        }
     q1, med, q3 = np.percentile(e, [25, 50, 75])
-    return {"n": int(e.size), "median": float(med), "q1": float(q1), "q3": float(q3),
-            "mean": float(e.mean()), "rmse": float(np.sqrt((e**2).mean()))}
+    return {
+        "n": int(e.size),
+        "median": float(med),
+        "q1": float(q1),
+        "q3": float(q3),
+        "mean": float(e.mean()),
+        "rmse": float(np.sqrt((e**2).mean())),
+    }
 
 
 def applicable(predictor, condition: tuple[str, ...]) -> bool:
     """A predictor is evaluated under a condition if it has the modalities it requires; the
     ones without ablation support (``rssm-concat``, and the baselines, whose predictions are the
-    same under every condition) only under ``all``."""
+    same under every condition) only under ``all``; a learned model only under conditions that
+    keep at least one of its modalities."""
     if not set(predictor.required) <= set(condition):
+        return False
+    known = getattr(predictor, "modalities", None)  # a learned model's modalities
+    if known is not None and not set(known) & set(condition):
         return False
     return predictor.ablation or tuple(condition) == CONDITIONS["all"]
 
@@ -193,12 +209,29 @@ def run_fold(
                 steps is None or json.loads(meta.read_text())["steps_done"] >= steps
             )
             if not done:
-                train(name, data_root, folder, preset=preset, exclude_trajectories=[held],
-                      steps=steps, resume=True, overrides=overrides, progress=progress)
+                train(
+                    name,
+                    data_root,
+                    folder,
+                    preset=preset,
+                    exclude_trajectories=[held],
+                    steps=steps,
+                    resume=True,
+                    overrides=overrides,
+                    progress=progress,
+                )
         predictor = get_predictor(name, folder)
-        record["models"][name] = evaluate_predictor(
-            predictor, ds, episodes, conditions, horizons, stride
-        )
+        res = evaluate_predictor(predictor, ds, episodes, conditions, horizons, stride)
+        record["models"][name] = res
+        if folder is not None:
+            from forestdata.models.train import write_model_card
+
+            summary = {
+                c: {h: {k: v for k, v in r.items() if k != "pose_error"} for h, r in hs.items()}
+                for c, hs in res.items()
+            }
+            note = f"Leave-one-trajectory-out fold {fold}: held-out trajectory `{held}`.\n\n"
+            write_model_card(folder, results=note + summary_markdown(name, summary))
     path = fold_dir / f"{fold}-{held}.json"
     path.write_text(json.dumps(record))
     return path
@@ -247,9 +280,14 @@ def results_markdown(results: dict[str, Any]) -> str:
     lines.append("Folds: " + ", ".join(f"{f['fold']}={f['trajectory']}" for f in results["folds"]))
     hnames = sorted({h for m in results["models"].values() for c in m.values() for h in c})
     for h in hnames:
-        lines += ["", f"## Horizon {h}: final translation error (m)", "",
-                  "| model | condition | headline (mean of fold medians) | pooled median | q1 "
-                  "| q3 | mean | RMSE | n |", "|---|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            f"## Horizon {h}: final translation error (m)",
+            "",
+            "| model | condition | headline (mean of fold medians) | pooled median | q1 "
+            "| q3 | mean | RMSE | n |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
         for model, conds in results["models"].items():
             for cname, hs in conds.items():
                 if h not in hs:
@@ -262,15 +300,19 @@ def results_markdown(results: dict[str, Any]) -> str:
                 )
         lines += ["", f"### Per fold, horizon {h} (median m)", ""]
         fold_names = [f"{f['fold']}:{f['trajectory']}" for f in results["folds"]]
-        lines += ["| model | condition | " + " | ".join(fold_names) + " |",
-                  "|---|---|" + "---|" * len(fold_names)]
+        lines += [
+            "| model | condition | " + " | ".join(fold_names) + " |",
+            "|---|---|" + "---|" * len(fold_names),
+        ]
         for model, conds in results["models"].items():
             for cname, hs in conds.items():
                 if h not in hs:
                     continue
                 by_fold = {s["fold"]: s["median"] for s in hs[h]["per_fold"]}
-                cells = [f"{by_fold[f['fold']]:.3f}" if f["fold"] in by_fold else "-"
-                         for f in results["folds"]]
+                cells = [
+                    f"{by_fold[f['fold']]:.3f}" if f["fold"] in by_fold else "-"
+                    for f in results["folds"]
+                ]
                 lines.append(f"| {model} | {cname} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -297,8 +339,7 @@ def plot_violins(out: Path, pooled: dict[tuple[str, str, str], list[float]]) -> 
             q1, med, q3 = np.percentile(d, [25, 50, 75])
             ax.hlines([q1, q3], i - 0.2, i + 0.2, linestyles="dotted", colors="k")
             ax.hlines(med, i - 0.25, i + 0.25, colors="k")
-            ax.text(i, np.max(d), f"{med:.3f}", ha="center",
-                    va="bottom", fontsize=8)
+            ax.text(i, np.max(d), f"{med:.3f}", ha="center", va="bottom", fontsize=8)
         ax.set_xticks(range(1, len(keys) + 1))
         ax.set_xticklabels([f"{m}\n{c}" for m, c, _ in keys], fontsize=7, rotation=30)
         ax.set_ylabel(f"final translation error at {h} (m)")
@@ -325,3 +366,41 @@ def summary_markdown(model: str, summary: dict[str, dict[str, dict]]) -> str:
                 f"| {r['mean']:.3f} | {r['rmse']:.3f} | {r['n']} |"
             )
     return "\n".join(lines) + "\n"
+
+
+def plot_velocity_predictions(
+    predictor,
+    window: dict,
+    path: Path,
+    condition: tuple[str, ...] = MODALITY_NAMES,
+    horizon: int = 10,
+    every: int = 20,
+    frames: int = 300,
+) -> Path:
+    """Predicted vs measured forward velocity: the measured ``linear_velocity.x`` over the first
+    ``frames`` frames, and the ``horizon``-step prediction from every ``every``-th start."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = min(len(window["action"]), frames + horizon + 1)
+    starts = np.arange(MIN_CONTEXT, n - horizon, every)
+    lin, _ = predictor.predict_episode(window, condition, starts, horizon)
+    t = np.arange(n) * DT
+    fig, ax = plt.subplots(figsize=(9, 3))
+    measured = window["linear_velocity"][:n, 0].numpy()
+    ok = window["available"][:n, MODALITY_NAMES.index("linear_velocity")].numpy()
+    ax.plot(t[ok], measured[ok], "k.", ms=2, label="measured")
+    ax.plot(t, window["action"][:n, 0].numpy(), color="0.7", lw=1, label="command")
+    for i, s in enumerate(starts):
+        ax.plot(t[s + 1 : s + 1 + horizon], lin[i, :, 0].numpy(), "C1", lw=1.2,
+                label="predicted" if i == 0 else None)  # fmt: skip
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("forward velocity (m/s)")
+    ax.set_title(f"{getattr(predictor, 'name', '')}: {horizon * DT:g} s predictions")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return Path(path)

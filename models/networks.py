@@ -49,7 +49,7 @@ class ConvEncoder(nn.Module):
 
 
 class ConvDecoder(nn.Module):
-    """``(N, features)`` -> ``(N, C, S, S)`` image mean (transposed convs, mirror of the encoder)."""
+    """``(N, features)`` -> ``(N, C, S, S)`` image mean (transposed convs, the encoder mirrored)."""
 
     def __init__(self, features: int, channels: int, size: int, depth: int) -> None:
         super().__init__()

@@ -25,11 +25,10 @@ weight.
 from __future__ import annotations
 
 import torch
-
 from forestdata.models.config import IMAGE_MODALITIES, ModelConfig
 from forestdata.models.data import ModelInputs
 from forestdata.models.distributions import kendall_quaternion_loss, kl_gaussian
-from forestdata.models.rssm import Filtered, MRSSM
+from forestdata.models.rssm import MRSSM, Filtered
 
 
 def sample_subsets(

@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
 from forestdata.models.baselines import action_windows
 from forestdata.models.config import Config
 from forestdata.models.data import ModelInputs, Normalizer, collate, prepare_inputs
 from forestdata.models.distributions import integrate_poses, quaternion_normalize
 from forestdata.models.rssm import MRSSM, Filtered
+
 from forestdata.schema import DT
 
 CONFIG_FILE = "config.json"
@@ -43,7 +43,7 @@ def pick_device(name: str = "auto") -> torch.device:
 
 @dataclass
 class LatentState:
-    """The filtered state at frame ``t``: belief ``h_t`` ``(B, belief)`` and ``s_t`` ``(B, state)``."""
+    """The filtered state at frame ``t``: ``h_t`` ``(B, belief)`` and ``s_t`` ``(B, state)``."""
 
     belief: torch.Tensor
     state: torch.Tensor
@@ -69,6 +69,7 @@ class DynamicsModel:
             tuple(config.model.modalities) if config.model.fusion == "concat" else ()
         )
         self.ablation = config.model.fusion == "poe"
+        self.modalities: tuple[str, ...] = tuple(model.modalities)
 
     # -- inputs ------------------------------------------------------------------------------
     def inputs(self, window: dict, modalities: tuple[str, ...] | None = None) -> ModelInputs:
@@ -84,10 +85,15 @@ class DynamicsModel:
             self.device,
         )
         if modalities is not None:
-            unknown = set(modalities) - set(self.model.modalities)
-            if unknown and self.config.model.fusion == "concat":
-                raise ValueError(f"{self.name}: needs all of {self.model.modalities}")
-            keep = torch.tensor([m in modalities for m in self.model.modalities], device=self.device)
+            missing = set(self.model.modalities) - set(modalities)
+            if missing and self.config.model.fusion == "concat":
+                raise ValueError(
+                    f"{self.name}: concatenation fusion needs all of {self.model.modalities}; "
+                    f"{sorted(missing)} removed"
+                )
+            keep = torch.tensor(
+                [m in modalities for m in self.model.modalities], device=self.device
+            )
             inp.available = inp.available & keep
         return inp
 
@@ -132,7 +138,9 @@ class DynamicsModel:
             raise ValueError(f"{self.name}: the model does not decode both velocities")
         dec = self.model.decode(beliefs, states, tuple(wanted))
         out = {
-            "linear_velocity": self.normalizer.denormalize("linear_velocity", dec["linear_velocity"]),
+            "linear_velocity": self.normalizer.denormalize(
+                "linear_velocity", dec["linear_velocity"]
+            ),
             "angular_velocity": quaternion_normalize(dec["angular_velocity"]),
         }
         for m in ("camera", "lidar"):
@@ -188,11 +196,17 @@ class DynamicsModel:
             if not (folder / f).is_file():
                 raise FileNotFoundError(f"{folder}: no {f}; is this a trained model folder?")
         config = Config.from_dict(json.loads((folder / CONFIG_FILE).read_text()))
-        meta = json.loads((folder / META_FILE).read_text()) if (folder / META_FILE).is_file() else {}
+        meta = (
+            json.loads((folder / META_FILE).read_text()) if (folder / META_FILE).is_file() else {}
+        )
         dev = pick_device(device)
         model = MRSSM(config.model)
-        model.load_state_dict(torch.load(folder / WEIGHTS_FILE, map_location=dev, weights_only=True))
-        return cls(model, Normalizer.load(folder / STATS_FILE), config, meta.get("model", "model"), dev)
+        model.load_state_dict(
+            torch.load(folder / WEIGHTS_FILE, map_location=dev, weights_only=True)
+        )
+        return cls(
+            model, Normalizer.load(folder / STATS_FILE), config, meta.get("model", "model"), dev
+        )
 
 
 def load_model(folder: str | Path, device: str = "auto") -> DynamicsModel:

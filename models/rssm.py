@@ -14,12 +14,11 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
-from torch import nn
-
 from forestdata.models.config import IMAGE_MODALITIES, VECTOR_SIZES, ModelConfig
 from forestdata.models.data import ModelInputs
 from forestdata.models.distributions import product_of_experts
 from forestdata.models.networks import ConvDecoder, ConvEncoder, mlp
+from torch import nn
 
 
 @dataclass
@@ -176,15 +175,14 @@ class MRSSM(nn.Module):
             if self.cfg.fusion == "poe":
                 means = torch.cat([p_mean[None], e_mean[:, :, k]], 0)  # (1 + M, B, S)
                 stds = torch.cat([p_std[None], e_std[:, :, k]], 0)
-                present = torch.cat([torch.ones(1, b, dtype=torch.bool, device=device),
-                                     mask[:, k].T], 0)  # (1 + M, B)
+                present = torch.cat(
+                    [torch.ones(1, b, dtype=torch.bool, device=device), mask[:, k].T], 0
+                )  # (1 + M, B)
                 q_mean, q_std = product_of_experts(means, stds, present)
             else:
                 q_mean, q_std = self._gaussian(self.posterior_net(torch.cat([h, concat[:, k]], -1)))
             s = q_mean + q_std * torch.randn_like(q_std) if sample else q_mean
-            for name, v in zip(
-                out, (h, s, p_mean, p_std, q_mean, q_std), strict=True
-            ):
+            for name, v in zip(out, (h, s, p_mean, p_std, q_mean, q_std), strict=True):
                 out[name].append(v)
             a_prev = inputs.action[:, k]
         return Filtered(**{k: torch.stack(v, 1) for k, v in out.items()})

@@ -24,8 +24,6 @@ from typing import Any
 
 import numpy as np
 import torch
-
-from forestdata.loader import load_episodes
 from forestdata.models.config import MODALITY_NAMES, Config, make_config
 from forestdata.models.data import Normalizer, collate, prepare_inputs
 from forestdata.models.objectives import compute_losses
@@ -38,6 +36,8 @@ from forestdata.models.predictor import (
 )
 from forestdata.models.rssm import MRSSM
 from forestdata.models.zoo import get_entry
+
+from forestdata.loader import load_episodes
 
 CHECKPOINT_FILE = "checkpoint.pt"
 CURVES_CSV = "curves.csv"
@@ -168,7 +168,9 @@ def train(
     trajectories; only ``sites`` when given) and write the model folder ``out_dir``."""
     entry = get_entry(model_name)
     if not entry.learned:
-        raise ValueError(f"{model_name!r} is a baseline with nothing to train; evaluate it directly")
+        raise ValueError(
+            f"{model_name!r} is a baseline with nothing to train; evaluate it directly"
+        )
     out = Path(out_dir)
     ckpt_path = out / CHECKPOINT_FILE
     if resume and ckpt_path.is_file():
@@ -201,9 +203,7 @@ def train(
         raise ValueError(f"{data_root}: no training episode has {tc.seq_len} frames (seq_len)")
 
     out.mkdir(parents=True, exist_ok=True)
-    normalizer = (
-        Normalizer.load(out / STATS_FILE) if old_meta else Normalizer(ds.stats(episodes))
-    )
+    normalizer = Normalizer.load(out / STATS_FILE) if old_meta else Normalizer(ds.stats(episodes))
     normalizer.save(out / STATS_FILE)
     (out / CONFIG_FILE).write_text(json.dumps(cfg.to_dict(), indent=1))
 
@@ -254,9 +254,7 @@ def train(
     while step < tc.steps:
         idx = rng.integers(len(windows), size=tc.batch_size)
         batch = collate([windows[int(i)] for i in idx])
-        inputs = prepare_inputs(
-            batch, normalizer, model.modalities, cfg.model.image_size, device
-        )
+        inputs = prepare_inputs(batch, normalizer, model.modalities, cfg.model.image_size, device)
         total, terms, metrics = compute_losses(model, inputs)
         opt.zero_grad(set_to_none=True)
         total.backward()
@@ -274,8 +272,10 @@ def train(
             }
             rows.append(row)
             if bar is not None:
-                short = {k.replace("recon_", "").replace("_velocity", "_v"): f"{v:.3g}"
-                         for k, v in last_terms.items()}
+                short = {
+                    k.replace("recon_", "").replace("_velocity", "_v"): f"{v:.3g}"
+                    for k, v in last_terms.items()
+                }
                 bar.set_postfix(short, refresh=False)
         if bar is not None:
             bar.update(1)

@@ -21,7 +21,9 @@ ZOO: dict[str, ZooEntry] = {
     for e in (
         ZooEntry("control", "baseline: the robot is always at its commanded velocity", False),
         ZooEntry(
-            "constant-velocity", "baseline: the last measured velocity, held over the horizon", False
+            "constant-velocity",
+            "baseline: the last measured velocity, held over the horizon",
+            False,
         ),
         ZooEntry(
             "rssm-concat",

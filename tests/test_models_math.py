@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 import torch
-
 from forestdata.models.config import make_config, parse_overrides
 from forestdata.models.distributions import (
     integrate_poses,

@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from forestdata.models.config import MODALITY_NAMES, make_config
 from forestdata.models.data import STAT_NAMES, Normalizer, prepare_inputs
 from forestdata.models.distributions import kl_gaussian
@@ -21,7 +20,10 @@ LIN, CAM = MODALITY_NAMES.index("linear_velocity"), MODALITY_NAMES.index("camera
 def _normalizer() -> Normalizer:
     sizes = {"action": 2, "angular_velocity": 4}
     return Normalizer(
-        {n: {"mean": np.zeros(sizes.get(n, 3)), "std": np.ones(sizes.get(n, 3))} for n in STAT_NAMES}
+        {
+            n: {"mean": np.zeros(sizes.get(n, 3)), "std": np.ones(sizes.get(n, 3))}
+            for n in STAT_NAMES
+        }
     )
 
 
@@ -53,7 +55,9 @@ def _inputs(model: MRSSM, batch: dict) -> object:
 
 
 def _grad_norm(loss: torch.Tensor, module: torch.nn.Module) -> float:
-    grads = torch.autograd.grad(loss, list(module.parameters()), retain_graph=True, allow_unused=True)
+    grads = torch.autograd.grad(
+        loss, list(module.parameters()), retain_graph=True, allow_unused=True
+    )
     return sum(float(g.abs().sum()) for g in grads if g is not None)
 
 
@@ -86,8 +90,14 @@ def test_newelbo_kl_uses_full_posterior_and_subsampled_prior():
 
     pm, ps = gauss()
     qm, qs = gauss()
-    f = Filtered(torch.randn(2 * B, T, 32, generator=g), torch.randn(2 * B, T, s, generator=g),
-                 pm, ps, qm, qs)
+    f = Filtered(
+        torch.randn(2 * B, T, 32, generator=g),
+        torch.randn(2 * B, T, s, generator=g),
+        pm,
+        ps,
+        qm,
+        qs,
+    )
     full = torch.ones(B, T, 5, dtype=torch.bool)
     sub = full & _camera_only()[:, None]
     for objective, q_rows in (("newelbo", slice(0, B)), ("mvae", slice(B, 2 * B))):

@@ -9,15 +9,15 @@ import json
 import numpy as np
 import pytest
 import torch
-from typer.testing import CliRunner
-
-from forestdata.cli import app
-from forestdata.loader import load_episodes
 from forestdata.models import load_model
 from forestdata.models.evaluate import CONDITIONS, episode_window, evaluate_predictor
 from forestdata.models.synthetic import write_traction_dataset
 from forestdata.models.train import train
 from forestdata.models.zoo import ZOO, baseline
+from typer.testing import CliRunner
+
+from forestdata.cli import app
+from forestdata.loader import load_episodes
 
 torch.set_num_threads(1)
 FAST = {
@@ -38,14 +38,30 @@ def toy_root(tmp_path_factory):
 @pytest.fixture(scope="module")
 def fast_model(toy_root, tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "fast"
-    train("mrssm-newelbo", toy_root, out, preset="tiny", exclude_trajectories=["toy-3"],
-          steps=6, overrides=FAST, progress=False)
+    train(
+        "mrssm-newelbo",
+        toy_root,
+        out,
+        preset="tiny",
+        exclude_trajectories=["toy-3"],
+        steps=6,
+        overrides=FAST,
+        progress=False,
+    )
     return out
 
 
 def test_learning_reduces_every_term_and_beats_control(toy_root, tmp_path):
-    out = train("mrssm-newelbo", toy_root, tmp_path / "m", preset="tiny", steps=300,
-                exclude_trajectories=["toy-3"], overrides={"train.threads": 1}, progress=False)
+    out = train(
+        "mrssm-newelbo",
+        toy_root,
+        tmp_path / "m",
+        preset="tiny",
+        steps=300,
+        exclude_trajectories=["toy-3"],
+        overrides={"train.threads": 1},
+        progress=False,
+    )
     rows = list(csv.DictReader(open(out / "curves.csv")))
     terms = [k for k in rows[0] if k.startswith(("recon_", "kl_")) and not k.endswith("_raw")]
     assert len(terms) == 12
@@ -59,14 +75,23 @@ def test_learning_reduces_every_term_and_beats_control(toy_root, tmp_path):
     model = evaluate_predictor(load_model(out, "cpu"), ds, held, conds, {"1s": 10})
     control = evaluate_predictor(baseline("control"), ds, held, conds, {"1s": 10})
     for c in conds:
-        assert model[c]["1s"]["velocity_error_mean"] < 0.8 * control["all"]["1s"][
-            "velocity_error_mean"
-        ], (c, model[c]["1s"]["velocity_error_mean"], control["all"]["1s"]["velocity_error_mean"])
+        assert (
+            model[c]["1s"]["velocity_error_mean"]
+            < 0.8 * control["all"]["1s"]["velocity_error_mean"]
+        ), (c, model[c]["1s"]["velocity_error_mean"], control["all"]["1s"]["velocity_error_mean"])
 
 
 def test_model_folder_contents(fast_model, toy_root):
-    for f in ("model.pt", "config.json", "normalization.json", "meta.json", "checkpoint.pt",
-              "curves.csv", "curves.png", "model_card.md"):
+    for f in (
+        "model.pt",
+        "config.json",
+        "normalization.json",
+        "meta.json",
+        "checkpoint.pt",
+        "curves.csv",
+        "curves.png",
+        "model_card.md",
+    ):
         assert (fast_model / f).is_file(), f
     ds = load_episodes(toy_root)
     stats = json.loads((fast_model / "normalization.json").read_text())
@@ -113,23 +138,36 @@ def test_inference_api(fast_model, toy_root):
     # the modality subset matters
     other = model.filter(window, modalities=("linear_velocity", "angular_velocity"))
     assert not torch.allclose(other.state, state.state)
-    pos, ori = model.predict_poses(state, actions, window["pose_position"][-1],
-                                   window["pose_orientation"][-1])
+    pos, ori = model.predict_poses(
+        state, actions, window["pose_position"][-1], window["pose_orientation"][-1]
+    )
     assert pos.shape == (7, 5, 3) and ori.shape == (7, 5, 4)
 
 
 def test_baseline_and_concat_entries(toy_root, tmp_path):
     with pytest.raises(ValueError, match="baseline"):
         train("control", toy_root, tmp_path / "c", preset="tiny", steps=1, progress=False)
-    out = train("rssm-concat", toy_root, tmp_path / "concat", preset="tiny", steps=2,
-                overrides=FAST, progress=False)
+    out = train(
+        "rssm-concat",
+        toy_root,
+        tmp_path / "concat",
+        preset="tiny",
+        steps=2,
+        overrides=FAST,
+        progress=False,
+    )
     m = load_model(out, "cpu")
     assert m.config.model.fusion == "concat" and not m.ablation
     ds = load_episodes(toy_root)
     res = evaluate_predictor(m, ds, [0], None, {"1s": 10}, stride=20)
     assert list(res) == ["all"]  # no ablation for the concatenation baseline
-    assert set(ZOO) == {"control", "constant-velocity", "rssm-concat", "mrssm-mvae",
-                        "mrssm-newelbo"}
+    assert set(ZOO) == {
+        "control",
+        "constant-velocity",
+        "rssm-concat",
+        "mrssm-mvae",
+        "mrssm-newelbo",
+    }
 
 
 def test_cli_zoo_train_eval_loo(toy_root, tmp_path):
@@ -137,24 +175,81 @@ def test_cli_zoo_train_eval_loo(toy_root, tmp_path):
     r = runner.invoke(app, ["zoo"])
     assert r.exit_code == 0 and all(name in r.output for name in ZOO)
     sets = [x for k, v in FAST.items() for x in ("--set", f"{k}={v}")]
-    r = runner.invoke(app, ["train", "--model", "mrssm-mvae", "--data", str(toy_root), "--out",
-                            str(tmp_path / "mvae"), "--preset", "tiny", "--steps", "2",
-                            "--exclude-trajectory", "toy-0", "--quiet", *sets])
+    r = runner.invoke(
+        app,
+        [
+            "train",
+            "--model",
+            "mrssm-mvae",
+            "--data",
+            str(toy_root),
+            "--out",
+            str(tmp_path / "mvae"),
+            "--preset",
+            "tiny",
+            "--steps",
+            "2",
+            "--exclude-trajectory",
+            "toy-0",
+            "--quiet",
+            *sets,
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "mvae" / "meta.json").read_text())["steps_done"] == 2
-    r = runner.invoke(app, ["eval", "--model", "mrssm-mvae", "--checkpoint", str(tmp_path / "mvae"),
-                            "--data", str(toy_root), "--out", str(tmp_path / "ev"),
-                            "--trajectory", "toy-0", "--horizon", "1s", "--stride", "10"])
+    r = runner.invoke(
+        app,
+        [
+            "eval",
+            "--model",
+            "mrssm-mvae",
+            "--checkpoint",
+            str(tmp_path / "mvae"),
+            "--data",
+            str(toy_root),
+            "--out",
+            str(tmp_path / "ev"),
+            "--trajectory",
+            "toy-0",
+            "--horizon",
+            "1s",
+            "--stride",
+            "10",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert "| vision | 1s |" in r.output
+    assert (tmp_path / "ev" / "velocity_mrssm-mvae.png").is_file()
+    assert (tmp_path / "ev" / "mrssm-mvae.json").is_file()
     assert "| vision | 1s |" in (tmp_path / "mvae" / "model_card.md").read_text()
-    loo = ["eval", "--model", "control", "--model", "mrssm-newelbo", "--data", str(toy_root),
-           "--out", str(tmp_path / "loo"), "--loo", "--preset", "tiny", "--steps", "2",
-           "--horizon", "1s", "--horizon", "3s", "--stride", "10", "--quiet", *sets]
+    loo = [
+        "eval",
+        "--model",
+        "control",
+        "--model",
+        "mrssm-newelbo",
+        "--data",
+        str(toy_root),
+        "--out",
+        str(tmp_path / "loo"),
+        "--loo",
+        "--preset",
+        "tiny",
+        "--steps",
+        "2",
+        "--horizon",
+        "1s",
+        "--horizon",
+        "3s",
+        "--stride",
+        "10",
+        "--quiet",
+        *sets,
+    ]
     for k in (0, 1):
         r = runner.invoke(app, [*loo, "--fold", str(k)])
         assert r.exit_code == 0, r.output
-    r = runner.invoke(app, [*loo[:7], "--collect"])
+    r = runner.invoke(app, [*loo[:9], "--collect"])
     assert r.exit_code == 0, r.output
     res = json.loads((tmp_path / "loo" / "results.json").read_text())
     assert [f["trajectory"] for f in res["folds"]] == ["toy-0", "toy-1"]
@@ -164,6 +259,8 @@ def test_cli_zoo_train_eval_loo(toy_root, tmp_path):
     assert set(res["models"]["control"]) == {"all"}
     assert (tmp_path / "loo" / "violin_1s.png").is_file()
     assert "mrssm-newelbo | vision" in (tmp_path / "loo" / "results.md").read_text()
+    fold_card = tmp_path / "loo" / "folds" / "0-toy-0" / "mrssm-newelbo" / "model_card.md"
+    assert "held-out trajectory `toy-0`" in fold_card.read_text()
 
 
 def test_episode_window_is_whole_episode(toy_root):

@@ -22,7 +22,14 @@ __all__ = [
 
 
 def __getattr__(name: str):
-    if name in ("simulate_site", "simulate_trajectory", "simulate_drive", "SimSettings", "Faults", "Window"):
+    if name in (
+        "simulate_site",
+        "simulate_trajectory",
+        "simulate_drive",
+        "SimSettings",
+        "Faults",
+        "Window",
+    ):
         from forestdata.simulator import simulate
 
         return getattr(simulate, name)

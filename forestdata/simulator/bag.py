@@ -58,7 +58,9 @@ class Messages:
         if self.fmt == "ros1":
             seq = self._seq.get(topic, 0)
             self._seq[topic] = seq + 1
-            return self.t["std_msgs/msg/Header"](seq=seq, stamp=_time(self.ts, stamp), frame_id=frame)
+            return self.t["std_msgs/msg/Header"](
+                seq=seq, stamp=_time(self.ts, stamp), frame_id=frame
+            )
         return self.t["std_msgs/msg/Header"](stamp=_time(self.ts, stamp), frame_id=frame)
 
     def vector3(self, v):
@@ -73,7 +75,9 @@ class Messages:
         pk = self.t["velodyne_msgs/msg/VelodynePacket"]
         return self.t["velodyne_msgs/msg/VelodyneScan"](
             header=self.header(stamp, "velodyne", topic),
-            packets=[pk(stamp=_time(self.ts, s), data=np.frombuffer(d, np.uint8)) for s, d in packets],
+            packets=[
+                pk(stamp=_time(self.ts, s), data=np.frombuffer(d, np.uint8)) for s, d in packets
+            ],
         )
 
     def pointcloud2(self, stamp: float, pts: dict[str, np.ndarray], topic: str):
@@ -136,13 +140,17 @@ class Messages:
             child_frame_id=child,
             pose=g["geometry_msgs/msg/PoseWithCovariance"](
                 pose=g["geometry_msgs/msg/Pose"](
-                    position=g["geometry_msgs/msg/Point"](x=float(p[0]), y=float(p[1]), z=float(p[2])),
+                    position=g["geometry_msgs/msg/Point"](
+                        x=float(p[0]), y=float(p[1]), z=float(p[2])
+                    ),
                     orientation=self.quaternion(q),
                 ),
                 covariance=pose_cov,
             ),
             twist=g["geometry_msgs/msg/TwistWithCovariance"](
-                twist=g["geometry_msgs/msg/Twist"](linear=self.vector3(lin), angular=self.vector3(ang)),
+                twist=g["geometry_msgs/msg/Twist"](
+                    linear=self.vector3(lin), angular=self.vector3(ang)
+                ),
                 covariance=pose_cov.copy(),
             ),
         )
@@ -159,7 +167,8 @@ class Messages:
                     header=self.header(stamp, e.parent, topic),
                     child_frame_id=e.child,
                     transform=g["geometry_msgs/msg/Transform"](
-                        translation=self.vector3(e.translation), rotation=self.quaternion(e.quaternion())
+                        translation=self.vector3(e.translation),
+                        rotation=self.quaternion(e.quaternion()),
                     ),
                 )
             )
@@ -173,7 +182,12 @@ class BagWriter:
     start of every split file."""
 
     def __init__(
-        self, out_dir: Path, stem: str, fmt: str, topics: dict[str, str], split_seconds: float | None
+        self,
+        out_dir: Path,
+        stem: str,
+        fmt: str,
+        topics: dict[str, str],
+        split_seconds: float | None,
     ) -> None:
         self.out_dir = Path(out_dir)
         self.stem = stem
@@ -188,6 +202,11 @@ class BagWriter:
         self._t_file0: float | None = None
         self._latched: list[tuple[str, float, bytes]] = []
 
+    @staticmethod
+    def _refuse_existing(path: Path) -> None:
+        if path.exists():
+            raise FileExistsError(f"{path}: exists; choose an empty output folder")
+
     def _serialize(self, msg, msgtype: str) -> bytes:
         if self.fmt == "ros1":
             return self.ts.serialize_ros1(msg, msgtype)
@@ -201,14 +220,14 @@ class BagWriter:
 
             name = f"{self.stem}_{len(self.paths)}.bag" if self.split else f"{self.stem}.bag"
             path = self.out_dir / name
+            self._refuse_existing(path)
             writer = Writer(path)
         else:
             from rosbags.rosbag2 import StoragePlugin, Writer
 
             path = self.out_dir / self.stem
+            self._refuse_existing(path)
             writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
-        if path.exists():
-            raise FileExistsError(f"{path}: exists; choose an empty output folder")
         writer.open()
         self._conns = {}
         for topic, msgtype in self.topics.items():
@@ -220,7 +239,9 @@ class BagWriter:
         for topic, tl, raw in self._latched:
             writer.write(self._conns[topic], int(round(max(tl, t) * 1e9)), raw)
 
-    def write(self, topic: str, t: float, msg, latched: bool = False, raw: bytes | None = None) -> int:
+    def write(
+        self, topic: str, t: float, msg, latched: bool = False, raw: bytes | None = None
+    ) -> int:
         """Write ``msg`` (or pre-serialized ``raw`` bytes) on ``topic`` at log time ``t`` (s).
         Returns the number of bytes written."""
         if self._writer is None or (self.split and t - self._t_file0 >= self.split):

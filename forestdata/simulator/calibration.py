@@ -96,7 +96,9 @@ def summarize(windows: list[dict], horizon: float, min_speed: float = 0.15) -> d
     out = {
         "windows": int(len(err)),
         "median_error_m": float(np.median(err)) if len(err) else float("nan"),
-        "median_relative": float(np.median(err[moving] / dist[moving])) if moving.any() else float("nan"),
+        "median_relative": float(np.median(err[moving] / dist[moving]))
+        if moving.any()
+        else float("nan"),
         "mean_distance_m": float(dist.mean()) if len(dist) else float("nan"),
     }
     if moving.sum() > 20:

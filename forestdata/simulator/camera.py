@@ -65,7 +65,9 @@ def render(
     hits = raycast.cast(world, orig, dirs, 0.05, settings.max_range)
 
     sun_el, sun_az = np.radians(site.sun_elevation_deg), np.radians(site.sun_azimuth_deg)
-    sun = np.array([np.cos(sun_el) * np.cos(sun_az), np.cos(sun_el) * np.sin(sun_az), np.sin(sun_el)])
+    sun = np.array(
+        [np.cos(sun_el) * np.cos(sun_az), np.cos(sun_el) * np.sin(sun_az), np.sin(sun_el)]
+    )
     horizon = np.array([0.78, 0.82, 0.86], dtype=np.float32)
     zenith = np.array([0.32, 0.48, 0.78], dtype=np.float32)
     elev = np.clip(dirs[:, 2], 0, 1)[:, None]
@@ -107,7 +109,11 @@ def render(
     if night:
         img = img * 0.04
     img = img + rng.normal(0, settings.noise * (3.0 if night else 1.0), img.shape)
-    out = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8).reshape(settings.height, settings.width, 3)
+    out = (
+        (np.clip(img, 0, 1) * 255 + 0.5)
+        .astype(np.uint8)
+        .reshape(settings.height, settings.width, 3)
+    )
     return out, mat.reshape(settings.height, settings.width)
 
 

@@ -30,12 +30,14 @@ def simulate(
         [], help="Sensor dropout MODALITY:START:END (s), modality lidar|camera|imu|odom|cmd."
     ),
     night: list[str] = typer.Option([], help="Camera night window START:END (s)."),
+    blackout: list[str] = typer.Option([], help="Camera blackout window START:END (s)."),
     truncate: bool = typer.Option(False, help="Fault: cut the last bag file mid-record."),
     corrupt: bool = typer.Option(False, help="Fault: one corrupted lidar and camera message."),
     lidar_column_step: int = typer.Option(
         1, help="Cast every k-th lidar firing column only (fast, low-resolution tests)."
     ),
     first_index: int = typer.Option(0, help="Index of the first trajectory."),
+    jobs: int = typer.Option(1, help="Trajectories simulated in parallel processes."),
 ) -> None:
     """Simulate a forest robot (Husky + HDL-32E + camera + IMU) and write one bag per trajectory."""
     from forestdata.simulator.lidar import LidarSettings
@@ -49,6 +51,7 @@ def simulate(
     faults = Faults(
         dropouts=drops,
         night=[Window(*_window(t, "--night")) for t in night],
+        blackout=[Window(*_window(t, "--blackout")) for t in blackout],
         truncate=truncate,
         corrupt=corrupt,
     )
@@ -61,7 +64,7 @@ def simulate(
             faults=faults,
         )
         paths = simulate_site(
-            out_dir, site, trajectories, minutes, seed, settings, first_index=first_index
+            out_dir, site, trajectories, minutes, seed, settings, first_index=first_index, jobs=jobs
         )
     except (ValueError, FileExistsError) as err:
         typer.echo(f"error: {err}", err=True)

@@ -17,7 +17,7 @@ import numpy as np
 from forestdata.simulator.world import World
 
 COARSE = 10
-REFINE = 4
+REFINE = 3
 NO_HIT, GROUND, TRUNK = 0, 1, 2
 
 
@@ -33,6 +33,23 @@ class Hits:
     kind: np.ndarray
     trunk: np.ndarray
     points: np.ndarray
+
+
+def _illinois(g, a, b, ga, gb, iterations: int) -> np.ndarray:
+    """Root of ``g`` in brackets ``[a, b]`` with ``g(a) > 0 >= g(b)``: regula falsi, Illinois
+    variant (the retained end's value is halved, which makes it converge superlinearly)."""
+    a, b, ga, gb = a.copy(), b.copy(), ga.copy(), gb.copy()
+    side = np.zeros(len(a), dtype=np.int8)
+    for _ in range(iterations):
+        t = np.clip((a * gb - b * ga) / np.minimum(gb - ga, -1e-12), a, b)
+        gt = g(t)
+        up = gt > 0
+        a = np.where(up, t, a)
+        b = np.where(up, b, t)
+        ga = np.where(up, gt, np.where(side == -1, 0.5 * ga, ga))
+        gb = np.where(up, np.where(side == 1, 0.5 * gb, gb), gt)
+        side = np.where(up, 1, -1).astype(np.int8)
+    return np.clip((a * gb - b * ga) / np.minimum(gb - ga, -1e-12), a, b)
 
 
 def _ground(world: World, o: np.ndarray, d: np.ndarray, t_min: float, t_max: float) -> np.ndarray:
@@ -84,25 +101,44 @@ def _ground(world: World, o: np.ndarray, d: np.ndarray, t_min: float, t_max: flo
     b = ts[sel, k].astype(np.float64)
     o2, d2 = oa[sel], da[sel]
 
-    def g(t: np.ndarray) -> np.ndarray:  # height of the ray above the ground
-        p = o2 + t[:, None] * d2
-        return p[:, 2] - world.height_at(p[:, 0], p[:, 1])
+    def above(o_: np.ndarray, d_: np.ndarray):
+        """Height (m) of the rays ``o_ + t d_`` above the ground, as a function of ``t``."""
 
-    ga, gb = g(a), g(b)
-    for _ in range(REFINE):  # regula falsi (Illinois-free; brackets are short)
-        denom = ga - gb
-        t = np.where(np.abs(denom) > 1e-9, a + (b - a) * ga / np.where(denom == 0, 1, denom), b)
-        t = np.clip(t, a, b)
-        gt = g(t)
-        up = gt > 0
-        a = np.where(up, t, a)
-        ga = np.where(up, gt, ga)
-        b = np.where(up, b, t)
-        gb = np.where(up, gb, gt)
-    denom = ga - gb
-    t = np.clip(
-        np.where(np.abs(denom) > 1e-9, a + (b - a) * ga / np.where(denom == 0, 1, denom), b), a, b
-    )
+        def g(t: np.ndarray) -> np.ndarray:
+            p = o_ + t[:, None] * d_
+            return p[:, 2] - world.height_at(p[:, 0], p[:, 1])
+
+        return g
+
+    g = above(o2, d2)
+
+    ga, gb = g(a), g(b)  # wanted: ga > 0 (above the ground), gb <= 0
+    # Nearest-cell and bilinear heights disagree for a few rays (about 3 %): re-bracket them
+    # with a dense bilinear march over the neighbouring coarse interval.
+    bad = np.flatnonzero((gb > 0) | (ga <= 0))
+    lost = np.zeros(len(a), dtype=bool)
+    if len(bad):
+        lo = ts[sel[bad], np.maximum(k[bad] - 2, 0)].astype(np.float64)
+        hi = ts[sel[bad], np.minimum(k[bad] + 1, COARSE - 1)].astype(np.float64)
+        u = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, 12)[None, :]
+        pb = o2[bad, None, :] + u[..., None] * d2[bad, None, :]
+        gu = pb[..., 2] - world.height_at(pb[..., 0], pb[..., 1])
+        under = gu <= 0
+        j = np.argmax(under, axis=1)
+        found = under.any(axis=1) & (j > 0)
+        rows = np.arange(len(bad))
+        a[bad] = np.where(found, u[rows, j - 1], lo)
+        b[bad] = np.where(found, u[rows, j], lo)
+        ga[bad] = np.where(found, gu[rows, j - 1], 1.0)
+        gb[bad] = np.where(found, gu[rows, j], 0.0)
+        lost[bad] = ~under.any(axis=1)  # grazing a bump only the nearest-cell heights had
+    t = _illinois(g, a, b, ga, gb, REFINE)
+    # the few rays whose bracket holds a bump (several roots) need more iterations
+    slow = np.flatnonzero(np.abs(g(t)) > 0.005)
+    if len(slow):
+        g_slow = above(o2[slow], d2[slow])
+        t[slow] = _illinois(g_slow, a[slow], b[slow], ga[slow], gb[slow], 3 * REFINE)
+    t[lost] = np.inf
     dist[active[sel]] = t
     return dist
 
@@ -124,34 +160,28 @@ def _trunks(
     az = np.arctan2(d[:, 1], d[:, 0])
     order = np.argsort(az)
     az_sorted = az[order]
+    # angular extent of each nearby trunk seen from the rays' mean origin (widened by the
+    # origins' spread), as up to three unwrapped intervals of sorted-azimuth indices
+    tx, ty, tr = world.trunks[near, 0], world.trunks[near, 1], world.trunks[near, 2]
+    dd = np.hypot(tx - cx, ty - cy)
+    reach = tr + spread + 0.02
+    centre = np.arctan2(ty - cy, tx - cx)
+    half = np.where(dd > reach, np.arcsin(np.clip(reach / np.maximum(dd, 1e-9), 0, 1)), np.pi)
     idx_list, trunk_list = [], []
-    for j in near:
-        tx, ty, tr = world.trunks[j]
-        dd = np.hypot(tx - cx, ty - cy)
-        reach = tr + spread + 0.02
-        centre = np.arctan2(ty - cy, tx - cx)
-        if dd <= reach:
-            half = np.pi
-        else:
-            half = float(np.arcsin(min(1.0, reach / dd)))
-        if half >= np.pi:
-            rays = order
-        else:
-            lo, hi = centre - half, centre + half
-            parts = []
-            for a0, a1 in (
-                (lo, hi),
-                (lo + 2 * np.pi, hi + 2 * np.pi),
-                (lo - 2 * np.pi, hi - 2 * np.pi),
-            ):
-                s0, s1 = np.searchsorted(az_sorted, [a0, a1])
-                if s1 > s0:
-                    parts.append(order[s0:s1])
-            if not parts:
-                continue
-            rays = np.concatenate(parts)
-        idx_list.append(rays)
-        trunk_list.append(np.full(len(rays), j, dtype=np.int32))
+    for shift in (0.0, 2 * np.pi, -2 * np.pi):
+        s0 = np.searchsorted(az_sorted, centre - half + shift)
+        s1 = np.searchsorted(az_sorted, centre + half + shift)
+        if shift != 0.0:  # a full circle is already covered by the unshifted interval
+            s1 = np.where(half >= np.pi, s0, s1)
+        count = s1 - s0
+        keep = count > 0
+        if not keep.any():
+            continue
+        s0, count = s0[keep], count[keep]
+        # indices s0[i] .. s0[i] + count[i] - 1, concatenated
+        starts = np.repeat(s0 - np.concatenate([[0], np.cumsum(count)[:-1]]), count)
+        idx_list.append(order[starts + np.arange(count.sum())])
+        trunk_list.append(np.repeat(near[keep], count).astype(np.int32))
     if not idx_list:
         return dist, which
     ri = np.concatenate(idx_list)

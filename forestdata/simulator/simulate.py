@@ -4,7 +4,8 @@ Per trajectory: the driver and the robot dynamics are integrated first (cheap, 2
 memory), then every sensor message is generated in log-time order and streamed to the bag (a
 lidar turn is cast, encoded and written before the next one is cast).
 
-Time: trajectory time ``t`` starts at 0; bag stamps are ``start_time + t`` (unix seconds).
+Time: trajectory time ``t`` starts at 0; bag stamps are ``t0 + t`` (unix seconds) with
+``t0 = START_TIME + 3600 i + 1e5 (S mod 1000)`` for trajectory ``i`` of seed ``S``.
 Random streams: the world depends only on the site preset; trajectory ``i`` of a run with seed
 ``S`` draws its start pose, driver and sensor noise from independent streams spawned from
 ``(S, crc32(site name), i)``, so runs are deterministic for a seed.
@@ -81,7 +82,8 @@ class Faults:
     """Faults injected on demand (for testing the converter).
 
     ``dropouts``: modality name (a key of ``MODALITY_TOPICS``) -> windows without messages.
-    ``night``: windows where the camera sees a dark, noisy scene. ``truncate``: cut the last
+    ``night``: windows where the camera sees a dark, noisy scene; ``blackout``: windows of black
+    frames (lens covered; the messages are still sent). ``truncate``: cut the last
     bag file mid-record (as a crashed recorder leaves it). ``corrupt``: one lidar message with
     truncated serialized bytes and one camera message whose JPEG bytes are garbage, both near
     the middle of the trajectory.
@@ -89,6 +91,7 @@ class Faults:
 
     dropouts: dict[str, list[Window]] = field(default_factory=dict)
     night: list[Window] = field(default_factory=list)
+    blackout: list[Window] = field(default_factory=list)
     truncate: bool = False
     corrupt: bool = False
 
@@ -114,9 +117,13 @@ class SimSettings:
             raise ValueError(f"format must be 'ros1' or 'ros2', not {self.fmt!r}")
         if self.lidar_mode not in LIDAR_TOPICS:
             raise ValueError(f"lidar must be one of {list(LIDAR_TOPICS)}, not {self.lidar_mode!r}")
+        if self.split_seconds is not None and (self.fmt != "ros1" or self.split_seconds <= 0):
+            raise ValueError("--split-seconds needs --format ros1 and a positive value")
         for name in self.faults.dropouts:
             if name not in MODALITY_TOPICS:
-                raise ValueError(f"unknown dropout modality {name!r}; known: {list(MODALITY_TOPICS)}")
+                raise ValueError(
+                    f"unknown dropout modality {name!r}; known: {list(MODALITY_TOPICS)}"
+                )
 
 
 @dataclass
@@ -170,7 +177,12 @@ def imu_samples(traj: Trajectory, world: World, times: np.ndarray, rng: np.rando
     acc_bias = 0.05 * rng.standard_normal(3) + np.cumsum(rng.normal(0, 2e-4, (n, 3)), axis=0)
     gyro_bias = 0.002 * rng.standard_normal(3) + np.cumsum(rng.normal(0, 2e-5, (n, 3)), axis=0)
     f = f + acc_bias + rng.normal(0, 0.03, (n, 3)) + vib[:, None] * rng.standard_normal((n, 3))
-    w = w + gyro_bias + rng.normal(0, 0.004, (n, 3)) + 0.05 * vib[:, None] * rng.standard_normal((n, 3))
+    w = (
+        w
+        + gyro_bias
+        + rng.normal(0, 0.004, (n, 3))
+        + 0.05 * vib[:, None] * rng.standard_normal((n, 3))
+    )
     # Orientation from an AHRS: roll/pitch accurate, yaw drifts slowly.
     roll = np.interp(times, traj.t, traj.roll) + rng.normal(0, 0.003, n)
     pitch = np.interp(times, traj.t, traj.pitch) + rng.normal(0, 0.003, n)
@@ -198,6 +210,14 @@ def wheel_odometry(traj: Trajectory, times: np.ndarray, rng: np.random.Generator
     q = np.stack([np.cos(yaws / 2), 0 * yaws, 0 * yaws, np.sin(yaws / 2)], axis=1)
     q = q * np.where(q[:, :1] < 0, -1, 1)
     return np.stack([xs, ys, 0 * xs], axis=1), q, vs, ws
+
+
+def _first_kept(times: np.ndarray, modality: str, faults: Faults) -> int:
+    """Index of the first message at or after the middle of ``times`` not in a dropout."""
+    for i in range(len(times) // 2, len(times)):
+        if not faults.dropped(modality, float(times[i])):
+            return i
+    return -1
 
 
 def _times(duration: float, rate: float, offset: float = 0.0) -> np.ndarray:
@@ -254,15 +274,19 @@ def simulate_trajectory(
     w_body = traj.body_rates()
     w_gt = np.stack([np.interp(gt_t, traj.t, w_body[:, k]) for k in range(3)], axis=1)
     ter_idx = np.interp(ter_t, traj.t, np.arange(len(traj.t))).round().astype(int)
-    corrupt_scan = n_scans // 2 if faults.corrupt else -1
-    corrupt_frame = len(cam_t) // 2 if faults.corrupt else -1
+    # the corrupted messages: the first ones written after the middle of the trajectory
+    scan_starts = np.arange(n_scans) * lid.SCAN_PERIOD
+    corrupt_scan = _first_kept(scan_starts, "lidar", faults) if faults.corrupt else -1
+    corrupt_frame = _first_kept(cam_t, "camera", faults) if faults.corrupt else -1
     counts: dict[str, int] = {}
     total = 0
 
     for t, _, kind, i in events:
         stamp = t0 + t
         if kind == "tf":
-            total += writer.write("/tf_static", stamp, m.tf_static(stamp, EXTRINSICS, "/tf_static"), latched=True)
+            total += writer.write(
+                "/tf_static", stamp, m.tf_static(stamp, EXTRINSICS, "/tf_static"), latched=True
+            )
         elif kind == "lidar":
             t_start = i * lid.SCAN_PERIOD
             scan = lid.cast_scan(world, traj, i, rngs["lidar"], s.lidar)
@@ -280,6 +304,8 @@ def simulate_trajectory(
         elif kind == "camera":
             night = any(t in w for w in faults.night)
             img, _ = cam.render(world, traj, t, rngs["camera"], s.camera, night=night)
+            if any(t in w for w in faults.blackout):
+                img = (rngs["camera"].random(img.shape) < 0.01).astype(np.uint8) * 40
             if faults.dropped("camera", t):
                 continue
             jpeg = cam.encode_jpeg(img, s.camera.jpeg_quality)
@@ -290,7 +316,9 @@ def simulate_trajectory(
         elif kind == "imu":
             if faults.dropped("imu", t):
                 continue
-            total += writer.write("/imu/data", stamp, m.imu(stamp, imu_q[i], imu_w[i], imu_f[i], "/imu/data"))
+            total += writer.write(
+                "/imu/data", stamp, m.imu(stamp, imu_q[i], imu_w[i], imu_f[i], "/imu/data")
+            )
         elif kind == "cmd":
             if faults.dropped("cmd", t):
                 continue
@@ -299,11 +327,23 @@ def simulate_trajectory(
             if faults.dropped("odom", t):
                 continue
             topic = "/husky_velocity_controller/odom"
-            msg = m.odometry(stamp, "odom", "base_link", od_p[i], od_q[i], (od_v[i], 0, 0), (0, 0, od_w[i]), topic, 1e-3)
+            msg = m.odometry(
+                stamp,
+                "odom",
+                "base_link",
+                od_p[i],
+                od_q[i],
+                (od_v[i], 0, 0),
+                (0, 0, od_w[i]),
+                topic,
+                1e-3,
+            )
             total += writer.write(topic, stamp, msg)
         elif kind == "truth":
             topic = "/ground_truth/odom"
-            msg = m.odometry(stamp, "world", "base_link", gt_p[i], gt_q[i], v_gt_body[i], w_gt[i], topic)
+            msg = m.odometry(
+                stamp, "world", "base_link", gt_p[i], gt_q[i], v_gt_body[i], w_gt[i], topic
+            )
             total += writer.write(topic, stamp, msg)
         elif kind == "terrain":
             name = T.TERRAIN_NAMES[int(traj.terrain[ter_idx[i]])]
@@ -335,24 +375,40 @@ def simulate_site(
     seed: int = 0,
     settings: SimSettings | None = None,
     first_index: int = 0,
+    jobs: int = 1,
 ) -> list[Path]:
     """Simulate ``n`` trajectories (default: the preset's) of ``minutes`` each (default: the
     preset's) and write their bags plus ``sites.yaml`` into ``out_dir``; returns the bag paths
-    (files for ROS 1, folders for ROS 2)."""
+    (files for ROS 1, folders for ROS 2). ``jobs`` > 1 simulates trajectories in parallel
+    processes (same output: every trajectory has its own random streams)."""
     cfg = site if isinstance(site, SiteConfig) else load_site(site)
     n = cfg.trajectories if n is None else n
     minutes = cfg.minutes if minutes is None else minutes
     if n < 1 or minutes <= 0:
-        raise ValueError(f"need at least one trajectory of positive length, got n={n}, minutes={minutes}")
+        raise ValueError(
+            f"need at least one trajectory of positive length, got n={n}, minutes={minutes}"
+        )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths: list[Path] = []
     index_file = out / "sites.yaml"
     entries = yaml.safe_load(index_file.read_text()) if index_file.exists() else {}
     entries = entries or {}
-    for i in range(first_index, first_index + n):
-        res = simulate_trajectory(out, cfg, i, minutes * 60.0, seed, settings)
+    indices = list(range(first_index, first_index + n))
+    args = [(out, cfg, i, minutes * 60.0, seed, settings) for i in indices]
+    if jobs > 1 and n > 1:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(max_workers=min(jobs, n)) as pool:
+            results = list(pool.map(_simulate_one, args))
+    else:
+        results = [_simulate_one(a) for a in args]
+    paths: list[Path] = []
+    for i, res in zip(indices, results, strict=True):
         paths += res.paths
         entries[f"{cfg.name}_{i:02d}"] = {"site": cfg.name, "trajectory": res.name}
-        index_file.write_text(yaml.safe_dump(entries, sort_keys=True))
+    index_file.write_text(yaml.safe_dump(entries, sort_keys=True))
     return paths
+
+
+def _simulate_one(args: tuple) -> TrajectoryResult:
+    return simulate_trajectory(*args)

@@ -137,6 +137,8 @@ class World:
     trunks: np.ndarray  # (K, 3) float64: x, y, radius (vertical cylinders)
     trunk_height: np.ndarray  # (K,) m above the ground at the trunk
     bump: np.ndarray  # (n, n) float32, m: height of rocks and branches above the base ground
+    grad_x: np.ndarray  # (n, n) float32: dh/dx of ``height`` (central differences)
+    grad_y: np.ndarray  # (n, n) float32: dh/dy
 
     @property
     def size(self) -> float:
@@ -177,12 +179,12 @@ class World:
         """Obstacle material (0 none, 1 rock, 2 branch) at world points."""
         return self.obstacle.ravel()[self.cell_index(x, y)]
 
-    def normal_at(self, x: np.ndarray, y: np.ndarray, eps: float | None = None) -> np.ndarray:
-        """Unit surface normals (..., 3) from central differences of the heightfield."""
-        e = self.res if eps is None else eps
-        dhdx = (self.height_at(x + e, y) - self.height_at(x - e, y)) / (2 * e)
-        dhdy = (self.height_at(x, y + e) - self.height_at(x, y - e)) / (2 * e)
-        nrm = np.stack([-dhdx, -dhdy, np.ones_like(dhdx)], axis=-1)
+    def normal_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Unit surface normals (..., 3) from the height gradient of the cell at each point."""
+        i = self.cell_index(x, y)
+        gx = self.grad_x.ravel()[i]
+        gy = self.grad_y.ravel()[i]
+        nrm = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
         return nrm / np.linalg.norm(nrm, axis=-1, keepdims=True)
 
     def trunks_near(self, x: float, y: float, radius: float) -> np.ndarray:
@@ -300,6 +302,7 @@ def _build_world(site: SiteConfig) -> World:
 
     texture = 0.6 * _smooth_noise(rng, n, 0.6) + 0.4 * _smooth_noise(rng, n, 3.0)
     height = (base + bump).astype(np.float32)
+    grad_y, grad_x = np.gradient(height, res)
     return World(
         site=site,
         res=res,
@@ -310,4 +313,6 @@ def _build_world(site: SiteConfig) -> World:
         trunks=trunk_arr,
         trunk_height=trunk_height,
         bump=bump,
+        grad_x=grad_x.astype(np.float32),
+        grad_y=grad_y.astype(np.float32),
     )

@@ -1,5 +1,5 @@
 # Terrain transitions: three classes of clearly different traction (rock: high, moss: medium,
-# ice: very low) in 6 m stripes, so the robot crosses a class boundary every few seconds.
+# ice: very low) in 4 m stripes, so the robot crosses a class boundary every few seconds.
 # Few trees and obstacles: the traction change is the effect under study (paper, Sec. simulation).
 name: terrain-transitions
 description: flat stripes of rock, moss and ice (high, medium, very low traction), few obstacles
@@ -10,7 +10,7 @@ hill_amplitude_m: 0.15
 hill_wavelength_m: 20.0
 roughness_m: 0.008
 layout: stripes
-patch_size_m: 6.0
+patch_size_m: 4.0
 incline_direction_deg: 20.0
 stripe_order: [rock, moss, ice]
 mix: {rock: 1.0, moss: 1.0, ice: 1.0}

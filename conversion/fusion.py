@@ -1,0 +1,142 @@
+"""Lidar-inertial smoothing of the odometry trajectory (the label trajectory).
+
+Scan-to-map registration on forest ground is precise to a centimetre or two per scan (range
+noise; smooth pitching ground, kiss-icp issue 151), which is 0.1-0.2 m/s of noise in a
+velocity over 0.1 s. The IMU measures the fast part of the motion well and the lidar the slow
+part, so the two are fused after the fact, at the scan rate (times in s; map frame
+gravity-aligned, z up; base-frame IMU data):
+
+1. ``fuse_attitude``: gyro bias = median disagreement between the gyro and the lidar rotation
+   over the scan intervals; each scan's attitude is the previous one times the bias-corrected
+   integrated gyro, pulled toward the lidar attitude with time constant ``tau`` (a
+   complementary filter): relative rotations over 0.1 s come from the gyro, drift is held by
+   the lidar ("IMU-aided attitude").
+2. ``smooth_positions_imu``: a Kalman filter and Rauch-Tung-Striebel smoother, state
+   ``(p, v, b)`` per map axis (position, velocity, accelerometer bias), driven by the IMU
+   acceleration ``R(t) f(t) - g`` integrated over each scan interval and corrected by the
+   lidar positions. A lidar position whose innovation exceeds ``gate`` sigmas is rejected.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from forestdata.geometry import invert_transform, so3_exp, so3_log
+
+GRAVITY = np.array([0.0, 0.0, 9.81])
+
+
+def _cumulative(t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Trapezoid cumulative integral of samples ``y`` (K, D) at times ``t`` (K,)."""
+    inc = 0.5 * (y[1:] + y[:-1]) * np.diff(t)[:, None]
+    return np.concatenate([np.zeros((1, y.shape[1])), np.cumsum(inc, axis=0)])
+
+
+def _interp_rows(tq: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    return np.stack([np.interp(tq, t, y[:, i]) for i in range(y.shape[1])], axis=1)
+
+
+def interval_gyro(stamps: np.ndarray, imu_t: np.ndarray, gyro: np.ndarray) -> np.ndarray:
+    """Integrated gyro (rotation vector, rad) over each scan interval ``(K-1, 3)``."""
+    G = _interp_rows(stamps, imu_t, _cumulative(imu_t, gyro))
+    return np.diff(G, axis=0)
+
+
+def fuse_attitude(stamps, poses, imu_t, gyro, tau: float = 1.0):
+    """Fused base attitudes at the scan stamps ``(K, 3, 3)`` and the gyro bias (rad/s).
+
+    ``poses`` (K, 4, 4) lidar-odometry base poses in the map frame; ``gyro`` (M, 3) base frame.
+    """
+    dt = np.diff(stamps)
+    rel = invert_transform(poses[:-1]) @ poses[1:]
+    rv_lidar = so3_log(rel[:, :3, :3])
+    rv_gyro = interval_gyro(stamps, imu_t, gyro)
+    covered = (stamps[1:] <= imu_t[-1]) & (stamps[:-1] >= imu_t[0])
+    bias = (
+        np.median((rv_gyro - rv_lidar)[covered] / dt[covered, None], axis=0)
+        if covered.sum() >= 5
+        else np.zeros(3)
+    )
+    R = np.empty((len(stamps), 3, 3))
+    R[0] = poses[0, :3, :3]
+    for k in range(1, len(stamps)):
+        step = rv_gyro[k - 1] - bias * dt[k - 1] if covered[k - 1] else rv_lidar[k - 1]
+        Rk = R[k - 1] @ so3_exp(step)
+        err = so3_log(Rk.T @ poses[k, :3, :3])
+        R[k] = Rk @ so3_exp(min(1.0, dt[k - 1] / tau) * err)
+    return R, bias
+
+
+def smooth_positions_imu(
+    stamps: np.ndarray,
+    positions: np.ndarray,
+    imu_t: np.ndarray,
+    acc_base: np.ndarray,
+    R_scans: np.ndarray,
+    sigma_lidar: float = 0.02,
+    sigma_acc: float = 0.3,
+    sigma_bias: float = 0.02,
+    gate: float = 6.0,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RTS-smoothed positions (K, 3) and velocities (K, 3) at the scan stamps, and the mask of
+    scans whose lidar position the innovation gate rejected.
+
+    ``acc_base`` (M, 3) specific force in base (m/s^2) at ``imu_t``; ``R_scans`` (K, 3, 3)
+    the base attitude at the stamps (``fuse_attitude``), interpolated per IMU sample on
+    the rotation vector between scans. Noise: ``sigma_lidar`` m per scan, ``sigma_acc``
+    m/s^2 white acceleration (per sqrt(Hz) over the interval), ``sigma_bias`` bias walk.
+    """
+    k = len(stamps)
+    # IMU samples inside the span, plus the stamps themselves
+    sel = (imu_t > stamps[0]) & (imu_t < stamps[-1])
+    t = np.unique(np.concatenate([stamps, imu_t[sel]]))
+    f = _interp_rows(t, imu_t, acc_base)
+    j = np.clip(np.searchsorted(stamps, t, side="right") - 1, 0, k - 2)
+    s = (t - stamps[j]) / (stamps[j + 1] - stamps[j])
+    rv = so3_log(np.swapaxes(R_scans[:-1], 1, 2) @ R_scans[1:])  # per interval
+    Rt = R_scans[j] @ so3_exp(s[:, None] * rv[j])
+    a_map = np.einsum("nij,nj->ni", Rt, f) - GRAVITY
+    V = _cumulative(t, a_map)  # velocity change since stamps[0]
+    D = _cumulative(t, V)  # position change with zero initial velocity
+    Vs, Ds = _interp_rows(stamps, t, V), _interp_rows(stamps, t, D)
+    dt_all = np.diff(stamps)
+    dv = np.diff(Vs, axis=0)
+    dp = np.diff(Ds, axis=0) - Vs[:-1] * dt_all[:, None]
+
+    x = np.zeros((k, 3, 3))  # [scan, axis, (p, v, b)]
+    P = np.zeros((k, 3, 3, 3))
+    xp, Pp = np.zeros_like(x), np.zeros_like(P)
+    Fs = np.zeros((k, 3, 3))
+    x[0, :, 0] = positions[0]
+    P[0] = np.diag([sigma_lidar**2, 0.5**2, 0.3**2])
+    rejected = np.zeros(k, dtype=bool)
+    for i in range(1, k):
+        dt = dt_all[i - 1]
+        F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
+        q = sigma_acc**2 * dt
+        Q = np.array(
+            [
+                [q * dt * dt / 3, q * dt / 2, 0.0],
+                [q * dt / 2, q, 0.0],
+                [0.0, 0.0, sigma_bias**2 * dt],
+            ]
+        )
+        Fs[i] = F
+        xp[i] = x[i - 1] @ F.T + np.stack([dp[i - 1], dv[i - 1], np.zeros(3)], axis=1)
+        Pp[i] = F @ P[i - 1] @ F.T + Q
+        S = Pp[i][:, 0, 0] + sigma_lidar**2
+        innov = positions[i] - xp[i][:, 0]
+        if not np.isfinite(innov).all() or np.any(np.abs(innov) > gate * np.sqrt(S)):
+            rejected[i] = True
+            x[i], P[i] = xp[i], Pp[i]
+            continue
+        K = Pp[i][:, :, 0] / S[:, None]  # (axis, state)
+        x[i] = xp[i] + K * innov[:, None]
+        P[i] = Pp[i] - K[:, :, None] * Pp[i][:, None, 0, :]
+    xs = x.copy()
+    Ps = P.copy()
+    for i in range(k - 2, -1, -1):
+        C = P[i] @ Fs[i + 1].T @ np.linalg.inv(Pp[i + 1])
+        xs[i] = x[i] + np.einsum("aij,aj->ai", C, xs[i + 1] - xp[i + 1])
+        Ps[i] = P[i] + C @ (Ps[i + 1] - Pp[i + 1]) @ np.swapaxes(C, 1, 2)
+    return xs[:, :, 0], xs[:, :, 1], rejected

@@ -1,0 +1,77 @@
+"""``forestdata demo``: the main job end to end on the embedded default data.
+
+simulate a site (bags with ground truth) -> convert the bags to a LeRobot dataset -> train and
+evaluate the zoo leave-one-trajectory-out -> a results table. Like the CLI, this module wires the
+parts together; nothing else does. Every stage skips work whose output is already complete, so
+an interrupted demo resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+DEMO_MODELS = ("control", "constant-velocity", "mrssm-mvae", "mrssm-newelbo")
+
+
+def _stage(name: str) -> float:
+    print(f"\n== {name}", flush=True)
+    return time.perf_counter()
+
+
+def run_demo(
+    out: Path,
+    site: str = "maple-grove",
+    trajectories: int = 4,
+    minutes: float = 1.0,
+    seed: int = 0,
+    preset: str = "tiny",
+    steps: int = 300,
+    jobs: int = 2,
+    models: tuple[str, ...] = DEMO_MODELS,
+    stride: int = 5,
+) -> Path:
+    """Run the demo into ``out``; returns the path of the results table (markdown)."""
+    from forestdata.conversion.convert import convert
+    from forestdata.info import summarize
+    from forestdata.models.evaluate import collect, results_markdown, run_fold
+    from forestdata.simulator import simulate_site
+
+    out = Path(out)
+    bags, dataset, results = out / "bags", out / "dataset", out / "eval"
+
+    t = _stage(f"simulate: site {site}, {trajectories} trajectories x {minutes} min -> {bags}")
+    done = bags / "sites.yaml"
+    if done.is_file():
+        print(f"   {done} exists: keeping the simulated bags")
+    else:
+        tmp = out / "bags.partial"
+        paths = simulate_site(tmp, site, n=trajectories, minutes=minutes, seed=seed)
+        tmp.rename(bags)
+        print(f"   wrote {len(paths)} bags in {time.perf_counter() - t:.0f} s")
+
+    t = _stage(f"convert: {bags} -> {dataset} (profile simulator, {jobs} jobs)")
+    if (dataset / "meta" / "info.json").is_file():
+        print(f"   {dataset} exists: keeping the dataset")
+    else:
+        convert(bags, dataset, profile="simulator", jobs=jobs, resume=True)
+        print(f"   converted in {time.perf_counter() - t:.0f} s")
+    print(summarize(dataset))
+
+    t = _stage(
+        f"evaluate leave-one-trajectory-out: {', '.join(models)} (preset {preset}, {steps} steps)"
+    )
+    for fold in range(trajectories):
+        if list((results / "folds").glob(f"{fold}-*.json")):
+            print(f"   fold {fold} done before: kept")
+            continue
+        run_fold(
+            list(models), dataset, results, fold, site=site, preset=preset, steps=steps,
+            stride=stride,
+        )
+    table = results_markdown(collect(results))  # also writes results.md, .json, violins
+    path = results / "results.md"
+    print(f"   evaluated in {time.perf_counter() - t:.0f} s\n")
+    print(table)
+    print(f"\nresults: {path}; figures and per-fold JSON under {results}")
+    return path

@@ -1,0 +1,360 @@
+"""Sensors and bags of the forest simulator: packet format, geometry, camera, topics, faults."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from rosbags.highlevel import AnyReader
+from rosbags.highlevel.anyreader import AnyReaderError
+
+from forestdata.simulator import lidar as L
+from forestdata.simulator import raycast
+from forestdata.simulator import terrain as T
+from forestdata.simulator.camera import CameraSettings, pixel_rays, render
+from forestdata.simulator.rig import CAMERA, VELODYNE, sensor_pose
+from forestdata.simulator.robot import CommandSource, simulate_motion
+from forestdata.simulator.simulate import (
+    Faults,
+    SimSettings,
+    Window,
+    simulate_drive,
+    simulate_site,
+    simulate_trajectory,
+)
+from forestdata.simulator.world import build_world, load_site
+
+RATES = {
+    "/velodyne_packets": ("velodyne_msgs/msg/VelodyneScan", 10.0),
+    "/camera/image_raw/compressed": ("sensor_msgs/msg/CompressedImage", 15.0),
+    "/imu/data": ("sensor_msgs/msg/Imu", 100.0),
+    "/cmd_vel": ("geometry_msgs/msg/Twist", 20.0),
+    "/husky_velocity_controller/odom": ("nav_msgs/msg/Odometry", 50.0),
+    "/ground_truth/odom": ("nav_msgs/msg/Odometry", 100.0),
+    "/ground_truth/terrain": ("std_msgs/msg/String", 10.0),
+    "/tf_static": ("tf2_msgs/msg/TFMessage", None),
+}
+HEADERLESS = {"/cmd_vel", "/ground_truth/terrain", "/tf_static"}
+
+
+@pytest.fixture(scope="module")
+def maple():
+    site = load_site("maple-grove")
+    return site, build_world(site)
+
+
+@pytest.fixture(scope="module")
+def full_res_bag(tmp_path_factory, maple):
+    """A 3 s ROS 1 bag at full HDL-32E resolution."""
+    out = tmp_path_factory.mktemp("sim")
+    site, _ = maple
+    res = simulate_trajectory(out, site, 0, 3.0, seed=2)
+    return out, res
+
+
+def _decode(packets_msg):
+    import velodyne_decoder as vd
+
+    dec = vd.ScanDecoder(vd.Config(model=vd.Model.HDL32E))
+    pv = vd.PacketVector(
+        [
+            vd.VelodynePacket(p.stamp.sec + 1e-9 * p.stamp.nanosec, bytes(p.data))
+            for p in packets_msg
+        ]
+    )
+    return dec.decode(pv, as_pcl_structs=False)
+
+
+def test_every_topic_reads_back_with_type_and_rate(full_res_bag):
+    out, res = full_res_bag
+    (path,) = res.paths
+    assert path.name == "maple-grove_00.bag"
+    with AnyReader([path]) as reader:
+        assert set(reader.topics) == set(RATES)
+        for topic, (msgtype, rate) in RATES.items():
+            info = reader.topics[topic]
+            assert info.msgtype == msgtype, topic
+            conns = [c for c in reader.connections if c.topic == topic]
+            stamps, logs = [], []
+            for conn, log_ns, raw in reader.messages(connections=conns):
+                msg = reader.deserialize(raw, conn.msgtype)
+                logs.append(log_ns * 1e-9)
+                if topic not in HEADERLESS:
+                    stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
+                if topic == "/tf_static":
+                    children = {t.child_frame_id for t in msg.transforms}
+                    assert children == {"velodyne", "camera_link", "imu_link"}
+            if rate is None:
+                assert len(logs) == 1
+                continue
+            times = np.asarray(stamps if stamps else logs)
+            assert np.all(np.diff(times) > 0), topic
+            measured = (len(times) - 1) / (times[-1] - times[0])
+            assert measured == pytest.approx(rate, rel=0.05), topic
+
+
+def test_packets_decode_with_velodyne_decoder_to_the_cast_points(maple):
+    _, world = maple
+    rng = np.random.default_rng(0)
+    traj = simulate_drive(world, 2.0, seed=1, index=0)
+    scan = L.cast_scan(world, traj, 3, rng, L.LidarSettings())  # full resolution
+    packets = L.encode_packets(scan, 1_700_000_000.0)
+    assert len(packets) == L.PACKETS_PER_SCAN
+    assert all(len(d) == L.PACKET_SIZE for _, d in packets)
+    assert packets[0][1][:2] == b"\xff\xee" and packets[0][1][-2:] == b"\x37\x21"
+    import velodyne_decoder as vd
+
+    dec = vd.ScanDecoder(vd.Config(model=vd.Model.HDL32E))
+    pv = vd.PacketVector([vd.VelodynePacket(s, d) for s, d in packets])
+    _, pts = dec.decode(pv, as_pcl_structs=False)
+    mine = scan.points()
+    assert len(pts) == len(mine["x"]) > 40_000
+    cast = np.stack([mine["x"], mine["y"], mine["z"]], axis=1)
+    err = np.linalg.norm(pts[:, :3] - cast, axis=1)
+    # packet resolution: 2 mm range steps, 0.01 deg azimuth (5 mm at 30 m)
+    assert (
+        np.median(err) < 0.002
+        and err.max() < 0.001 + np.radians(0.01) * np.linalg.norm(cast, axis=1).max()
+    )
+    np.testing.assert_array_equal(pts[:, 3], mine["intensity"])
+    np.testing.assert_array_equal(pts[:, 6].astype(int), mine["ring"].astype(int))
+    # firing times: decoder times are relative to its scan stamp; spacing must agree
+    t_dec = pts[:, 4] - pts[0, 4]
+    np.testing.assert_allclose(t_dec, mine["time"], atol=2e-6)
+
+
+def test_cast_points_lie_on_world_surfaces(maple):
+    _, world = maple
+    rng = np.random.default_rng(1)
+    start = (30.0, 30.0, 0.5)
+    traj = simulate_motion(
+        world, 3.0, start, CommandSource(fixed=lambda t: (1.0, 0.0)), np.random.default_rng(0)
+    )
+    settings = L.LidarSettings(range_noise=0.0, dropout=0.0, column_step=3)
+    scan = L.cast_scan(world, traj, 20, rng, settings)
+    valid = scan.distance > 0
+    local = (L.firing_offsets(scan.azimuth) + scan.directions() * scan.distance[..., None])[valid]
+    mat = scan.material[valid]
+    ground, trunk = mat < 20, mat == 20
+    assert ground.sum() > 5000 and trunk.sum() > 100
+
+    def to_world(times):
+        bp, br = traj.interp(times)
+        sp, sr = sensor_pose(bp, br, VELODYNE)
+        return sp + np.einsum("nij,nj->ni", sr, local)
+
+    def trunk_error(pts):
+        d = np.linalg.norm(pts[trunk, None, :2] - world.trunks[None, :, :2], axis=2)
+        return np.abs(d - world.trunks[None, :, 2]).min(axis=1)
+
+    firing_t = np.broadcast_to(scan.t_firing[:, None], valid.shape)[valid]
+    pts = to_world(firing_t)
+    dz = pts[ground, 2] - world.height_at(pts[ground, 0], pts[ground, 1])
+    assert np.quantile(np.abs(dz), 0.99) < 0.03
+    assert np.quantile(trunk_error(pts), 0.99) < 0.02
+    # motion distortion: with one pose for the whole turn the robot's 0.1 m of travel shows
+    frozen = to_world(np.full(len(firing_t), scan.t_firing[0]))
+    assert np.quantile(trunk_error(frozen), 0.9) > 0.02
+
+
+def test_intensity_depends_on_material(maple):
+    _, world = maple
+    traj = simulate_drive(world, 3.0, seed=4, index=2)
+    scan = L.cast_scan(world, traj, 5, np.random.default_rng(0), L.LidarSettings(column_step=2))
+    means = {}
+    for k in np.unique(scan.material[scan.material >= 0]):
+        sel = scan.material == k
+        if sel.sum() > 200:
+            means[int(k)] = scan.intensity[sel].astype(float).mean()
+    soil, moss = T.terrain_index("packed_soil"), T.terrain_index("moss")
+    if soil in means and moss in means:
+        assert means[soil] > means[moss]
+    assert max(means.values()) > 1.5 * min(means.values())
+
+
+def _expected_class_in_view(world, traj, t, settings, rows):
+    """Terrain class under the bottom-centre pixels, from geometry alone (ray vs a plane at the
+    ground height under the robot), not from the renderer."""
+    bp, br = traj.interp(np.array([t]))
+    cp, cr = sensor_pose(bp, br, CAMERA)
+    rays = pixel_rays(settings)[rows, settings.width // 2]
+    dirs = rays @ cr[0].T
+    h0 = world.height_at(bp[0, 0], bp[0, 1])
+    tt = (h0 - cp[0, 2]) / dirs[:, 2]
+    pts = cp[0] + tt[:, None] * dirs
+    return world.terrain_at(pts[:, 0], pts[:, 1])
+
+
+def test_camera_shows_the_terrain_class_under_the_view():
+    site = load_site("terrain-transitions")
+    world = build_world(site)
+    settings = CameraSettings()
+    traj = simulate_drive(world, 20.0, seed=0, index=1)
+    rng = np.random.default_rng(0)
+    agree, total = 0, 0
+    rows = np.array([settings.height - 4])
+    for t in np.arange(1.0, 20.0, 1.3):
+        img, _ = render(world, traj, float(t), rng, settings)
+        jpeg = cv2.imencode(".jpg", img[..., ::-1])[1]
+        decoded = cv2.imdecode(jpeg, cv2.IMREAD_COLOR)[..., ::-1] / 255.0
+        r, c = rows[0], settings.width // 2
+        patch = decoded[r - 2 : r + 2, c - 3 : c + 3].reshape(-1, 3).mean(axis=0)
+        expected = _expected_class_in_view(world, traj, float(t), settings, rows)[0]
+        nearest = int(np.argmin(np.linalg.norm(T.COLOR - patch, axis=1)))
+        agree += nearest == expected
+        total += 1
+    assert agree >= 0.8 * total
+    # sky at the top, trunks dark
+    img, mat = render(world, traj, 5.0, rng, settings)
+    assert (mat[0] == -1).mean() > 0.5 and img[0].mean() > 150
+
+
+def test_pointcloud2_and_ros2_mcap(tmp_path):
+    settings = SimSettings(
+        fmt="ros2", lidar_mode="pointcloud2", lidar=L.LidarSettings(column_step=6)
+    )
+    paths = simulate_site(
+        tmp_path, "terrain-transitions", n=1, minutes=1.0 / 60, seed=0, settings=settings
+    )
+    assert paths == [tmp_path / "terrain-transitions_00"] and paths[0].is_dir()
+    assert list(paths[0].glob("*.mcap"))
+    entries = yaml.safe_load((tmp_path / "sites.yaml").read_text())
+    assert entries == {
+        "terrain-transitions_00": {
+            "site": "terrain-transitions",
+            "trajectory": "terrain-transitions-00",
+        }
+    }
+    with AnyReader(paths) as reader:
+        assert reader.topics["/velodyne_points"].msgtype == "sensor_msgs/msg/PointCloud2"
+        conns = [c for c in reader.connections if c.topic == "/velodyne_points"]
+        conn, _, raw = next(iter(reader.messages(connections=conns)))
+        msg = reader.deserialize(raw, conn.msgtype)
+        names = [f.name for f in msg.fields]
+        assert names == ["x", "y", "z", "intensity", "ring", "time"]
+        formats = ["<f4"] * 4 + ["<u2", "<f4"]
+        offsets = [f.offset for f in msg.fields]
+        dt = np.dtype(
+            {"names": names, "formats": formats, "offsets": offsets, "itemsize": msg.point_step}
+        )
+        arr = np.frombuffer(bytes(msg.data), dtype=dt)
+        assert len(arr) == msg.width > 1000
+        assert arr["ring"].max() <= 31 and 0 <= arr["time"].min() and arr["time"].max() < 0.101
+        r = np.sqrt(arr["x"] ** 2 + arr["y"] ** 2 + arr["z"] ** 2)
+        assert r.min() > 0.9 and r.max() < 70.5
+
+
+def test_split_bags_and_determinism(tmp_path):
+    fast = SimSettings(split_seconds=1.0, lidar=L.LidarSettings(column_step=12), write_camera=False)
+    a = simulate_site(tmp_path / "a", "maple-grove", n=1, minutes=2.5 / 60, seed=3, settings=fast)
+    assert [p.name for p in a] == [
+        "maple-grove_00_0.bag",
+        "maple-grove_00_1.bag",
+        "maple-grove_00_2.bag",
+    ]
+    with AnyReader(a) as reader:
+        assert reader.topics["/tf_static"].msgcount == 3  # latched: repeated in every file
+        assert reader.topics["/imu/data"].msgcount == 250
+    b = simulate_site(tmp_path / "b", "maple-grove", n=1, minutes=2.5 / 60, seed=3, settings=fast)
+    assert [p.read_bytes() for p in a] == [p.read_bytes() for p in b]
+    with pytest.raises(FileExistsError):
+        simulate_site(tmp_path / "a", "maple-grove", n=1, minutes=0.5 / 60, seed=3, settings=fast)
+
+
+def test_faults_dropout_truncation_and_corruption(tmp_path):
+    faults = Faults(
+        dropouts={"camera": [Window(0.5, 1.5)], "lidar": [Window(1.0, 1.3)]},
+        night=[Window(1.6, 1.8)],
+        blackout=[Window(1.8, 2.0)],
+        corrupt=True,
+    )
+    settings = SimSettings(lidar=L.LidarSettings(column_step=8), faults=faults)
+    (path,) = simulate_site(
+        tmp_path / "f", "maple-grove", n=1, minutes=2.0 / 60, seed=0, settings=settings
+    )
+    bad_lidar = bad_jpeg = 0
+    with AnyReader([path]) as reader:
+        t0 = None
+        for conn, log_ns, raw in reader.messages():
+            t0 = log_ns * 1e-9 if t0 is None else t0
+            t = log_ns * 1e-9 - t0
+            if conn.topic == "/camera/image_raw/compressed":
+                assert not (0.5 <= t < 1.5)
+                msg = reader.deserialize(raw, conn.msgtype)
+                img = cv2.imdecode(np.asarray(msg.data), cv2.IMREAD_COLOR)
+                if img is None:
+                    bad_jpeg += 1
+                elif 1.6 <= t < 1.8:
+                    assert 0.5 < img.mean() < 40  # night: dark but not black
+                elif 1.8 <= t < 2.0:
+                    assert img.mean() < 2  # blackout
+            if conn.topic == "/velodyne_packets":
+                try:
+                    reader.deserialize(raw, conn.msgtype)
+                except Exception:
+                    bad_lidar += 1
+        counts = {k: v.msgcount for k, v in reader.topics.items()}
+    assert bad_lidar == 1 and bad_jpeg == 1
+    assert counts["/velodyne_packets"] == 19 - 3
+    truncated = SimSettings(lidar=L.LidarSettings(column_step=8), faults=Faults(truncate=True))
+    (tpath,) = simulate_site(
+        tmp_path / "t", "maple-grove", n=1, minutes=1.0 / 60, seed=0, settings=truncated
+    )
+    with pytest.raises(AnyReaderError, match="damaged"):
+        with AnyReader([tpath]) as reader:
+            for _ in reader.messages():
+                pass
+
+
+def test_kiss_icp_on_the_lidar_tracks_the_true_trajectory(maple):
+    from kiss_icp.config import load_config
+    from kiss_icp.kiss_icp import KissICP
+
+    _, world = maple
+    x0, y0 = 30.0, 30.0
+    traj = simulate_motion(
+        world,
+        5.0,
+        (x0, y0, 0.3),
+        CommandSource(fixed=lambda t: (0.8, 0.15)),
+        np.random.default_rng(0),
+    )
+    cfg = load_config(None)
+    cfg.data.max_range = 60.0
+    cfg.data.deskew = True
+    cfg.mapping.voxel_size = 1.0
+    odom = KissICP(cfg)
+    rng = np.random.default_rng(0)
+    est, true_p, true_r = [], [], []
+    for k in range(0, 45):
+        scan = L.cast_scan(world, traj, k, rng, L.LidarSettings(column_step=3))
+        p = scan.points()
+        xyz = np.stack([p["x"], p["y"], p["z"]], axis=1).astype(np.float64)
+        odom.register_frame(xyz, p["time"].astype(np.float64) / L.SCAN_PERIOD)
+        est.append(odom.last_pose[:3, 3].copy())
+        # kiss-icp deskews to the end of each scan; its frame is the first scan's sensor frame
+        bp, br = traj.interp(np.array([scan.t_firing[-1]]))
+        sp, sr = sensor_pose(bp, br, VELODYNE)
+        true_p.append(sp[0])
+        true_r.append(sr[0])
+    true = (np.asarray(true_p) - true_p[0]) @ true_r[0]  # in the first sensor frame
+    travelled = np.linalg.norm(np.diff(true, axis=0), axis=1).sum()
+    assert travelled > 2.5
+    err = np.linalg.norm(np.asarray(est) - true, axis=1)
+    assert err[-1] < 0.05 * travelled + 0.1
+    assert err.max() < 0.05 * travelled + 0.15
+
+
+def test_raycast_against_a_trunk_closed_form(maple):
+    _, world = maple
+    j = 0
+    tx, ty, tr = world.trunks[j]
+    h = world.height_at(tx, ty)
+    o = np.array([[tx - 5.0, ty, h + 1.0]])
+    d = np.array([[1.0, 0.0, 0.0]])
+    hits = raycast.cast(world, o, d, 0.1, 30.0)
+    if hits.kind[0] == raycast.TRUNK and hits.trunk[0] == j:
+        assert hits.distance[0] == pytest.approx(5.0 - tr, abs=1e-6)
+    else:  # something else stands in between
+        assert hits.distance[0] < 5.0 - tr
