@@ -115,25 +115,28 @@ def speed(seconds: float) -> str:
         ):
             out = tmp / label.replace(" ", "_").replace(",", "")
             out.mkdir()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = simulate_trajectory(out, site, 0, dur, seed=0, settings=settings)
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
             size = sum(
                 (p.stat().st_size if p.is_file() else sum(f.stat().st_size for f in p.iterdir()))
                 for p in res.paths
             )
             mb_min = size / 1e6 / dur * 60
-            rows.append(f"| {label} | {dur:g} | {wall:.1f} | {dur / wall:.2f} | {mb_min:.0f} |")
+            rows.append(
+                f"| {label} | {dur:g} | {wall:.1f} | {dur / wall:.2f} | {cpu:.1f} | "
+                f"{dur / cpu:.2f} | {mb_min:.0f} |"
+            )
         traj = simulate_drive(world, 5.0, seed=0, index=0)
         rng = np.random.default_rng(0)
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for k in range(20):
             lid.cast_scan(world, traj, k, rng, lid.LidarSettings())
-        t_scan = (time.perf_counter() - t0) / 20
-        t0 = time.perf_counter()
+        t_scan = (time.process_time() - t0) / 20
+        t0 = time.process_time()
         for k in range(20):
             cam.encode_jpeg(cam.render(world, traj, 0.2 * k, rng, cam.CameraSettings())[0])
-        t_frame = (time.perf_counter() - t0) / 20
+        t_frame = (time.process_time() - t0) / 20
         t0 = time.perf_counter()
         simulate_drive(world, 60.0, seed=0, index=0)
         t_drive = time.perf_counter() - t0
@@ -145,11 +148,12 @@ def speed(seconds: float) -> str:
             "camera 128x96 JPEG at 15 Hz; IMU 100 Hz; odometry 50 Hz; ground truth 100 Hz), site",
             "maple-grove, one process:",
             "",
-            "| output | simulated s | wall s | simulated s per wall s | MB per minute |",
-            "|---|---|---|---|---|",
+            "| output | simulated s | wall s | simulated s per wall s | CPU s "
+            "| simulated s per CPU s | MB per minute |",
+            "|---|---|---|---|---|---|---|",
             *rows,
             "",
-            f"Components: one lidar turn (cast + noise) {1000 * t_scan:.0f} ms "
+            f"Components (CPU time): one lidar turn (cast + noise) {1000 * t_scan:.0f} ms "
             "(real time needs < 100 ms); one camera frame (render + JPEG) "
             f"{1000 * t_frame:.0f} ms; "
             f"driver + dynamics {60.0 / t_drive:.0f} x real time.",
@@ -202,12 +206,14 @@ def main() -> None:
     figures(fig_dir)
     spd = speed(args.seconds)
     cmd = "OMP_NUM_THREADS=1 python benchmarks/bench_simulator.py " + " ".join(sys.argv[1:])
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     text = "\n".join(
         [
             "## Simulator",
             "",
             f"Command: `{cmd.strip()}`. Machine: {machine()}"
-            " (shared with other jobs while measured: speeds are lower bounds).",
+            f" (shared with other jobs: load average {load:.1f} at the end of the run; wall-clock"
+            " speeds are lower bounds, CPU-time speeds are closer to a quiet core).",
             "",
             "### Calibration",
             "",

@@ -305,6 +305,8 @@ class BagSet:
         """
         by_topic = {t: r for r, t in roles.items()}
         conns = [c for c in self.reader.connections if c.topic in by_topic]
+        if not conns:  # rosbags reads every connection when given none
+            return
         try:
             for conn, t, raw in self.reader.messages(connections=conns):
                 try:

@@ -59,6 +59,15 @@ def resolve_sites(trajs, profile: Profile, sites_file: dict, site_flag: str | No
     return out
 
 
+def _init_worker(threads: int) -> None:
+    """Runs first in each spawned worker, before numpy / Open3D / kiss-icp are imported."""
+    import os
+
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(threads)
+    os.environ["FORESTDATA_THREADS"] = str(threads)
+
+
 def _run_one(args):
     traj, profile, work, site, name, options, position, fp = args
     folder = process_trajectory(traj, profile, work, site, name, options, position)
@@ -79,8 +88,14 @@ def convert(
     repo_id: str = "local/forestdata",
     with_truth: bool | None = None,
     report: bool = False,
+    timings: dict | None = None,
 ) -> Path:
-    """Convert every trajectory in ``bag_dir`` and write the dataset at ``out_root``."""
+    """Convert every trajectory in ``bag_dir`` and write the dataset at ``out_root``.
+
+    ``timings``, when given, receives the wall seconds of the per-bag stage (``process_s``)
+    and of the dataset writing (``write_s``)."""
+    import time
+
     from tqdm import tqdm
 
     from forestdata.dataset import DatasetWriter
@@ -116,6 +131,7 @@ def convert(
                 continue
         todo.append((t, profile, work, s, name, options, i + 1 if jobs > 1 else 1, fp))
 
+    t_start = time.perf_counter()
     overall = tqdm(
         total=len(trajs),
         initial=len(done),
@@ -126,8 +142,15 @@ def convert(
     )
     if jobs > 1 and len(todo) > 1:
         import multiprocessing as mp
+        import os
 
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+        threads = max(1, (os.cpu_count() or 1) // jobs)  # no oversubscription
+        with ProcessPoolExecutor(
+            max_workers=jobs,
+            mp_context=mp.get_context("spawn"),
+            initializer=_init_worker,
+            initargs=(threads,),
+        ) as ex:
             futures = [ex.submit(_run_one, a) for a in todo]
             for f in as_completed(futures):
                 name, folder = f.result()
@@ -140,6 +163,7 @@ def convert(
             overall.update(1)
     overall.close()
 
+    t_processed = time.perf_counter()
     metas = [json.loads((done[names[t.name][1]] / "episode.json").read_text()) for t in trajs]
     truth = all(m["has_truth"] for m in metas) if with_truth is None else with_truth
     if truth and not all(m["has_truth"] for m in metas):
@@ -166,6 +190,8 @@ def convert(
     ) as writer:
         for t in tqdm(trajs, desc="writing", unit="episode", disable=not options.progress):
             writer.add_episode(load_cache(done[names[t.name][1]], schema))
+    if timings is not None:
+        timings.update(process_s=t_processed - t_start, write_s=time.perf_counter() - t_processed)
     if report:
         shutil.move(str(report_dir), str(out_root / "reports"))
     if not keep_work:

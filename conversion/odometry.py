@@ -54,6 +54,10 @@ class LidarOdometry:
         cfg.data.deskew = bool(odometry["deskew"])
         cfg.mapping.voxel_size = float(odometry["voxel_size"])
         cfg.mapping.max_points_per_voxel = int(odometry["max_points_per_voxel"])
+        # a worker of `convert --jobs N` gets its share of the cores (0: all)
+        import os
+
+        cfg.registration.max_num_threads = int(os.environ.get("FORESTDATA_THREADS", "0"))
         self.kiss = KissICP(cfg)
         self.deskew = cfg.data.deskew
         self.refinement = refinement if refinement and refinement.get("enabled") else None

@@ -14,10 +14,14 @@ a cache folder that exists is finished, which is what ``--resume`` relies on.
 ``convert`` then writes the dataset from the caches with the foundation's ``DatasetWriter``.
 
 Handling of bad input (each is counted in the episode's ``quality.input``):
-out-of-order samples are sorted, duplicate stamps dropped, non-finite stamps dropped; clock
-jumps (gaps > 5 s) leave the frames inside unavailable (staleness); corrupt messages are
-skipped; empty / all-NaN scans are missing lidar frames; scans with all-equal point times are
-registered without deskewing; odometry failures leave velocity labels unavailable.
+out-of-order samples are sorted, duplicate stamps dropped, non-finite stamps dropped;
+lidar scans stamped at or before their predecessor are dropped (more than 10 % of them: an
+error, the clock went backward); a forward jump of the lidar stamps beyond
+``odometry.max_gap_s`` is an error (shorter gaps leave the frames inside unavailable); gaps in
+the other streams leave their frames unavailable (staleness); corrupt messages are skipped
+and counted; empty / all-NaN scans are missing lidar frames; scans with all-equal point times
+are registered without deskewing (kiss-icp would abort the process); odometry failures leave
+velocity labels unavailable; a robot that never moves gets zero velocities (valid labels).
 """
 
 from __future__ import annotations
@@ -154,11 +158,25 @@ class _Appender:
         self.fh.write(np.ascontiguousarray(a, dtype=self.dtype).tobytes())
         self.n += 1
 
-    def close(self) -> np.ndarray:
+    def to_npy(self, out: Path, n: int) -> None:
+        """Write the first ``n`` records as a ``.npy`` file (streamed in chunks; the raw file
+        is removed): memory stays bounded whatever the number of records."""
         self.fh.close()
-        if self.n == 0:
-            return np.zeros((0, *self.shape), self.dtype)
-        return np.memmap(self.path, dtype=self.dtype, mode="r", shape=(self.n, *self.shape))
+        n = min(n, self.n)
+        record = int(np.prod(self.shape)) * self.dtype.itemsize
+        with open(out, "wb") as fo, open(self.path, "rb") as fi:
+            header = {
+                "descr": np.lib.format.dtype_to_descr(self.dtype),
+                "fortran_order": False,
+                "shape": (n, *self.shape),
+            }
+            np.lib.format.write_array_header_1_0(fo, header)
+            left = n * record
+            while left > 0:
+                chunk = fi.read(min(left, 1 << 24))
+                fo.write(chunk)
+                left -= len(chunk)
+        self.path.unlink()
 
 
 def _stage(times: dict, name: str, t0: float) -> float:
@@ -214,6 +232,7 @@ def process_trajectory(
         grid0 = None
         lidar_timeout = float(profile["lidar_timeout"])
         near_r2 = (float(hm_cfg["map_radius_m"]) + 1.0) ** 2
+        max_gap = float(profile["odometry"]["max_gap_s"])
         bar = tqdm(
             total=bag.count(roles["lidar"]),
             desc=f"{trajectory} lidar",
@@ -239,6 +258,14 @@ def process_trajectory(
             if stamps and scan.stamp <= stamps[-1]:
                 lidar_counts["out_of_order"] += 1
                 continue
+            if stamps and scan.stamp - stamps[-1] > max_gap:
+                raise ConversionError(
+                    f"{traj.paths[0]}: the lidar stamps jump forward by "
+                    f"{scan.stamp - stamps[-1]:.1f} s after {stamps[-1] - stamps[0]:.1f} s "
+                    f"(more than odometry.max_gap_s = {max_gap:g} s): a clock jump or a long "
+                    "recording gap; split the bag there, or convert the part before it with "
+                    "--max-seconds"
+                )
             t_odo = time.perf_counter()
             try:
                 T_L0_L = odo.register(scan)
@@ -296,6 +323,12 @@ def process_trajectory(
             poses.append(T_map_B)
         bar.close()
         lidar_counts["corrupt"] += bag.corrupt
+        total = sum(lidar_counts.values())
+        if lidar_counts["out_of_order"] > 0.1 * max(total, 1):
+            raise ConversionError(
+                f"{traj.paths[0]}: {lidar_counts['out_of_order']} of {total} lidar scans have "
+                "stamps at or before their predecessor's (a clock that jumped backward?)"
+            )
         lidar_counts["equal_time_scans"] = odo.equal_time_scans
         if len(stamps) < 2:
             raise ConversionError(
@@ -311,46 +344,25 @@ def process_trajectory(
             hm_file.append(h)
             mask_file.append(m)
             hm_ok.append(bool(m.any()))
-        heights, masks = hm_file.close()[:n], mask_file.close()[:n]
         grid = grid0 + DT * np.arange(n)
         tic = time.perf_counter()
 
         # --- pass 3: camera -----------------------------------------------------------------
-        images = np.lib.format.open_memmap(
+        cam_ok, cam_counts = _camera_pass(
+            bag,
+            roles.get("camera"),
             tmp / "observation.images.front.npy",
-            mode="w+",
-            dtype=np.uint8,
-            shape=(n, 3, cam_size, cam_size),
+            grid0,
+            n,
+            cam_size,
+            t_end,
         )
-        cam_ok = np.zeros(n, dtype=bool)
-        cam_counts = {"images": 0, "corrupt": 0}
-        if "camera" in roles:
-            import cv2
-
-            bag.corrupt = 0
-            for _, lt, msg in bag.messages({"camera": roles["camera"]}):
-                if t_end is not None and lt > t_end:
-                    break
-                ts = stamp_of(msg, lt)
-                k = math.ceil((ts - grid0) / DT - 1e-9)
-                if k < 0 or k >= n:
-                    continue
-                img = _decode_image(msg, cv2)
-                if img is None:
-                    cam_counts["corrupt"] += 1
-                    continue
-                images[k] = cv2.resize(
-                    img, (cam_size, cam_size), interpolation=cv2.INTER_AREA
-                ).transpose(2, 0, 1)
-                cam_ok[k] = True
-                cam_counts["images"] += 1
-            cam_counts["corrupt"] += bag.corrupt
-        images.flush()
         tic = _stage(stage, "camera", tic)
         sources = [{"file": p.name, "sha256": sha256(p)} for p in traj.paths]
         start_time = bag.start_time
 
     # --- labels on the grid -----------------------------------------------------------------
+    tic = time.perf_counter()
     gyro_base = gyro @ T_BI[:3, :3].T
     wheel = small["wheel_odometry"]
     bad_scan, fail_counts = scan_failures(
@@ -362,17 +374,7 @@ def process_trajectory(
     bad_scan |= rejected
     P = interpolate_poses(stamps_a, label_poses, grid)
     lin, ang = velocity_labels(P, DT)
-    # a frame's velocity is valid when (t-dt, t] lies inside the scan span, between scans no
-    # further apart than the lidar timeout, and no scan interval touching it failed
-    vel_ok = np.zeros(n, dtype=bool)
-    vel_ok[1:] = True
-    gaps = np.diff(stamps_a) > lidar_timeout
-    bad_interval = bad_scan[1:] | gaps  # interval (s_{k-1}, s_k]
-    lo = np.searchsorted(stamps_a, grid - DT, side="right") - 1  # interval containing t-dt
-    hi = np.searchsorted(stamps_a, grid, side="left")  # first scan at or after t
-    c = np.concatenate([[0], np.cumsum(bad_interval)])
-    lo_c, hi_c = np.clip(lo, 0, len(stamps_a) - 1), np.clip(hi, 0, len(stamps_a) - 1)
-    vel_ok &= (c[hi_c] - c[lo_c]) == 0
+    vel_ok = velocity_available(stamps_a, bad_scan, grid, lidar_timeout)
     acc_base = acc @ T_BI[:3, :3].T
     imu_mean, imu_ok = window_mean(imu_t, acc_base, grid, DT)
     imu_ok &= np.isfinite(imu_mean).all(axis=1)
@@ -380,6 +382,7 @@ def process_trajectory(
     action = hold_command(cmd[:, 0], cmd[:, 1:3], grid, float(profile["command_timeout"]))
     lidar_ok = np.asarray(hm_ok[:n], dtype=bool)
     available = np.stack([vel_ok, vel_ok, imu_ok, lidar_ok, cam_ok], axis=1)
+    _stage(stage, "labels", tic)
 
     frames = {
         "action": action.astype(np.float32),
@@ -405,15 +408,11 @@ def process_trajectory(
         quality["truth"] = label_errors(frames, available)
     for k, v in frames.items():
         np.save(tmp / f"{k}.npy", v)
-    for k, v in (
-        ("observation.lidar.heightmap", heights),
-        ("observation.lidar.heightmap_mask", masks),
-    ):
-        np.save(tmp / f"{k}.npy", v)
-    del heights, masks
-    (tmp / "heightmap.raw").unlink()
-    (tmp / "heightmap_mask.raw").unlink()
+    hm_file.to_npy(tmp / "observation.lidar.heightmap.npy", n)
+    mask_file.to_npy(tmp / "observation.lidar.heightmap_mask.npy", n)
     stage["total"] = sum(stage.values())
+    quality["timing_s"] = {k: round(v, 3) for k, v in stage.items()}
+    quality["lidar_scans"] = int(len(stamps_a))
     meta = {
         "trajectory": trajectory,
         "site": site,
@@ -449,6 +448,23 @@ def process_trajectory(
     shutil.rmtree(final, ignore_errors=True)
     tmp.rename(final)
     return final
+
+
+def velocity_available(stamps, bad_scan, grid, lidar_timeout: float) -> np.ndarray:
+    """Frames whose velocity label is valid: ``(t-dt, t]`` lies inside the scan span, between
+    scans no further apart than ``lidar_timeout`` s, and no scan interval touching it failed
+    (``bad_scan[k]`` marks the interval ``(stamps[k-1], stamps[k]]``). Frame 0 never is."""
+    ok = np.zeros(len(grid), dtype=bool)
+    ok[1:] = True
+    bad_interval = bad_scan[1:] | (np.diff(stamps) > lidar_timeout)
+    eps = 1e-6  # s: grid times are sums of floats
+    lo = np.searchsorted(stamps, grid - DT + eps, side="right") - 1  # interval holding t - dt
+    hi = np.searchsorted(stamps, grid - eps, side="left")  # first scan at or after t
+    c = np.concatenate([[0], np.cumsum(bad_interval)])
+    last = len(stamps) - 1
+    ok &= (c[np.clip(hi, 0, last)] - c[np.clip(lo, 0, last)]) == 0
+    ok &= (grid - DT >= stamps[0] - 1e-9) & (grid <= stamps[-1] + 1e-9)
+    return ok
 
 
 def label_trajectory(stamps, poses, imu_t, gyro_base, acc_base, settings: dict):
@@ -520,6 +536,37 @@ def smooth_positions(stamps: np.ndarray, poses: np.ndarray, window: int) -> np.n
         if len(seg) >= window:
             out[seg, :3, 3] = savgol_filter(poses[seg, :3, 3], window, 2, axis=0, mode="interp")
     return out
+
+
+def _camera_pass(bag, topic, out: Path, grid0: float, n: int, size: int, t_end):
+    """Pass 3: the latest image in ``(t - dt, t]`` of each grid frame, resized to ``size``,
+    written to a memory-mapped ``.npy`` (N, 3, size, size) uint8; returns (available, counts)."""
+    images = np.lib.format.open_memmap(out, mode="w+", dtype=np.uint8, shape=(n, 3, size, size))
+    ok = np.zeros(n, dtype=bool)
+    counts = {"images": 0, "corrupt": 0}
+    if topic is not None:
+        import cv2
+
+        bag.corrupt = 0
+        for _, lt, msg in bag.messages({"camera": topic}):
+            if t_end is not None and lt > t_end:
+                break
+            k = math.ceil((stamp_of(msg, lt) - grid0) / DT - 1e-9)  # frame whose window holds it
+            if k < 0 or k >= n:
+                continue
+            img = _decode_image(msg, cv2)
+            if img is None:
+                counts["corrupt"] += 1
+                continue
+            images[k] = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA).transpose(
+                2, 0, 1
+            )
+            ok[k] = True
+            counts["images"] += 1
+        counts["corrupt"] += bag.corrupt
+    images.flush()
+    del images
+    return ok, counts
 
 
 def _decode_image(msg, cv2) -> np.ndarray | None:

@@ -59,16 +59,17 @@ DEFAULTS: dict[str, Any] = {
         "min_range": 1.0,
         "deskew": True,
         "max_points_per_voxel": 20,
-        "subsample": 2,  # kiss-icp gets every k-th point (it voxelizes anyway)
+        "subsample": 3,  # kiss-icp gets every k-th point (it voxelizes anyway)
+        "max_gap_s": 5.0,  # a larger forward jump of the lidar stamps is an error
         # failure detection
         "max_speed": 3.0,  # m/s: faster motion between scans is a jump
         "max_rate": 3.0,  # rad/s
         "max_gyro_disagreement": 0.35,  # rad/s between scan rotation and integrated gyro
-        "max_wheel_disagreement": 1.0,  # m/s of scan speed above the wheel odometry
+        "max_wheel_disagreement": 1.5,  # m/s of scan speed above the wheel odometry
     },
     "refinement": {
         "enabled": True,
-        "voxel_size": 0.25,
+        "voxel_size": 0.3,
         "map_voxel_size": 0.25,
         "map_scans": 10,
         "rebuild_every": 4,

@@ -46,7 +46,7 @@ def run_demo(
         print(f"   {done} exists: keeping the simulated bags")
     else:
         tmp = out / "bags.partial"
-        paths = simulate_site(tmp, site, n=trajectories, minutes=minutes, seed=seed)
+        paths = simulate_site(tmp, site, n=trajectories, minutes=minutes, seed=seed, jobs=jobs)
         tmp.rename(bags)
         print(f"   wrote {len(paths)} bags in {time.perf_counter() - t:.0f} s")
 

@@ -22,21 +22,36 @@ def summarize(root: str | os.PathLike) -> str:
         f"truth.*      {'yes' if meta['schema']['with_truth'] else 'no'}",
         "availability " + "  ".join(f"{m} {v:.3f}" for m, v in availability_fraction(eps).items()),
         "",
-        f"{'ep':>3}  {'trajectory':<24} {'site':<20} {'dur s':>7}  quality",
+        f"{'ep':>3}  {'trajectory':<24} {'site':<20} {'dur s':>7}  {'coverage':>8}",
     ]
     for e in eps:
-        q = {k: v for k, v in e["quality"].items() if k != "modality_fraction"}
-        quality = "  ".join(f"{k}={_fmt(v)}" for k, v in q.items())
+        q = e["quality"]
         lines.append(
             f"{e['episode_index']:>3}  {e['trajectory']:<24} {e['site']:<20} "
-            f"{e['duration_s']:>7.1f}  {quality}"
+            f"{e['duration_s']:>7.1f}  {q['heightmap_coverage']:>8.3f}"
         )
+        flat = _flatten({k: v for k, v in q.items() if k not in SHOWN})
+        lines += [f"       {k} = {_fmt(v)}" for k, v in flat.items()]
     return "\n".join(lines)
+
+
+#: Quality entries already shown in the summary columns.
+SHOWN = ("modality_fraction", "heightmap_coverage")
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def _fmt(v) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{k}: {_fmt(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
     return str(v)

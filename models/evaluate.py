@@ -45,7 +45,7 @@ MIN_CONTEXT = 10
 def episode_window(ds, episode: int) -> dict:
     """The whole episode as one window (the loader's layout, ``(N, ...)`` tensors)."""
     n = len(ds.arrays(episode)["action"])
-    return ds.windows([episode], length=n, stride=n)[0]
+    return ds.windows([episode], length=n, stride=n).batch([0], squeeze=True)
 
 
 def start_frames(n_frames: int, horizon: int, stride: int = 1, min_context: int = MIN_CONTEXT):

@@ -112,13 +112,16 @@ class MRSSM(nn.Module):
         mean, std = self._gaussian(self.prior_net(h))
         return h, mean, std
 
-    def embed(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Encoder features of every modality for all ``(B, T)`` frames in one batched pass."""
+    def embed(self, obs: dict[str, torch.Tensor], chunk: int = 4096) -> dict[str, torch.Tensor]:
+        """Encoder features of every modality for all ``(B, T)`` frames, batched outside the
+        recurrence (``chunk`` frames per pass, which bounds memory on long episodes)."""
         out = {}
         for m in self.modalities:
             x = obs[m]
             b, t = x.shape[:2]
-            out[m] = self.encoders[m](x.reshape(b * t, *x.shape[2:])).view(b, t, -1)
+            flat = x.reshape(b * t, *x.shape[2:])
+            feats = [self.encoders[m](flat[i : i + chunk]) for i in range(0, b * t, chunk)]
+            out[m] = torch.cat(feats).view(b, t, -1)
         return out
 
     def expert_params(
@@ -151,9 +154,10 @@ class MRSSM(nn.Module):
         """Posterior filtering over a window: ``q(s_t | O_<=t, a_<t)`` for ``t = 0..T-1``.
 
         ``mask`` ``(B, T, M)`` bool says which experts are fused at each step (default: the
-        inputs' availability). A modality that is masked out is never read. ``start`` is
-        ``(h_{-1}, s_{-1})`` (default zeros, with ``a_{-1} = 0``); when given, ``a_{-1}`` is
-        taken as zero too. ``sample``: draw ``s_t`` from the posterior (training) or take its
+        inputs' availability). A masked-out expert never enters the posterior (its encoder
+        output, computed in the batched pass, is discarded), so its values are never used.
+        ``start`` is ``(h_{-1}, s_{-1})`` (default zeros); ``a_{-1}`` is zero either way.
+        ``sample``: draw ``s_t`` from the posterior (training) or take its
         mean (evaluation).
         """
         mask = inputs.available if mask is None else mask

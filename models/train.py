@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 from forestdata.models.config import MODALITY_NAMES, Config, make_config
-from forestdata.models.data import Normalizer, collate, prepare_inputs
+from forestdata.models.data import Normalizer, prepare_inputs
 from forestdata.models.objectives import compute_losses
 from forestdata.models.predictor import (
     CONFIG_FILE,
@@ -253,7 +253,7 @@ def train(
     last_terms: dict[str, float] = {}
     while step < tc.steps:
         idx = rng.integers(len(windows), size=tc.batch_size)
-        batch = collate([windows[int(i)] for i in idx])
+        batch = windows.batch([int(i) for i in idx])
         inputs = prepare_inputs(batch, normalizer, model.modalities, cfg.model.image_size, device)
         total, terms, metrics = compute_losses(model, inputs)
         opt.zero_grad(set_to_none=True)

@@ -4,8 +4,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_conversion_synthetic import Motion, write_bag
-
 from forestdata.conversion.bag import (
     BagError,
     BagSet,
@@ -23,6 +21,7 @@ from forestdata.conversion.resample import (
     latest_in_window,
     window_mean,
 )
+from test_conversion_synthetic import Motion, write_bag
 
 NEBULA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "velodyne-nebula"
 if not NEBULA.exists():
@@ -131,8 +130,11 @@ def test_find_trajectories_groups_split_bags(tmp_path):
     write_bag(tmp_path / "b_00.bag", Motion(duration=1.0), t0=5000.0, with_camera=False)
     write_bag(tmp_path / "b_01.bag", Motion(duration=1.0), t0=9000.0, with_camera=False)
     trajs = {t.name: [p.name for p in t.paths] for t in find_trajectories(tmp_path)}
-    assert trajs == {"a_01": ["a_01_0.bag", "a_01_1.bag"], "b_00": ["b_00.bag"],
-                     "b_01": ["b_01.bag"]}
+    assert trajs == {
+        "a_01": ["a_01_0.bag", "a_01_1.bag"],
+        "b_00": ["b_00.bag"],
+        "b_01": ["b_01.bag"],
+    }
     # sites.yaml naming the file stems overrides the grouping
     trajs = find_trajectories(tmp_path, sites={"a_01_0": {}, "a_01_1": {}})
     assert {t.name for t in trajs} >= {"a_01_0", "a_01_1"}
@@ -185,18 +187,32 @@ def _pc2(ts, rec: np.ndarray, bigendian=False, extra_pad=0):
     code = {"f4": 7, "f8": 8, "u2": 4, "u4": 6}
     fields, off = [], 0
     for name in rec.dtype.names:
-        fields.append(PF(name=name, offset=rec.dtype.fields[name][1], datatype=code[
-            rec.dtype[name].str[1:]], count=1))
+        fields.append(
+            PF(
+                name=name,
+                offset=rec.dtype.fields[name][1],
+                datatype=code[rec.dtype[name].str[1:]],
+                count=1,
+            )
+        )
         off += 1
     data = rec.tobytes()
     step = rec.dtype.itemsize
     H = ts.types["std_msgs/msg/Header"]
-    hdr = H(stamp=ts.types["builtin_interfaces/msg/Time"](sec=100, nanosec=500_000_000),
-            frame_id="l")
+    hdr = H(
+        stamp=ts.types["builtin_interfaces/msg/Time"](sec=100, nanosec=500_000_000), frame_id="l"
+    )
     return ts.types["sensor_msgs/msg/PointCloud2"](
-        header=hdr, height=1, width=len(rec), fields=fields, is_bigendian=bigendian,
-        point_step=step, row_step=step * len(rec), data=np.frombuffer(data, np.uint8),
-        is_dense=True)
+        header=hdr,
+        height=1,
+        width=len(rec),
+        fields=fields,
+        is_bigendian=bigendian,
+        point_step=step,
+        row_step=step * len(rec),
+        data=np.frombuffer(data, np.uint8),
+        is_dense=True,
+    )
 
 
 @pytest.mark.parametrize("endian", ["<", ">"])
@@ -205,9 +221,14 @@ def test_pointcloud2_fields_offsets_endianness_time(endian):
 
     ts = get_typestore(Stores.LATEST)
     # padded layout: x y z at 0/4/8, 4 pad bytes, intensity float64 at 16, ring u2, time f4
-    dt = np.dtype({"names": ["x", "y", "z", "intensity", "ring", "time"],
-                   "formats": [endian + "f4"] * 3 + [endian + "f8", endian + "u2", endian + "f4"],
-                   "offsets": [0, 4, 8, 16, 24, 28], "itemsize": 36})
+    dt = np.dtype(
+        {
+            "names": ["x", "y", "z", "intensity", "ring", "time"],
+            "formats": [endian + "f4"] * 3 + [endian + "f8", endian + "u2", endian + "f4"],
+            "offsets": [0, 4, 8, 16, 24, 28],
+            "itemsize": 36,
+        }
+    )
     rec = np.zeros(5, dtype=dt)
     rec["x"] = [1, 2, 3, 4, np.nan]
     rec["y"], rec["z"] = 2.0, 0.5
@@ -303,3 +324,125 @@ def test_clean_stamps_sorts_and_drops_duplicates():
     order, c = clean_stamps(np.array([1.0, 0.5, 0.5, np.nan, 2.0, 20.0]))
     assert order.tolist() == [1, 0, 4, 5]
     assert c == {"out_of_order": 1, "duplicate": 1, "non_finite": 1, "clock_jumps": 1}
+
+
+@needs_nebula
+@pytest.mark.parametrize("folder, model", [(VLP16, "VLP16"), (VLP32, "VLP32C")])
+def test_real_packet_bag_converts_with_a_user_profile(tmp_path, folder, model):
+    """A lidar-only profile (no IMU, no camera): the sensor stood still indoors."""
+    from forestdata.conversion.pipeline import Options, process_trajectory
+
+    prof = tmp_path / "nebula.yaml"
+    prof.write_text(
+        "name: nebula\ntopics:\n  lidar: {topic: /velodyne_packets, "
+        "types: [velodyne_msgs/msg/VelodyneScan]}\n"
+        f"lidar: {{model: {model}, min_range: 0.5, max_range: 100.0}}\n"
+        "odometry: {min_range: 0.5, subsample: 1}\n"
+    )
+    out = process_trajectory(
+        Trajectory(folder.name, [folder]),
+        load_profile(prof),
+        tmp_path,
+        "lab",
+        "nebula",
+        Options(progress=False, refine=False),
+    )
+    v = np.load(out / "observation.velocity.linear.npy")
+    avail = np.load(out / "observation.available.npy")
+    assert len(v) >= 3 and avail[1:, 0].all()
+    assert np.abs(v[1:]).max() < 0.2  # standing still
+    assert not avail[:, 2].any() and not avail[:, 4].any()  # no IMU, no camera
+    assert avail[1:, 3].all()  # heightmaps from the real scans
+
+
+def test_simulator_profile_terrain_classes_match_the_simulator_list():
+    listing = (
+        Path(__file__).resolve().parents[1] / "forestdata" / "simulator" / "TERRAIN_CLASSES.txt"
+    )
+    if not listing.exists():
+        pytest.skip("no simulator in this tree")
+    names = [ln.strip() for ln in listing.read_text().splitlines() if ln.strip()]
+    assert load_profile("simulator")["terrain_classes"] == names
+
+
+def test_scan_failures_flag_jumps_gyro_and_wheel_disagreement():
+    from forestdata.conversion.odometry import scan_failures
+    from forestdata.conversion.profile import DEFAULTS
+
+    from forestdata.geometry import make_transform, rot_z
+
+    k = 20
+    stamps = 100.0 + 0.1 * np.arange(k)
+    x = 0.05 * np.arange(k)  # 0.5 m/s forward
+    x[8:] += 0.6  # a jump of 0.6 m into scan 8: 6.5 m/s
+    yaw = np.zeros(k)
+    yaw[14:] += 0.1  # a 0.1 rad turn in one scan that the gyro does not see: 1 rad/s
+    poses = make_transform(rot_z(yaw), np.stack([x, 0 * x, 0 * x], 1))
+    gyro_t = 99.0 + 0.01 * np.arange(400)
+    wheel_t = gyro_t.copy()
+    bad, counts = scan_failures(
+        stamps, poses, gyro_t, np.zeros((400, 3)), wheel_t, np.full(400, 0.5), DEFAULTS["odometry"]
+    )
+    assert bad[8] and bad[14]
+    assert counts["jump"] >= 1 and counts["gyro"] == 1 and counts["wheel"] >= 1
+    assert bad.sum() == 2
+    # slipping wheels (reading high) are no odometry failure
+    bad2, _ = scan_failures(
+        stamps[:8],
+        poses[:8],
+        gyro_t,
+        np.zeros((400, 3)),
+        wheel_t,
+        np.full(400, 3.0),
+        DEFAULTS["odometry"],
+    )
+    assert not bad2.any()
+
+
+def test_lidar_imu_smoother_recovers_velocity_and_gyro_bias():
+    from forestdata.conversion.fusion import fuse_attitude, smooth_positions_imu
+
+    from forestdata.geometry import make_transform, rot_z, yaw_of
+
+    rng = np.random.default_rng(0)
+    stamps = 0.1 * np.arange(300)
+    imu_t = 0.01 * np.arange(-10, 3010)
+    w = 0.3  # rad/s yaw rate, constant
+    x_t = lambda t: 2.0 * t + 0.5 * np.sin(t)  # noqa: E731 - forward position along x (map)
+    v_t = lambda t: 2.0 + 0.5 * np.cos(t)  # noqa: E731
+    a_t = lambda t: -0.5 * np.sin(t)  # noqa: E731
+    # attitude: yaw w t; acceleration along map x; IMU = specific force in base + gyro + bias
+    R_imu = rot_z(w * imu_t)
+    f_map = np.stack([a_t(imu_t), 0 * imu_t, np.full_like(imu_t, 9.81)], 1)
+    acc_base = np.einsum("nji,nj->ni", R_imu, f_map)
+    gyro = np.tile([0.0, 0.0, w + 0.01], (len(imu_t), 1))  # 0.01 rad/s bias
+    # lidar: positions with 3 cm noise, yaw with 0.5 deg noise
+    yaw_l = w * stamps + np.deg2rad(0.5) * rng.normal(size=len(stamps))
+    p_l = np.stack([x_t(stamps), 0 * stamps, 0 * stamps], 1) + 0.03 * rng.normal(size=(300, 3))
+    poses = make_transform(rot_z(yaw_l), p_l)
+    R, bias = fuse_attitude(stamps, poses, imu_t, gyro, tau=1.0)
+    assert bias[2] == pytest.approx(0.01, abs=0.002)
+    rate = np.diff(np.unwrap(yaw_of(R))) / 0.1
+    assert np.sqrt(np.mean((rate - w) ** 2)) < 0.01  # raw lidar: ~0.12 rad/s
+    p, v, rejected = smooth_positions_imu(
+        stamps, p_l, imu_t, acc_base, R, sigma_lidar=0.03, sigma_acc=0.05
+    )
+    v_label = np.diff(p[:, 0]) / 0.1
+    v_true = np.diff(x_t(stamps)) / 0.1
+    v_raw = np.diff(p_l[:, 0]) / 0.1
+    assert np.sqrt(np.mean((v_raw - v_true) ** 2)) > 0.3
+    assert np.sqrt(np.mean((v_label - v_true)[5:-5] ** 2)) < 0.03
+    assert np.sqrt(np.mean((v[5:-5, 0] - v_t(stamps[5:-5])) ** 2)) < 0.03
+    assert not rejected.any()
+
+
+def test_velocity_available_marks_failed_intervals_and_gaps():
+    from forestdata.conversion.pipeline import velocity_available
+
+    stamps = np.array([0.0, 0.1, 0.2, 0.3, 0.7, 0.8, 0.9])  # a 0.4 s gap after 0.3
+    bad = np.zeros(7, dtype=bool)
+    bad[2] = True  # interval (0.1, 0.2]
+    grid = np.round(np.arange(0.0, 0.95, 0.1), 10)
+    ok = velocity_available(stamps, bad, grid, lidar_timeout=0.25)
+    # frame t covers (t-0.1, t]: 0 never; 0.2 touches the failed interval; 0.4..0.7 the gap
+    assert ok.tolist() == [False, True, False, True, False, False, False, False, True, True]

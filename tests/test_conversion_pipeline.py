@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from test_conversion_synthetic import Motion, write_bag
-
 from forestdata.conversion.bag import BagError, Trajectory
 from forestdata.conversion.convert import convert, work_dir_for
 from forestdata.conversion.odometry import OdometryError
 from forestdata.conversion.pipeline import Options, process_trajectory
 from forestdata.conversion.profile import load_profile
+from test_conversion_synthetic import Motion, write_bag
+
 from forestdata.schema import MODALITIES
 
 
@@ -27,12 +27,22 @@ def _profile():
 def converted(tmp_path_factory):
     """Two trajectories: a ROS 1 bag with faults, a ROS 2 MCAP bag; converted with --jobs 2."""
     d = tmp_path_factory.mktemp("bags")
-    write_bag(d / "maple_00.bag", Motion(duration=5.0), nan_scans=(25,),
-              equal_time_scans=(30,), duplicate_imu=True)
+    write_bag(
+        d / "maple_00.bag",
+        Motion(duration=5.0),
+        nan_scans=(25,),
+        equal_time_scans=(30,),
+        duplicate_imu=True,
+    )
     write_bag(d / "maple_01", Motion(duration=4.0, w=-0.2), ros2=True, t0=1_700_000_100.0)
-    (d / "sites.yaml").write_text(yaml.safe_dump({
-        "maple_00": {"site": "maple-grove", "trajectory": "maple-grove-00"},
-        "maple_01": {"site": "maple-grove", "trajectory": "maple-grove-01"}}))
+    (d / "sites.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "maple_00": {"site": "maple-grove", "trajectory": "maple-grove-00"},
+                "maple_01": {"site": "maple-grove", "trajectory": "maple-grove-01"},
+            }
+        )
+    )
     out = tmp_path_factory.mktemp("out") / "ds"
     root = convert(d, out, _profile(), jobs=2, options=Options(progress=False), report=True)
     return d, root
@@ -45,11 +55,21 @@ def test_dataset_loads_with_lerobot_and_features_are_valid(converted):
     ds = LeRobotDataset("local/forestdata", root=root)
     assert ds.num_episodes == 2
     keys = set(ds.features)
-    for k in ("action", "observation.velocity.linear", "observation.velocity.angular",
-              "observation.imu.linear_acceleration", "observation.lidar.heightmap",
-              "observation.lidar.heightmap_mask", "observation.images.front",
-              "observation.available", "pose.position", "pose.orientation",
-              "truth.velocity.linear", "truth.pose.position", "truth.terrain"):
+    for k in (
+        "action",
+        "observation.velocity.linear",
+        "observation.velocity.angular",
+        "observation.imu.linear_acceleration",
+        "observation.lidar.heightmap",
+        "observation.lidar.heightmap_mask",
+        "observation.images.front",
+        "observation.available",
+        "pose.position",
+        "pose.orientation",
+        "truth.velocity.linear",
+        "truth.pose.position",
+        "truth.terrain",
+    ):
         assert k in keys
     item = ds[20]
     assert tuple(item["observation.lidar.heightmap"].shape) == (3, 64, 64)
@@ -114,8 +134,14 @@ def test_imu_rotated_into_base_and_heightmap_levelled(converted):
 
 def test_stationary_robot_gives_zero_velocity(tmp_path):
     bag = write_bag(tmp_path / "still.bag", Motion(v=0.0, w=0.0, duration=3.0), with_camera=False)
-    folder = process_trajectory(Trajectory("still", [bag]), _profile(), tmp_path / "work", "s",
-                                "still", Options(progress=False))
+    folder = process_trajectory(
+        Trajectory("still", [bag]),
+        _profile(),
+        tmp_path / "work",
+        "s",
+        "still",
+        Options(progress=False),
+    )
     v = np.load(folder / "observation.velocity.linear.npy")
     avail = np.load(folder / "observation.available.npy")
     assert avail[1:, 0].all()
@@ -136,9 +162,12 @@ def test_interrupted_run_leaves_no_dataset_and_resume_skips_finished(tmp_path):
     assert cache.is_file()
     stamp = cache.stat().st_mtime_ns
     write_bag(d / "r_01.bag.tmp", Motion(duration=2.5), with_camera=False).rename(d / "r_01.bag")
-    root = convert(d, out, _profile(), site="s", resume=True, options=Options(progress=False),
-                   keep_work=True)
-    assert len(json.loads((root / "meta" / "forestdata_episodes.json").read_text())["episodes"]) == 2
+    root = convert(
+        d, out, _profile(), site="s", resume=True, options=Options(progress=False), keep_work=True
+    )
+    assert (
+        len(json.loads((root / "meta" / "forestdata_episodes.json").read_text())["episodes"]) == 2
+    )
     assert cache.stat().st_mtime_ns == stamp  # r_00 was not converted again
 
 
@@ -152,10 +181,17 @@ def test_refinement_without_open3d_fails_clearly(tmp_path, monkeypatch):
     bag = write_bag(tmp_path / "o.bag", Motion(duration=1.0), with_camera=False)
     monkeypatch.setitem(sys.modules, "open3d", None)  # makes `import open3d` fail
     with pytest.raises(OdometryError, match="--no-refine"):
-        process_trajectory(Trajectory("o", [bag]), _profile(), tmp_path / "w", "s", "o",
-                           Options(progress=False))
-    folder = process_trajectory(Trajectory("o", [bag]), _profile(), tmp_path / "w", "s", "o",
-                                Options(progress=False, refine=False))
+        process_trajectory(
+            Trajectory("o", [bag]), _profile(), tmp_path / "w", "s", "o", Options(progress=False)
+        )
+    folder = process_trajectory(
+        Trajectory("o", [bag]),
+        _profile(),
+        tmp_path / "w",
+        "s",
+        "o",
+        Options(progress=False, refine=False),
+    )
     assert (folder / "episode.json").is_file()
 
 
@@ -169,18 +205,74 @@ def test_cli_inspect_and_convert(tmp_path):
     assert r.exit_code == 0, r.output
     assert "/velodyne_points" in r.output and "lidar" in r.output
     prof = tmp_path / "p.yaml"
-    prof.write_text(yaml.safe_dump({"name": "p", "topics": {
-        "lidar": {"topic": "/velodyne_points", "types": ["sensor_msgs/msg/PointCloud2"]},
-        "imu": {"topic": "/imu/data", "types": ["sensor_msgs/msg/Imu"], "required": True},
-        "command": {"topic": "/cmd_vel", "types": ["geometry_msgs/msg/Twist"]},
-        "tf_static": {"topic": "/tf_static", "types": ["tf2_msgs/msg/TFMessage"]}}}))
-    r = CliRunner().invoke(app, ["convert", str(tmp_path), str(tmp_path / "ds"), "--profile",
-                                 str(prof), "--site", "here", "--no-report"])
+    prof.write_text(
+        yaml.safe_dump(
+            {
+                "name": "p",
+                "topics": {
+                    "lidar": {
+                        "topic": "/velodyne_points",
+                        "types": ["sensor_msgs/msg/PointCloud2"],
+                    },
+                    "imu": {
+                        "topic": "/imu/data",
+                        "types": ["sensor_msgs/msg/Imu"],
+                        "required": True,
+                    },
+                    "command": {"topic": "/cmd_vel", "types": ["geometry_msgs/msg/Twist"]},
+                    "tf_static": {"topic": "/tf_static", "types": ["tf2_msgs/msg/TFMessage"]},
+                },
+            }
+        )
+    )
+    r = CliRunner().invoke(
+        app,
+        [
+            "convert",
+            str(tmp_path),
+            str(tmp_path / "ds"),
+            "--profile",
+            str(prof),
+            "--site",
+            "here",
+            "--no-report",
+        ],
+    )
     assert r.exit_code == 0, r.output
     assert (tmp_path / "ds" / "meta" / "info.json").is_file()
-    r = CliRunner().invoke(app, ["map", str(tmp_path / "ds"), "0", str(tmp_path / "m.ply"),
-                                 "--profile", str(prof)])
+    r = CliRunner().invoke(
+        app, ["map", str(tmp_path / "ds"), "0", str(tmp_path / "m.ply"), "--profile", str(prof)]
+    )
     assert r.exit_code == 0, r.output
     assert Path(tmp_path / "m.ply").stat().st_size > 1000
     r = CliRunner().invoke(app, ["convert", str(tmp_path / "nothing"), str(tmp_path / "d2")])
     assert r.exit_code == 2 and "no such bag" in r.output
+
+
+def test_corrupt_scan_is_skipped_and_counted(tmp_path):
+    bag = write_bag(
+        tmp_path / "bad.bag", Motion(duration=2.5), with_camera=False, corrupt_scans=(10,)
+    )
+    folder = process_trajectory(
+        Trajectory("bad", [bag]), _profile(), tmp_path / "w", "s", "bad", Options(progress=False)
+    )
+    q = json.loads((folder / "episode.json").read_text())["quality"]
+    assert q["input"]["lidar"]["corrupt"] == 1
+    assert q["input"]["lidar"]["scans"] == 23
+
+
+def test_clock_jump_is_a_clear_error(tmp_path):
+    from forestdata.conversion.pipeline import ConversionError
+
+    bag = write_bag(
+        tmp_path / "jump.bag", Motion(duration=2.5), with_camera=False, clock_jump=(1.2, 3600.0)
+    )
+    with pytest.raises(ConversionError, match="jump forward by 3600"):
+        process_trajectory(
+            Trajectory("jump", [bag]),
+            _profile(),
+            tmp_path / "w",
+            "s",
+            "jump",
+            Options(progress=False),
+        )

@@ -55,9 +55,11 @@ class Motion:
         hx = (ground(x + e * np.cos(yaw), y + e * np.sin(yaw)) - ground(x, y)) / e
         hy = (ground(x - e * np.sin(yaw), y + e * np.cos(yaw)) - ground(x, y)) / e
         pitch, roll = -np.arctan(hx), np.arctan(hy)
-        Rz, Ry, Rx = (so3_exp(np.stack([0 * yaw, 0 * yaw, yaw], 1)),
-                      so3_exp(np.stack([0 * yaw, pitch, 0 * yaw], 1)),
-                      so3_exp(np.stack([roll, 0 * yaw, 0 * yaw], 1)))
+        Rz, Ry, Rx = (
+            so3_exp(np.stack([0 * yaw, 0 * yaw, yaw], 1)),
+            so3_exp(np.stack([0 * yaw, pitch, 0 * yaw], 1)),
+            so3_exp(np.stack([roll, 0 * yaw, 0 * yaw], 1)),
+        )
         self.T = make_transform(Rz @ Ry @ Rx, np.stack([x, y, z], 1))
         self.v_cmd, self.w_cmd = v, w
 
@@ -67,8 +69,14 @@ class Motion:
         return interpolate_poses(self.t, self.T, np.atleast_1d(t))
 
 
-def lidar_scan(motion: Motion, t_start: float, beams: int = 16, azimuths: int = 360,
-               period: float = 0.1, equal_times: bool = False):
+def lidar_scan(
+    motion: Motion,
+    t_start: float,
+    beams: int = 16,
+    azimuths: int = 360,
+    period: float = 0.1,
+    equal_times: bool = False,
+):
     """Ray-cast one turn starting at ``t_start``; returns points in the lidar frame at each
     point's own time (not deskewed), intensity, relative times (s from ``t_start``)."""
     el = np.deg2rad(np.linspace(-30.0, 10.0, beams))
@@ -89,8 +97,9 @@ def lidar_scan(motion: Motion, t_start: float, beams: int = 16, azimuths: int = 
     tg = np.where(down, (o[:, 2] - ground(o[:, 0], o[:, 1])) / np.maximum(-d[:, 2], 1e-3), np.inf)
     for _ in range(8):  # fixed-point iteration onto the height field
         p = o + np.where(np.isfinite(tg), tg, 0.0)[:, None] * d
-        tg = np.where(down, (o[:, 2] - ground(p[:, 0], p[:, 1])) / np.maximum(-d[:, 2], 1e-3),
-                      np.inf)
+        tg = np.where(
+            down, (o[:, 2] - ground(p[:, 0], p[:, 1])) / np.maximum(-d[:, 2], 1e-3), np.inf
+        )
     rng = np.minimum(rng, np.where(down & (tg > 0), tg, np.inf))
     inten = np.full(len(d), 20.0)
     for cx, cy in TREES:  # trunks: vertical cylinders of radius 0.2 m
@@ -99,8 +108,9 @@ def lidar_scan(motion: Motion, t_start: float, beams: int = 16, azimuths: int = 
         b = 2 * (ox * d[:, 0] + oy * d[:, 1])
         c = ox**2 + oy**2 - 0.2**2
         disc = b * b - 4 * a * c
-        tt = np.where(disc > 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * np.maximum(a, 1e-9)),
-                      np.inf)
+        tt = np.where(
+            disc > 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * np.maximum(a, 1e-9)), np.inf
+        )
         hit = (tt > 0) & (tt < rng)
         rng = np.where(hit, tt, rng)
         inten = np.where(hit, 60.0, inten)
@@ -134,6 +144,8 @@ def write_bag(
     equal_time_scans: tuple[int, ...] = (),
     nan_scans: tuple[int, ...] = (),
     duplicate_imu: bool = False,
+    corrupt_scans: tuple[int, ...] = (),
+    clock_jump: tuple[float, float] | None = None,
 ) -> Path:
     """Write a synthetic bag (ROS 1 ``.bag`` file or ROS 2 MCAP folder) and return its path."""
     import cv2
@@ -144,8 +156,11 @@ def write_bag(
     if "tf2_msgs/msg/TFMessage" not in ts.types:
         from rosbags.typesys import get_types_from_msg
 
-        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
-                                       "tf2_msgs/msg/TFMessage"))
+        ts.register(
+            get_types_from_msg(
+                "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
+            )
+        )
     T = ts.types
     if ros2:
         from rosbags.rosbag2 import StoragePlugin, Writer
@@ -167,31 +182,55 @@ def write_bag(
     def tfs(child, p, R):
         q = matrix_to_quat(R)
         return T["geometry_msgs/msg/TransformStamped"](
-            header=_header(ts, t0, "base_link"), child_frame_id=child,
+            header=_header(ts, t0, "base_link"),
+            child_frame_id=child,
             transform=T["geometry_msgs/msg/Transform"](
                 translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]),
-                rotation=T["geometry_msgs/msg/Quaternion"](w=q[0], x=q[1], y=q[2], z=q[3])))
+                rotation=T["geometry_msgs/msg/Quaternion"](w=q[0], x=q[1], y=q[2], z=q[3]),
+            ),
+        )
 
-    add(t0, "/tf_static", T["tf2_msgs/msg/TFMessage"](transforms=[
-        tfs("velodyne", LIDAR_IN_BASE, np.eye(3)), tfs("imu_link", IMU_IN_BASE, IMU_ROT),
-        tfs("camera_link", np.array([0.3, 0, 0.4]), np.eye(3))]), "tf2_msgs/msg/TFMessage")
+    add(
+        t0,
+        "/tf_static",
+        T["tf2_msgs/msg/TFMessage"](
+            transforms=[
+                tfs("velodyne", LIDAR_IN_BASE, np.eye(3)),
+                tfs("imu_link", IMU_IN_BASE, IMU_ROT),
+                tfs("camera_link", np.array([0.3, 0, 0.4]), np.eye(3)),
+            ]
+        ),
+        "tf2_msgs/msg/TFMessage",
+    )
     # lidar at 10 Hz: header.stamp = scan start, field time relative to it
     PF = T["sensor_msgs/msg/PointField"]
-    fields = [PF(name="x", offset=0, datatype=7, count=1), PF(name="y", offset=4, datatype=7,
-              count=1), PF(name="z", offset=8, datatype=7, count=1),
-              PF(name="intensity", offset=12, datatype=7, count=1),
-              PF(name="time", offset=16, datatype=7, count=1)]
+    fields = [
+        PF(name="x", offset=0, datatype=7, count=1),
+        PF(name="y", offset=4, datatype=7, count=1),
+        PF(name="z", offset=8, datatype=7, count=1),
+        PF(name="intensity", offset=12, datatype=7, count=1),
+        PF(name="time", offset=16, datatype=7, count=1),
+    ]
     for k, ts_scan in enumerate(np.arange(0.0, motion.duration - 0.1, 0.1)):
         pts, inten, trel = lidar_scan(motion, ts_scan, equal_times=k in equal_time_scans)
         if k in nan_scans:
             pts[:] = np.nan
-        rec = np.zeros(len(pts), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"),
-                                        ("intensity", "<f4"), ("time", "<f4")])
+        rec = np.zeros(
+            len(pts),
+            dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("intensity", "<f4"), ("time", "<f4")],
+        )
         rec["x"], rec["y"], rec["z"], rec["intensity"], rec["time"] = (*pts.T, inten, trel)
         msg = T["sensor_msgs/msg/PointCloud2"](
-            header=_header(ts, t0 + ts_scan, "velodyne"), height=1, width=len(rec),
-            fields=fields, is_bigendian=False, point_step=20, row_step=20 * len(rec),
-            data=np.frombuffer(rec.tobytes(), np.uint8), is_dense=True)
+            header=_header(ts, t0 + ts_scan, "velodyne"),
+            height=1,
+            width=len(rec),
+            fields=fields,
+            is_bigendian=False,
+            point_step=20,
+            row_step=20 * len(rec),
+            data=np.frombuffer(rec.tobytes(), np.uint8),
+            is_dense=True,
+        )
         add(t0 + ts_scan + 0.1, lidar_topic, msg, "sensor_msgs/msg/PointCloud2")
     # IMU at 100 Hz from the trajectory: finite differences
     ti = np.arange(0.0, motion.duration, 0.01)
@@ -212,20 +251,27 @@ def write_bag(
         msg = T["sensor_msgs/msg/Imu"](
             header=_header(ts, t0 + t, "imu_link"),
             orientation=Qm(w=Q[j, 0], x=Q[j, 1], y=Q[j, 2], z=Q[j, 3]),
-            orientation_covariance=np.zeros(9), angular_velocity=V3(x=w_i[j, 0], y=w_i[j, 1],
-                                                                    z=w_i[j, 2]),
+            orientation_covariance=np.zeros(9),
+            angular_velocity=V3(x=w_i[j, 0], y=w_i[j, 1], z=w_i[j, 2]),
             angular_velocity_covariance=np.zeros(9),
             linear_acceleration=V3(x=f_i[j, 0], y=f_i[j, 1], z=f_i[j, 2]),
-            linear_acceleration_covariance=np.zeros(9))
+            linear_acceleration_covariance=np.zeros(9),
+        )
         add(t0 + t, imu_topic, msg, "sensor_msgs/msg/Imu")
         if duplicate_imu and j % 10 == 0:
             add(t0 + t, imu_topic, msg, "sensor_msgs/msg/Imu")
     # commands at 20 Hz (header-less: log time is the stamp), wheel odometry + truth at 50 Hz
     for t in np.arange(0.0, motion.duration, 0.05):
         i = min(int(round(t * motion.rate)), len(motion.t) - 1)
-        add(t0 + t, "/cmd_vel", T["geometry_msgs/msg/Twist"](
-            linear=V3(x=motion.v_cmd[i], y=0.0, z=0.0),
-            angular=V3(x=0.0, y=0.0, z=motion.w_cmd[i])), "geometry_msgs/msg/Twist")
+        add(
+            t0 + t,
+            "/cmd_vel",
+            T["geometry_msgs/msg/Twist"](
+                linear=V3(x=motion.v_cmd[i], y=0.0, z=0.0),
+                angular=V3(x=0.0, y=0.0, z=motion.w_cmd[i]),
+            ),
+            "geometry_msgs/msg/Twist",
+        )
     P = T["geometry_msgs/msg/Pose"]
     for t in np.arange(0.0, motion.duration, 0.02):
         Tg = motion.pose(t)[0]
@@ -235,17 +281,23 @@ def write_bag(
             if topic == "/ground_truth/odom" and not with_truth:
                 continue
             odom = T["nav_msgs/msg/Odometry"](
-                header=_header(ts, t0 + t, "world"), child_frame_id="base_link",
+                header=_header(ts, t0 + t, "world"),
+                child_frame_id="base_link",
                 pose=T["geometry_msgs/msg/PoseWithCovariance"](
-                    pose=P(position=T["geometry_msgs/msg/Point"](x=Tg[0, 3], y=Tg[1, 3],
-                                                                  z=Tg[2, 3]),
-                           orientation=Qm(w=q[0], x=q[1], y=q[2], z=q[3])),
-                    covariance=np.zeros(36)),
+                    pose=P(
+                        position=T["geometry_msgs/msg/Point"](x=Tg[0, 3], y=Tg[1, 3], z=Tg[2, 3]),
+                        orientation=Qm(w=q[0], x=q[1], y=q[2], z=q[3]),
+                    ),
+                    covariance=np.zeros(36),
+                ),
                 twist=T["geometry_msgs/msg/TwistWithCovariance"](
-                    twist=T["geometry_msgs/msg/Twist"](linear=V3(x=motion.v_cmd[i], y=0.0, z=0.0),
-                                                       angular=V3(x=0.0, y=0.0,
-                                                                  z=motion.w_cmd[i])),
-                    covariance=np.zeros(36)))
+                    twist=T["geometry_msgs/msg/Twist"](
+                        linear=V3(x=motion.v_cmd[i], y=0.0, z=0.0),
+                        angular=V3(x=0.0, y=0.0, z=motion.w_cmd[i]),
+                    ),
+                    covariance=np.zeros(36),
+                ),
+            )
             add(t0 + t, topic, odom, "nav_msgs/msg/Odometry")
     if with_camera:
         rng = np.random.default_rng(0)
@@ -253,17 +305,34 @@ def write_bag(
             img = (rng.uniform(0, 255, (96, 128, 3))).astype(np.uint8)
             img[:, :, 0] = int(t * 40) % 255  # the red channel encodes time
             ok, buf = cv2.imencode(".jpg", img)
-            add(t0 + t, "/camera/image_raw/compressed", T["sensor_msgs/msg/CompressedImage"](
-                header=_header(ts, t0 + t, "camera_link"), format="jpeg",
-                data=np.frombuffer(buf.tobytes(), np.uint8)), "sensor_msgs/msg/CompressedImage")
+            add(
+                t0 + t,
+                "/camera/image_raw/compressed",
+                T["sensor_msgs/msg/CompressedImage"](
+                    header=_header(ts, t0 + t, "camera_link"),
+                    format="jpeg",
+                    data=np.frombuffer(buf.tobytes(), np.uint8),
+                ),
+                "sensor_msgs/msg/CompressedImage",
+            )
+    if clock_jump is not None:  # the sensor clocks jump by clock_jump[1] s after clock_jump[0]
+        after, jump = clock_jump
+        for _, _, msg, _ in msgs:
+            h = getattr(msg, "header", None)
+            if h is not None and h.stamp.sec + 1e-9 * h.stamp.nanosec > t0 + after:
+                h.stamp.sec += int(jump)
     msgs.sort(key=lambda m: m[0])
+    lidar_index = {id(m[2]): k for k, m in enumerate(x for x in msgs if x[1] == lidar_topic)}
     with writer:
         conns = {}
         for t, topic, msg, typ in msgs:
             if topic not in conns:
                 kw = {"latching": 1} if (topic == "/tf_static" and not ros2) else {}
                 conns[topic] = writer.add_connection(topic, typ, typestore=ts, **kw)
-            writer.write(conns[topic], int(round(t * 1e9)), ser(msg, typ))
+            raw = ser(msg, typ)
+            if topic == lidar_topic and lidar_index[id(msg)] in corrupt_scans:
+                raw = raw[:40]  # a message cut short: does not deserialise
+            writer.write(conns[topic], int(round(t * 1e9)), raw)
     return Path(path)
 
 

@@ -187,3 +187,43 @@ def test_bad_site_files_name_the_problem(tmp_path):
         load_site(bad)
     with pytest.raises(ValueError, match="unknown site"):
         load_site("no-such-site")
+
+
+def test_imu_reads_gravity_rates_and_vibration():
+    from forestdata.simulator.simulate import imu_samples
+
+    world = flat_world("rock", incline_deg=10.0)
+    traj = drive(world, 0.5, 0.3, seconds=6.0, start=(20, 20, 0.0))
+    times = np.arange(3.0, 6.0, 0.01)
+    q, gyro, acc = imu_samples(traj, world, times, np.random.default_rng(0))
+    assert np.linalg.norm(acc, axis=1).mean() == pytest.approx(9.81, abs=0.15)
+    # on a 10 deg slope gravity shows on the body x/y axes: |f_xy| = g sin(10 deg)
+    assert np.hypot(acc[:, 0], acc[:, 1]).mean() == pytest.approx(
+        9.81 * np.sin(np.radians(10)), abs=0.3
+    )
+    true_rate = np.gradient(traj.yaw, traj.t)[(traj.t >= 3.0)].mean()
+    assert gyro[:, 2].mean() == pytest.approx(true_rate, abs=0.02)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-9)
+    # rough ground shakes the accelerometer
+    stds = []
+    for name in ("terrain-transitions", "hemlock-ridge"):
+        w = build_world(load_site(name))
+        tr = simulate_drive(w, 20.0, seed=1, index=0)
+        t = np.arange(0.0, 20.0, 0.01)
+        stds.append(imu_samples(tr, w, t, np.random.default_rng(0))[2][:, 2].std())
+    assert stds[1] > 1.3 * stds[0]
+
+
+def test_wheel_odometry_is_wrong_under_slip():
+    from forestdata.simulator.simulate import wheel_odometry
+
+    out = {}
+    for cls in ("rock", "mud"):
+        traj = drive(flat_world(cls), 0.8, 0.0, seconds=8.0)
+        t = np.arange(0.0, 8.0, 0.02)
+        pos, _, _, _ = wheel_odometry(traj, t, np.random.default_rng(0))
+        odo = np.linalg.norm(pos[-1, :2] - pos[0, :2])
+        true = np.hypot(traj.x[-1] - traj.x[0], traj.y[-1] - traj.y[0])
+        out[cls] = odo / true - 1.0
+    assert abs(out["rock"]) < 0.04
+    assert out["mud"] > 0.08

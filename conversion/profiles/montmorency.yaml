@@ -33,7 +33,7 @@ frames: {base: base_link, lidar: velodyne, imu: imu_link, camera: camera_link}
 extrinsics: {}
 lidar: {model: HDL32E, min_range: 1.0, max_range: 80.0}
 odometry: {voxel_size: 1.0, max_range: 40.0, min_range: 1.5, deskew: true}
-refinement: {enabled: true, voxel_size: 0.25, map_voxel_size: 0.25, map_scans: 10, max_correspondence: 0.5, max_range: 25.0}
+refinement: {enabled: true, voxel_size: 0.3, map_voxel_size: 0.25, map_scans: 10, max_correspondence: 0.5, max_range: 25.0}
 heightmap: {cells: 64, size_m: 2.0, map_radius_m: 2.5, max_scans: 60}
 camera: {image_size: 64}
 command_timeout: 0.5   # the Husky's cmd_vel timeout

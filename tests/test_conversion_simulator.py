@@ -1,0 +1,104 @@
+"""End to end on the simulator's bags (written by the public CLI `forestdata simulate`; the
+converter never imports the simulator): a ROS 1 bag of raw HDL-32E packets and a ROS 2 MCAP
+bag of PointCloud2, converted into one dataset, loaded by LeRobot and by the project loader,
+labels compared with the simulator's ground truth (loose bounds; BENCHMARKS.md has figures).
+"""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from forestdata.conversion.convert import convert
+from forestdata.conversion.pipeline import Options
+
+from forestdata.schema import MODALITIES
+
+FORESTDATA = [sys.executable, "-m", "forestdata"]
+
+
+def _simulate(out: Path, *args: str) -> None:
+    cmd = [
+        *FORESTDATA,
+        "simulate",
+        str(out),
+        "--trajectories",
+        "1",
+        "--minutes",
+        "0.1",
+        "--lidar-column-step",
+        "4",
+        *args,
+    ]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+
+
+@pytest.fixture(scope="module")
+def sim_dataset(tmp_path_factory):
+    pytest.importorskip("forestdata.simulator")
+    bags = tmp_path_factory.mktemp("sim")
+    _simulate(bags, "--seed", "11")  # ROS 1, packets
+    other = tmp_path_factory.mktemp("sim2")
+    _simulate(
+        other, "--seed", "12", "--format", "ros2", "--lidar", "pointcloud2", "--first-index", "1"
+    )
+    sites = yaml.safe_load((bags / "sites.yaml").read_text())
+    sites.update(yaml.safe_load((other / "sites.yaml").read_text()))
+    for p in other.iterdir():
+        if p.name != "sites.yaml":
+            shutil.move(str(p), str(bags / p.name))
+    (bags / "sites.yaml").write_text(yaml.safe_dump(sites))
+    root = convert(
+        bags,
+        tmp_path_factory.mktemp("out") / "ds",
+        "simulator",
+        jobs=2,
+        options=Options(progress=False),
+    )
+    return root
+
+
+def test_simulator_bags_convert_and_load(sim_dataset):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from forestdata.dataset import read_episode_meta
+    from forestdata.loader import load_episodes
+
+    ds = LeRobotDataset("local/forestdata", root=sim_dataset)
+    assert ds.num_episodes == 2
+    meta = read_episode_meta(sim_dataset)
+    lidar_types = [e["settings"]["roles"]["lidar"] for e in meta["episodes"]]
+    assert lidar_types == ["/velodyne_packets", "/velodyne_points"]
+    fd = load_episodes(sim_dataset)
+    for ep in range(2):
+        a = fd.arrays(ep)
+        n = len(a["action"])
+        assert n >= 50
+        avail = a["observation.available"]
+        for i, m in enumerate(MODALITIES):
+            assert avail[:, i].mean() > 0.9, m
+        assert np.isfinite(a["observation.lidar.heightmap"]).all()
+        # every 4th firing column only (fast test bags): sparse; full resolution in BENCHMARKS.md
+        assert a["observation.lidar.heightmap_mask"][avail[:, 3]].mean() > 0.3
+        terrain = a["truth.terrain"]
+        assert ((terrain >= 0) & (terrain < 5)).all()
+        q = a["observation.velocity.angular"]
+        np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-5)
+    w = fd.windows([0, 1], length=10)
+    item = w[0]
+    assert item["lidar"].shape[0] == 10 and item["camera"].shape[1:] == (3, 64, 64)
+
+
+def test_simulator_label_accuracy_loose(sim_dataset):
+    from forestdata.dataset import read_episode_meta
+
+    for ep in read_episode_meta(sim_dataset)["episodes"]:
+        t = ep["quality"]["truth"]
+        assert t["forward_velocity_rmse"] < 0.06, t
+        assert t["yaw_rate_rmse"] < 0.02, t
+        assert t["endpoint_drift_pct"] < 4.0, t
+        assert ep["quality"]["heightmap_coverage"] > 0.3
