@@ -33,7 +33,11 @@ class BagError(RuntimeError):
 
 
 class MissingTopicError(BagError):
-    pass
+    """A required role found no topic; ``roles`` / ``notes`` hold the roles that did match."""
+
+    def __init__(self, message: str, roles: dict | None = None, notes: dict | None = None):
+        super().__init__(message)
+        self.roles, self.notes = roles or {}, notes or {}
 
 
 def typestore():
@@ -288,7 +292,7 @@ class BagSet:
             for r in missing:
                 s = profile.topics[r]
                 lines.append(f"  {r}: topic {s['topic']!r} of type {s['types']} ({notes[r]})")
-            raise MissingTopicError("\n".join(lines))
+            raise MissingTopicError("\n".join(lines), roles, notes)
         return roles, notes
 
     def _names(self) -> str:

@@ -14,7 +14,7 @@ def inspect_bag(traj: Trajectory, profile: Profile, assume_serialization: str | 
             roles, notes = bag.resolve_roles(profile)
             problem = ""
         except MissingTopicError as e:
-            roles, notes, problem = {}, {}, str(e)
+            roles, notes, problem = e.roles, e.notes, str(e)
         role_of = {t: r for r, t in roles.items()}
         lines = [
             f"trajectory {traj.name}: {', '.join(str(p) for p in traj.paths)}",

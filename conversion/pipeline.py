@@ -37,7 +37,12 @@ import numpy as np
 from forestdata.conversion.bag import BagSet, Trajectory, sha256, stamp_of, static_transforms
 from forestdata.conversion.heightmap import RollingMap
 from forestdata.conversion.lidar import LidarError, make_decoder
-from forestdata.conversion.odometry import LidarOdometry, gravity_rotation, scan_failures
+from forestdata.conversion.odometry import (
+    LidarOdometry,
+    OdometryError,
+    gravity_rotation,
+    scan_failures,
+)
 from forestdata.conversion.profile import Profile
 from forestdata.conversion.resample import clean_stamps, hold_command, window_mean
 
@@ -269,9 +274,7 @@ def process_trajectory(
             t_odo = time.perf_counter()
             try:
                 T_L0_L = odo.register(scan)
-            except Exception as e:  # a scan kiss-icp cannot use
-                if type(e).__name__ == "OdometryError" and "Open3D" in str(e):
-                    raise
+            except OdometryError:  # too few points in range to register
                 lidar_counts["failed"] += 1
                 continue
             _stage(stage, "odometry", t_odo)
