@@ -66,7 +66,13 @@ def run_demo(
             print(f"   fold {fold} done before: kept")
             continue
         run_fold(
-            list(models), dataset, results, fold, site=site, preset=preset, steps=steps,
+            list(models),
+            dataset,
+            results,
+            fold,
+            site=site,
+            preset=preset,
+            steps=steps,
             stride=stride,
         )
     table = results_markdown(collect(results))  # also writes results.md, .json, violins

@@ -48,6 +48,11 @@ def test_wheel_contains_every_subpackage_and_imports(tmp_path):
         "forestdata/models/__init__.py",
         "forestdata/conversion/__init__.py",
         "forestdata/cards/dataset_card.md",
+        "forestdata/cards/model_card.md",
+        "forestdata/simulator/sites/maple-grove.yaml",
+        "forestdata/simulator/TERRAIN_CLASSES.txt",
+        "forestdata/conversion/profiles/simulator.yaml",
+        "forestdata/conversion/profiles/montmorency.yaml",
     ):
         assert needed in names, needed
     assert not any(n.startswith(("models/", "conversion/", "cards/", "tests/")) for n in names)
