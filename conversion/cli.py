@@ -61,6 +61,9 @@ def convert(
         True, help="Write a report figure per episode under OUT_ROOT/reports/."
     ),
     repo_id: str = typer.Option("local/forestdata", help="LeRobot repo id of the dataset."),
+    video: bool = typer.Option(
+        False, help="Store the camera as AV1 video instead of PNG frames (see the README)."
+    ),
 ) -> None:
     """Convert bags to a forestdata (LeRobot v3.0) dataset: one episode per trajectory."""
     from forestdata.conversion.bag import BagError
@@ -88,6 +91,7 @@ def convert(
             keep_work=keep_work,
             repo_id=repo_id,
             report=report,
+            use_videos=video,
         )
     except (BagError, ProfileError, ConversionError, OdometryError, FileExistsError) as e:
         typer.echo(f"error: {e}", err=True)

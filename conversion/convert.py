@@ -89,6 +89,7 @@ def convert(
     with_truth: bool | None = None,
     report: bool = False,
     timings: dict | None = None,
+    use_videos: bool = False,
 ) -> Path:
     """Convert every trajectory in ``bag_dir`` and write the dataset at ``out_root``.
 
@@ -186,7 +187,12 @@ def convert(
             episode_figure(done[name], report_dir / f"{name}.png")
     desc = f"Converted from {len(trajs)} bag(s) with profile '{profile.name}'."
     with DatasetWriter(
-        out_root, schema, repo_id=repo_id, overwrite=overwrite, description=desc
+        out_root,
+        schema,
+        repo_id=repo_id,
+        overwrite=overwrite,
+        description=desc,
+        use_videos=use_videos,
     ) as writer:
         for t in tqdm(trajs, desc="writing", unit="episode", disable=not options.progress):
             writer.add_episode(load_cache(done[names[t.name][1]], schema))

@@ -169,6 +169,10 @@ def _episode_summary(meta: dict, frames: dict[str, np.ndarray], index: int) -> d
 class DatasetWriter:
     """Streaming writer: ``add_episode`` one trajectory at a time, then ``finalize``.
 
+    ``use_videos`` stores the camera as an AV1 video per episode instead of PNG frames (smaller;
+    encoding needs no system library, decoding needs FFmpeg's shared libraries for torchcodec or
+    ``LeRobotDataset(..., video_backend="pyav")``; the forestdata loader reads PNG frames only).
+
     Use as a context manager: leaving the block by an exception removes everything written;
     leaving it normally finalizes. ``root`` must not exist unless ``overwrite`` is true (the old
     dataset is replaced only once the new one is complete).
@@ -249,6 +253,7 @@ class DatasetWriter:
             "codebase_version": CODEBASE_VERSION,
             "repo_id": self.repo_id,
             "schema": self.schema.to_dict(),
+            "camera_storage": "video" if self._use_videos else "image",
             "units": {k: f.unit for k, f in self.schema.features.items()},
             "episodes": self._episodes,
         }

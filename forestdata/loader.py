@@ -62,6 +62,7 @@ class ForestDataset:
     schema: Schema
     episodes: list[dict]
     repo_id: str
+    camera_storage: str = "image"
     _arrays: dict[int, dict[str, np.ndarray]] | None = field(default=None, repr=False)
     _lerobot: object | None = field(default=None, repr=False)
 
@@ -106,6 +107,12 @@ class ForestDataset:
 
     def _load(self) -> dict[int, dict[str, np.ndarray]]:
         if self._arrays is None:
+            if self.camera_storage != "image":
+                raise ValueError(
+                    f"{self.root}: the camera is stored as video; the forestdata loader reads PNG "
+                    "frames only (read it with LeRobotDataset(..., video_backend='pyav'), or "
+                    "convert without video)"
+                )
             import pyarrow as pa
             import pyarrow.parquet as pq
 
@@ -252,4 +259,5 @@ def load_episodes(root: str | os.PathLike) -> ForestDataset:
         schema=Schema.from_dict(meta["schema"]),
         episodes=meta["episodes"],
         repo_id=meta["repo_id"],
+        camera_storage=meta.get("camera_storage", "image"),
     )

@@ -273,3 +273,25 @@ def test_duplicate_trajectory(tmp_path):
 def test_not_a_dataset(tmp_path):
     with pytest.raises(FileNotFoundError, match="not a LeRobot dataset"):
         load_episodes(tmp_path)
+
+
+def test_video_option_reads_back_with_lerobot_pyav(tmp_path):
+    """Camera as AV1 video (PyAV bundles its encoder); decoded by lerobot with PyAV."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    schema = Schema()
+    ep = make_episode(schema, 20, seed=0, trajectory="video")
+    yy, xx = np.mgrid[0:64, 0:64]
+    for t in range(20):  # smooth images: a lossy codec keeps them close
+        ep.frames["observation.images.front"][t] = np.stack(
+            [(xx * 4 + t) % 256, yy * 4, np.full_like(xx, 128)]
+        ).astype(np.uint8)
+    root = write_dataset(tmp_path / "v", [ep], schema, use_videos=True)
+    ds = LeRobotDataset("local/forestdata", root=root, video_backend="pyav")
+    got = ds[7]["observation.images.front"].numpy()
+    want = ep.frames["observation.images.front"][7] / 255.0
+    assert got.shape == want.shape
+    assert np.abs(got - want).mean() < 0.05
+    np.testing.assert_array_equal(ds[7]["action"].numpy(), ep.frames["action"][7])
+    with pytest.raises(ValueError, match="camera is stored as video"):
+        load_episodes(root).arrays(0)
