@@ -55,10 +55,6 @@ class Episode:
     frames: dict[str, np.ndarray]
     meta: dict[str, Any] = field(default_factory=dict)
 
-    @property
-    def num_frames(self) -> int:
-        return len(self.frames["action"]) if "action" in self.frames else 0
-
 
 def _fill_for(f: Feature) -> np.ndarray:
     if f.quaternion:
@@ -199,11 +195,9 @@ class DatasetWriter:
         self.card = {"license": license, "robot_type": robot_type, "description": description}
         self._tmp = self.root.parent / f".{self.root.name}.partial-{uuid.uuid4().hex[:8]}"
         self.root.parent.mkdir(parents=True, exist_ok=True)
-        self._overwrite = overwrite
         self._episodes: list[dict] = []
         self._lerobot = None
         self._use_videos = use_videos
-        self._robot_type = robot_type
 
     def _dataset(self):
         if self._lerobot is None:
@@ -217,7 +211,7 @@ class DatasetWriter:
                 FPS,
                 features=features,
                 root=self._tmp,
-                robot_type=self._robot_type,
+                robot_type=self.card["robot_type"],
                 use_videos=self._use_videos,
                 image_writer_threads=0,
             )

@@ -29,7 +29,6 @@ if not NEBULA.exists():
 VLP16 = NEBULA / "vlp16" / "1673400471837873222"
 VLP32 = NEBULA / "vlp32" / "1713492677464078412"
 VLS128 = NEBULA / "vls128" / "1614315746471294674"
-needs_nebula = pytest.mark.skipif(not VLP16.exists(), reason="shared/realdata not present")
 
 
 @pytest.fixture(scope="module")
@@ -143,7 +142,6 @@ def test_find_trajectories_groups_split_bags(tmp_path):
 # --- lidar --------------------------------------------------------------------------------------
 
 
-@needs_nebula
 @pytest.mark.parametrize(
     "path, model, topic, fmt, min_points",
     [
@@ -170,7 +168,6 @@ def test_real_velodyne_packets_decode(path, model, topic, fmt, min_points):
     assert (scans[0].points[:, 2] > 0).any() and (scans[0].points[:, 2] < 0).any()
 
 
-@needs_nebula
 def test_vls128_bag_refused_with_clear_error_without_fallback():
     with pytest.raises(BagError, match="--assume-serialization cdr"):
         with BagSet([VLS128]):
@@ -326,7 +323,6 @@ def test_clean_stamps_sorts_and_drops_duplicates():
     assert c == {"out_of_order": 1, "duplicate": 1, "non_finite": 1, "clock_jumps": 1}
 
 
-@needs_nebula
 @pytest.mark.parametrize("folder, model", [(VLP16, "VLP16"), (VLP32, "VLP32C")])
 def test_real_packet_bag_converts_with_a_user_profile(tmp_path, folder, model):
     """A lidar-only profile (no IMU, no camera): the sensor stood still indoors."""
@@ -359,8 +355,6 @@ def test_simulator_profile_terrain_classes_match_the_simulator_list():
     listing = (
         Path(__file__).resolve().parents[1] / "forestdata" / "simulator" / "TERRAIN_CLASSES.txt"
     )
-    if not listing.exists():
-        pytest.skip("no simulator in this tree")
     names = [ln.strip() for ln in listing.read_text().splitlines() if ln.strip()]
     assert load_profile("simulator")["terrain_classes"] == names
 

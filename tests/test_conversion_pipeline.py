@@ -82,9 +82,10 @@ def test_dataset_loads_with_lerobot_and_features_are_valid(converted):
 
 
 def test_dataset_loads_with_project_loader(converted):
-    loader = pytest.importorskip("forestdata.loader")
+    from forestdata.loader import load_episodes
+
     _, root = converted
-    fd = loader.load_episodes(root)
+    fd = load_episodes(root)
     assert [e["trajectory"] for e in fd.episodes] == ["maple-grove-00", "maple-grove-01"]
     a = fd.arrays(0)
     assert a["observation.lidar.heightmap"].shape[1:] == (3, 64, 64)

@@ -39,7 +39,6 @@ def _simulate(out: Path, *args: str) -> None:
 
 @pytest.fixture(scope="module")
 def sim_dataset(tmp_path_factory):
-    pytest.importorskip("forestdata.simulator")
     bags = tmp_path_factory.mktemp("sim")
     _simulate(bags, "--seed", "11")  # ROS 1, packets
     other = tmp_path_factory.mktemp("sim2")
