@@ -23,9 +23,8 @@ from forestdata.conversion.resample import (
 )
 from test_conversion_synthetic import Motion, write_bag
 
+# shared/ lies beside the repository (for developers and CI alike)
 NEBULA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "velodyne-nebula"
-if not NEBULA.exists():
-    NEBULA = Path("/work/shared/realdata/velodyne-nebula")
 VLP16 = NEBULA / "vlp16" / "1673400471837873222"
 VLP32 = NEBULA / "vlp32" / "1713492677464078412"
 VLS128 = NEBULA / "vls128" / "1614315746471294674"
