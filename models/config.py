@@ -14,16 +14,17 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-#: The five model modalities, in the order of ``observation.available``.
-MODALITY_NAMES: tuple[str, ...] = (
-    "linear_velocity",
-    "angular_velocity",
-    "accelerometer",
-    "lidar",
-    "camera",
-)
-#: Sizes of the vector modalities.
-VECTOR_SIZES: dict[str, int] = {"linear_velocity": 3, "angular_velocity": 4, "accelerometer": 3}
+from forestdata.schema import MODEL_MODALITIES, Schema
+
+#: The five model modalities, in the order of ``observation.available`` (from the schema).
+MODALITY_NAMES: tuple[str, ...] = tuple(MODEL_MODALITIES)
+#: Sizes of the vector modalities (from the schema's feature shapes).
+_FEATURES = Schema().features
+VECTOR_SIZES: dict[str, int] = {
+    name: _FEATURES[key].shape[0]
+    for name, (key, _) in MODEL_MODALITIES.items()
+    if len(_FEATURES[key].shape) == 1
+}
 IMAGE_MODALITIES: tuple[str, ...] = ("lidar", "camera")
 
 

@@ -51,3 +51,12 @@ def test_schema_roundtrip_and_flags():
         assert f.modality is None or f.modality in MODALITIES
         assert "image" not in f.key or f.dtype == "image"  # lerobot pitfall: see dataset.md
         assert f.shape != (1,) or f.dtype == "int64"
+
+
+def test_model_modalities_follow_the_availability_order():
+    from forestdata.schema import MODEL_MODALITIES
+
+    assert [flag for _, flag in MODEL_MODALITIES.values()] == list(MODALITIES)
+    features = Schema().features
+    for key, flag in MODEL_MODALITIES.values():
+        assert features[key].modality == flag
