@@ -64,6 +64,11 @@ def convert(
     video: bool = typer.Option(
         False, help="Store the camera as AV1 video instead of PNG frames (see the README)."
     ),
+    max_episode_frames: int = typer.Option(
+        1200,
+        help="Write a longer trajectory as consecutive LeRobot episodes of at most this many "
+        "frames (10 a second; bounds the writer's memory); 0: one episode per trajectory.",
+    ),
 ) -> None:
     """Convert bags to a forestdata (LeRobot v3.0) dataset: one episode per trajectory."""
     from forestdata.conversion.bag import BagError
@@ -92,6 +97,7 @@ def convert(
             repo_id=repo_id,
             report=report,
             use_videos=video,
+            max_episode_frames=max_episode_frames or None,
         )
     except (BagError, ProfileError, ConversionError, OdometryError, FileExistsError) as e:
         typer.echo(f"error: {e}", err=True)

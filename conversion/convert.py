@@ -21,6 +21,8 @@ from forestdata.conversion.bag import BagError, find_trajectories, read_sites_fi
 from forestdata.conversion.pipeline import Options, load_cache, process_trajectory
 from forestdata.conversion.profile import Profile, load_profile
 
+from forestdata.dataset import MAX_EPISODE_FRAMES
+
 
 def work_dir_for(out_root: Path) -> Path:
     out_root = Path(out_root).absolute()
@@ -90,9 +92,12 @@ def convert(
     report: bool = False,
     timings: dict | None = None,
     use_videos: bool = False,
+    max_episode_frames: int | None = MAX_EPISODE_FRAMES,
 ) -> Path:
     """Convert every trajectory in ``bag_dir`` and write the dataset at ``out_root``.
 
+    ``max_episode_frames``: a longer trajectory is written as consecutive LeRobot episodes
+    (``forestdata.dataset.MAX_EPISODE_FRAMES``; ``None``: never split).
     ``timings``, when given, receives the wall seconds of the per-bag stage (``process_s``)
     and of the dataset writing (``write_s``)."""
     import time
@@ -193,6 +198,7 @@ def convert(
         overwrite=overwrite,
         description=desc,
         use_videos=use_videos,
+        max_episode_frames=max_episode_frames,
     ) as writer:
         for t in tqdm(trajs, desc="writing", unit="episode", disable=not options.progress):
             writer.add_episode(load_cache(done[names[t.name][1]], schema))

@@ -28,7 +28,8 @@ def export_map(
     voxel: float = 0.1,
     profile: str | None = None,
 ) -> int:
-    """Write the map of episode ``episode`` of dataset ``root`` to ``out``; returns its size."""
+    """Write the map of the trajectory of LeRobot episode ``episode`` of dataset ``root`` (all
+    its parts, see ``forestdata.dataset.MAX_EPISODE_FRAMES``) to ``out``; returns its size."""
     import pyarrow.parquet as pq
 
     from forestdata.dataset import read_episode_meta
@@ -39,16 +40,17 @@ def export_map(
     if not eps:
         raise BagError(f"{root}: no episode {episode}")
     ep = eps[0]
+    parts = [e["episode_index"] for e in meta["episodes"] if e["trajectory"] == ep["trajectory"]]
     settings = ep["settings"]
     paths = [Path(p) for p in settings["source_paths"]]
     if bag_dir is not None:
         paths = [Path(bag_dir) / p.name for p in paths]
     prof = load_profile(profile or ep["profile"] or "simulator")
-    cols = ["episode_index", "frame_index", "pose.position", "pose.orientation"]
+    cols = ["index", "pose.position", "pose.orientation"]
     table = pq.read_table(
-        Path(root) / "data", columns=cols, filters=[("episode_index", "=", episode)]
+        Path(root) / "data", columns=cols, filters=[("episode_index", "in", parts)]
     )
-    order = np.argsort(table.column("frame_index").to_numpy())
+    order = np.argsort(table.column("index").to_numpy())  # parts are written in order
     pos = np.stack(table.column("pose.position").to_numpy(zero_copy_only=False))[order]
     quat = np.stack(table.column("pose.orientation").to_numpy(zero_copy_only=False))[order]
     grid = ep["quality"].get("grid_start", None)

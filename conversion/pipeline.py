@@ -647,13 +647,34 @@ def label_errors(frames: dict, available: np.ndarray) -> dict:
     }
 
 
+class NpyFile:
+    """A ``.npy`` file read slice by slice: each ``[a:b]`` maps the file, copies the slice and
+    unmaps it again, so that the pages of a long episode read once by the writer do not stay
+    in this process's memory (as they would through one long-lived ``np.load(mmap_mode)``)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        m = np.load(self.path, mmap_mode="r")
+        self.shape, self.dtype = m.shape, m.dtype
+        del m
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, key) -> np.ndarray:
+        m = np.load(self.path, mmap_mode="r")
+        out = np.array(m[key])
+        del m
+        return out
+
+
 def load_cache(folder: Path, schema: Schema):
-    """The ``Episode`` of a finished cache folder (arrays memory-mapped)."""
+    """The ``Episode`` of a finished cache folder (arrays read part by part: ``NpyFile``)."""
     from forestdata.dataset import Episode
 
     folder = Path(folder)
     meta = json.loads((folder / "episode.json").read_text())
-    frames = {k: np.load(folder / f"{k}.npy", mmap_mode="r") for k in schema.keys}
+    frames = {k: NpyFile(folder / f"{k}.npy") for k in schema.keys}
     if not schema.with_truth:
         frames = {k: v for k, v in frames.items() if not k.startswith("truth.")}
     keep = ("trajectory", "site", "sources", "start_time", "profile", "settings", "quality")

@@ -32,13 +32,16 @@ def dataset_card(
         version=__version__,
         robot_type=robot_type,
         num_episodes=len(episodes),
+        num_trajectories=len({e["trajectory"] for e in episodes}),
+        parts_note=_parts_note(meta.get("max_episode_frames")),
         sites=", ".join(sorted({e["site"] for e in episodes})),
         duration_min=f"{frames / FPS / 60:.1f}",
         num_frames=frames,
         with_truth="yes" if schema.with_truth else "no",
         availability_rows="\n".join(f"| {m} | {avail[m]:.3f} |" for m in MODALITIES),
         episode_rows="\n".join(
-            f"| {e['episode_index']} | {e['trajectory']} | {e['site']} | {e['duration_s']:.1f} "
+            f"| {e['episode_index']} | {e['trajectory']} | {_part(e)} | {e['site']} "
+            f"| {e['duration_s']:.1f} "
             f"| {e['quality']['heightmap_coverage']:.3f} |"
             for e in episodes
         ),
@@ -46,4 +49,19 @@ def dataset_card(
             f"| `{f.key}` | {f.dtype} | {tuple(f.shape)} | {f.unit} | {f.description} |"
             for f in schema.features.values()
         ),
+    )
+
+
+def _part(e: dict) -> str:
+    """``k/n`` of a LeRobot episode that is part ``k`` (from 1) of ``n`` of its trajectory."""
+    return f"{e.get('part_index', 0) + 1}/{e.get('part_count', 1)}"
+
+
+def _parts_note(max_frames: int | None) -> str:
+    if not max_frames:
+        return ""
+    return (
+        f"; a trajectory longer than {max_frames / FPS / 60:g} minutes is written as consecutive "
+        'LeRobot episodes ("parts", same trajectory name; `forestdata.load_episodes` joins '
+        "them back)"
     )

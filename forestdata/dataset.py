@@ -36,6 +36,12 @@ from forestdata.schema import (
 
 EPISODE_META_FORMAT = "forestdata-episodes/1"
 DEFAULT_REPO_ID = "local/forestdata"
+# Longest LeRobot episode the writer makes (frames at FPS = 10: 2 minutes). A longer trajectory
+# is written as consecutive LeRobot episodes ("parts", same ``trajectory`` in the metadata),
+# because lerobot's ``save_episode`` holds several copies of an episode in memory (about
+# 0.4 MB a frame with a 64 x 64 heightmap): writing memory stays bounded whatever the length.
+# ``forestdata.loader`` joins the parts back into one trajectory.
+MAX_EPISODE_FRAMES = 1200
 
 
 class DatasetValidationError(ValueError):
@@ -44,7 +50,9 @@ class DatasetValidationError(ValueError):
 
 @dataclass
 class Episode:
-    """One trajectory: ``frames[key]`` is an array ``(N, *feature.shape)`` for every schema key.
+    """One trajectory: ``frames[key]`` is an array ``(N, *feature.shape)`` for every schema key
+    (or anything with ``shape``, ``dtype`` and slicing, e.g. a memory-mapped ``.npy``: the
+    writer reads it part by part).
 
     ``meta`` keys: ``trajectory`` (unique in the dataset), ``site``; optional ``task`` (default
     ``traverse forest site {site}``), ``sources`` (list of ``{"file", "sha256"}``),
@@ -66,14 +74,9 @@ def _fill_for(f: Feature) -> np.ndarray:
     return np.full(f.shape, f.fill, dtype=f.dtype)
 
 
-def validate_episode(
-    episode: Episode, schema: Schema, name: str = "episode"
-) -> dict[str, np.ndarray]:
-    """Check an episode against the schema and return its frames with fill values applied.
-
-    Raises ``DatasetValidationError`` naming the key, the expected and the received
-    shape/dtype, or the first frame holding a non-finite value in an available field.
-    """
+def _check_structure(episode: Episode, schema: Schema, name: str) -> int:
+    """Keys, meta, shapes and dtypes of an episode (read from the arrays' headers, so that
+    memory-mapped arrays are not read); returns the number of frames."""
     frames = episode.frames
     expected, got = set(schema.keys), set(frames)
     if expected - got:
@@ -88,22 +91,31 @@ def validate_episode(
     n = len(frames["action"])
     if n < 2:
         raise DatasetValidationError(f"{name}: an episode needs at least 2 frames, got {n}")
-
-    out: dict[str, np.ndarray] = {}
     for key, f in schema.features.items():
-        a = np.asarray(frames[key])
+        a = frames[key]
+        if not hasattr(a, "shape"):
+            a = np.asarray(a)
         want_dtype = np.dtype("uint8" if f.dtype == "image" else f.dtype)
-        if a.shape != (n, *f.shape):
+        if tuple(a.shape) != (n, *f.shape):
             raise DatasetValidationError(
                 f"{name}: '{key}' expected shape (N={n}, {', '.join(map(str, f.shape))}), "
-                f"got {a.shape}"
+                f"got {tuple(a.shape)}"
             )
-        if a.dtype != want_dtype:
+        if np.dtype(a.dtype) != want_dtype:
             raise DatasetValidationError(
                 f"{name}: '{key}' expected dtype {want_dtype}, got {a.dtype}"
             )
-        out[key] = a.copy()
+    return n
 
+
+def _validated_frames(
+    episode: Episode, schema: Schema, name: str, start: int, stop: int
+) -> dict[str, np.ndarray]:
+    """Frames ``[start, stop)`` of a structurally checked episode, copied, with fill values
+    applied; raises on non-finite values or non-unit quaternions where available (the
+    message gives the frame index within the episode)."""
+    out = {k: np.array(episode.frames[k][start:stop]) for k in schema.keys}
+    n = stop - start
     available = out["observation.available"]
     mask = out["observation.lidar.heightmap_mask"]
     for key, f in schema.features.items():
@@ -120,8 +132,9 @@ def validate_episode(
             if bad.any():
                 t = int(np.argmax(bad))
                 raise DatasetValidationError(
-                    f"{name}: '{key}' holds a non-finite value at frame {t} "
-                    f"(of {int(bad.sum())} such frames) where it is marked available"
+                    f"{name}: '{key}' holds a non-finite value at frame {start + t} "
+                    f"(of {int(bad.sum())} such frames in frames {start}-{stop - 1}) where it "
+                    "is marked available"
                 )
         if f.quaternion:
             norm = np.linalg.norm(a, axis=1)
@@ -129,13 +142,42 @@ def validate_episode(
             if bad.any():
                 t = int(np.argmax(bad))
                 raise DatasetValidationError(
-                    f"{name}: '{key}' is not a unit quaternion at frame {t} (norm {norm[t]:.4f})"
+                    f"{name}: '{key}' is not a unit quaternion at frame {start + t} "
+                    f"(norm {norm[t]:.4f})"
                 )
             a[a[:, 0] < 0] *= -1.0  # (w, x, y, z) with w >= 0
     return out
 
 
-def _episode_summary(meta: dict, frames: dict[str, np.ndarray], index: int) -> dict:
+def validate_episode(
+    episode: Episode, schema: Schema, name: str = "episode"
+) -> dict[str, np.ndarray]:
+    """Check an episode against the schema and return its frames with fill values applied.
+
+    Raises ``DatasetValidationError`` naming the key, the expected and the received
+    shape/dtype, or the first frame holding a non-finite value in an available field.
+    """
+    n = _check_structure(episode, schema, name)
+    return _validated_frames(episode, schema, name, 0, n)
+
+
+def part_bounds(n: int, max_frames: int | None) -> list[tuple[int, int]]:
+    """``[start, stop)`` frame ranges of the LeRobot episodes a trajectory of ``n`` frames is
+    written as: one, or ``ceil(n / max_frames)`` consecutive parts of near-equal length."""
+    if max_frames is None or n <= max_frames:
+        return [(0, n)]
+    if max_frames < 2:
+        raise ValueError(f"max_episode_frames must be >= 2, got {max_frames}")
+    count = -(-n // max_frames)
+    edges = np.linspace(0, n, count + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def _episode_summary(
+    meta: dict, frames: dict[str, np.ndarray], index: int, part: tuple[int, int, int]
+) -> dict:
+    """The metadata entry of one LeRobot episode: ``part`` is ``(part_index, part_count,
+    trajectory_frame_offset)`` (``(0, 1, 0)`` for a trajectory written whole)."""
     n = len(frames["action"])
     available = frames["observation.available"]
     lidar = available[:, MODALITIES.index("lidar")]
@@ -150,6 +192,9 @@ def _episode_summary(meta: dict, frames: dict[str, np.ndarray], index: int) -> d
     return {
         "episode_index": index,
         "trajectory": str(meta["trajectory"]),
+        "part_index": part[0],
+        "part_count": part[1],
+        "trajectory_frame_offset": part[2],
         "site": str(meta["site"]),
         "task": meta.get("task") or f"traverse forest site {meta['site']}",
         "num_frames": n,
@@ -169,6 +214,9 @@ class DatasetWriter:
     encoding needs no system library, decoding needs FFmpeg's shared libraries for torchcodec or
     ``LeRobotDataset(..., video_backend="pyav")``; the forestdata loader reads PNG frames only).
 
+    ``max_episode_frames``: a trajectory longer than this is written as several consecutive
+    LeRobot episodes (see ``MAX_EPISODE_FRAMES``); ``None`` writes every trajectory whole.
+
     Use as a context manager: leaving the block by an exception removes everything written;
     leaving it normally finalizes. ``root`` must not exist unless ``overwrite`` is true (the old
     dataset is replaced only once the new one is complete).
@@ -185,6 +233,7 @@ class DatasetWriter:
         license: str = "apache-2.0",
         description: str = "",
         use_videos: bool = False,
+        max_episode_frames: int | None = MAX_EPISODE_FRAMES,
     ) -> None:
         self.root = Path(root).absolute()
         if self.root.exists() and not overwrite:
@@ -198,6 +247,7 @@ class DatasetWriter:
         self._episodes: list[dict] = []
         self._lerobot = None
         self._use_videos = use_videos
+        self.max_episode_frames = max_episode_frames
 
     def _dataset(self):
         if self._lerobot is None:
@@ -217,25 +267,35 @@ class DatasetWriter:
             )
         return self._lerobot
 
-    def add_episode(self, episode: Episode) -> int:
-        """Validate and write one episode; returns its episode index."""
+    def add_episode(self, episode: Episode) -> list[int]:
+        """Validate and write one trajectory; returns its LeRobot episode indices (one per
+        part). The whole trajectory is validated before its first frame is written."""
         index = len(self._episodes)
-        name = f"episode {index} ('{episode.meta.get('trajectory', '?')}')"
-        frames = validate_episode(episode, self.schema, name)
-        trajectory = str(episode.meta["trajectory"])
+        trajectory = str(episode.meta.get("trajectory", "?"))
+        name = f"episode {index} ('{trajectory}')"
+        n = _check_structure(episode, self.schema, name)
         if any(e["trajectory"] == trajectory for e in self._episodes):
             raise DatasetValidationError(f"{name}: trajectory '{trajectory}' is already written")
-        summary = _episode_summary(episode.meta, frames, index)
+        bounds = part_bounds(n, self.max_episode_frames)
+        for start, stop in bounds:  # first pass: check everything, keep nothing
+            _validated_frames(episode, self.schema, name, start, stop)
         ds = self._dataset()
         image_key = "observation.images.front"
-        for t in range(summary["num_frames"]):
-            frame = {k: v[t] for k, v in frames.items()}
-            frame[image_key] = np.ascontiguousarray(frame[image_key].transpose(1, 2, 0))  # HWC
-            frame["task"] = summary["task"]
-            ds.add_frame(frame)
-        ds.save_episode()
-        self._episodes.append(summary)
-        return index
+        written = []
+        for k, (start, stop) in enumerate(bounds):
+            frames = _validated_frames(episode, self.schema, name, start, stop)
+            i = len(self._episodes)
+            summary = _episode_summary(episode.meta, frames, i, (k, len(bounds), start))
+            for t in range(stop - start):
+                frame = {key: v[t] for key, v in frames.items()}
+                frame[image_key] = np.ascontiguousarray(frame[image_key].transpose(1, 2, 0))
+                frame["task"] = summary["task"]
+                ds.add_frame(frame)
+            del frames
+            ds.save_episode()
+            self._episodes.append(summary)
+            written.append(i)
+        return written
 
     def finalize(self) -> Path:
         """Close lerobot's writer, add metadata and card, and move the dataset into place."""
@@ -248,6 +308,7 @@ class DatasetWriter:
             "repo_id": self.repo_id,
             "schema": self.schema.to_dict(),
             "camera_storage": "video" if self._use_videos else "image",
+            "max_episode_frames": self.max_episode_frames,
             "units": {k: f.unit for k, f in self.schema.features.items()},
             "episodes": self._episodes,
         }

@@ -16,18 +16,19 @@ def summarize(root: str | os.PathLike) -> str:
     frames = sum(e["num_frames"] for e in eps)
     lines = [
         f"dataset      {Path(root)}  ({meta['repo_id']}, LeRobot {meta['codebase_version']})",
-        f"episodes     {len(eps)}",
+        f"trajectories {len({e['trajectory'] for e in eps})} ({len(eps)} LeRobot episodes)",
         f"sites        {', '.join(sorted({e['site'] for e in eps}))}",
         f"duration     {frames / FPS / 60:.1f} min ({frames} frames at {FPS} fps)",
         f"truth.*      {'yes' if meta['schema']['with_truth'] else 'no'}",
         "availability " + "  ".join(f"{m} {v:.3f}" for m, v in availability_fraction(eps).items()),
         "",
-        f"{'ep':>3}  {'trajectory':<24} {'site':<20} {'dur s':>7}  {'coverage':>8}",
+        f"{'ep':>3}  {'trajectory':<24} {'part':>5} {'site':<20} {'dur s':>7}  {'coverage':>8}",
     ]
     for e in eps:
         q = e["quality"]
         lines.append(
-            f"{e['episode_index']:>3}  {e['trajectory']:<24} {e['site']:<20} "
+            f"{e['episode_index']:>3}  {e['trajectory']:<24} "
+            f"{e.get('part_index', 0) + 1:>2}/{e.get('part_count', 1):<2} {e['site']:<20} "
             f"{e['duration_s']:>7.1f}  {q['heightmap_coverage']:>8.3f}"
         )
         flat = _flatten({k: v for k, v in q.items() if k not in SHOWN})

@@ -1,7 +1,10 @@
 """Reading a forestdata dataset: the LeRobotDataset, the episode metadata, model-ready windows.
 
 ``load_episodes(root)`` opens the dataset with lerobot (``.lerobot``) and reads the forestdata
-episode metadata (``.episodes``: trajectory, site, quality per episode). For training, the
+episode metadata (``.episodes``: trajectory, site, quality per episode). Here an episode is a
+whole trajectory: a long trajectory the writer split into several LeRobot episodes ("parts",
+``forestdata.dataset.MAX_EPISODE_FRAMES``) is joined back into one, so windows run across
+the part boundaries. For training, the
 frames are preloaded once into memory as numpy arrays (``.arrays(ep)``; camera frames decoded
 from PNG once, kept as uint8), so that the training loop never decodes an image: ``.windows``
 returns a torch ``Dataset`` of fixed-length windows cut from those arrays.
@@ -19,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from forestdata.dataset import read_episode_meta
+from forestdata.dataset import availability_fraction, read_episode_meta
 from forestdata.schema import MODALITIES, MODEL_MODALITIES, Schema
 
 IMAGE_KEY = "observation.images.front"
@@ -53,9 +56,10 @@ def _decode_images(column) -> np.ndarray:
 class ForestDataset:
     """A loaded forestdata dataset.
 
-    ``episodes[i]`` is the metadata of episode ``i`` (``episode_index``, ``trajectory``,
-    ``site``, ``num_frames``, ``quality``...). Arrays are read from the parquet files on first
-    use and kept in memory.
+    ``episodes[i]`` is the metadata of episode (trajectory) ``i``: ``episode_index`` (= ``i``),
+    ``trajectory``, ``site``, ``num_frames``, ``quality``..., and ``lerobot_episodes``, the
+    LeRobot episode indices of its parts in order (``[i]`` when it was written whole). Arrays
+    are read from the parquet files on first use and kept in memory.
     """
 
     root: Path
@@ -130,10 +134,14 @@ class ForestDataset:
                     _decode_images(col) if f.dtype == "image" else _column_numpy(col, f.shape)
                 )
             self._arrays = {}
-            for e in self.episodes:
-                i = e["episode_index"]
-                sel = np.flatnonzero(ep_index == i)
-                self._arrays[i] = {k: v[sel[0] : sel[-1] + 1] for k, v in columns.items()}
+            for e in self.episodes:  # rows are in global index order: parts follow each other
+                sel = np.flatnonzero(np.isin(ep_index, e["lerobot_episodes"]))
+                if len(sel) != e["num_frames"]:
+                    raise ValueError(
+                        f"{self.root}: episode {e['episode_index']} ('{e['trajectory']}') has "
+                        f"{len(sel)} frames in data/, its metadata says {e['num_frames']}"
+                    )
+                self._arrays[e["episode_index"]] = {k: v[sel] for k, v in columns.items()}
         return self._arrays
 
     def arrays(self, episode_index: int) -> dict[str, np.ndarray]:
@@ -257,7 +265,50 @@ def load_episodes(root: str | os.PathLike) -> ForestDataset:
     return ForestDataset(
         root=root,
         schema=Schema.from_dict(meta["schema"]),
-        episodes=meta["episodes"],
+        episodes=join_parts(meta["episodes"], root),
         repo_id=meta["repo_id"],
         camera_storage=meta.get("camera_storage", "image"),
     )
+
+
+def join_parts(entries: list[dict], root: str | os.PathLike = "") -> list[dict]:
+    """One metadata entry per trajectory from the per-LeRobot-episode entries of
+    ``meta/forestdata_episodes.json``: frame counts summed, availability pooled, the
+    converter's quality figures (per trajectory) kept, ``lerobot_episodes`` listing the parts."""
+    groups: dict[str, list[dict]] = {}
+    for e in entries:
+        groups.setdefault(e["trajectory"], []).append(e)
+    out = []
+    for name, parts in groups.items():
+        parts = sorted(parts, key=lambda e: e.get("part_index", 0))
+        count = parts[0].get("part_count", 1)
+        offsets = np.cumsum([0] + [p["num_frames"] for p in parts])[:-1]
+        if [p.get("part_index", 0) for p in parts] != list(range(count)) or [
+            p.get("trajectory_frame_offset", 0) for p in parts
+        ] != offsets.tolist():
+            raise ValueError(
+                f"{root}: the parts of trajectory '{name}' are incomplete or out of order "
+                f"(LeRobot episodes {[p['episode_index'] for p in parts]})"
+            )
+        n = int(sum(p["num_frames"] for p in parts))
+        joined = {k: v for k, v in parts[0].items() if k not in PART_KEYS}
+        joined.update(
+            episode_index=len(out),
+            lerobot_episodes=[p["episode_index"] for p in parts],
+            num_frames=n,
+            duration_s=float(sum(p["duration_s"] for p in parts)),
+        )
+        quality = dict(parts[0]["quality"])
+        quality["modality_fraction"] = availability_fraction(parts)
+        lidar = [p["num_frames"] * p["quality"]["modality_fraction"]["lidar"] for p in parts]
+        quality["heightmap_coverage"] = float(
+            sum(w * p["quality"]["heightmap_coverage"] for w, p in zip(lidar, parts, strict=True))
+            / max(sum(lidar), 1e-9)
+        )
+        joined["quality"] = quality
+        out.append(joined)
+    return out
+
+
+#: Keys of a part's metadata entry that do not describe the joined trajectory.
+PART_KEYS = ("part_index", "part_count", "trajectory_frame_offset")

@@ -237,10 +237,22 @@ def test_cli_inspect_and_convert(tmp_path):
             "--site",
             "here",
             "--no-report",
+            "--max-episode-frames",
+            "8",
         ],
     )
     assert r.exit_code == 0, r.output
     assert (tmp_path / "ds" / "meta" / "info.json").is_file()
+    # the trajectory (~20 frames) is written as parts of <= 8 frames and joined on loading
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    from forestdata.loader import load_episodes
+
+    fd = load_episodes(tmp_path / "ds")
+    n = fd.episodes[0]["num_frames"]
+    assert len(fd.episodes) == 1 and n >= 16
+    assert LeRobotDataset("local/forestdata", root=tmp_path / "ds").num_episodes == -(-n // 8)
+    assert len(fd.arrays(0)["action"]) == n
     r = CliRunner().invoke(
         app, ["map", str(tmp_path / "ds"), "0", str(tmp_path / "m.ply"), "--profile", str(prof)]
     )

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from synthetic import make_episode
 
-from forestdata.dataset import DatasetValidationError, Episode, write_dataset
+from forestdata.dataset import DatasetValidationError, Episode, part_bounds, write_dataset
 from forestdata.loader import load_episodes
 from forestdata.schema import EPISODE_META_FILE, MODALITIES, Schema
 
@@ -295,3 +295,81 @@ def test_video_option_reads_back_with_lerobot_pyav(tmp_path):
     np.testing.assert_array_equal(ds[7]["action"].numpy(), ep.frames["action"][7])
     with pytest.raises(ValueError, match="camera is stored as video"):
         load_episodes(root).arrays(0)
+
+
+def test_part_bounds():
+    assert part_bounds(50, None) == [(0, 50)]
+    assert part_bounds(20, 20) == [(0, 20)]
+    assert part_bounds(50, 20) == [(0, 17), (17, 33), (33, 50)]
+    assert part_bounds(3000, 1800) == [(0, 1500), (1500, 3000)]
+    with pytest.raises(ValueError, match=">= 2"):
+        part_bounds(10, 1)
+
+
+def test_long_trajectory_written_in_parts_and_joined_by_the_loader(tmp_path):
+    """A trajectory over max_episode_frames is several consecutive LeRobot episodes; lerobot
+    reads the parts, the project's loader gives back the one trajectory, windows included."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tmp_path / "parts"
+    long = make_episode(SCHEMA, 50, seed=3, trajectory="long", available=_availability(50, "mixed"))
+    short = make_episode(SCHEMA, 12, seed=4, trajectory="short", site="b")
+    write_dataset(root, [long, short], SCHEMA, max_episode_frames=20)
+
+    meta = json.loads((root / "meta" / EPISODE_META_FILE).read_text())
+    rows = [
+        (e["episode_index"], e["trajectory"], e["part_index"], e["part_count"])
+        for e in meta["episodes"]
+    ]
+    assert rows == [(0, "long", 0, 3), (1, "long", 1, 3), (2, "long", 2, 3), (3, "short", 0, 1)]
+    assert [e["trajectory_frame_offset"] for e in meta["episodes"]] == [0, 17, 33, 0]
+    assert [e["num_frames"] for e in meta["episodes"]] == [17, 16, 17, 12]
+    assert meta["max_episode_frames"] == 20
+    assert "written as consecutive LeRobot episodes" in (root / "README.md").read_text()
+
+    lr = LeRobotDataset("local/forestdata", root=root)
+    assert lr.meta.total_episodes == 4 and len(lr) == 62
+    np.testing.assert_array_equal(lr[17]["action"].numpy(), long.frames["action"][17])
+    assert int(lr[17]["episode_index"]) == 1 and int(lr[17]["frame_index"]) == 0
+
+    fd = load_episodes(root)
+    assert fd.trajectories == ["long", "short"]
+    assert [e["lerobot_episodes"] for e in fd.episodes] == [[0, 1, 2], [3]]
+    assert [e["num_frames"] for e in fd.episodes] == [50, 12]
+    camera = MODALITIES.index("camera")
+    assert fd.episodes[0]["quality"]["modality_fraction"]["camera"] == pytest.approx(
+        long.frames["observation.available"][:, camera].mean()
+    )
+    for i, ep in enumerate((long, short)):
+        for key in SCHEMA.keys:
+            np.testing.assert_array_equal(fd.arrays(i)[key], _expected(ep, key), err_msg=key)
+    windows = fd.windows([0], length=30)
+    assert len(windows) == 21  # windows run across the part boundaries
+    np.testing.assert_array_equal(windows[10]["action"].numpy(), long.frames["action"][10:40])
+
+
+def test_parts_checked_whole_before_writing(tmp_path):
+    """A bad value in the last part stops the trajectory before its first part is written."""
+    from forestdata.dataset import DatasetWriter
+
+    bad = make_episode(SCHEMA, 50, seed=5, trajectory="bad")
+    bad.frames["observation.imu.linear_acceleration"][45, 1] = np.nan
+    writer = DatasetWriter(tmp_path / "ds", SCHEMA, max_episode_frames=20)
+    with pytest.raises(DatasetValidationError, match="non-finite value at frame 45"):
+        writer.add_episode(bad)
+    writer.add_episode(make_episode(SCHEMA, 12, seed=6, trajectory="good"))
+    root = writer.finalize()
+    fd = load_episodes(root)
+    assert fd.trajectories == ["good"] and fd.lerobot.meta.total_episodes == 1
+
+
+def test_missing_part_is_an_error(tmp_path):
+    from forestdata.loader import join_parts
+
+    root = tmp_path / "parts"
+    write_dataset(
+        root, [make_episode(SCHEMA, 30, seed=7, trajectory="t")], SCHEMA, max_episode_frames=10
+    )
+    entries = json.loads((root / "meta" / EPISODE_META_FILE).read_text())["episodes"]
+    with pytest.raises(ValueError, match="parts of trajectory 't' are incomplete"):
+        join_parts([entries[0], entries[2]], root)
