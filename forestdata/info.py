@@ -31,8 +31,9 @@ def summarize(root: str | os.PathLike) -> str:
             f"{e.get('part_index', 0) + 1:>2}/{e.get('part_count', 1):<2} {e['site']:<20} "
             f"{e['duration_s']:>7.1f}  {q['heightmap_coverage']:>8.3f}"
         )
-        flat = _flatten({k: v for k, v in q.items() if k not in SHOWN})
-        lines += [f"       {k} = {_fmt(v)}" for k, v in flat.items()]
+        if e.get("part_index", 0) == 0:  # the converter's figures are per trajectory
+            flat = _flatten({k: v for k, v in q.items() if k not in SHOWN})
+            lines += [f"       {k} = {_fmt(v)}" for k, v in flat.items()]
     return "\n".join(lines)
 
 

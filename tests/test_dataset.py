@@ -326,6 +326,10 @@ def test_long_trajectory_written_in_parts_and_joined_by_the_loader(tmp_path):
     assert [e["num_frames"] for e in meta["episodes"]] == [17, 16, 17, 12]
     assert meta["max_episode_frames"] == 20
     assert "written as consecutive LeRobot episodes" in (root / "README.md").read_text()
+    from forestdata.info import summarize
+
+    text = summarize(root)
+    assert "trajectories 2 (4 LeRobot episodes)" in text and " 3/3 " in text
 
     lr = LeRobotDataset("local/forestdata", root=root)
     assert lr.meta.total_episodes == 4 and len(lr) == 62
