@@ -49,15 +49,15 @@ def heightmap_terrain_error(root: Path, episode: dict, bag_dir: Path, every: int
     t = pq.read_table(
         root / "data",
         columns=[
-            "episode_index",
-            "frame_index",
+            "index",
             "observation.lidar.heightmap",
             "observation.lidar.heightmap_mask",
             "observation.available",
         ],
-        filters=[("episode_index", "=", episode["episode_index"])],
+        filters=[("episode_index", "in", episode["lerobot_episodes"])],  # all its parts
     )
-    frames = t.column("frame_index").to_numpy()
+    t = t.take(np.argsort(t.column("index").to_numpy()))
+    frames = t.column("index").to_numpy() - t.column("index").to_numpy().min()  # trajectory frame
     keep = np.flatnonzero(frames % every == 0)
     grid = settings["grid_start"] + DT * frames[keep]
     T = interpolate_poses(gt[:, 0], transform_from_quat(gt[:, 4:8], gt[:, 1:4]), grid)
@@ -93,6 +93,7 @@ def speed(bag_dir: Path, jobs: int, out: Path | None, no_refine: bool) -> dict:
     from forestdata.conversion.pipeline import Options
 
     from forestdata.dataset import read_episode_meta
+    from forestdata.loader import join_parts
 
     out = out or Path(tempfile.mkdtemp(prefix="bench-conv-")) / "ds"
     t0 = time.perf_counter()
@@ -108,7 +109,7 @@ def speed(bag_dir: Path, jobs: int, out: Path | None, no_refine: bool) -> dict:
     )
     wall = time.perf_counter() - t0
     meta = read_episode_meta(root)
-    eps = meta["episodes"]
+    eps = join_parts(meta["episodes"])  # one entry per trajectory
     bag_s = sum(e["duration_s"] for e in eps)
     children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     own = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
@@ -130,6 +131,12 @@ def speed(bag_dir: Path, jobs: int, out: Path | None, no_refine: bool) -> dict:
             "trajectory": e["trajectory"],
             "duration_s": e["duration_s"],
             "timing_s": q.get("timing_s"),
+            # per lidar scan, each stage (target: well under 80 ms all-in per worker, 2x real time)
+            "ms_per_scan": {
+                k: round(1000 * v / q["lidar_scans"], 1) for k, v in q.get("timing_s", {}).items()
+            }
+            if q.get("lidar_scans")
+            else None,
             "truth": q.get("truth"),
             "heightmap_coverage": q["heightmap_coverage"],
             "odometry_failures": q["odometry_failures"],
@@ -174,7 +181,7 @@ def memory(bags: list[Path]) -> list[dict]:
                 raise RuntimeError(r.stderr[-2000:])
             peak_kb = int(r.stdout.strip().splitlines()[-1])
             info = json.loads((Path(d) / "ds" / "meta" / "forestdata_episodes.json").read_text())
-            dur = info["episodes"][0]["duration_s"]
+            dur = sum(e["duration_s"] for e in info["episodes"])  # all parts
             out.append(
                 {
                     "bag": str(bag),

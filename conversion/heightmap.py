@@ -70,76 +70,92 @@ def heightmap_from_stats(xy, n, sz, szz, si, position, yaw, cells=64, size_m=2.0
 class RollingMap:
     """The last ``max_scans`` registered scans around the robot, in the map frame.
 
-    Each scan's points within ``radius`` m (horizontally) of the sensor are accumulated into
-    a dense grid of ``fine`` m cells (count, sum z, sum z^2, sum intensity: sufficient
-    statistics, so no point's contribution is lost) over a window that follows the robot; a
-    scan leaving the history is subtracted again. ``query`` bins the fine cells (at their
-    centres) into the heading-aligned heightmap: a few thousand cells instead of millions of
-    points. Memory stays bounded whatever the bag length.
+    Each scan's points within ``radius`` m (horizontally) of the sensor are binned once into
+    cells of ``fine`` m: per occupied cell the count, sum z, sum z^2 and sum intensity
+    (sufficient statistics, so no point's contribution is lost). The map is the sum of these
+    over the history, in a dense grid of ``window`` m that wraps around (cell ``(i, j)`` of the
+    map frame is stored at ``(i mod n, j mod n)``): adding a scan adds its few thousand cells,
+    a scan leaving the history subtracts its stored cells again, so the cost per scan follows
+    its points, not the grid. ``query`` bins the fine cells (at their centres) into the
+    heading-aligned heightmap: a few thousand cells instead of millions of points.
+
+    Wrapping never mixes places: a scan whose centre is more than ``window / 2`` from the
+    robot leaves the history early (its points are then beyond ``window / 2 - radius`` from
+    the robot, outside any heightmap that satisfies ``size_m / sqrt(2) + radius < window / 2``
+    with a margin, which ``query`` checks; the remaining scans are then too close to alias).
+    Memory stays bounded whatever the bag length.
     """
 
     def __init__(
         self, max_scans: int = 60, radius: float = 2.5, fine: float = 0.015, window: float = 10.0
     ) -> None:
         self.max_scans, self.radius, self.fine = max_scans, radius, fine
+        if window <= 2 * radius:  # a scan's cells would share grid cells
+            raise ValueError(f"the rolling map window ({window} m) must exceed 2 x radius")
         self.size = int(np.ceil(window / fine))
-        self.scans: deque = deque()
-        self.origin = None  # map xy of cell (0, 0)
-        self.stats = np.zeros((4, self.size * self.size))
+        self.window = self.size * fine
+        # per scan: its centre (2,), flat grid index (K,) and statistics (K, 4) of its cells
+        self.scans: deque[tuple[np.ndarray, np.ndarray, np.ndarray]] = deque()
+        self.stats = np.zeros((self.size * self.size, 4))  # count, sum z, sum z^2, sum intensity
 
-    def _index(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        ij = np.floor((xy - self.origin) / self.fine).astype(np.int64)
-        ok = (ij >= 0).all(axis=1) & (ij < self.size).all(axis=1)
-        return ij[:, 0] * self.size + ij[:, 1], ok
-
-    def _accumulate(self, pts: np.ndarray, inten: np.ndarray, sign: float) -> None:
-        idx, ok = self._index(pts[:, :2])
-        idx, z, i = idx[ok], pts[ok, 2].astype(np.float64), inten[ok].astype(np.float64)
-        m = self.size * self.size
-        for row, w in enumerate((np.ones_like(z), z, z * z, i)):
-            self.stats[row] += sign * np.bincount(idx, weights=w, minlength=m)
-
-    def _recentre(self, centre: np.ndarray) -> None:
-        self.origin = centre[:2] - 0.5 * self.size * self.fine
-        self.stats[:] = 0.0
-        for pts, inten in self.scans:
-            self._accumulate(pts, inten, 1.0)
+    def _bin(self, pts: np.ndarray, inten: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flat grid index (K,) and statistics (K, 4) of the cells that ``pts`` occupy."""
+        ij = np.floor(pts[:, :2] / self.fine).astype(np.int64) % self.size
+        cells, inv = np.unique(ij[:, 0] * self.size + ij[:, 1], return_inverse=True)
+        z, k = pts[:, 2].astype(np.float64), len(cells)
+        stats = np.stack(
+            [
+                np.bincount(inv, minlength=k).astype(np.float64),
+                np.bincount(inv, weights=z, minlength=k),
+                np.bincount(inv, weights=z * z, minlength=k),
+                np.bincount(inv, weights=inten, minlength=k),
+            ],
+            axis=1,
+        )
+        return cells, stats
 
     def add(self, points_map: np.ndarray, intensity: np.ndarray, centre: np.ndarray) -> None:
         d = points_map[:, :2] - centre[:2]
         near = np.einsum("ij,ij->i", d, d) <= self.radius**2
-        pts, inten = points_map[near], intensity[near]
-        margin = self.radius + 0.5
-        if self.origin is None or np.any(
-            np.abs(centre[:2] - self.origin - 0.5 * self.size * self.fine)
-            > 0.5 * self.size * self.fine - margin
-        ):
-            self.scans.append((pts, inten))
-            if len(self.scans) > self.max_scans:
-                self.scans.popleft()
-            self._recentre(centre)
-            return
-        self.scans.append((pts, inten))
-        self._accumulate(pts, inten, 1.0)
-        if len(self.scans) > self.max_scans:
-            old = self.scans.popleft()
-            self._accumulate(*old, -1.0)
+        cells, stats = self._bin(points_map[near], intensity[near])
+        # the cells of one scan are distinct (a scan spans less than the window): a
+        # fancy-indexed += adds each once
+        self.stats[cells] += stats
+        self.scans.append((np.array(centre[:2], dtype=np.float64), cells, stats))
+        # the oldest scan beyond max_scans leaves; so does any scan whose centre is more than
+        # half the window away (see the class docstring)
+        far = [np.hypot(*(c - centre[:2])) > 0.5 * self.window for c, _, _ in self.scans]
+        if any(far):
+            for (_, cells, stats), f in zip(self.scans, far, strict=True):
+                if f:
+                    self.stats[cells] -= stats
+            self.scans = deque(sc for sc, f in zip(self.scans, far, strict=True) if not f)
+        while len(self.scans) > self.max_scans:
+            _, cells, stats = self.scans.popleft()
+            self.stats[cells] -= stats
 
     def query(self, position: np.ndarray, yaw: float, cells: int, size_m: float):
         """``heightmap(...)`` of the map around ``position`` with heading ``yaw``."""
-        if not self.scans or self.origin is None:
+        r = size_m / np.sqrt(2.0) + self.fine
+        # 0.5 m: how far the robot may be from the last scan's centre at a heightmap time
+        if r + self.radius + 0.5 >= 0.5 * self.window:
+            raise ValueError(
+                f"a {size_m} m heightmap needs a rolling map window above "
+                f"{2 * (r + self.radius + 0.5):.1f} m (window {self.window:.1f} m)"
+            )
+        if not self.scans:
             return (
                 np.full((3, cells, cells), FILL_VALUE, np.float32),
                 np.zeros((cells, cells), dtype=bool),
             )
-        r = size_m / np.sqrt(2.0) + self.fine
-        lo = np.floor((position[:2] - r - self.origin) / self.fine).astype(int)
-        hi = np.ceil((position[:2] + r - self.origin) / self.fine).astype(int)
-        lo, hi = np.clip(lo, 0, self.size), np.clip(hi, 0, self.size)
-        ii, jj = np.meshgrid(np.arange(lo[0], hi[0]), np.arange(lo[1], hi[1]), indexing="ij")
-        flat = (ii * self.size + jj).ravel()
-        st = self.stats[:, flat]
-        occ = st[0] > 0.5  # subtraction leaves round-off, never half a point
-        flat, st = flat[occ], st[:, occ]
-        xy = self.origin + (np.stack([flat // self.size, flat % self.size], 1) + 0.5) * self.fine
-        return heightmap_from_stats(xy, st[0], st[1], st[2], st[3], position, yaw, cells, size_m)
+        lo = np.floor((position[:2] - r) / self.fine).astype(np.int64)
+        hi = np.ceil((position[:2] + r) / self.fine).astype(np.int64)
+        i, j = np.arange(lo[0], hi[0]), np.arange(lo[1], hi[1])
+        block = self.stats.reshape(self.size, self.size, 4)[np.ix_(i % self.size, j % self.size)]
+        occ = block[..., 0] > 0.5  # subtraction leaves round-off, never half a point
+        ii, jj = np.nonzero(occ)
+        st = block[occ]
+        xy = (np.stack([i[ii], j[jj]], axis=1) + 0.5) * self.fine
+        return heightmap_from_stats(
+            xy, st[:, 0], st[:, 1], st[:, 2], st[:, 3], position, yaw, cells, size_m
+        )

@@ -38,15 +38,26 @@ class Scan:
 
 
 def _finish(xyz, intensity, times, stamp_fallback, min_range, max_range) -> Scan | None:
-    xyz = np.asarray(xyz, dtype=np.float64)
-    times = np.asarray(times, dtype=np.float64)
-    r = np.linalg.norm(xyz, axis=1)
-    keep = np.isfinite(xyz).all(axis=1) & np.isfinite(times) & (r >= min_range) & (r <= max_range)
+    xyz, times = np.asarray(xyz), np.asarray(times, dtype=np.float64)
+    if xyz.dtype not in (np.float32, np.float64):  # big-endian or integer fields
+        xyz = xyz.astype(np.float64)
+    r2 = np.einsum("ij,ij->i", xyz, xyz)  # NaN / inf coordinates fail the range test
+    keep = (r2 >= min_range**2) & (r2 <= max_range**2) & np.isfinite(times)
     if not keep.any():
         return None
     times = times[keep]
     stamp = float(times.max()) if times.size else stamp_fallback
-    return Scan(xyz[keep], np.asarray(intensity, dtype=np.float32)[keep], times, stamp)
+    return Scan(
+        xyz[keep].astype(np.float64),
+        np.asarray(intensity, dtype=np.float32)[keep],
+        times,
+        stamp,
+    )
+
+
+def _bytes(data) -> bytes:
+    """A packet payload (numpy uint8 array from rosbags, or bytes) as bytes."""
+    return data.tobytes() if isinstance(data, np.ndarray) else bytes(data)
 
 
 class PacketDecoder:
@@ -69,7 +80,7 @@ class PacketDecoder:
             return None
         pv = vd.PacketVector(
             [
-                vd.VelodynePacket(p.stamp.sec + 1e-9 * p.stamp.nanosec, bytes(p.data))
+                vd.VelodynePacket(p.stamp.sec + 1e-9 * p.stamp.nanosec, _bytes(p.data))
                 for p in msg.packets
             ]
         )

@@ -1,15 +1,27 @@
-"""Lidar odometry: kiss-icp (deskewed) then a point-to-plane refinement against a local map.
+"""Lidar odometry: scan-to-local-map point-to-plane registration, seeded by constant velocity
+(or by kiss-icp).
 
 Frames: ``L0`` is the lidar frame at the first scan; ``LidarOdometry.register`` returns the pose
-``T_L0_L`` of the lidar at the scan's ``stamp`` (its latest point: kiss-icp deskews to the end
-of the scan) and the deskewed points in the lidar frame at that time.
+``T_L0_L`` of the lidar at the scan's ``stamp`` (its latest point: scans are deskewed to the
+end of the scan) and the deskewed points in the lidar frame at that time.
 
-Refinement (``refine``): kiss-icp's point-to-point ICP locks onto ring lines on smooth,
-pitching ground (kiss-icp issue 151) and overestimates forward motion. Each kiss-icp pose is
-therefore refined by Open3D ``registration_icp`` with ``TransformationEstimationPointToPlane``
-of the deskewed scan against a local map of the last refined scans (normals estimated on the
-accumulated map, where the rings are dense), starting from the previous refined pose times
-kiss-icp's relative motion.
+Refinement (``refine``): each scan is registered by Open3D ``registration_icp`` with
+``TransformationEstimationPointToPlane`` against a local map of the last ``map_scans``
+refined keyframes (a scan is a keyframe when the lidar moved ``keyframe_m`` or turned
+``keyframe_deg`` since the last one; normals estimated on the accumulated map, where the rings
+are dense). Keyframes make the map span metres rather than the last second, so the odometry
+drifts less (measured: end-point drift 1.7 % -> 0.24 % on a 2-minute simulated bag, mostly
+height) and the map and its normals are rebuilt less often. Its seed (``refinement.seed``):
+
+- ``constant_velocity`` (default): the motion of the last scan interval deskews the scan and
+  predicts its pose (as kiss-icp itself does, but with the refined motion). No kiss-icp: it
+  cost half the odometry time, and its relative motions (point-to-point ICP that locks onto
+  ring lines on smooth, pitching ground, kiss-icp issue 151) were a worse seed than the
+  refined trajectory's own (measured: lower drift and heightmap error).
+- ``kiss_icp``: kiss-icp deskews and registers the scan first; the refinement starts from
+  the previous refined pose times kiss-icp's relative motion.
+
+Without refinement (``--no-refine``) the poses are kiss-icp's.
 """
 
 from __future__ import annotations
@@ -22,6 +34,25 @@ from forestdata.conversion.lidar import Scan
 
 class OdometryError(RuntimeError):
     pass
+
+
+def _kiss_icp(odometry: dict, min_range: float, max_range: float):
+    import os
+
+    from kiss_icp.config import load_config
+    from kiss_icp.kiss_icp import KissICP
+
+    cfg = load_config(None)
+    # kiss-icp filters ranges itself: give it a slightly wider band so that the frame it
+    # returns keeps every point we pass
+    cfg.data.max_range = max_range + 1.0
+    cfg.data.min_range = max(0.0, min_range - 0.5)
+    cfg.data.deskew = bool(odometry["deskew"])
+    cfg.mapping.voxel_size = float(odometry["voxel_size"])
+    cfg.mapping.max_points_per_voxel = int(odometry["max_points_per_voxel"])
+    # a worker of `convert --jobs N` gets its share of the cores (0: all)
+    cfg.registration.max_num_threads = int(os.environ.get("FORESTDATA_THREADS", "0"))
+    return KissICP(cfg)
 
 
 def _open3d():
@@ -38,72 +69,77 @@ def _open3d():
 
 
 class LidarOdometry:
-    """kiss-icp plus optional Open3D point-to-plane refinement, one scan at a time."""
+    """Point-to-plane refinement seeded by constant velocity or kiss-icp, or kiss-icp alone;
+    one scan at a time."""
 
     def __init__(self, odometry: dict, refinement: dict | None) -> None:
-        from kiss_icp.config import load_config
-        from kiss_icp.kiss_icp import KissICP
-
-        cfg = load_config(None)
         self.min_range = float(odometry["min_range"])
         self.max_range = float(odometry["max_range"])
-        # kiss-icp filters ranges itself: give it a slightly wider band so that the frame it
-        # returns keeps every point we pass (and our intensity array stays aligned)
-        cfg.data.max_range = self.max_range + 1.0
-        cfg.data.min_range = max(0.0, self.min_range - 0.5)
-        cfg.data.deskew = bool(odometry["deskew"])
-        cfg.mapping.voxel_size = float(odometry["voxel_size"])
-        cfg.mapping.max_points_per_voxel = int(odometry["max_points_per_voxel"])
-        # a worker of `convert --jobs N` gets its share of the cores (0: all)
-        import os
-
-        cfg.registration.max_num_threads = int(os.environ.get("FORESTDATA_THREADS", "0"))
-        self.kiss = KissICP(cfg)
-        self.deskew = cfg.data.deskew
+        self.deskew = bool(odometry["deskew"])
+        self.subsample = max(1, int(odometry.get("subsample", 1)))
         self.refinement = refinement if refinement and refinement.get("enabled") else None
+        seed = self.refinement.get("seed", "constant_velocity") if self.refinement else "kiss_icp"
+        if seed not in ("constant_velocity", "kiss_icp"):
+            raise OdometryError(
+                f"refinement.seed '{seed}' is not one of constant_velocity, kiss_icp"
+            )
+        self.kiss = (
+            _kiss_icp(odometry, self.min_range, self.max_range) if seed == "kiss_icp" else None
+        )
         self.o3d = _open3d() if self.refinement else None
         self._map: deque = deque(maxlen=int(refinement["map_scans"]) if self.refinement else 1)
         self._target = None
         self._since_target = 0
+        self._key_pose = np.eye(4)  # pose of the last scan added to the local map
         self._kiss_prev: np.ndarray | None = None
         self.pose = np.eye(4)  # refined (or kiss-icp) pose of the last scan, T_L0_L
         self._prev_pose = np.eye(4)
         self._skewed = False
         self._t_range = (0.0, 0.0)
-        self.subsample = max(1, int(odometry.get("subsample", 1)))
         self.equal_time_scans = 0
 
     def register(self, scan: Scan) -> np.ndarray:
         """Register one scan; returns its pose ``T_L0_L`` at ``scan.stamp``.
 
-        kiss-icp gets every ``subsample``-th point in range (it voxelizes at ``voxel_size``
-        anyway); ``deskew_points`` deskews any subset of the scan with the final motion.
+        The odometry gets every ``subsample``-th point in range (the registration voxelizes
+        anyway): up to ``refinement.max_range`` when seeded by constant velocity, up to
+        ``odometry.max_range`` for kiss-icp. ``deskew_points`` deskews any subset of the scan
+        with the final motion.
         """
-        r = np.linalg.norm(scan.points, axis=1)
-        keep = np.flatnonzero((r >= self.min_range) & (r <= self.max_range))[:: self.subsample]
+        hi = self.max_range if self.kiss else float(self.refinement["max_range"])
+        r2 = np.einsum("ij,ij->i", scan.points, scan.points)
+        keep = np.flatnonzero((r2 >= self.min_range**2) & (r2 <= hi**2))[:: self.subsample]
         pts = np.ascontiguousarray(scan.points[keep], dtype=np.float64)
         t = scan.times[keep]
         if pts.shape[0] < 10:
             raise OdometryError(f"scan at {scan.stamp:.3f} s has {pts.shape[0]} points in range")
-        # all-equal per-point times abort the whole process inside kiss-icp (SOPHUS_ENSURE):
-        # pass no timestamps then (no deskewing for that scan)
+        # all-equal per-point times cannot be deskewed (and abort the whole process inside
+        # kiss-icp, SOPHUS_ENSURE): that scan is registered as is
         self._skewed = bool(self.deskew and np.ptp(scan.times) > 0)
-        if self._skewed:
-            frame, _ = self.kiss.register_frame(pts, np.ascontiguousarray(t - t.min()))
+        if self.deskew and not self._skewed:
+            self.equal_time_scans += 1
+        t_range = (float(scan.times.min()), float(scan.times.max()))
+        if self.kiss is None:
+            # constant velocity: the last interval's motion deskews the scan and predicts it
+            motion = np.linalg.inv(self._prev_pose) @ self.pose
+            frame = self._deskew(pts, t, t_range, motion) if self._skewed else pts
+            pose = self._refine(frame, self.pose @ motion)
         else:
-            if self.deskew:
-                self.equal_time_scans += 1
-            frame, _ = self.kiss.register_frame(pts, np.array([], dtype=np.float64))
-        frame = np.asarray(frame)
-        kiss_pose = np.array(self.kiss.last_pose, copy=True)
-        if self._kiss_prev is None:
-            pose = kiss_pose
-        else:
-            guess = self.pose @ np.linalg.inv(self._kiss_prev) @ kiss_pose
-            pose = self._refine(frame, guess) if self.refinement else guess
-        self._kiss_prev = kiss_pose
+            stamps = np.ascontiguousarray(t - t.min()) if self._skewed else np.array([])
+            frame, _ = self.kiss.register_frame(pts, stamps)
+            frame = np.asarray(frame)
+            if self.refinement:
+                r2 = np.einsum("ij,ij->i", frame, frame)
+                frame = frame[r2 <= float(self.refinement["max_range"]) ** 2]
+            kiss_pose = np.array(self.kiss.last_pose, copy=True)
+            if self._kiss_prev is None:
+                pose = kiss_pose
+            else:
+                guess = self.pose @ np.linalg.inv(self._kiss_prev) @ kiss_pose
+                pose = self._refine(frame, guess) if self.refinement else guess
+            self._kiss_prev = kiss_pose
         self._prev_pose, self.pose = self.pose, pose
-        self._t_range = (float(scan.times.min()), float(scan.times.max()))
+        self._t_range = t_range
         if self.refinement:
             self._add_to_map(frame, pose)
         return pose
@@ -112,26 +148,35 @@ class LidarOdometry:
         """Points of the last registered scan (lidar frame at their own times) moved into the
         lidar frame at the scan's stamp, assuming constant motion over the scan (the motion
         of the last scan interval, as kiss-icp does)."""
+        if not self._skewed or len(points) == 0:
+            return points
+        return self._deskew(
+            points, times, self._t_range, np.linalg.inv(self._prev_pose) @ self.pose
+        )
+
+    @staticmethod
+    def _deskew(points, times, t_range, motion) -> np.ndarray:
+        """``points`` at ``times`` in ``t_range`` moved to the lidar frame at its end, for a
+        constant ``motion`` (4x4) of the lidar over the scan."""
         from forestdata.geometry import se3_log
 
-        lo, hi = self._t_range
-        if not self._skewed or hi <= lo or len(points) == 0:
+        lo, hi = t_range
+        if hi <= lo:
             return points
-        xi = se3_log(np.linalg.inv(self._prev_pose) @ self.pose)  # motion over one scan
+        xi = se3_log(motion)
         rho, w = xi[:3], xi[3:]
         s = ((times - lo) / (hi - lo) - 1.0)[:, None]  # in [-1, 0]: 0 at the stamp
-        # rotation by s * w (Rodrigues, per point) plus translation s * rho (first order: the
-        # translation's rotation coupling is below a millimetre over one 0.1 s scan)
+        # rotation by s * w (Rodrigues, per point: R p = p + sin(a) K p + (1 - cos(a)) K^2 p with
+        # K the cross-product matrix of the unit axis) plus translation s * rho (first order:
+        # the translation's rotation coupling is below a millimetre over one 0.1 s scan)
         th = np.linalg.norm(w)
         if th < 1e-12:
             return points + s * rho
         k = w / th
+        K = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
         a = s * th
-        c, sn = np.cos(a), np.sin(a)
-        kxp = np.cross(k, points)
-        kdp = points @ k
-        rot = points * c + kxp * sn + np.outer(kdp, k) * (1.0 - c)
-        return rot + s * rho
+        kp = points @ K.T
+        return points + np.sin(a) * kp + (1.0 - np.cos(a)) * (kp @ K.T) + s * rho
 
     # --- refinement -------------------------------------------------------------------------
 
@@ -142,9 +187,20 @@ class LidarOdometry:
         return pc
 
     def _add_to_map(self, frame: np.ndarray, pose: np.ndarray) -> None:
+        """Add the scan (lidar frame, within ``max_range``) at ``pose`` to the local map if it
+        is a keyframe: ``keyframe_m`` (m) or ``keyframe_deg`` (degrees) away from the last
+        one (0: every scan). A map of keyframes spans metres, not the last second: the
+        odometry drifts only while the robot moves, and less."""
         s = self.refinement
-        near = frame[np.linalg.norm(frame, axis=1) <= float(s["max_range"])]
-        pc = self._cloud(near).voxel_down_sample(float(s["map_voxel_size"]))
+        step_m, step_deg = float(s.get("keyframe_m", 0.0)), float(s.get("keyframe_deg", 0.0))
+        if self._map and (step_m > 0 or step_deg > 0):
+            rel = np.linalg.inv(self._key_pose) @ pose
+            moved = np.linalg.norm(rel[:3, 3])
+            turned = np.degrees(np.arccos(np.clip((np.trace(rel[:3, :3]) - 1) / 2, -1, 1)))
+            if moved < step_m and turned < step_deg:
+                return
+        self._key_pose = pose
+        pc = self._cloud(frame).voxel_down_sample(float(s["map_voxel_size"]))
         pc.transform(pose)
         self._map.append(np.asarray(pc.points))
         self._since_target += 1
@@ -159,11 +215,12 @@ class LidarOdometry:
             self._since_target = 0
 
     def _refine(self, frame: np.ndarray, guess: np.ndarray) -> np.ndarray:
+        """The pose of the scan (lidar frame, within ``max_range``) registered to the local
+        map from ``guess``."""
         o3d, s = self.o3d, self.refinement
         if self._target is None:
             return guess
-        near = frame[np.linalg.norm(frame, axis=1) <= float(s["max_range"])]
-        src = self._cloud(near).voxel_down_sample(float(s["voxel_size"]))
+        src = self._cloud(frame).voxel_down_sample(float(s["voxel_size"]))
         reg = o3d.pipelines.registration
         result = reg.registration_icp(
             src,
@@ -175,7 +232,7 @@ class LidarOdometry:
             ),
             reg.ICPConvergenceCriteria(max_iteration=int(s["max_iterations"])),
         )
-        if result.fitness < 0.2:  # too few matches: keep kiss-icp's motion
+        if result.fitness < 0.2:  # too few matches: keep the seed's motion
             return guess
         return np.array(result.transformation)
 

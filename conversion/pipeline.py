@@ -3,7 +3,7 @@
 ``process_trajectory`` reads a trajectory in three streaming passes (never loading a bag whole):
 
 1. small streams: IMU, command, wheel odometry, ground truth, terrain, static transforms;
-2. lidar: decode -> odometry (kiss-icp + refinement) -> base poses in the gravity-aligned map
+2. lidar: decode -> odometry (point-to-plane refinement) -> base poses in the gravity-aligned map
    frame -> heightmap of the rolling map at each grid time (appended to a file on disk);
 3. camera: decode, resize, keep the latest image per grid frame (a memory-mapped file).
 
@@ -226,7 +226,12 @@ def process_trajectory(
         lidar_type = bag.reader.topics[roles["lidar"]].msgtype
         decoder = make_decoder(lidar_type, profile["lidar"])
         odo = LidarOdometry(profile["odometry"], profile["refinement"] if options.refine else None)
-        hmap = RollingMap(int(hm_cfg["max_scans"]), float(hm_cfg["map_radius_m"]))
+        hmap = RollingMap(
+            int(hm_cfg["max_scans"]),
+            float(hm_cfg["map_radius_m"]),
+            float(hm_cfg["fine_m"]),
+            float(hm_cfg["window_m"]),
+        )
         hm_file = _Appender(tmp / "heightmap.raw", (3, cells, cells), np.float32)
         mask_file = _Appender(tmp / "heightmap_mask.raw", (cells, cells), np.bool_)
         hm_ok: list[bool] = []

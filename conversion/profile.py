@@ -15,8 +15,9 @@ below in ``DEFAULTS``):
 - ``lidar``: ``model`` (velodyne-decoder model name for packet bags), ``min_range``,
   ``max_range`` (m).
 - ``odometry``: kiss-icp and failure-detection settings (see ``conversion.odometry``).
-- ``refinement``: point-to-plane refinement settings (see ``conversion.refine``).
-- ``heightmap``: ``cells``, ``size_m``, ``map_radius_m``, ``max_scans``.
+- ``refinement``: scan-to-local-map point-to-plane registration (see ``conversion.odometry``).
+- ``heightmap``: ``cells``, ``size_m``, ``map_radius_m``, ``max_scans``, ``fine_m``,
+  ``window_m`` (see ``conversion.heightmap``).
 - ``camera``: ``image_size``; ``command_timeout`` (s); ``imu_timeout`` (s);
   ``gravity``: ``still_seconds``, ``gyro_still`` (rad/s).
 - ``labels``: the label trajectory (``pipeline.label_trajectory``, ``conversion.fusion``).
@@ -69,16 +70,26 @@ DEFAULTS: dict[str, Any] = {
     },
     "refinement": {
         "enabled": True,
-        "voxel_size": 0.3,
-        "map_voxel_size": 0.25,
-        "map_scans": 10,
-        "rebuild_every": 4,
-        "max_iterations": 12,  # scans between rebuilds of the target map (and its normals)
-        "max_correspondence": 0.5,
-        "max_range": 25.0,
+        "seed": "constant_velocity",  # or kiss_icp (kiss-icp first: about twice the time)
+        "voxel_size": 0.3,  # m, scan voxel for the registration
+        "map_voxel_size": 0.25,  # m, local map voxel
+        "map_scans": 10,  # keyframes in the local map
+        "keyframe_m": 0.5,  # m moved, or
+        "keyframe_deg": 5.0,  # degrees turned since the last keyframe: a scan joins the map
+        "rebuild_every": 1,  # keyframes between rebuilds of the map and its normals
+        "max_iterations": 12,  # ICP iterations per scan
+        "max_correspondence": 0.5,  # m, also the Tukey kernel width
+        "max_range": 25.0,  # m, scan points used
         "imu_attitude_weight": 0.02,
     },
-    "heightmap": {"cells": 64, "size_m": 2.0, "map_radius_m": 2.5, "max_scans": 60},
+    "heightmap": {
+        "cells": 64,
+        "size_m": 2.0,  # m, side of the heightmap square
+        "map_radius_m": 2.5,  # m, each scan cropped to this radius around the robot
+        "max_scans": 60,  # scans in the rolling map
+        "fine_m": 0.015,  # m, rolling-map grid (finer than a heightmap cell, 0.031 m)
+        "window_m": 10.0,  # m, the rolling-map grid wraps around every window_m
+    },
     "camera": {"image_size": 64},
     "command_timeout": 0.5,
     "imu_timeout": 0.05,

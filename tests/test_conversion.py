@@ -290,10 +290,48 @@ def test_heightmap_empty_cells_are_masked_with_fill():
 
 def test_rolling_map_is_bounded():
     rm = RollingMap(max_scans=3, radius=1.0)
+    n = []
     for k in range(10):
-        rm.add(np.random.default_rng(k).uniform(-5, 5, (1000, 3)), np.ones(1000), np.zeros(3))
+        pts = np.random.default_rng(k).uniform(-5, 5, (1000, 3))
+        rm.add(pts, np.ones(1000), np.zeros(3))
+        n.append(int((np.linalg.norm(pts[:, :2], axis=1) <= 1.0).sum()))
     assert len(rm.scans) == 3
-    assert all(np.linalg.norm(p[:, :2], axis=1).max() <= 1.0 for p, _ in rm.scans)
+    assert rm.stats[:, 0].sum() == pytest.approx(sum(n[-3:]))  # older scans subtracted
+
+
+def test_rolling_map_matches_heightmap_of_its_scans_while_driving_far():
+    """Over 50 m the wrapped grid is reused many times: the heightmap of the rolling map must
+    equal that of the last scans' points (fine cells nested in heightmap cells: exact)."""
+    rng = np.random.default_rng(0)
+    rm = RollingMap(max_scans=4, radius=2.5, fine=1 / 64, window=10.0)
+    scans = []
+    for k in range(101):
+        c = np.array([0.5 * k, 0.0, 0.0])
+        xy = c[:2] + rng.uniform(-3, 3, (30000, 2))
+        z = 0.2 * np.sin(xy[:, 0]) + 0.05 * xy[:, 1] + rng.normal(0, 0.01, 30000)
+        pts, inten = np.column_stack([xy, z]), rng.uniform(0, 100, 30000)
+        rm.add(pts, inten, c)
+        near = np.linalg.norm(xy - c[:2], axis=1) <= 2.5
+        scans.append((pts[near], inten[near]))
+    pos = np.array([50.0, 0.0, 0.1])
+    h, m = rm.query(pos, 0.0, 64, 2.0)
+    ref_h, ref_m = heightmap(
+        np.concatenate([p for p, _ in scans[-4:]]),
+        np.concatenate([i for _, i in scans[-4:]]),
+        pos,
+        0.0,
+        64,
+        2.0,
+    )
+    assert m.mean() > 0.8
+    np.testing.assert_array_equal(m, ref_m)
+    np.testing.assert_allclose(h, ref_h, atol=1e-6)
+    # a jump beyond half the window: the old scans leave, only the new one remains
+    far = np.array([[70.0, 0.0, 1.0], [70.01, 0.0, 3.0]])
+    rm.add(far, np.ones(2), np.array([70.0, 0.0, 0.0]))
+    assert len(rm.scans) == 1
+    h, m = rm.query(np.array([70.0, 0.0, 0.0]), 0.0, 64, 2.0)
+    assert m.sum() == 1 and h[0][m][0] == pytest.approx(2.0)
 
 
 # --- resampling -----------------------------------------------------------------------------------

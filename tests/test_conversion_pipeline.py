@@ -289,3 +289,30 @@ def test_clock_jump_is_a_clear_error(tmp_path):
             "jump",
             Options(progress=False),
         )
+
+
+@pytest.mark.parametrize("seed", ["constant_velocity", "kiss_icp"])
+def test_odometry_tracks_the_motion_with_either_seed(seed):
+    """Scans of a turning, pitching drive (points at their own times): both refinement seeds
+    follow the true lidar motion to a few centimetres."""
+    from forestdata.conversion.lidar import Scan
+    from forestdata.conversion.odometry import LidarOdometry
+    from test_conversion_synthetic import LIDAR_IN_BASE, lidar_scan
+
+    from forestdata.geometry import invert_transform, make_transform
+
+    prof = load_profile("simulator")
+    motion = Motion(v=0.8, w=0.3, still=0.3, duration=3.0)
+    odo = LidarOdometry(prof["odometry"], prof["refinement"] | {"seed": seed})
+    T_bl = make_transform(np.eye(3), LIDAR_IN_BASE)
+    poses, truth = [], []
+    for k in range(25):
+        pts, inten, trel = lidar_scan(motion, 0.1 * k, beams=32, azimuths=720)
+        times = 0.1 * k + trel.astype(np.float64)
+        scan = Scan(pts.astype(np.float64), inten, times, float(times.max()))
+        poses.append(odo.register(scan))
+        truth.append(motion.pose(scan.stamp)[0] @ T_bl)
+    rel_true = invert_transform(truth[0]) @ truth[-1]
+    assert np.linalg.norm(rel_true[:3, 3]) > 1.5
+    np.testing.assert_allclose(poses[-1][:3, 3], rel_true[:3, 3], atol=0.05)
+    assert (odo.kiss is None) == (seed == "constant_velocity")

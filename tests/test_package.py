@@ -111,7 +111,11 @@ def test_cli_version_and_info(tmp_path):
     )
     r = subprocess.run([BIN / "forestdata", "info", str(root)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert "episodes     2" in r.stdout and "maple-grove" in r.stdout and "maple-02" in r.stdout
+    assert (
+        "trajectories 2 (2 LeRobot episodes)" in r.stdout
+        and "maple-grove" in r.stdout
+        and "maple-02" in r.stdout
+    )
     assert "3.0 s" not in r.stdout and "(30 frames at 10 fps)" in r.stdout
     assert "odometry_failures = 0" in r.stdout
     r = subprocess.run([BIN / "forestdata", "info", str(tmp_path)], capture_output=True, text=True)
