@@ -9,6 +9,8 @@ from pathlib import Path
 
 import typer
 
+from forestdata.dataset import MAX_EPISODE_FRAMES
+
 
 def inspect(
     bag: Path = typer.Argument(..., help="A ROS 1 .bag, a ROS 2 bag folder, or a folder of bags."),
@@ -65,7 +67,7 @@ def convert(
         False, help="Store the camera as AV1 video instead of PNG frames (see the README)."
     ),
     max_episode_frames: int = typer.Option(
-        1200,
+        MAX_EPISODE_FRAMES,
         help="Write a longer trajectory as consecutive LeRobot episodes of at most this many "
         "frames (10 a second; bounds the writer's memory); 0: one episode per trajectory.",
     ),

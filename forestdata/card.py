@@ -6,7 +6,7 @@ from importlib.resources import files
 from string import Template
 
 from forestdata import __version__
-from forestdata.dataset import availability_fraction
+from forestdata.dataset import availability_fraction, part_label
 from forestdata.schema import FPS, MODALITIES, Schema
 
 
@@ -40,7 +40,7 @@ def dataset_card(
         with_truth="yes" if schema.with_truth else "no",
         availability_rows="\n".join(f"| {m} | {avail[m]:.3f} |" for m in MODALITIES),
         episode_rows="\n".join(
-            f"| {e['episode_index']} | {e['trajectory']} | {_part(e)} | {e['site']} "
+            f"| {e['episode_index']} | {e['trajectory']} | {part_label(e)} | {e['site']} "
             f"| {e['duration_s']:.1f} "
             f"| {e['quality']['heightmap_coverage']:.3f} |"
             for e in episodes
@@ -50,11 +50,6 @@ def dataset_card(
             for f in schema.features.values()
         ),
     )
-
-
-def _part(e: dict) -> str:
-    """``k/n`` of a LeRobot episode that is part ``k`` (from 1) of ``n`` of its trajectory."""
-    return f"{e.get('part_index', 0) + 1}/{e.get('part_count', 1)}"
 
 
 def _parts_note(max_frames: int | None) -> str:

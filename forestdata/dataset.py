@@ -39,7 +39,7 @@ DEFAULT_REPO_ID = "local/forestdata"
 # Longest LeRobot episode the writer makes (frames at FPS = 10: 2 minutes). A longer trajectory
 # is written as consecutive LeRobot episodes ("parts", same ``trajectory`` in the metadata),
 # because lerobot's ``save_episode`` holds several copies of an episode in memory (about
-# 0.4 MB a frame with a 64 x 64 heightmap): writing memory stays bounded whatever the length.
+# 0.5 MB a frame with a 64 x 64 heightmap): writing memory stays bounded whatever the length.
 # ``forestdata.loader`` joins the parts back into one trajectory.
 MAX_EPISODE_FRAMES = 1200
 
@@ -360,6 +360,11 @@ def write_dataset(
         for episode in episodes:
             writer.add_episode(episode)
     return writer.root
+
+
+def part_label(entry: dict) -> str:
+    """``k/n`` for a metadata entry that is part ``k`` (from 1) of ``n`` of its trajectory."""
+    return f"{entry.get('part_index', 0) + 1}/{entry.get('part_count', 1)}"
 
 
 def availability_fraction(episodes: list[dict]) -> dict[str, float]:

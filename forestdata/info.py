@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from forestdata.dataset import availability_fraction, read_episode_meta
+from forestdata.dataset import availability_fraction, part_label, read_episode_meta
 from forestdata.schema import FPS
 
 
@@ -28,7 +28,7 @@ def summarize(root: str | os.PathLike) -> str:
         q = e["quality"]
         lines.append(
             f"{e['episode_index']:>3}  {e['trajectory']:<24} "
-            f"{e.get('part_index', 0) + 1:>2}/{e.get('part_count', 1):<2} {e['site']:<20} "
+            f"{part_label(e):>5} {e['site']:<20} "
             f"{e['duration_s']:>7.1f}  {q['heightmap_coverage']:>8.3f}"
         )
         if e.get("part_index", 0) == 0:  # the converter's figures are per trajectory
