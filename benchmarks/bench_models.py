@@ -116,7 +116,7 @@ def child(preset: str, steps: int, device: str, threads: int, candidates: int, h
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--presets", nargs="+", default=["tiny", "cpu", "paper"])
+    p.add_argument("--presets", nargs="+", default=["tiny", "study", "paper"])
     p.add_argument("--steps", type=int, default=5, help="timed training steps per preset")
     p.add_argument("--device", default="auto")
     p.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: default)")

@@ -1,7 +1,7 @@
 """The forestdata model zoo: RSSM / MRSSM dynamics models, baselines, training, evaluation.
 
     from forestdata.models import ZOO, load_model, train_model
-    train_model("mrssm-newelbo", "data/", "runs/newelbo", preset="cpu")
+    train_model("mrssm-newelbo", "data/", "runs/newelbo", preset="study")
     model = load_model("runs/newelbo")
 
 Imports are lazy so that ``forestdata --help`` does not load torch.

@@ -19,7 +19,7 @@ def train(
     model: str = typer.Option(..., "--model", help="Zoo entry (see `forestdata zoo`)."),
     data: Path = typer.Option(..., "--data", help="Dataset root."),
     out: Path = typer.Option(..., "--out", help="Output folder of the trained model."),
-    preset: str = typer.Option("cpu", "--preset", help="tiny, cpu or paper."),
+    preset: str = typer.Option("study", "--preset", help="tiny, study or paper."),
     exclude_trajectory: list[str] = typer.Option(
         None, "--exclude-trajectory", help="Trajectory left out of training (repeatable)."
     ),
@@ -60,7 +60,7 @@ def eval(  # noqa: A001 - the command's name
     fold: int = typer.Option(None, "--fold", help="Run one LOO fold only (then --collect)."),
     collect: bool = typer.Option(False, "--collect", help="Merge the fold results in OUT."),
     site: str = typer.Option(None, "--site", help="Evaluated site (default: the largest)."),
-    preset: str = typer.Option("cpu", "--preset", help="Preset of the models trained per fold."),
+    preset: str = typer.Option("study", "--preset", help="Preset of the models trained per fold."),
     steps: int = typer.Option(None, "--steps", help="Training steps per fold."),
     checkpoint: Path = typer.Option(
         None, "--checkpoint", help="Without --loo: the trained folder of a learned model."
@@ -72,6 +72,9 @@ def eval(  # noqa: A001 - the command's name
     condition: list[str] = typer.Option(None, "--condition", help="Conditions (default all)."),
     stride: int = typer.Option(1, "--stride", help="Evaluate every STRIDE-th start frame."),
     set_: list[str] = typer.Option(None, "--set", help="Training overrides for LOO folds."),
+    jobs: int = typer.Option(
+        1, "--jobs", help="LOO folds run as parallel processes, one thread each."
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
 ) -> None:
     """Evaluate zoo models with the paper's protocol (pose error at 1 s / 3 s)."""
@@ -85,23 +88,25 @@ def eval(  # noqa: A001 - the command's name
             from forestdata.loader import load_episodes
 
             _, trajs = ev.fold_trajectories(load_episodes(data), site)
-            folds = [fold] if fold is not None else range(len(trajs))
-            for k in folds:
-                path = ev.run_fold(
-                    model,
-                    data,
-                    out,
-                    k,
-                    site=site,
-                    preset=preset,
-                    steps=steps,
-                    overrides=parse_overrides(set_),
-                    conditions=conditions,
-                    horizons=horizons,
-                    stride=stride,
-                    progress=not quiet,
-                )
-                typer.echo(f"fold {k}: {path}")
+            folds = [fold] if fold is not None else list(range(len(trajs)))
+            paths = ev.run_folds(
+                model,
+                data,
+                out,
+                folds,
+                jobs=jobs,
+                site=site,
+                preset=preset,
+                steps=steps,
+                overrides=parse_overrides(set_),
+                conditions=conditions,
+                horizons=horizons,
+                stride=stride,
+                progress=not quiet,
+            )
+            if jobs <= 1:
+                for k, path in zip(folds, paths, strict=True):
+                    typer.echo(f"fold {k}: {path}")
             if fold is not None and not collect:
                 return
         results = ev.collect(out)

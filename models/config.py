@@ -44,7 +44,10 @@ class ModelConfig:
     embedding_size: int = 1024  # image encoder output before its expert head
     conv_depth: int = 32  # channels of the first conv layer (doubles per layer, PlaNet)
     image_size: int = 64  # side of the camera and heightmap inputs inside the model (avg-pooled)
-    min_std: float = 0.1  # floor of every Gaussian standard deviation
+    min_std: float = 0.1  # floor of the prior's and the concat posterior's std
+    # floor of each modality expert's std: below the prior's floor, so that one expert can
+    # outweigh the prior (with equal floors a single modality holds at most half the precision)
+    expert_min_std: float = 0.01
     modalities: tuple[str, ...] = MODALITY_NAMES
     fusion: str = "poe"
     objective: str = "newelbo"
@@ -64,6 +67,25 @@ class ModelConfig:
         }
     )
     kendall_norm: int = 1  # norm of the quaternion error (Kendall & Cipolla 2017 use L1)
+    # initial Kendall log-weight s of the quaternion loss; its optimum is log E|q - q_hat|,
+    # about -3 to -5 for 0.1 s rotations (a 0 start under-weights yaw for a whole short run)
+    kendall_init: float = -4.0
+    # reconstruction log-densities: "sum" over an observation's elements (PlaNet: one image is
+    # worth its pixels) or "mean" (one image weighs like one vector)
+    recon_reduction: str = "sum"
+    # vector likelihoods N(x; mu, sigma_i^2 I) with a learned per-modality sigma_i (a proper
+    # log-density whose scale follows the residual), instead of unit variance
+    learn_obs_std: bool = True
+    obs_min_std: float = 0.05  # floor of a learned sigma_i, normalised units
+    # vector modalities scaled by one std per modality (its components' RMS std), so that a
+    # near-constant component (lateral, vertical velocity) does not weigh like the forward speed
+    isotropic_vectors: bool = True
+    # multi-step open-loop velocity term: from the posterior at every frame t of the window,
+    # roll the prior with a_t..a_{t+K-1} and score the decoded velocities of t+1..t+K (what the
+    # evaluator does at 1 s and 3 s); 0 disables it
+    openloop_steps: int = 30
+    openloop_weight: float = 1.0
+    openloop_stride: int = 4  # every k-th start frame of a window enters the term
 
     def validate(self) -> None:
         if self.fusion not in ("poe", "concat"):
@@ -79,6 +101,12 @@ class ModelConfig:
         unknown = set(self.modalities) - set(MODALITY_NAMES)
         if unknown:
             raise ValueError(f"unknown modalities {sorted(unknown)}; known: {MODALITY_NAMES}")
+        if self.recon_reduction not in ("sum", "mean"):
+            raise ValueError(
+                f"model.recon_reduction must be 'sum' or 'mean': {self.recon_reduction!r}"
+            )
+        if self.openloop_steps < 0 or self.openloop_stride < 1:
+            raise ValueError("model.openloop_steps must be >= 0 and model.openloop_stride >= 1")
         if self.image_size < 8 or self.image_size & (self.image_size - 1):
             raise ValueError(f"model.image_size must be a power of two >= 8: {self.image_size}")
 
@@ -95,6 +123,9 @@ class TrainConfig:
     grad_clip: float = 1000.0  # max global gradient norm (PlaNet)
     seed: int = 0
     log_every: int = 50
+    # the last fraction of every training trajectory is kept out of training and gives the
+    # held-out batch of the diagnostics (open-loop velocity error at 1 s and 3 s in curves.csv)
+    holdout_fraction: float = 0.0
     checkpoint_every: int = 1000
     device: str = "auto"  # "auto": CUDA when present, CPU otherwise
     threads: int = 0  # torch CPU threads; 0 leaves torch's default
@@ -130,37 +161,38 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "embedding_size": 64,
             "conv_depth": 4,
             "image_size": 16,
-            "kl_mode": "balance",
-            "free_nats": 0.0,
+            "free_nats": 1.0,
+            "openloop_steps": 10,
         },
         "train": {
             "batch_size": 8,
-            "seq_len": 16,
+            "seq_len": 30,
             "steps": 300,
             "lr": 3e-3,
             "log_every": 10,
             "checkpoint_every": 100,
         },
     },
-    # leave-one-trajectory-out studies on a 2-core machine (see BENCHMARKS.md)
-    "cpu": {
+    # leave-one-trajectory-out studies on a 2-core machine: one fold's three learned models in
+    # <= 15 min on one thread each (BENCHMARKS.md "Model zoo", where each setting is measured)
+    "study": {
         "model": {
             "belief_size": 64,
             "state_size": 16,
             "hidden_size": 64,
-            "embedding_size": 128,
+            "embedding_size": 64,
             "conv_depth": 8,
-            "image_size": 32,
-            "kl_mode": "balance",
-            "free_nats": 0.0,
+            "image_size": 16,
+            "free_nats": 1.0,
         },
         "train": {
             "batch_size": 16,
-            "seq_len": 32,
-            "steps": 2000,
+            "seq_len": 50,
+            "steps": 1500,
             "lr": 1e-3,
             "log_every": 25,
-            "checkpoint_every": 500,
+            "checkpoint_every": 250,
+            "holdout_fraction": 0.1,
         },
     },
     # PlaNet sizes

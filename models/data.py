@@ -20,22 +20,29 @@ from forestdata.models.config import IMAGE_MODALITIES, MODALITY_NAMES
 
 #: Names with normalisation statistics (loader ``stats`` names).
 STAT_NAMES: tuple[str, ...] = ("action", *MODALITY_NAMES)
+#: Vector modalities scaled by one std per modality when ``model.isotropic_vectors``.
+ISOTROPIC_NAMES: tuple[str, ...] = ("linear_velocity", "accelerometer")
 
 
 class Normalizer:
     """Per-channel mean/std of the training episodes (available frames only), for ``STAT_NAMES``.
 
-    Vectors are normalised per component; images per channel. A std below ``1e-6`` counts as 1
-    (a constant channel is only centred).
+    Vectors are normalised per component, or, for the names in ``isotropic``, by one std per
+    modality (the RMS of its components' stds: errors then keep their physical proportions);
+    images per channel. A std below ``1e-6`` counts as 1 (a constant channel is only centred).
     """
 
-    def __init__(self, stats: dict[str, dict[str, np.ndarray]]) -> None:
+    def __init__(
+        self, stats: dict[str, dict[str, np.ndarray]], isotropic: tuple[str, ...] = ()
+    ) -> None:
         self.stats: dict[str, dict[str, np.ndarray]] = {}
         for name in STAT_NAMES:
             if name not in stats:
                 raise KeyError(f"normalisation statistics lack {name!r}: have {sorted(stats)}")
             mean = np.asarray(stats[name]["mean"], dtype=np.float32).reshape(-1)
             std = np.asarray(stats[name]["std"], dtype=np.float32).reshape(-1)
+            if name in isotropic:
+                std = np.full_like(std, np.sqrt(np.mean(np.square(std))))
             std = np.where(np.isfinite(std) & (std > 1e-6), std, 1.0).astype(np.float32)
             mean = np.where(np.isfinite(mean), mean, 0.0).astype(np.float32)
             self.stats[name] = {"mean": mean, "std": std}

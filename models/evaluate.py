@@ -116,12 +116,17 @@ def get_predictor(name: str, folder: Path | None = None, device: str = "auto"):
     """A baseline by name, or the trained model in ``folder``."""
     from forestdata.models.zoo import baseline, get_entry
 
-    if not get_entry(name).learned:
+    entry = get_entry(name)
+    if not entry.learned:
         return baseline(name)
-    from forestdata.models.predictor import load_model
-
     if folder is None:
         raise ValueError(f"{name} is a learned model: give its trained folder")
+    if entry.kind == "ridge":
+        from forestdata.models.ridge import RidgeModel
+
+        return RidgeModel.load(folder)
+    from forestdata.models.predictor import load_model
+
     return load_model(folder, device)
 
 
@@ -177,7 +182,7 @@ def run_fold(
     out_dir: str | Path,
     fold: int,
     site: str | None = None,
-    preset: str = "cpu",
+    preset: str = "study",
     steps: int | None = None,
     overrides: dict[str, Any] | None = None,
     conditions: dict[str, tuple[str, ...]] | None = None,
@@ -206,7 +211,9 @@ def run_fold(
             folder = fold_dir / f"{fold}-{held}" / name
             meta = folder / "meta.json"
             done = meta.is_file() and (
-                steps is None or json.loads(meta.read_text())["steps_done"] >= steps
+                steps is None
+                or get_entry(name).kind != "rssm"
+                or json.loads(meta.read_text())["steps_done"] >= steps
             )
             if not done:
                 train(
@@ -223,7 +230,7 @@ def run_fold(
         predictor = get_predictor(name, folder)
         res = evaluate_predictor(predictor, ds, episodes, conditions, horizons, stride)
         record["models"][name] = res
-        if folder is not None:
+        if folder is not None and get_entry(name).kind == "rssm":
             from forestdata.models.train import write_model_card
 
             summary = {
@@ -235,6 +242,40 @@ def run_fold(
     path = fold_dir / f"{fold}-{held}.json"
     path.write_text(json.dumps(record))
     return path
+
+
+def _run_fold_worker(kwargs: dict[str, Any]) -> str:
+    torch.set_num_threads(1)
+    return str(run_fold(**kwargs))
+
+
+def run_folds(
+    models: list[str],
+    data_root: str | Path,
+    out_dir: str | Path,
+    folds: list[int],
+    jobs: int = 1,
+    **kwargs: Any,
+) -> list[Path]:
+    """``run_fold`` for each of ``folds``; with ``jobs > 1`` as that many parallel processes,
+    one torch thread each (``train.threads=1``; no progress bars). A fold that fails stops
+    the run with its error; finished folds keep their files (a rerun reuses them)."""
+    base = dict(models=list(models), data_root=data_root, out_dir=out_dir, **kwargs)
+    if jobs <= 1 or len(folds) <= 1:
+        return [run_fold(fold=k, **base) for k in folds]
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    overrides = {**(kwargs.get("overrides") or {}), "train.threads": 1}
+    base.update(overrides=overrides, progress=False)
+    paths: dict[int, Path] = {}
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+        futures = {pool.submit(_run_fold_worker, {**base, "fold": k}): k for k in folds}
+        for fut in as_completed(futures):
+            k = futures[fut]
+            paths[k] = Path(fut.result())
+            print(f"fold {k}: {paths[k]}", flush=True)
+    return [paths[k] for k in folds]
 
 
 def collect(out_dir: str | Path) -> dict[str, Any]:

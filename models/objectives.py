@@ -15,14 +15,23 @@ each with its own beliefs, priors, posteriors and states.
 
 Terms (each averaged over the ``B x T`` frames, zero where a modality is absent):
 ``recon_full_<modality>``, ``kl_full``, and for ``mvae``/``newelbo`` ``recon_sub_<modality>``,
-``kl_sub``. Reconstruction terms are negative log-likelihoods: Gaussian with unit variance in
-normalised units (``0.5 * squared error`` summed over a vector's components, constants
-dropped; for images averaged over pixels and channels, so that one image weighs like one
-vector) times ``lambda_i``; the quaternion term is Kendall & Cipolla's loss with a learned
-weight.
+``kl_sub``. Reconstruction terms are negative log-likelihoods times ``lambda_i``
+(``loss_weights``), constants dropped: Gaussian in normalised units, with unit variance or a
+learned per-modality ``sigma_i`` (``learn_obs_std``), summed over an observation's elements
+(``recon_reduction="sum"``, PlaNet) or averaged over an image's pixels (``"mean"``); the
+quaternion term is Kendall & Cipolla's loss with a learned weight.
+
+With ``openloop_steps = K > 0`` each filter also has ``openloop_<full|sub>_<velocity>``: from
+its posterior state at frame ``t`` the prior is rolled open-loop with ``a_t..a_{t+K-1}``
+(``MRSSM.imagine``, prior means, as the evaluator does) and the decoded linear and angular
+velocity of frames ``t+1..t+K`` are scored with the same likelihoods, averaged over the scored
+(start, step) pairs inside the window. The sub-sampled filter is scored on what its objective
+reconstructs: ``Õ`` for ``mvae``, ``O`` for ``newelbo``.
 """
 
 from __future__ import annotations
+
+import math
 
 import torch
 from forestdata.models.config import IMAGE_MODALITIES, ModelConfig
@@ -55,29 +64,96 @@ def sample_subsets(
     return chosen
 
 
+def observation_nll(
+    model: MRSSM,
+    preds: dict[str, torch.Tensor],
+    targets: dict[str, torch.Tensor],
+    weights: dict[str, torch.Tensor],
+) -> dict[str, torch.Tensor]:
+    """Per-frame negative log-likelihood ``(B, T)`` of each predicted modality (unweighted by
+    ``lambda_i``, not masked). ``preds``/``targets`` ``(B, T, ...)`` in model space."""
+    cfg = model.cfg
+    out = {}
+    for m, pred in preds.items():
+        target = targets[m]
+        if m == "angular_velocity":
+            out[m] = kendall_quaternion_loss(
+                pred, target, model.quaternion_log_weight, norm=cfg.kendall_norm
+            )
+            continue
+        err = (pred - target).pow(2)
+        log_std = None
+        if m in model.obs_log_std:
+            log_std = model.obs_log_std[m].clamp_min(math.log(cfg.obs_min_std))
+            err = err * torch.exp(-2.0 * log_std)
+        if m in weights:  # the heightmap's occupied cells only
+            err = err * weights[m]
+        flat = 0.5 * err.flatten(2)
+        if m in IMAGE_MODALITIES and cfg.recon_reduction == "mean":
+            nll = flat.mean(-1)
+        else:
+            nll = flat.sum(-1)
+        if log_std is not None:
+            nll = nll + flat.shape[-1] * log_std
+        out[m] = nll
+    return out
+
+
 def reconstruction_nll(
     model: MRSSM, filtered: Filtered, inputs: ModelInputs, mask: torch.Tensor, slc: slice
 ) -> dict[str, torch.Tensor]:
     """Per-modality weighted NLL averaged over frames, counting only frames where ``mask``
     ``(B, T, M)`` is true. ``slc`` selects the rows of ``filtered`` matching ``inputs``."""
-    cfg = model.cfg
     preds = model.decode(filtered.beliefs[slc], filtered.states[slc])
+    nll = observation_nll(model, preds, inputs.targets, inputs.weights)
     out = {}
     for j, m in enumerate(model.modalities):
-        target, pred = inputs.targets[m], preds[m]
-        if m == "angular_velocity":
-            nll = kendall_quaternion_loss(
-                pred, target, model.quaternion_log_weight, norm=cfg.kendall_norm
-            )
-        elif m in IMAGE_MODALITIES:
-            err = (pred - target).pow(2)
-            if m in inputs.weights:
-                err = err * inputs.weights[m]
-            nll = 0.5 * err.flatten(2).mean(-1)
-        else:
-            nll = 0.5 * (pred - target).pow(2).sum(-1)
-        w = mask[..., j].to(nll.dtype)
-        out[m] = cfg.loss_weights.get(m, 1.0) * (nll * w).mean()
+        w = mask[..., j].to(nll[m].dtype)
+        out[m] = model.cfg.loss_weights.get(m, 1.0) * (nll[m] * w).mean()
+    return out
+
+
+OPENLOOP_MODALITIES: tuple[str, ...] = ("linear_velocity", "angular_velocity")
+
+
+def openloop_nll(
+    model: MRSSM, filtered: Filtered, inputs: ModelInputs, mask: torch.Tensor, slc: slice
+) -> dict[str, torch.Tensor]:
+    """The K-step open-loop velocity terms of one filter (``openloop_steps``; see the module
+    docstring). Start ``t`` (every ``openloop_stride``-th frame), step ``k = 1..K`` predicts
+    frame ``t+k`` from ``(h_t, s_t)`` and ``a_t..a_{t+k-1}``; pairs with ``t+k`` past the
+    window or where ``mask`` is false are not scored."""
+    cfg = model.cfg
+    k_steps, stride = cfg.openloop_steps, cfg.openloop_stride
+    wanted = [m for m in OPENLOOP_MODALITIES if m in model.modalities]
+    if not k_steps or not wanted:
+        return {}
+    beliefs, states = filtered.beliefs[slc], filtered.states[slc]
+    b, t = beliefs.shape[:2]
+    device = beliefs.device
+    starts = torch.arange(0, t - 1, stride, device=device)  # a start needs one frame after it
+    n = len(starts)
+    steps = torch.arange(k_steps, device=device)
+    act_idx = starts[:, None] + steps[None]  # (n, K): a_{t+k-1} for step k
+    tgt_idx = act_idx + 1  # (n, K): frame t+k
+    inside = tgt_idx < t
+    act_idx, tgt_idx = act_idx.clamp_max(t - 1), tgt_idx.clamp_max(t - 1)
+    actions = inputs.action[:, act_idx]  # (B, n, K, 2)
+    h, s = model.imagine(
+        beliefs[:, starts].reshape(b * n, -1),
+        states[:, starts].reshape(b * n, -1),
+        actions.reshape(b * n, k_steps, 2),
+    )
+    preds = model.decode(h.view(b, n * k_steps, -1), s.view(b, n * k_steps, -1), tuple(wanted))
+    flat_idx = tgt_idx.reshape(-1)
+    targets = {m: inputs.targets[m][:, flat_idx] for m in wanted}
+    nll = observation_nll(model, preds, targets, {})
+    out = {}
+    for m in wanted:
+        j = model.modalities.index(m)
+        w = (mask[:, flat_idx, j] & inside.reshape(1, -1)).to(nll[m].dtype)  # (B, n*K)
+        loss = (nll[m] * w).sum() / w.sum().clamp_min(1.0)
+        out[m] = cfg.openloop_weight * cfg.loss_weights.get(m, 1.0) * loss
     return out
 
 
@@ -125,6 +201,8 @@ def elbo_terms(
     metrics: dict[str, torch.Tensor] = {}
     for m, v in reconstruction_nll(model, f, inputs, full, rf).items():
         terms[f"recon_full_{m}"] = v
+    for m, v in openloop_nll(model, f, inputs, full, rf).items():
+        terms[f"openloop_full_{m}"] = v
     terms["kl_full"], metrics["kl_full_raw"] = kl_term(
         cfg, f.post_mean[rf], f.post_std[rf], f.prior_mean[rf], f.prior_std[rf]
     )
@@ -137,6 +215,8 @@ def elbo_terms(
         recon_mask, q_rows = full, rf  # ELBO(O | Õ): reconstruct O, full-set posterior
     for m, v in reconstruction_nll(model, f, inputs, recon_mask, rs).items():
         terms[f"recon_sub_{m}"] = v
+    for m, v in openloop_nll(model, f, inputs, recon_mask, rs).items():
+        terms[f"openloop_sub_{m}"] = v
     terms["kl_sub"], metrics["kl_sub_raw"] = kl_term(
         cfg, f.post_mean[q_rows], f.post_std[q_rows], f.prior_mean[rs], f.prior_std[rs]
     )
@@ -179,5 +259,40 @@ def compute_losses(
     if subset is not None:
         metrics["subset_size"] = subset.float().sum(1).mean()
     metrics["quaternion_log_weight"] = model.quaternion_log_weight.detach()
+    metrics.update(collapse_diagnostics(model, f, embeddings, full))
     total = torch.stack(list(terms.values())).sum()
     return total, terms, metrics
+
+
+@torch.no_grad()
+def collapse_diagnostics(
+    model: MRSSM, f: Filtered, embeddings: dict[str, torch.Tensor], full: torch.Tensor
+) -> dict[str, torch.Tensor]:
+    """Figures that show a collapsed posterior at a glance, from the full-set filter (rows
+    ``[0, B)``): the raw KL per state dimension and the number of dimensions carrying more
+    than 0.1 nat, the mean prior and posterior std, and each expert's share of the
+    posterior precision (prior; each modality where present), plus learned likelihood stds."""
+    b = full.shape[0]
+    q_mean, q_std = f.post_mean[:b], f.post_std[:b]
+    p_mean, p_std = f.prior_mean[:b], f.prior_std[:b]
+    var_ratio = (q_std / p_std).pow(2)
+    kl_dims = 0.5 * (var_ratio + ((q_mean - p_mean) / p_std).pow(2) - 1 - var_ratio.log())
+    per_dim = kl_dims.mean((0, 1))  # (S,)
+    out = {
+        "kl_per_dim": per_dim.mean(),
+        "kl_active_dims": (per_dim > 0.1).sum().float(),
+        "prior_std": p_std.mean(),
+        "post_std": q_std.mean(),
+    }
+    total_precision = q_std.pow(-2)
+    out["share_prior"] = (p_std.pow(-2) / total_precision).mean()
+    if model.cfg.fusion == "poe":
+        _, e_std = model.expert_params(embeddings)  # (M, B, T, S)
+        for j, m in enumerate(model.modalities):
+            present = full[..., j]
+            if present.any():
+                share = (e_std[j].pow(-2) / total_precision).mean(-1)  # (B, T)
+                out[f"share_{m}"] = share[present].mean()
+    for m, log_std in model.obs_log_std.items():
+        out[f"obs_std_{m}"] = log_std.clamp_min(math.log(model.cfg.obs_min_std)).exp()
+    return out

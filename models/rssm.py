@@ -85,7 +85,15 @@ class MRSSM(nn.Module):
         else:
             self.posterior_net = mlp(b + sum(embed_sizes.values()), hid, 2 * s, layers=1)
         # Kendall & Cipolla's learned log-weight of the quaternion loss
-        self.quaternion_log_weight = nn.Parameter(torch.zeros(()))
+        self.quaternion_log_weight = nn.Parameter(torch.tensor(float(cfg.kendall_init)))
+        # learned log sigma_i of the vector likelihoods (model.learn_obs_std), normalised units
+        self.obs_log_std = nn.ParameterDict(
+            {
+                m: nn.Parameter(torch.zeros(()))
+                for m in self.modalities
+                if cfg.learn_obs_std and m in VECTOR_SIZES and m != "angular_velocity"
+            }
+        )
         # the quaternion decoder's output is scaled by the training statistics of the feature
         self.register_buffer("quat_mean", torch.tensor([1.0, 0.0, 0.0, 0.0]))
         self.register_buffer("quat_std", torch.ones(4))
@@ -96,9 +104,11 @@ class MRSSM(nn.Module):
         self.quat_std.copy_(torch.as_tensor(std, dtype=torch.float32))
 
     # -- pieces -----------------------------------------------------------------------------
-    def _gaussian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _gaussian(
+        self, x: torch.Tensor, min_std: float | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         mean, raw = x.chunk(2, dim=-1)
-        return mean, F.softplus(raw) + self.cfg.min_std
+        return mean, F.softplus(raw) + (self.cfg.min_std if min_std is None else min_std)
 
     def transition(
         self, belief: torch.Tensor, state: torch.Tensor, action: torch.Tensor
@@ -130,7 +140,7 @@ class MRSSM(nn.Module):
         """``(mu_i, sigma_i)`` of every modality expert: ``(M, B, T, state)`` each (``poe``)."""
         means, stds = [], []
         for m in self.modalities:
-            mu, sd = self._gaussian(self.experts[m](embeddings[m]))
+            mu, sd = self._gaussian(self.experts[m](embeddings[m]), self.cfg.expert_min_std)
             means.append(mu)
             stds.append(sd)
         return torch.stack(means), torch.stack(stds)

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import torch
 from forestdata.models.config import MODALITY_NAMES, Config, make_config
-from forestdata.models.data import Normalizer, prepare_inputs
+from forestdata.models.data import ISOTROPIC_NAMES, ModelInputs, Normalizer, prepare_inputs
 from forestdata.models.objectives import compute_losses
 from forestdata.models.predictor import (
     CONFIG_FILE,
@@ -37,7 +37,7 @@ from forestdata.models.predictor import (
 from forestdata.models.rssm import MRSSM
 from forestdata.models.zoo import get_entry
 
-from forestdata.loader import load_episodes
+from forestdata.loader import WindowDataset, load_episodes
 
 CHECKPOINT_FILE = "checkpoint.pt"
 CURVES_CSV = "curves.csv"
@@ -151,11 +151,115 @@ def write_model_card(out: Path, results: str | None = None) -> Path:
     return out / CARD_FILE
 
 
+#: Held-out diagnostics: windows of 2 s of filtering then a 3 s open-loop roll-out.
+DIAG_CONTEXT, DIAG_HORIZON, DIAG_WINDOWS = 20, 30, 16
+
+
+def split_windows(
+    ds, episodes: list[int], length: int, holdout_fraction: float
+) -> tuple[WindowDataset, WindowDataset | None]:
+    """Training windows from the first ``1 - holdout_fraction`` of every episode, and
+    diagnostic windows (``DIAG_CONTEXT + DIAG_HORIZON`` frames, not overlapping) from the rest
+    (``None`` when nothing is held out)."""
+    if holdout_fraction <= 0:
+        return ds.windows(episodes, length=length), None
+    if holdout_fraction >= 0.5:
+        raise ValueError(f"train.holdout_fraction must be < 0.5: {holdout_fraction}")
+    train_arrays, held_arrays = {}, {}
+    for e in episodes:
+        arrays = ds.arrays(e)
+        cut = int(round(len(arrays["action"]) * (1 - holdout_fraction)))
+        train_arrays[e] = {k: v[:cut] for k, v in arrays.items()}
+        held_arrays[e] = {k: v[cut:] for k, v in arrays.items()}
+    diag = DIAG_CONTEXT + DIAG_HORIZON
+    return WindowDataset(train_arrays, length), WindowDataset(held_arrays, diag, stride=diag)
+
+
+@torch.no_grad()
+def heldout_openloop_errors(
+    model: MRSSM, inputs: ModelInputs, normalizer: Normalizer
+) -> dict[str, float]:
+    """Mean linear-velocity error (m/s) of the open-loop prediction over the first 1 s and
+    3 s after ``DIAG_CONTEXT`` frames of filtering with every modality (posterior means), on
+    the held-out windows; ``control`` (the command as the velocity) on the same frames."""
+    if "linear_velocity" not in model.modalities:
+        return {}
+    was_training = model.training
+    model.eval()
+    t = DIAG_CONTEXT - 1  # last filtered frame
+    ctx = ModelInputs(
+        obs={m: x[:, : t + 1] for m, x in inputs.obs.items()},
+        targets={},
+        weights={},
+        available=inputs.available[:, : t + 1],
+        action=inputs.action[:, : t + 1],
+    )
+    f = model.filter(ctx, sample=False)
+    actions = inputs.action[:, t : t + DIAG_HORIZON]  # a_t .. a_{t+H-1}
+    h, s = model.imagine(f.beliefs[:, -1], f.states[:, -1], actions)
+    out: dict[str, float] = {}
+    j = model.modalities.index("linear_velocity")
+    pred = normalizer.denormalize(
+        "linear_velocity", model.decode(h, s, ("linear_velocity",))["linear_velocity"]
+    )
+    frames = slice(t + 1, t + 1 + DIAG_HORIZON)
+    true = normalizer.denormalize("linear_velocity", inputs.targets["linear_velocity"][:, frames])
+    ok = inputs.available[:, frames, j].float()
+    command = torch.zeros_like(true)
+    command[..., 0] = normalizer.denormalize("action", actions)[..., 0]
+    errors = {"": (pred - true).norm(dim=-1), "control_": (command - true).norm(dim=-1)}
+    for name, err in errors.items():
+        for label, k in (("1s", 10), ("3s", DIAG_HORIZON)):
+            value = (err[:, :k] * ok[:, :k]).sum() / ok[:, :k].sum().clamp_min(1.0)
+            out[f"heldout_{name}vel_err_{label}"] = float(value)
+    if was_training:
+        model.train()
+    return out
+
+
+def fit_ridge(
+    model_name: str,
+    data_root: str | Path,
+    out_dir: str | Path,
+    exclude_trajectories: list[str] | None = None,
+    sites: list[str] | None = None,
+) -> Path:
+    """Fit the closed-form ``ridge`` entry on the selected episodes; write ``out_dir`` with
+    its coefficients and ``meta.json`` (written last: its presence marks a finished fit)."""
+    from forestdata.models.ridge import RidgeModel
+
+    entry = get_entry(model_name)
+    data_root, out = Path(data_root), Path(out_dir)
+    ds = load_episodes(data_root)
+    episodes = ds.select(sites=sites, exclude_trajectories=exclude_trajectories)
+    if not episodes:
+        raise ValueError(f"{data_root}: no training episodes left after the selection")
+    t0 = time.perf_counter()
+    model = RidgeModel.fit(ds, episodes)
+    out.mkdir(parents=True, exist_ok=True)
+    model.save(out)
+    meta = {
+        "model": model_name,
+        "description": entry.description,
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "data_root": str(data_root.resolve()),
+        "sites": sorted({ds.episodes[e]["site"] for e in episodes}),
+        "site_filter": sites,
+        "train_trajectories": [ds.episodes[e]["trajectory"] for e in episodes],
+        "excluded_trajectories": list(exclude_trajectories or []),
+        "train_frames": int(sum(len(ds.arrays(e)["action"]) for e in episodes)),
+        "steps_done": 0,
+        "wall_time_s": time.perf_counter() - t0,
+    }
+    (out / META_FILE).write_text(json.dumps(meta, indent=1))
+    return out
+
+
 def train(
     model_name: str,
     data_root: str | Path,
     out_dir: str | Path,
-    preset: str = "cpu",
+    preset: str = "study",
     exclude_trajectories: list[str] | None = None,
     sites: list[str] | None = None,
     steps: int | None = None,
@@ -171,6 +275,8 @@ def train(
         raise ValueError(
             f"{model_name!r} is a baseline with nothing to train; evaluate it directly"
         )
+    if entry.kind == "ridge":
+        return fit_ridge(model_name, data_root, out_dir, exclude_trajectories, sites)
     out = Path(out_dir)
     ckpt_path = out / CHECKPOINT_FILE
     if resume and ckpt_path.is_file():
@@ -198,12 +304,15 @@ def train(
     if tc.threads:
         torch.set_num_threads(tc.threads)
     device = pick_device(tc.device)
-    windows = ds.windows(episodes, length=tc.seq_len)
+    windows, heldout = split_windows(ds, episodes, tc.seq_len, tc.holdout_fraction)
     if len(windows) == 0:
         raise ValueError(f"{data_root}: no training episode has {tc.seq_len} frames (seq_len)")
 
     out.mkdir(parents=True, exist_ok=True)
-    normalizer = Normalizer.load(out / STATS_FILE) if old_meta else Normalizer(ds.stats(episodes))
+    iso = ISOTROPIC_NAMES if cfg.model.isotropic_vectors else ()
+    normalizer = (
+        Normalizer.load(out / STATS_FILE) if old_meta else Normalizer(ds.stats(episodes), iso)
+    )
     normalizer.save(out / STATS_FILE)
     (out / CONFIG_FILE).write_text(json.dumps(cfg.to_dict(), indent=1))
 
@@ -249,6 +358,13 @@ def train(
         from tqdm import tqdm
 
         bar = tqdm(total=tc.steps, initial=step, desc=model_name, dynamic_ncols=True)
+    diag_inputs = None
+    if heldout is not None and len(heldout):
+        pick = np.random.default_rng(tc.seed + 1).permutation(len(heldout))[:DIAG_WINDOWS]
+        diag_batch = heldout.batch([int(i) for i in pick])
+        diag_inputs = prepare_inputs(
+            diag_batch, normalizer, model.modalities, cfg.model.image_size, device
+        )
     model.train()
     last_terms: dict[str, float] = {}
     while step < tc.steps:
@@ -270,6 +386,8 @@ def train(
                 **{k: float(v) for k, v in metrics.items()},
                 "grad_norm": float(grad_norm),
             }
+            if diag_inputs is not None:
+                row.update(heldout_openloop_errors(model, diag_inputs, normalizer))
             rows.append(row)
             if bar is not None:
                 short = {

@@ -10,20 +10,38 @@ from forestdata.models.baselines import ConstantVelocityBaseline, ControlBaselin
 
 @dataclass(frozen=True)
 class ZooEntry:
+    """``learned``: fitted on training trajectories (per LOO fold). ``kind``: ``rssm`` (the one
+    ``MRSSM`` class, configured by ``settings``), ``ridge`` (closed-form residual regression,
+    ``models/ridge.py``) or ``baseline`` (nothing to fit)."""
+
     name: str
     description: str
     learned: bool
     settings: dict[str, Any] = field(default_factory=dict)  # ModelConfig overrides
+    kind: str = "rssm"
 
 
 ZOO: dict[str, ZooEntry] = {
     e.name: e
     for e in (
-        ZooEntry("control", "baseline: the robot is always at its commanded velocity", False),
+        ZooEntry(
+            "control",
+            "baseline: the robot is always at its commanded velocity",
+            False,
+            kind="baseline",
+        ),
         ZooEntry(
             "constant-velocity",
             "baseline: the last measured velocity, held over the horizon",
             False,
+            kind="baseline",
+        ),
+        ZooEntry(
+            "ridge",
+            "baseline: ridge regression of the command's residual on commands, recent "
+            "proprioception, heightmap and camera summaries (closed form, one fit per condition)",
+            True,
+            kind="ridge",
         ),
         ZooEntry(
             "rssm-concat",

@@ -3,6 +3,8 @@ which modalities each reconstruction covers, what truly missing modalities touch
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -68,15 +70,73 @@ def _camera_only() -> torch.Tensor:
 
 
 def test_terms_are_named_and_sum_to_the_loss():
-    for objective, n_terms in (("elbo", 6), ("mvae", 12), ("newelbo", 12)):
+    openloop = {"openloop_full_linear_velocity", "openloop_full_angular_velocity"}
+    for objective, n_terms in (("elbo", 8), ("mvae", 16), ("newelbo", 16)):
         model = _model(objective)
         total, terms, metrics = compute_losses(model, _inputs(model, _batch()))
         assert len(terms) == n_terms
-        assert {f"recon_full_{m}" for m in MODALITY_NAMES} <= set(terms)
+        assert {f"recon_full_{m}" for m in MODALITY_NAMES} | openloop <= set(terms)
         assert "kl_full" in terms and "kl_full_raw" in metrics
         torch.testing.assert_close(total, torch.stack(list(terms.values())).sum())
         if objective != "elbo":
             assert {f"recon_sub_{m}" for m in MODALITY_NAMES} | {"kl_sub"} <= set(terms)
+            assert {k.replace("full", "sub") for k in openloop} <= set(terms)
+        # the collapse diagnostics: per-dimension KL, stds, precision shares summing to one
+        assert metrics["kl_per_dim"] * model.cfg.state_size == pytest.approx(
+            float(metrics["kl_full_raw"]), rel=1e-5
+        )
+        shares = metrics["share_prior"] + sum(metrics[f"share_{m}"] for m in MODALITY_NAMES)
+        assert float(shares) == pytest.approx(1.0, abs=1e-4)  # every modality present
+    model = _model("elbo", **{"model.openloop_steps": 0})
+    assert not any(
+        k.startswith("openloop") for k in compute_losses(model, _inputs(model, _batch()))[1]
+    )
+
+
+def test_likelihoods_are_log_densities_summed_over_elements():
+    """recon = lambda * mean over frames of [0.5 sum ((x - mu) / sigma)^2 + D log sigma], with
+    the images summed over their pixels (PlaNet) and the learned per-modality sigma."""
+    model = _model("elbo")
+    with torch.no_grad():
+        model.obs_log_std["linear_velocity"].fill_(math.log(0.5))
+    inputs = _inputs(model, _batch())
+    f = model.filter(inputs, sample=False)
+    terms, _ = elbo_terms(model, f, inputs, inputs.available, None)
+    preds = model.decode(f.beliefs, f.states)
+    err = (preds["linear_velocity"] - inputs.targets["linear_velocity"]) / 0.5
+    expected = (0.5 * err.pow(2).sum(-1) + 3 * math.log(0.5)).mean()
+    torch.testing.assert_close(terms["recon_full_linear_velocity"], expected)
+    cam = 0.5 * (preds["camera"] - inputs.targets["camera"]).pow(2).flatten(2).sum(-1).mean()
+    torch.testing.assert_close(terms["recon_full_camera"], cam)
+    model.cfg.recon_reduction = "mean"  # the old averaging, one image worth one vector
+    terms, _ = elbo_terms(model, f, inputs, inputs.available, None)
+    torch.testing.assert_close(terms["recon_full_camera"], cam / (3 * 16 * 16))
+    assert model.quaternion_log_weight.item() == pytest.approx(model.cfg.kendall_init)
+
+
+def test_openloop_term_scores_the_prior_rolled_from_each_posterior():
+    """K = 2, stride 1: start t predicts frames t+1, t+2 with a_t, a_{t+1} from (h_t, s_t);
+    pairs past the window and unavailable targets are not scored."""
+    model = _model("elbo", **{"model.openloop_steps": 2, "model.openloop_stride": 1})
+    batch = _batch()
+    batch["available"][0, 3, LIN] = False
+    inputs = _inputs(model, batch)
+    f = model.filter(inputs, sample=False)
+    nll_sum, count = 0.0, 0
+    sigma = model.obs_log_std["linear_velocity"].exp()
+    for t in range(T - 1):
+        h, s = model.imagine(f.beliefs[:, t], f.states[:, t], inputs.action[:, t : t + 2])
+        pred = model.decode(h, s, ("linear_velocity",))["linear_velocity"]
+        for k in range(2):
+            if t + k + 1 >= T:
+                continue
+            err = (pred[:, k] - inputs.targets["linear_velocity"][:, t + k + 1]) / sigma
+            nll = 0.5 * err.pow(2).sum(-1) + 3 * torch.log(sigma)
+            ok = inputs.available[:, t + k + 1, LIN].float()
+            nll_sum = nll_sum + (nll * ok).sum()
+            count += int(ok.sum())
+    terms, _ = elbo_terms(model, f, inputs, inputs.available, None)
+    torch.testing.assert_close(terms["openloop_full_linear_velocity"], nll_sum / count)
 
 
 def test_newelbo_kl_uses_full_posterior_and_subsampled_prior():

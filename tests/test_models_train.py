@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 import torch
 from forestdata.models import load_model
-from forestdata.models.evaluate import CONDITIONS, episode_window, evaluate_predictor
+from forestdata.models.evaluate import (
+    CONDITIONS,
+    episode_window,
+    evaluate_predictor,
+    pose_errors,
+    run_folds,
+)
 from forestdata.models.synthetic import write_traction_dataset
 from forestdata.models.train import train
 from forestdata.models.zoo import ZOO, baseline
@@ -51,34 +57,62 @@ def fast_model(toy_root, tmp_path_factory):
     return out
 
 
-def test_learning_reduces_every_term_and_beats_control(toy_root, tmp_path):
-    out = train(
+@pytest.fixture(scope="module")
+def learned(toy_root, tmp_path_factory):
+    """``mrssm-newelbo`` after 300 ``tiny`` steps on toy-0..2 (toy-3 held out)."""
+    return train(
         "mrssm-newelbo",
         toy_root,
-        tmp_path / "m",
+        tmp_path_factory.mktemp("runs") / "learned",
         preset="tiny",
         steps=300,
         exclude_trajectories=["toy-3"],
         overrides={"train.threads": 1},
         progress=False,
     )
-    rows = list(csv.DictReader(open(out / "curves.csv")))
-    terms = [k for k in rows[0] if k.startswith(("recon_", "kl_")) and not k.endswith("_raw")]
-    assert len(terms) == 12
-    for k in terms + ["loss"]:
+
+
+def test_learning_reduces_the_likelihood_terms_and_keeps_the_kl(learned):
+    rows = list(csv.DictReader(open(learned / "curves.csv")))
+    assert len([k for k in rows[0] if k.startswith(("recon_", "openloop_"))]) == 14
+    for r in rows:  # the sub-sampled filter's terms depend on the subset drawn: sum them
+        r["recon_sub"] = sum(float(v) for k, v in r.items() if k.startswith("recon_sub_"))
+    full = [k for k in rows[0] if k.startswith(("recon_full_", "openloop_full_"))]
+    for k in [*full, "recon_sub", "loss"]:
         first = np.mean([float(r[k]) for r in rows[:2]])
         last = np.mean([float(r[k]) for r in rows[-3:]])
         assert last < first, f"{k} did not decrease: {first:.4f} -> {last:.4f}"
+    # no posterior collapse: the raw KL (before free nats) stays well above zero, spread over
+    # several state dimensions (a collapsed model ends under 0.001 nats)
+    kl_raw = np.mean([float(r["kl_full_raw"]) for r in rows[-5:]])
+    assert kl_raw > 1.0, kl_raw
+    assert float(rows[-1]["kl_active_dims"]) >= 2
+    assert float(rows[-1]["share_prior"]) < 0.9  # the experts hold part of the precision
+
+
+def test_learned_model_beats_control_and_uses_what_it_sees(learned, toy_root):
     ds = load_episodes(toy_root)
-    held = ds.select(trajectories=["toy-3"])
-    conds = {"all": CONDITIONS["all"], "vision": CONDITIONS["vision"]}
-    model = evaluate_predictor(load_model(out, "cpu"), ds, held, conds, {"1s": 10})
-    control = evaluate_predictor(baseline("control"), ds, held, conds, {"1s": 10})
-    for c in conds:
-        assert (
-            model[c]["1s"]["velocity_error_mean"]
-            < 0.8 * control["all"]["1s"]["velocity_error_mean"]
-        ), (c, model[c]["1s"]["velocity_error_mean"], control["all"]["1s"]["velocity_error_mean"])
+    window = episode_window(ds, ds.select(trajectories=["toy-3"])[0])
+    model = load_model(learned, "cpu")
+    control = baseline("control")
+
+    def errors(predictor, condition, horizon=10):
+        r = pose_errors(predictor, window, condition, horizon, stride=2)
+        return float(np.median(r["pose_error"])), float(r["velocity_error"].mean())
+
+    ctrl_pose, ctrl_vel = errors(control, CONDITIONS["all"])
+    for c in ("all", "vision"):
+        pose, vel = errors(model, CONDITIONS[c])
+        assert pose < 0.8 * ctrl_pose, (c, pose, ctrl_pose)
+        assert vel < 0.5 * ctrl_vel, (c, vel, ctrl_vel)
+    # the camera tells the terrain, hence the traction: without it the model is blind
+    vision = errors(model, CONDITIONS["vision"])
+    blind = errors(model, ())
+    assert vision[0] < 0.85 * blind[0] and vision[1] < 0.6 * blind[1], (vision, blind)
+    # ... and the filtered state moves when the informative modality is removed
+    seen = model.filter_sequence(window, CONDITIONS["vision"]).post_mean
+    unseen = model.filter_sequence(window, ()).post_mean
+    assert (seen - unseen).norm(dim=-1).mean() > 0.2 * seen.norm(dim=-1).mean()
 
 
 def test_model_folder_contents(fast_model, toy_root):
@@ -164,6 +198,7 @@ def test_baseline_and_concat_entries(toy_root, tmp_path):
     assert set(ZOO) == {
         "control",
         "constant-velocity",
+        "ridge",
         "rssm-concat",
         "mrssm-mvae",
         "mrssm-newelbo",
@@ -267,3 +302,31 @@ def test_episode_window_is_whole_episode(toy_root):
     ds = load_episodes(toy_root)
     w = episode_window(ds, 1)
     assert w["action"].shape == (250, 2) and w["start"] == 0
+
+
+def test_parallel_folds_match_serial_ones(toy_root, tmp_path):
+    """``run_folds`` with 2 processes writes the same fold results as one process."""
+    kw = dict(
+        preset="tiny",
+        steps=2,
+        overrides=FAST,
+        horizons={"1s": 10},
+        conditions={"all": CONDITIONS["all"], "vision": CONDITIONS["vision"]},
+        stride=20,
+        progress=False,
+    )
+    models = ["control", "ridge", "mrssm-newelbo"]
+    par = run_folds(models, toy_root, tmp_path / "par", [2, 3], jobs=2, **kw)
+    ser = run_folds(models, toy_root, tmp_path / "ser", [2, 3], jobs=1, **kw)
+    for a, b in zip(par, ser, strict=True):
+        ra, rb = json.loads(a.read_text()), json.loads(b.read_text())
+        assert ra["trajectory"] == rb["trajectory"]
+        for m in models:
+            for c in ra["models"][m]:
+                np.testing.assert_allclose(
+                    ra["models"][m][c]["1s"]["pose_error"],
+                    rb["models"][m][c]["1s"]["pose_error"],
+                    rtol=1e-4,
+                    atol=1e-5,
+                )
+    assert (tmp_path / "par" / "folds" / "3-toy-3" / "ridge" / "ridge.npz").is_file()
