@@ -11,7 +11,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-DEMO_MODELS = ("control", "constant-velocity", "mrssm-mvae", "mrssm-newelbo")
+DEMO_MODELS = ("control", "constant-velocity", "ridge", "mrssm-mvae", "mrssm-newelbo")
 
 
 def _stage(name: str) -> float:
@@ -34,7 +34,7 @@ def run_demo(
     """Run the demo into ``out``; returns the path of the results table (markdown)."""
     from forestdata.conversion.convert import convert
     from forestdata.info import summarize
-    from forestdata.models.evaluate import collect, results_markdown, run_fold
+    from forestdata.models.evaluate import collect, results_markdown, run_folds
     from forestdata.simulator import simulate_site
 
     out = Path(out)
@@ -61,20 +61,25 @@ def run_demo(
     t = _stage(
         f"evaluate leave-one-trajectory-out: {', '.join(models)} (preset {preset}, {steps} steps)"
     )
+    todo = []
     for fold in range(trajectories):
         if list((results / "folds").glob(f"{fold}-*.json")):
             print(f"   fold {fold} done before: kept")
-            continue
-        run_fold(
-            list(models),
-            dataset,
-            results,
-            fold,
-            site=site,
-            preset=preset,
-            steps=steps,
-            stride=stride,
-        )
+        else:
+            todo.append(fold)
+    # folds in parallel processes, one thread each (jobs = 2 on a 2-core machine)
+    run_folds(
+        list(models),
+        dataset,
+        results,
+        todo,
+        jobs=jobs,
+        site=site,
+        preset=preset,
+        steps=steps,
+        stride=stride,
+        progress=False,
+    )
     table = results_markdown(collect(results))  # also writes results.md, .json, violins
     path = results / "results.md"
     print(f"   evaluated in {time.perf_counter() - t:.0f} s\n")

@@ -184,12 +184,21 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "conv_depth": 8,
             "image_size": 16,
             "free_nats": 1.0,
+            # lambda_i: an image's log-density sums 768 pixels, a velocity's 3 or 4 elements;
+            # without these weights the state spends its nats on the images (fold 0 of the
+            # maple-grove study: 3 s error 0.160 m at weight 1, 0.120 m at these weights)
+            "loss_weights": {
+                "linear_velocity": 50.0,
+                "angular_velocity": 50.0,
+                "accelerometer": 10.0,
+            },
+            "openloop_weight": 5.0,
         },
         "train": {
             "batch_size": 16,
             "seq_len": 50,
-            "steps": 1500,
-            "lr": 1e-3,
+            "steps": 800,
+            "lr": 2e-3,  # fold 0, 800 steps: 3 s error 0.120 m at 1e-3, 0.107 m at 2e-3
             "log_every": 25,
             "checkpoint_every": 250,
             "holdout_fraction": 0.1,

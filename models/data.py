@@ -110,6 +110,38 @@ def _pool(x: torch.Tensor, size: int) -> torch.Tensor:
     return flat.reshape(b, t, *flat.shape[1:])
 
 
+def pool_arrays(
+    arrays: dict[str, np.ndarray], size: int, chunk: int = 512
+) -> dict[str, np.ndarray]:
+    """A copy of one episode's loader arrays with the camera and heightmap average-pooled to
+    the model's ``size`` once, so that training batches skip the pooling: the camera as float32
+    (still 0..255), the heightmap as the mean over the occupied cells of each pooled cell and
+    its mask as the occupied fraction (float32). ``prepare_inputs`` gives the same inputs for
+    these arrays as for the originals."""
+    from forestdata.loader import HEIGHTMAP_MASK_KEY, IMAGE_KEY
+
+    hm_key = "observation.lidar.heightmap"
+    out = dict(arrays)
+    cam, hm = arrays[IMAGE_KEY], arrays[hm_key]
+    mask = arrays[HEIGHTMAP_MASK_KEY]
+    cams, hms, masks = [], [], []
+    for i in range(0, len(cam), chunk):
+        c = torch.from_numpy(cam[i : i + chunk].astype(np.float32))
+        cams.append(F.adaptive_avg_pool2d(c, size) if c.shape[-1] != size else c)
+        m = torch.from_numpy(mask[i : i + chunk].astype(np.float32)).unsqueeze(1)
+        x = torch.from_numpy(hm[i : i + chunk].astype(np.float32))
+        if x.shape[-1] != size:
+            pm = F.adaptive_avg_pool2d(m, size)
+            x = F.adaptive_avg_pool2d(x * m, size) / pm.clamp_min(1e-6)
+            m = pm
+        hms.append(x)
+        masks.append(m[:, 0])
+    out[IMAGE_KEY] = torch.cat(cams).numpy()
+    out[hm_key] = torch.cat(hms).numpy()
+    out[HEIGHTMAP_MASK_KEY] = torch.cat(masks).numpy()
+    return out
+
+
 def prepare_inputs(
     batch: dict[str, torch.Tensor],
     normalizer: Normalizer,

@@ -16,7 +16,6 @@ import torch
 import torch.nn.functional as F
 from forestdata.models.config import IMAGE_MODALITIES, VECTOR_SIZES, ModelConfig
 from forestdata.models.data import ModelInputs
-from forestdata.models.distributions import product_of_experts
 from forestdata.models.networks import ConvDecoder, ConvEncoder, mlp
 from torch import nn
 
@@ -176,7 +175,13 @@ class MRSSM(nn.Module):
         b, t = mask.shape[:2]
         device = mask.device
         if self.cfg.fusion == "poe":
+            # the experts do not depend on the recurrence: their summed precision and
+            # precision-weighted mean over the present modalities are computed for every frame
+            # at once; each step then adds the prior expert (product_of_experts, split in two)
             e_mean, e_std = self.expert_params(embeddings)  # (M, B, T, S)
+            e_prec = e_std.pow(-2) * mask.permute(2, 0, 1).unsqueeze(-1).to(e_std.dtype)
+            e_prec_sum = e_prec.sum(0)  # (B, T, S)
+            e_weighted = (e_prec * e_mean).sum(0)  # (B, T, S)
         else:
             concat = torch.cat(
                 [embeddings[m] * mask[..., j : j + 1] for j, m in enumerate(self.modalities)], -1
@@ -187,12 +192,10 @@ class MRSSM(nn.Module):
         for k in range(t):
             h, p_mean, p_std = self.transition(h, s, a_prev)
             if self.cfg.fusion == "poe":
-                means = torch.cat([p_mean[None], e_mean[:, :, k]], 0)  # (1 + M, B, S)
-                stds = torch.cat([p_std[None], e_std[:, :, k]], 0)
-                present = torch.cat(
-                    [torch.ones(1, b, dtype=torch.bool, device=device), mask[:, k].T], 0
-                )  # (1 + M, B)
-                q_mean, q_std = product_of_experts(means, stds, present)
+                p_prec = p_std.pow(-2)
+                precision = p_prec + e_prec_sum[:, k]
+                q_mean = (p_prec * p_mean + e_weighted[:, k]) / precision
+                q_std = precision.rsqrt()
             else:
                 q_mean, q_std = self._gaussian(self.posterior_net(torch.cat([h, concat[:, k]], -1)))
             s = q_mean + q_std * torch.randn_like(q_std) if sample else q_mean

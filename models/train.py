@@ -25,7 +25,13 @@ from typing import Any
 import numpy as np
 import torch
 from forestdata.models.config import MODALITY_NAMES, Config, make_config
-from forestdata.models.data import ISOTROPIC_NAMES, ModelInputs, Normalizer, prepare_inputs
+from forestdata.models.data import (
+    ISOTROPIC_NAMES,
+    ModelInputs,
+    Normalizer,
+    pool_arrays,
+    prepare_inputs,
+)
 from forestdata.models.objectives import compute_losses
 from forestdata.models.predictor import (
     CONFIG_FILE,
@@ -156,18 +162,19 @@ DIAG_CONTEXT, DIAG_HORIZON, DIAG_WINDOWS = 20, 30, 16
 
 
 def split_windows(
-    ds, episodes: list[int], length: int, holdout_fraction: float
+    ds, episodes: list[int], length: int, holdout_fraction: float, image_size: int
 ) -> tuple[WindowDataset, WindowDataset | None]:
     """Training windows from the first ``1 - holdout_fraction`` of every episode, and
     diagnostic windows (``DIAG_CONTEXT + DIAG_HORIZON`` frames, not overlapping) from the rest
-    (``None`` when nothing is held out)."""
-    if holdout_fraction <= 0:
-        return ds.windows(episodes, length=length), None
-    if holdout_fraction >= 0.5:
-        raise ValueError(f"train.holdout_fraction must be < 0.5: {holdout_fraction}")
+    (``None`` when nothing is held out); images pooled to ``image_size`` once (``pool_arrays``)."""
+    if not 0 <= holdout_fraction < 0.5:
+        raise ValueError(f"train.holdout_fraction must be in [0, 0.5): {holdout_fraction}")
+    pooled = {e: pool_arrays(ds.arrays(e), image_size) for e in episodes}
+    if holdout_fraction == 0:
+        return WindowDataset(pooled, length), None
     train_arrays, held_arrays = {}, {}
     for e in episodes:
-        arrays = ds.arrays(e)
+        arrays = pooled[e]
         cut = int(round(len(arrays["action"]) * (1 - holdout_fraction)))
         train_arrays[e] = {k: v[:cut] for k, v in arrays.items()}
         held_arrays[e] = {k: v[cut:] for k, v in arrays.items()}
@@ -304,7 +311,9 @@ def train(
     if tc.threads:
         torch.set_num_threads(tc.threads)
     device = pick_device(tc.device)
-    windows, heldout = split_windows(ds, episodes, tc.seq_len, tc.holdout_fraction)
+    windows, heldout = split_windows(
+        ds, episodes, tc.seq_len, tc.holdout_fraction, cfg.model.image_size
+    )
     if len(windows) == 0:
         raise ValueError(f"{data_root}: no training episode has {tc.seq_len} frames (seq_len)")
 
