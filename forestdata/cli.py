@@ -75,9 +75,11 @@ def demo(
     site: str = typer.Option("maple-grove", "--site", help="Simulated site preset."),
     trajectories: int = typer.Option(4, "--trajectories", help="Trajectories (= LOO folds)."),
     minutes: float = typer.Option(1.0, "--minutes", help="Minutes per trajectory."),
-    preset: str = typer.Option("tiny", "--preset", help="Model preset (tiny, study, paper)."),
-    steps: int = typer.Option(300, "--steps", help="Training steps per model and fold."),
-    jobs: int = typer.Option(2, "--jobs", help="Parallel conversion processes."),
+    preset: str = typer.Option("study", "--preset", help="Model preset (tiny, study, paper)."),
+    steps: int = typer.Option(400, "--steps", help="Training steps per model and fold."),
+    jobs: int = typer.Option(
+        2, "--jobs", help="Parallel processes (simulation, conversion, folds)."
+    ),
 ) -> None:
     """The main job on the embedded default data: simulate -> convert -> train -> evaluate."""
     from forestdata.demo import run_demo
