@@ -224,6 +224,28 @@ def heldout_openloop_errors(
     return out
 
 
+def _data_meta(
+    model_name: str,
+    ds,
+    data_root: Path,
+    episodes: list[int],
+    sites: list[str] | None,
+    exclude_trajectories: list[str] | None,
+) -> dict[str, Any]:
+    """The part of ``meta.json`` that says what a model was fitted on."""
+    return {
+        "model": model_name,
+        "description": get_entry(model_name).description,
+        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
+        "data_root": str(Path(data_root).resolve()),
+        "sites": sorted({ds.episodes[e]["site"] for e in episodes}),
+        "site_filter": sites,
+        "train_trajectories": [ds.episodes[e]["trajectory"] for e in episodes],
+        "excluded_trajectories": list(exclude_trajectories or []),
+        "train_frames": int(sum(len(ds.arrays(e)["action"]) for e in episodes)),
+    }
+
+
 def fit_ridge(
     model_name: str,
     data_root: str | Path,
@@ -235,7 +257,6 @@ def fit_ridge(
     its coefficients and ``meta.json`` (written last: its presence marks a finished fit)."""
     from forestdata.models.ridge import RidgeModel
 
-    entry = get_entry(model_name)
     data_root, out = Path(data_root), Path(out_dir)
     ds = load_episodes(data_root)
     episodes = ds.select(sites=sites, exclude_trajectories=exclude_trajectories)
@@ -246,15 +267,7 @@ def fit_ridge(
     out.mkdir(parents=True, exist_ok=True)
     model.save(out)
     meta = {
-        "model": model_name,
-        "description": entry.description,
-        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "data_root": str(data_root.resolve()),
-        "sites": sorted({ds.episodes[e]["site"] for e in episodes}),
-        "site_filter": sites,
-        "train_trajectories": [ds.episodes[e]["trajectory"] for e in episodes],
-        "excluded_trajectories": list(exclude_trajectories or []),
-        "train_frames": int(sum(len(ds.arrays(e)["action"]) for e in episodes)),
+        **_data_meta(model_name, ds, data_root, episodes, sites, exclude_trajectories),
         "steps_done": 0,
         "wall_time_s": time.perf_counter() - t0,
     }
@@ -344,15 +357,7 @@ def train(
             torch.cuda.set_rng_state_all(ck["cuda_rng"])
 
     meta = {
-        "model": model_name,
-        "description": entry.description,
-        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "data_root": str(data_root.resolve()),
-        "sites": sorted({ds.episodes[e]["site"] for e in episodes}),
-        "site_filter": sites,
-        "train_trajectories": [ds.episodes[e]["trajectory"] for e in episodes],
-        "excluded_trajectories": list(exclude_trajectories or []),
-        "train_frames": int(sum(len(ds.arrays(e)["action"]) for e in episodes)),
+        **_data_meta(model_name, ds, data_root, episodes, sites, exclude_trajectories),
         "preset": old_meta["preset"] if old_meta else preset,
         "device": str(device),
         "machine": f"{platform.machine()} {platform.processor()} {torch.get_num_threads()} threads",
