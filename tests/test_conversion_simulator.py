@@ -4,61 +4,32 @@ bag of PointCloud2, converted into one dataset, loaded by LeRobot and by the pro
 labels compared with the simulator's ground truth (loose bounds; BENCHMARKS.md has figures).
 """
 
-import shutil
-import subprocess
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-import yaml
-from forestdata.conversion.convert import convert
-from forestdata.conversion.pipeline import Options
+from reference import REFERENCE, build_sim_dataset, summary
 
 from forestdata.schema import MODALITIES
-
-FORESTDATA = [sys.executable, "-m", "forestdata"]
-
-
-def _simulate(out: Path, *args: str) -> None:
-    cmd = [
-        *FORESTDATA,
-        "simulate",
-        str(out),
-        "--trajectories",
-        "1",
-        "--minutes",
-        "0.1",
-        "--lidar-column-step",
-        "4",
-        *args,
-    ]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-2000:]
 
 
 @pytest.fixture(scope="module")
 def sim_dataset(tmp_path_factory):
-    bags = tmp_path_factory.mktemp("sim")
-    _simulate(bags, "--seed", "11")  # ROS 1, packets
-    other = tmp_path_factory.mktemp("sim2")
-    _simulate(
-        other, "--seed", "12", "--format", "ros2", "--lidar", "pointcloud2", "--first-index", "1"
-    )
-    sites = yaml.safe_load((bags / "sites.yaml").read_text())
-    sites.update(yaml.safe_load((other / "sites.yaml").read_text()))
-    for p in other.iterdir():
-        if p.name != "sites.yaml":
-            shutil.move(str(p), str(bags / p.name))
-    (bags / "sites.yaml").write_text(yaml.safe_dump(sites))
-    root = convert(
-        bags,
-        tmp_path_factory.mktemp("out") / "ds",
-        "simulator",
-        jobs=2,
-        options=Options(progress=False),
-    )
-    return root
+    return build_sim_dataset(tmp_path_factory.mktemp("sim"))
+
+
+def test_conversion_output_matches_the_reference(sim_dataset):
+    """The converted dataset of the fixed simulated bags equals the stored reference (labels,
+    poses, flags, IMU, commands, truth exactly up to float tolerance; heightmaps of every 3rd
+    frame; image means). A change here is a change of what the converter produces."""
+    ref = np.load(REFERENCE)
+    got = summary(sim_dataset)
+    assert sorted(got) == sorted(ref.files)
+    for key in ref.files:
+        a, b = got[key], ref[key]
+        assert a.shape == b.shape and a.dtype == b.dtype, key
+        if a.dtype == bool or np.issubdtype(a.dtype, np.integer):
+            np.testing.assert_array_equal(a, b, err_msg=key)
+        else:  # two runs of the same code differ by ~1e-8 (multi-threaded registration)
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5, err_msg=key)
 
 
 def test_simulator_bags_convert_and_load(sim_dataset):
