@@ -31,12 +31,12 @@ def heightmap_terrain_error(root: Path, episode: dict, bag_dir: Path, every: int
     true pose at each frame (so pose error is part of the figure), over masked cells."""
     import pyarrow.parquet as pq
     from forestdata.conversion.bag import BagSet, read_sites_file
-    from forestdata.conversion.pipeline import _read_small_streams
     from forestdata.conversion.profile import load_profile
+    from forestdata.conversion.streams import read_small_streams
+    from forestdata.simulator.world import build_world, load_site
 
     from forestdata.geometry import interpolate_poses, transform_from_quat, yaw_of
     from forestdata.schema import DT
-    from forestdata.simulator.world import build_world, load_site
 
     settings = episode["settings"]
     sites = read_sites_file(bag_dir)
@@ -45,7 +45,9 @@ def heightmap_terrain_error(root: Path, episode: dict, bag_dir: Path, every: int
     prof = load_profile("simulator")
     with BagSet([Path(p) for p in settings["source_paths"]]) as bag:
         roles, _ = bag.resolve_roles(prof)
-        gt = _read_small_streams(bag, {"ground_truth": roles["ground_truth"]}, None)["ground_truth"]
+        gt = read_small_streams(
+            bag, {"ground_truth": roles["ground_truth"]}, None, np.eye(4)
+        ).ground_truth
     t = pq.read_table(
         root / "data",
         columns=[

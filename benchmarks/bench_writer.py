@@ -45,7 +45,7 @@ def generate(folder: Path, frames: int) -> None:
 
 def write(folder: Path, root: Path, max_frames: int | None) -> dict:
     import lerobot.datasets.lerobot_dataset  # noqa: F401  (the writer imports it on first use)
-    from forestdata.conversion.pipeline import NpyFile
+    from forestdata.conversion.cache import NpyFile
 
     from forestdata.dataset import DatasetWriter, Episode
     from forestdata.schema import Schema

@@ -3,8 +3,9 @@
 - ``find_trajectories(bag_dir)`` groups the bags of a folder into trajectories (one episode each).
 - ``BagSet`` opens one trajectory's bags, summarises its topics, and resolves a profile's topic
   roles (``resolve_roles``) with errors that list what the bag has and what the profile expects.
-- ``BagSet.messages(roles)`` streams ``(role, stamp_s, msg)`` in log-time order, never loading a
-  bag whole; a message that fails to deserialise is counted in ``BagSet.corrupt`` and skipped.
+- ``BagSet.messages(roles, corrupt)`` streams ``(role, stamp_s, msg)`` in log-time order, never
+  loading a bag whole; a message that fails to deserialise is skipped and counted per role in
+  ``corrupt``, a counter the caller owns (each pass counts its own).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import re
 import shutil
 import tempfile
+from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -185,7 +187,6 @@ class BagSet:
     def __init__(self, paths: list[Path], assume_serialization: str | None = None) -> None:
         self.paths = [Path(p) for p in paths]
         self.assume_serialization = assume_serialization
-        self.corrupt = 0
         self._tmp: Path | None = None
 
     def __enter__(self) -> BagSet:
@@ -301,11 +302,13 @@ class BagSet:
     def count(self, topic: str) -> int:
         return int(self.reader.topics[topic].msgcount) if topic in self.reader.topics else 0
 
-    def messages(self, roles: dict[str, str]) -> Iterator[tuple[str, float, object]]:
+    def messages(
+        self, roles: dict[str, str], corrupt: Counter | None = None
+    ) -> Iterator[tuple[str, float, object]]:
         """Stream ``(role, log_time_s, message)`` for the given role -> topic map, in log time.
 
-        A message that cannot be deserialised is skipped and counted in ``self.corrupt``; a bag
-        whose data ends early (truncated) raises ``BagError`` naming the file.
+        A message that cannot be deserialised is skipped and counted in ``corrupt[role]`` (when
+        given); a bag whose data ends early (truncated) raises ``BagError`` naming the file.
         """
         by_topic = {t: r for r, t in roles.items()}
         conns = [c for c in self.reader.connections if c.topic in by_topic]
@@ -316,7 +319,8 @@ class BagSet:
                 try:
                     msg = self.reader.deserialize(raw, conn.msgtype)
                 except Exception:
-                    self.corrupt += 1
+                    if corrupt is not None:
+                        corrupt[by_topic[conn.topic]] += 1
                     continue
                 yield by_topic[conn.topic], t * 1e-9, msg
         except BagError:
@@ -353,12 +357,15 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def static_transforms(bag: BagSet, topic: str) -> dict[tuple[str, str], np.ndarray]:
-    """``(parent, child) -> 4x4`` pose of child in parent, from a tf_static topic."""
+def static_transforms(
+    bag: BagSet, topic: str, corrupt: Counter | None = None
+) -> dict[tuple[str, str], np.ndarray]:
+    """``(parent, child) -> 4x4`` pose of child in parent, from a tf_static topic
+    (undecodable messages counted in ``corrupt['tf_static']``)."""
     from forestdata.geometry import transform_from_quat
 
     out: dict[tuple[str, str], np.ndarray] = {}
-    for _, _, msg in bag.messages({"tf_static": topic}):
+    for _, _, msg in bag.messages({"tf_static": topic}, corrupt):
         for tr in msg.transforms:
             r, p = tr.transform.rotation, tr.transform.translation
             out[(tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))] = (

@@ -1,27 +1,33 @@
 """``convert``: a folder of bags -> a dataset, bags in parallel processes, resumable.
 
 Layout while converting ``OUT_ROOT``: the work dir ``OUT_ROOT.parent/.OUT_ROOT.name.work/``
-holds one finished cache folder per trajectory (``pipeline.process_trajectory``); only once
-every trajectory has its cache is the dataset written (by the foundation's ``DatasetWriter``,
-which writes into a temporary sibling and renames it into place). So an interrupted run leaves
-no ``OUT_ROOT``, and ``--resume`` reuses the finished caches (a cache is reused only if it was
-made from the same source files, profile and settings). The work dir is removed after a
-successful write unless ``keep_work`` is set.
+holds one finished cache folder per trajectory (``pipeline.process_trajectory``; the format is
+``cache``'s); only once every trajectory has its cache is the dataset written (by the
+foundation's ``DatasetWriter``, which writes into a temporary sibling and renames it into
+place). So an interrupted run leaves no ``OUT_ROOT``, and ``--resume`` reuses the finished
+caches (a cache is reused only if it was made from the same source files, profile and
+settings). The work dir is removed after a successful write unless ``keep_work`` is set.
+
+``convert`` runs: find the trajectories and their sites -> plan (which caches to make, which
+to reuse) -> process (``process_trajectory`` per trajectory, in ``jobs`` processes) -> the
+schema of the caches -> report figures -> write the dataset.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import as_completed
 from dataclasses import asdict
 from pathlib import Path
 
 from forestdata.conversion.bag import BagError, find_trajectories, read_sites_file
-from forestdata.conversion.pipeline import Options, load_cache, process_trajectory
+from forestdata.conversion.cache import EPISODE_FILE, FINGERPRINT_FILE, load_cache, read_meta
+from forestdata.conversion.pipeline import Options, process_trajectory
 from forestdata.conversion.profile import Profile, load_profile
 
 from forestdata.dataset import MAX_EPISODE_FRAMES
+from forestdata.workers import worker_pool
 
 
 def work_dir_for(out_root: Path) -> Path:
@@ -61,20 +67,86 @@ def resolve_sites(trajs, profile: Profile, sites_file: dict, site_flag: str | No
     return out
 
 
-def _init_worker(threads: int) -> None:
-    """Runs first in each spawned worker, before numpy / Open3D / kiss-icp are imported."""
-    import os
-
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ[var] = str(threads)
-    os.environ["FORESTDATA_THREADS"] = str(threads)
-
-
 def _run_one(args):
     traj, profile, work, site, name, options, position, fp = args
     folder = process_trajectory(traj, profile, work, site, name, options, position)
-    (folder / "fingerprint.json").write_text(json.dumps(fp, default=str))
+    (folder / FINGERPRINT_FILE).write_text(json.dumps(fp, default=str))
     return name, str(folder)
+
+
+def _prepare_work_dir(out_root: Path, resume: bool) -> Path:
+    """The work dir of ``out_root``: emptied unless resuming."""
+    work = work_dir_for(out_root)
+    if work.exists() and not resume:
+        shutil.rmtree(work)
+    work.mkdir(parents=True, exist_ok=True)
+    return work
+
+
+def _plan(trajs, names, profile, options, work: Path, resume: bool, jobs: int):
+    """``(todo, done)``: the ``_run_one`` arguments of the trajectories to convert, and the
+    finished caches ``--resume`` reuses (made from the same files, profile and settings)."""
+    todo, done = [], {}
+    for i, t in enumerate(trajs):
+        s, name = names[t.name]
+        fp = _fingerprint(t, profile, options, s)
+        folder = work / name
+        if resume and (folder / EPISODE_FILE).is_file() and (folder / FINGERPRINT_FILE).is_file():
+            if json.loads((folder / FINGERPRINT_FILE).read_text()) == json.loads(
+                json.dumps(fp, default=str)
+            ):
+                done[name] = folder
+                continue
+        todo.append((t, profile, work, s, name, options, i + 1 if jobs > 1 else 1, fp))
+    return todo, done
+
+
+def _process(todo: list, jobs: int, progress) -> dict[str, Path]:
+    """Run ``process_trajectory`` for each of ``todo``, in ``jobs`` processes; name -> cache."""
+    done = {}
+    if jobs > 1 and len(todo) > 1:
+        with worker_pool(jobs) as ex:  # spawned, the cores shared out (no oversubscription)
+            futures = [ex.submit(_run_one, a) for a in todo]
+            for f in as_completed(futures):
+                name, folder = f.result()
+                done[name] = Path(folder)
+                progress.update(1)
+    else:
+        for a in todo:
+            name, folder = _run_one(a)
+            done[name] = Path(folder)
+            progress.update(1)
+    return done
+
+
+def _schema(caches: list[Path], profile: Profile, with_truth: bool | None):
+    """The dataset schema of the caches: truth when every one has it (or as asked)."""
+    from forestdata.schema import Schema
+
+    metas = [read_meta(folder) for folder in caches]
+    truth = all(m["has_truth"] for m in metas) if with_truth is None else with_truth
+    if truth and not all(m["has_truth"] for m in metas):
+        raise BagError("--with-truth: not every bag has a ground-truth topic")
+    image_size = {m["settings"]["image_size"] for m in metas}
+    if len(image_size) != 1:
+        raise BagError(f"episodes were converted with different image sizes {image_size}")
+    return Schema(
+        image_size=image_size.pop(),
+        heightmap_cells=int(profile["heightmap"]["cells"]),
+        with_truth=truth,
+        terrain_names=tuple(profile["terrain_classes"]),
+    )
+
+
+def _write_dataset(out_root, schema, caches: list[Path], desc, options, writer_options) -> None:
+    """The dataset at ``out_root`` from the cache folders, in order (``DatasetWriter``)."""
+    from tqdm import tqdm
+
+    from forestdata.dataset import DatasetWriter
+
+    with DatasetWriter(out_root, schema, description=desc, **writer_options) as writer:
+        for folder in tqdm(caches, desc="writing", unit="episode", disable=not options.progress):
+            writer.add_episode(load_cache(folder, schema))
 
 
 def convert(
@@ -104,9 +176,6 @@ def convert(
 
     from tqdm import tqdm
 
-    from forestdata.dataset import DatasetWriter
-    from forestdata.schema import Schema
-
     options = options or Options()
     profile = profile if isinstance(profile, Profile) else load_profile(profile)
     out_root = Path(out_root).absolute()
@@ -115,30 +184,11 @@ def convert(
     sites_file = read_sites_file(Path(bag_dir))
     trajs = find_trajectories(Path(bag_dir), sites_file)
     names = resolve_sites(trajs, profile, sites_file, site)
-    work = work_dir_for(out_root)
-    if work.exists() and not resume:
-        shutil.rmtree(work)
-    work.mkdir(parents=True, exist_ok=True)
-
-    todo, done = [], {}
-    for i, t in enumerate(trajs):
-        s, name = names[t.name]
-        fp = _fingerprint(t, profile, options, s)
-        folder = work / name
-        if (
-            resume
-            and (folder / "episode.json").is_file()
-            and (folder / "fingerprint.json").is_file()
-        ):
-            if json.loads((folder / "fingerprint.json").read_text()) == json.loads(
-                json.dumps(fp, default=str)
-            ):
-                done[name] = folder
-                continue
-        todo.append((t, profile, work, s, name, options, i + 1 if jobs > 1 else 1, fp))
+    work = _prepare_work_dir(out_root, resume)
+    todo, done = _plan(trajs, names, profile, options, work, resume, jobs)
 
     t_start = time.perf_counter()
-    overall = tqdm(
+    bar = tqdm(
         total=len(trajs),
         initial=len(done),
         desc="bags",
@@ -146,62 +196,25 @@ def convert(
         position=0,
         disable=not options.progress,
     )
-    if jobs > 1 and len(todo) > 1:
-        import multiprocessing as mp
-        import os
-
-        threads = max(1, (os.cpu_count() or 1) // jobs)  # no oversubscription
-        with ProcessPoolExecutor(
-            max_workers=jobs,
-            mp_context=mp.get_context("spawn"),
-            initializer=_init_worker,
-            initargs=(threads,),
-        ) as ex:
-            futures = [ex.submit(_run_one, a) for a in todo]
-            for f in as_completed(futures):
-                name, folder = f.result()
-                done[name] = Path(folder)
-                overall.update(1)
-    else:
-        for a in todo:
-            name, folder = _run_one(a)
-            done[name] = Path(folder)
-            overall.update(1)
-    overall.close()
-
+    done.update(_process(todo, jobs, bar))
+    bar.close()
     t_processed = time.perf_counter()
-    metas = [json.loads((done[names[t.name][1]] / "episode.json").read_text()) for t in trajs]
-    truth = all(m["has_truth"] for m in metas) if with_truth is None else with_truth
-    if truth and not all(m["has_truth"] for m in metas):
-        raise BagError("--with-truth: not every bag has a ground-truth topic")
-    image_size = {m["settings"]["image_size"] for m in metas}
-    if len(image_size) != 1:
-        raise BagError(f"episodes were converted with different image sizes {image_size}")
-    schema = Schema(
-        image_size=image_size.pop(),
-        heightmap_cells=int(profile["heightmap"]["cells"]),
-        with_truth=truth,
-        terrain_names=tuple(profile["terrain_classes"]),
-    )
+    caches = [(names[t.name][1], done[names[t.name][1]]) for t in trajs]  # trajectory order
+    schema = _schema([folder for _, folder in caches], profile, with_truth)
     report_dir = work / "reports"
     if report:
         from forestdata.conversion.report import episode_figure
 
-        for t in trajs:
-            name = names[t.name][1]
-            episode_figure(done[name], report_dir / f"{name}.png")
+        for name, folder in caches:
+            episode_figure(folder, report_dir / f"{name}.png")
+    writer_options = {
+        "repo_id": repo_id,
+        "overwrite": overwrite,
+        "use_videos": use_videos,
+        "max_episode_frames": max_episode_frames,
+    }
     desc = f"Converted from {len(trajs)} bag(s) with profile '{profile.name}'."
-    with DatasetWriter(
-        out_root,
-        schema,
-        repo_id=repo_id,
-        overwrite=overwrite,
-        description=desc,
-        use_videos=use_videos,
-        max_episode_frames=max_episode_frames,
-    ) as writer:
-        for t in tqdm(trajs, desc="writing", unit="episode", disable=not options.progress):
-            writer.add_episode(load_cache(done[names[t.name][1]], schema))
+    _write_dataset(out_root, schema, [f for _, f in caches], desc, options, writer_options)
     if timings is not None:
         timings.update(process_s=t_processed - t_start, write_s=time.perf_counter() - t_processed)
     if report:

@@ -32,13 +32,14 @@ def _cumulative(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.concatenate([np.zeros((1, y.shape[1])), np.cumsum(inc, axis=0)])
 
 
-def _interp_rows(tq: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+def interp_rows(tq: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Each column of samples ``y`` (K, D) at times ``t`` linearly interpolated at ``tq``."""
     return np.stack([np.interp(tq, t, y[:, i]) for i in range(y.shape[1])], axis=1)
 
 
 def interval_gyro(stamps: np.ndarray, imu_t: np.ndarray, gyro: np.ndarray) -> np.ndarray:
     """Integrated gyro (rotation vector, rad) over each scan interval ``(K-1, 3)``."""
-    G = _interp_rows(stamps, imu_t, _cumulative(imu_t, gyro))
+    G = interp_rows(stamps, imu_t, _cumulative(imu_t, gyro))
     return np.diff(G, axis=0)
 
 
@@ -90,7 +91,7 @@ def smooth_positions_imu(
     # IMU samples inside the span, plus the stamps themselves
     sel = (imu_t > stamps[0]) & (imu_t < stamps[-1])
     t = np.unique(np.concatenate([stamps, imu_t[sel]]))
-    f = _interp_rows(t, imu_t, acc_base)
+    f = interp_rows(t, imu_t, acc_base)
     j = np.clip(np.searchsorted(stamps, t, side="right") - 1, 0, k - 2)
     s = (t - stamps[j]) / (stamps[j + 1] - stamps[j])
     rv = so3_log(np.swapaxes(R_scans[:-1], 1, 2) @ R_scans[1:])  # per interval
@@ -98,7 +99,7 @@ def smooth_positions_imu(
     a_map = np.einsum("nij,nj->ni", Rt, f) - GRAVITY
     V = _cumulative(t, a_map)  # velocity change since stamps[0]
     D = _cumulative(t, V)  # position change with zero initial velocity
-    Vs, Ds = _interp_rows(stamps, t, V), _interp_rows(stamps, t, D)
+    Vs, Ds = interp_rows(stamps, t, V), interp_rows(stamps, t, D)
     dt_all = np.diff(stamps)
     dv = np.diff(Vs, axis=0)
     dp = np.diff(Ds, axis=0) - Vs[:-1] * dt_all[:, None]

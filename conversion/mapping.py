@@ -54,8 +54,8 @@ def export_map(
     pos = np.stack(table.column("pose.position").to_numpy(zero_copy_only=False))[order]
     quat = np.stack(table.column("pose.orientation").to_numpy(zero_copy_only=False))[order]
     grid = ep["quality"].get("grid_start", None)
-    T_map_B = transform_from_quat(quat, pos)
-    T_BL = np.asarray(settings["T_base_lidar"])
+    T_map_base = transform_from_quat(quat, pos)
+    T_base_lidar = np.asarray(settings["T_base_lidar"])
     grid_t = float(settings.get("grid_start", grid or 0.0)) + DT * np.arange(len(pos))
     clouds = []
     with BagSet(paths, settings.get("assume_serialization")) as bag:
@@ -68,7 +68,8 @@ def export_map(
             inside = (scan.times >= grid_t[0]) & (scan.times <= grid_t[-1])
             if not inside.any():
                 continue
-            P = interpolate_poses(grid_t, T_map_B, scan.times[inside]) @ T_BL  # per point
+            # T_map_lidar at each point's own time
+            P = interpolate_poses(grid_t, T_map_base, scan.times[inside]) @ T_base_lidar
             pts = np.einsum("nij,nj->ni", P[:, :3, :3], scan.points[inside]) + P[:, :3, 3]
             pc = o3d.geometry.PointCloud()
             pc.points = o3d.utility.Vector3dVector(pts)

@@ -1,9 +1,10 @@
 """Lidar odometry: scan-to-local-map point-to-plane registration, seeded by constant velocity
 (or by kiss-icp).
 
-Frames: ``L0`` is the lidar frame at the first scan; ``LidarOdometry.register`` returns the pose
-``T_L0_L`` of the lidar at the scan's ``stamp`` (its latest point: scans are deskewed to the
-end of the scan) and the deskewed points in the lidar frame at that time.
+Frames: ``lidar0`` is the lidar frame at the first scan; ``LidarOdometry.register`` returns the
+pose ``T_lidar0_lidar`` of the lidar at the scan's ``stamp`` (its latest point: scans are
+deskewed to the end of the scan); ``deskew_points`` moves any of the scan's points into the
+lidar frame at that time.
 
 Refinement (``refine``): each scan is registered by Open3D ``registration_icp`` with
 ``TransformationEstimationPointToPlane`` against a local map of the last ``map_scans``
@@ -92,14 +93,14 @@ class LidarOdometry:
         self._since_target = 0
         self._key_pose = np.eye(4)  # pose of the last scan added to the local map
         self._kiss_prev: np.ndarray | None = None
-        self.pose = np.eye(4)  # refined (or kiss-icp) pose of the last scan, T_L0_L
+        self.pose = np.eye(4)  # refined (or kiss-icp) pose of the last scan, T_lidar0_lidar
         self._prev_pose = np.eye(4)
         self._skewed = False
         self._t_range = (0.0, 0.0)
         self.equal_time_scans = 0
 
     def register(self, scan: Scan) -> np.ndarray:
-        """Register one scan; returns its pose ``T_L0_L`` at ``scan.stamp``.
+        """Register one scan; returns its pose ``T_lidar0_lidar`` at ``scan.stamp``.
 
         The odometry gets every ``subsample``-th point in range (the registration voxelizes
         anyway): up to ``refinement.max_range`` when seeded by constant velocity, up to
@@ -242,13 +243,13 @@ class LidarOdometry:
 
 def gravity_rotation(
     t: np.ndarray,
-    acc: np.ndarray,
-    gyro: np.ndarray,
-    R_base_imu: np.ndarray,
+    acc_base: np.ndarray,
+    gyro_base: np.ndarray,
     t_start: float,
     still_seconds: float,
     gyro_still: float,
     orientation: np.ndarray | None = None,
+    R_base_imu: np.ndarray | None = None,
 ) -> tuple[np.ndarray, str]:
     """Rotation ``R_map_base0`` that levels the base at ``t_start`` (zero yaw), and the method.
 
@@ -256,34 +257,35 @@ def gravity_rotation(
     (within 2 s before or after) in which the gyro stays below ``gyro_still`` (rad/s) and the
     force norm is within 0.5 m/s^2 of 9.81 (the robot stands still: the force is -gravity).
     Without such a window: the IMU's own orientation estimate at ``t_start`` when the messages
-    carry one (``orientation`` (K, 4) w, x, y, z of the IMU in a gravity-aligned frame; method
-    ``imu_orientation``), else the mean force over the 0.5 s around ``t_start`` (method
-    ``mean_force_moving``: tilted by accelerations). ``acc``, ``gyro`` (K, 3) in the IMU frame.
+    carry one (``orientation`` (K, 4) w, x, y, z of the IMU in a gravity-aligned frame, with
+    ``R_base_imu`` the IMU's mounting; method ``imu_orientation``), else the mean force over
+    the 0.5 s around ``t_start`` (method ``mean_force_moving``: tilted by accelerations).
+    ``acc_base``, ``gyro_base`` (K, 3) in the base frame, at times ``t`` (K,) s.
     """
     from forestdata.geometry import quat_to_matrix, rot_z, rotation_between, yaw_of
 
     if len(t) == 0:
         return np.eye(3), "none (no IMU)"
-    f_base = acc @ R_base_imu.T
-    w = np.linalg.norm(gyro, axis=1)
+    w = np.linalg.norm(gyro_base, axis=1)
     sel = (t >= t_start - 2.0) & (t <= t_start + 2.0 + still_seconds)
     idx = np.flatnonzero(sel)
     if idx.size:
         hz = max(1, int(round(still_seconds * len(t) / max(t[-1] - t[0], 1e-9))))
-        still = (w[idx] < gyro_still) & (np.abs(np.linalg.norm(f_base[idx], axis=1) - 9.81) < 0.5)
+        force = np.linalg.norm(acc_base[idx], axis=1)
+        still = (w[idx] < gyro_still) & (np.abs(force - 9.81) < 0.5)
         run = np.convolve(still.astype(float), np.ones(hz), "valid")
         ok = np.flatnonzero(run >= hz)
         if ok.size:
             j = idx[ok[0]]
-            g = f_base[j : j + hz].mean(axis=0)
+            g = acc_base[j : j + hz].mean(axis=0)
             return rotation_between(g, [0.0, 0.0, 1.0]), "still_imu"
-    if orientation is not None and len(orientation):
+    if orientation is not None and len(orientation) and R_base_imu is not None:
         q = orientation[int(np.argmin(np.abs(t - t_start)))]
         if np.all(np.isfinite(q)) and abs(np.linalg.norm(q) - 1.0) < 0.01:
-            R_w_b = quat_to_matrix(q) @ R_base_imu.T
-            return rot_z(-yaw_of(R_w_b)) @ R_w_b, "imu_orientation"
+            R_world_base = quat_to_matrix(q) @ R_base_imu.T
+            return rot_z(-yaw_of(R_world_base)) @ R_world_base, "imu_orientation"
     sel = np.abs(t - t_start) <= 0.25
-    g = f_base[sel].mean(axis=0) if sel.any() else f_base[:10].mean(axis=0)
+    g = acc_base[sel].mean(axis=0) if sel.any() else acc_base[:10].mean(axis=0)
     return rotation_between(g, [0.0, 0.0, 1.0]), "mean_force_moving"
 
 

@@ -20,7 +20,7 @@ below in ``DEFAULTS``):
   ``window_m`` (see ``conversion.heightmap``).
 - ``camera``: ``image_size``; ``command_timeout`` (s); ``imu_timeout`` (s);
   ``gravity``: ``still_seconds``, ``gyro_still`` (rad/s).
-- ``labels``: the label trajectory (``pipeline.label_trajectory``, ``conversion.fusion``).
+- ``labels``: the label trajectory (``labels.label_trajectory``, ``conversion.fusion``).
 - ``sites``: bag stem -> ``{site, trajectory}``; ``terrain_classes``: names in index order.
 """
 
@@ -152,7 +152,9 @@ def shipped_profiles() -> list[str]:
 def load_profile(name_or_path: str | Path) -> Profile:
     """A shipped profile by name (``montmorency``, ``simulator``) or a YAML file by path."""
     path = Path(name_or_path)
-    if path.suffix in (".yaml", ".yml") or path.exists():
+    # a file, or a name with a YAML suffix; any other name is a shipped profile's (a folder of
+    # that name in the working directory, such as the repository's ``simulator/``, is no file)
+    if path.suffix in (".yaml", ".yml") or path.is_file():
         if not path.is_file():
             raise ProfileError(f"profile file {path} does not exist")
         text, source = path.read_text(), str(path)

@@ -1,12 +1,13 @@
 """Per-episode report figure: trajectory, commands vs measured velocity, availability timeline,
-sample camera and heightmap frames. Drawn from an episode cache folder (``pipeline``)."""
+sample camera and heightmap frames. Drawn from an episode cache folder (``cache``), one panel
+function each."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
+from forestdata.conversion.cache import feature_path, read_meta
 
 from forestdata.schema import DT, MODALITIES
 
@@ -19,76 +20,24 @@ def episode_figure(folder: Path, out: Path) -> Path:
     import matplotlib.pyplot as plt
 
     folder = Path(folder)
-    meta = json.loads((folder / "episode.json").read_text())
+    meta = read_meta(folder)
 
     def load(k):
-        p = folder / f"{k}.npy"
+        p = feature_path(folder, k)
         return np.load(p, mmap_mode="r") if p.exists() else None
 
-    pos, avail, action = load("pose.position"), load("observation.available"), load("action")
-    vel, ang = load("observation.velocity.linear"), load("observation.velocity.angular")
-    t = np.arange(len(pos)) * DT
-    yaw_rate = 2 * np.arctan2(ang[:, 3], ang[:, 0]) / DT
-    ok = avail[:, 0]
+    avail = load("observation.available")
+    t = np.arange(len(avail)) * DT
     fig = plt.figure(figsize=(14, 9))
     gs = fig.add_gridspec(3, 4)
-    ax = fig.add_subplot(gs[0:2, 0:2])
-    ax.plot(pos[:, 0], pos[:, 1], label="lidar odometry")
-    tp = load("truth.pose.position")
-    if tp is not None:
-        ax.plot(tp[:, 0], tp[:, 1], "--", label="ground truth")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x (m, map)")
-    ax.set_ylabel("y (m, map)")
-    ax.set_title(f"{meta['trajectory']} ({meta['site']}): trajectory")
-    ax.legend()
-    ax = fig.add_subplot(gs[0, 2:])
-    ax.plot(t, action[:, 0], label="command v (m/s)")
-    ax.plot(t[ok], vel[ok, 0], ".", ms=2, label="measured forward v")
-    ax.legend(fontsize=7)
-    ax.set_title("commands vs measured velocity")
-    ax = fig.add_subplot(gs[1, 2:])
-    ax.plot(t, action[:, 1], label="command w (rad/s)")
-    ax.plot(t[ok], yaw_rate[ok], ".", ms=2, label="measured yaw rate")
-    ax.legend(fontsize=7)
-    ax.set_xlabel("t (s)")
-    ax = fig.add_subplot(gs[2, 0:2])
-    ax.imshow(
-        ~avail.T,
-        aspect="auto",
-        cmap="Reds",
-        interpolation="nearest",
-        extent=[0, t[-1] + DT, len(MODALITIES) - 0.5, -0.5],
-    )
-    ax.set_yticks(range(len(MODALITIES)), MODALITIES, fontsize=7)
-    ax.set_title("availability (red = unavailable)")
-    ax.set_xlabel("t (s)")
-    cam, hm, mask = (
-        load("observation.images.front"),
-        load("observation.lidar.heightmap"),
-        load("observation.lidar.heightmap_mask"),
-    )
+    _trajectory_panel(fig.add_subplot(gs[0:2, 0:2]), load, meta)
+    _velocity_panels(fig.add_subplot(gs[0, 2:]), fig.add_subplot(gs[1, 2:]), load, t, avail)
+    _availability_panel(fig.add_subplot(gs[2, 0:2]), t, avail)
+    cam = load("observation.images.front")
     if cam is None:
         cam = np.load(folder / "camera.npy", mmap_mode="r")
-    k = (
-        int(np.flatnonzero(avail[:, 4])[len(np.flatnonzero(avail[:, 4])) // 2])
-        if avail[:, 4].any()
-        else 0
-    )
-    ax = fig.add_subplot(gs[2, 2])
-    ax.imshow(np.asarray(cam[k]).transpose(1, 2, 0))
-    ax.set_title(f"camera, frame {k}")
-    ax.axis("off")
-    j = (
-        int(np.flatnonzero(avail[:, 3])[len(np.flatnonzero(avail[:, 3])) // 2])
-        if avail[:, 3].any()
-        else 0
-    )
-    ax = fig.add_subplot(gs[2, 3])
-    z = np.where(mask[j], hm[j, 0], np.nan)
-    im = ax.imshow(z, cmap="terrain", extent=[1, -1, -1, 1])
-    fig.colorbar(im, ax=ax, label="mean z (m)")
-    ax.set_title(f"heightmap, frame {j} (up = front)")
+    _camera_panel(fig.add_subplot(gs[2, 2]), cam, avail)
+    _heightmap_panel(fig, fig.add_subplot(gs[2, 3]), load, avail)
     q = meta["quality"].get("truth")
     if q:
         fig.suptitle(
@@ -100,3 +49,67 @@ def episode_figure(folder: Path, out: Path) -> Path:
     fig.savefig(out, dpi=80)
     plt.close(fig)
     return out
+
+
+def _trajectory_panel(ax, load, meta: dict) -> None:
+    pos = load("pose.position")
+    ax.plot(pos[:, 0], pos[:, 1], label="lidar odometry")
+    tp = load("truth.pose.position")
+    if tp is not None:
+        ax.plot(tp[:, 0], tp[:, 1], "--", label="ground truth")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m, map)")
+    ax.set_ylabel("y (m, map)")
+    ax.set_title(f"{meta['trajectory']} ({meta['site']}): trajectory")
+    ax.legend()
+
+
+def _velocity_panels(ax_v, ax_w, load, t: np.ndarray, avail: np.ndarray) -> None:
+    """Commands against the measured forward velocity and yaw rate (where available)."""
+    action = load("action")
+    vel, ang = load("observation.velocity.linear"), load("observation.velocity.angular")
+    yaw_rate = 2 * np.arctan2(ang[:, 3], ang[:, 0]) / DT
+    ok = avail[:, 0]
+    ax_v.plot(t, action[:, 0], label="command v (m/s)")
+    ax_v.plot(t[ok], vel[ok, 0], ".", ms=2, label="measured forward v")
+    ax_v.legend(fontsize=7)
+    ax_v.set_title("commands vs measured velocity")
+    ax_w.plot(t, action[:, 1], label="command w (rad/s)")
+    ax_w.plot(t[ok], yaw_rate[ok], ".", ms=2, label="measured yaw rate")
+    ax_w.legend(fontsize=7)
+    ax_w.set_xlabel("t (s)")
+
+
+def _availability_panel(ax, t: np.ndarray, avail: np.ndarray) -> None:
+    ax.imshow(
+        ~avail.T,
+        aspect="auto",
+        cmap="Reds",
+        interpolation="nearest",
+        extent=[0, t[-1] + DT, len(MODALITIES) - 0.5, -0.5],
+    )
+    ax.set_yticks(range(len(MODALITIES)), MODALITIES, fontsize=7)
+    ax.set_title("availability (red = unavailable)")
+    ax.set_xlabel("t (s)")
+
+
+def _middle_available(flags: np.ndarray) -> int:
+    """The middle one of the frames where ``flags`` holds (0 if none)."""
+    idx = np.flatnonzero(flags)
+    return int(idx[len(idx) // 2]) if len(idx) else 0
+
+
+def _camera_panel(ax, cam, avail: np.ndarray) -> None:
+    k = _middle_available(avail[:, MODALITIES.index("camera")])
+    ax.imshow(np.asarray(cam[k]).transpose(1, 2, 0))
+    ax.set_title(f"camera, frame {k}")
+    ax.axis("off")
+
+
+def _heightmap_panel(fig, ax, load, avail: np.ndarray) -> None:
+    hm, mask = load("observation.lidar.heightmap"), load("observation.lidar.heightmap_mask")
+    j = _middle_available(avail[:, MODALITIES.index("lidar")])
+    z = np.where(mask[j], hm[j, 0], np.nan)
+    im = ax.imshow(z, cmap="terrain", extent=[1, -1, -1, 1])
+    fig.colorbar(im, ax=ax, label="mean z (m)")
+    ax.set_title(f"heightmap, frame {j} (up = front)")

@@ -1,12 +1,33 @@
 """Resampling measurements onto the 0.1 s grid (``schema``: frame ``t`` holds what was measured
 over ``(t - dt, t]`` and the command applied over ``[t, t + dt)``).
 
-All functions take sorted sample times (s) and grid times ``grid`` (N,) and are vectorised.
+Grid times are ``grid0 + k * DT`` (s, ``k = 0 .. N-1``), ``grid0`` the episode's first lidar
+stamp. ``grid_index`` / ``grid_length`` are the two rules that place a time on that grid; the
+other functions take sorted sample times (s) and grid times ``grid`` (N,) and are vectorised.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+
+from forestdata.schema import DT
+
+#: s: grid times are sums of floats; a time this close to a grid time is on it
+_ON_GRID = 1e-9
+
+
+def grid_index(t: float, grid0: float) -> int:
+    """The frame ``k`` whose window ``(t_k - DT, t_k]`` holds time ``t`` (s): the first grid
+    time at or after ``t`` (negative before ``grid0``)."""
+    return math.ceil((t - grid0) / DT - _ON_GRID)
+
+
+def grid_length(t_last: float, grid0: float) -> int:
+    """The number of grid times at or before ``t_last`` (s): the frames of an episode whose
+    last lidar scan is at ``t_last``."""
+    return int(math.floor((t_last - grid0) / DT + _ON_GRID)) + 1
 
 
 def clean_stamps(t: np.ndarray, max_jump: float = 5.0) -> tuple[np.ndarray, dict]:
@@ -44,13 +65,6 @@ def window_mean(t: np.ndarray, values: np.ndarray, grid: np.ndarray, dt: float):
     n = hi - lo
     mean = (c[hi] - c[lo]) / np.maximum(n, 1)[:, None]
     return mean, n > 0
-
-
-def latest_in_window(t: np.ndarray, grid: np.ndarray, dt: float) -> np.ndarray:
-    """Index of the latest sample in ``(g - dt, g]`` per grid time, ``-1`` where none."""
-    hi = np.searchsorted(t, grid, side="right") - 1
-    ok = (hi >= 0) & (t[np.maximum(hi, 0)] > grid - dt)
-    return np.where(ok, hi, -1)
 
 
 def hold_command(t: np.ndarray, cmd: np.ndarray, grid: np.ndarray, timeout: float) -> np.ndarray:

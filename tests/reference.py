@@ -42,7 +42,9 @@ def build_sim_dataset(tmp: Path) -> Path:
     bags.mkdir(parents=True)
     other.mkdir(parents=True)
     simulate(bags, "--seed", "11")  # ROS 1, packets
-    simulate(other, "--seed", "12", "--format", "ros2", "--lidar", "pointcloud2", "--first-index", "1")
+    simulate(
+        other, "--seed", "12", "--format", "ros2", "--lidar", "pointcloud2", "--first-index", "1"
+    )
     sites = yaml.safe_load((bags / "sites.yaml").read_text())
     sites.update(yaml.safe_load((other / "sites.yaml").read_text()))
     for p in other.iterdir():

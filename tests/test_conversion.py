@@ -17,8 +17,9 @@ from forestdata.conversion.lidar import PacketDecoder, PointCloud2Decoder, point
 from forestdata.conversion.profile import ProfileError, load_profile, shipped_profiles
 from forestdata.conversion.resample import (
     clean_stamps,
+    grid_index,
+    grid_length,
     hold_command,
-    latest_in_window,
     window_mean,
 )
 from test_conversion_synthetic import Motion, write_bag
@@ -337,14 +338,24 @@ def test_rolling_map_matches_heightmap_of_its_scans_while_driving_far():
 # --- resampling -----------------------------------------------------------------------------------
 
 
-def test_window_mean_and_latest():
+def test_window_mean():
     t = np.array([0.01, 0.05, 0.12, 0.31])
     v = np.array([[1.0], [3.0], [5.0], [7.0]])
     grid = np.array([0.1, 0.2, 0.3, 0.4])
     mean, ok = window_mean(t, v, grid, 0.1)
     np.testing.assert_allclose(mean[:2, 0], [2.0, 5.0])
     assert ok.tolist() == [True, True, False, True]
-    assert latest_in_window(t, grid, 0.1).tolist() == [1, 2, -1, 3]
+
+
+def test_grid_index_is_the_frame_whose_window_holds_the_time():
+    grid0 = 100.0  # s
+    assert grid_index(grid0, grid0) == 0  # on the grid: that frame
+    assert grid_index(grid0 + 0.3, grid0) == 3
+    assert grid_index(grid0 + 0.30001, grid0) == 4  # (0.3, 0.4]
+    assert grid_index(grid0 + 0.29999, grid0) == 3
+    assert grid_index(grid0 - 0.05, grid0) == 0 and grid_index(grid0 - 0.15, grid0) == -1
+    assert grid_length(grid0 + 0.3, grid0) == 4  # grid times 0, 0.1, 0.2, 0.3
+    assert grid_length(grid0 + 0.35, grid0) == 4
 
 
 def test_hold_command_with_timeout():
@@ -389,9 +400,7 @@ def test_real_packet_bag_converts_with_a_user_profile(tmp_path, folder, model):
 
 
 def test_simulator_profile_terrain_classes_match_the_simulator_list():
-    listing = (
-        Path(__file__).resolve().parents[1] / "forestdata" / "simulator" / "TERRAIN_CLASSES.txt"
-    )
+    listing = Path(__file__).resolve().parents[1] / "simulator" / "TERRAIN_CLASSES.txt"
     names = [ln.strip() for ln in listing.read_text().splitlines() if ln.strip()]
     assert load_profile("simulator")["terrain_classes"] == names
 
@@ -468,7 +477,7 @@ def test_lidar_imu_smoother_recovers_velocity_and_gyro_bias():
 
 
 def test_velocity_available_marks_failed_intervals_and_gaps():
-    from forestdata.conversion.pipeline import velocity_available
+    from forestdata.conversion.labels import velocity_available
 
     stamps = np.array([0.0, 0.1, 0.2, 0.3, 0.7, 0.8, 0.9])  # a 0.4 s gap after 0.3
     bad = np.zeros(7, dtype=bool)

@@ -272,6 +272,17 @@ def test_corrupt_scan_is_skipped_and_counted(tmp_path):
     q = json.loads((folder / "episode.json").read_text())["quality"]
     assert q["input"]["lidar"]["corrupt"] == 1
     assert q["input"]["lidar"]["scans"] == 23
+    assert q["input"]["imu"]["corrupt"] == 0 and q["input"]["tf_static"]["corrupt"] == 0
+    # each pass counts into its own counter: reading another topic changes no other count
+    from collections import Counter
+
+    from forestdata.conversion.bag import BagSet
+
+    with BagSet([bag]) as b:
+        lidar, imu = Counter(), Counter()
+        n = sum(1 for _ in b.messages({"lidar": "/velodyne_points"}, lidar))
+        sum(1 for _ in b.messages({"imu": "/imu/data"}, imu))
+    assert n == 23 and lidar == {"lidar": 1} and imu == {}
 
 
 def test_clock_jump_is_a_clear_error(tmp_path):

@@ -1,0 +1,130 @@
+"""The small streams (first pass): IMU, command, wheel odometry, ground truth, terrain.
+
+``read_small_streams`` reads them in one streaming pass as time-sorted arrays (out-of-order
+samples sorted, duplicate and non-finite stamps dropped, all counted) and rotates the IMU
+into the base frame once, right after reading: every later stage (gravity, failures, the
+label trajectory, the IMU feature) uses the base-frame ``Streams.imu``.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+from forestdata.conversion.bag import BagSet, stamp_of
+from forestdata.conversion.resample import clean_stamps
+
+SMALL_ROLES = ("imu", "command", "wheel_odometry", "ground_truth", "terrain")
+
+
+@dataclass
+class Imu:
+    """IMU samples in the base frame.
+
+    ``t`` (K,) s; ``acc`` (K, 3) specific force (m/s^2) and ``gyro`` (K, 3) rate (rad/s),
+    both rotated into base; ``orientation`` (K, 4) the messages' own estimate of the IMU's
+    attitude (w, x, y, z, IMU frame in a gravity-aligned frame, as recorded); ``R_base_imu``
+    (3, 3) the mounting rotation, for that estimate. Samples with non-finite values are kept
+    (the IMU feature marks their frames unavailable).
+    """
+
+    t: np.ndarray
+    acc: np.ndarray
+    gyro: np.ndarray
+    orientation: np.ndarray
+    R_base_imu: np.ndarray
+
+    @classmethod
+    def in_base(cls, rows: np.ndarray, T_base_imu: np.ndarray) -> Imu:
+        """From rows ``[t, acc (3), gyro (3), orientation (4)]`` in the IMU frame."""
+        R_base_imu = T_base_imu[:3, :3]
+        acc_base = rows[:, 1:4] @ R_base_imu.T
+        gyro_base = rows[:, 4:7] @ R_base_imu.T
+        return cls(rows[:, 0], acc_base, gyro_base, rows[:, 7:11], R_base_imu)
+
+
+@dataclass
+class Streams:
+    """The small streams of a trajectory, sorted by stamp (s)."""
+
+    imu: Imu
+    command: np.ndarray  # (K, 3): t, linear x (m/s), angular z (rad/s)
+    wheel_odometry: np.ndarray  # (K, 2): t, forward speed (m/s)
+    ground_truth: np.ndarray  # (K, 8): t, world position (m), orientation (w, x, y, z) of base
+    terrain: tuple[np.ndarray, list[str]]  # stamps (K,), class names
+    counts: dict  # per stream: sorting / dropping counts (``clean_stamps``) and corrupt messages
+
+    @property
+    def has_truth(self) -> bool:
+        return len(self.ground_truth) >= 2
+
+
+def _vec(v) -> list[float]:
+    return [v.x, v.y, v.z]
+
+
+def _imu_row(msg, t: float) -> list[float]:
+    o = msg.orientation
+    return [t, *_vec(msg.linear_acceleration), *_vec(msg.angular_velocity), o.w, o.x, o.y, o.z]
+
+
+def _command_row(msg, t: float) -> list[float]:
+    twist = getattr(msg, "twist", msg)  # Twist or TwistStamped
+    return [t, twist.linear.x, twist.angular.z]
+
+
+def _wheel_row(msg, t: float) -> list[float]:
+    return [t, msg.twist.twist.linear.x]
+
+
+def _truth_row(msg, t: float) -> list[float]:
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    return [t, p.x, p.y, p.z, q.w, q.x, q.y, q.z]
+
+
+#: numeric stream -> (row of a message at its stamp, row width)
+_ROWS = {
+    "imu": (_imu_row, 11),
+    "command": (_command_row, 3),
+    "wheel_odometry": (_wheel_row, 2),
+    "ground_truth": (_truth_row, 8),
+}
+
+
+def read_small_streams(
+    bag: BagSet,
+    roles: dict[str, str],
+    t_end: float | None,
+    T_base_imu: np.ndarray,
+    corrupt: Counter | None = None,
+) -> Streams:
+    """One pass over the small streams' topics (up to log time ``t_end`` s); undecodable
+    messages are counted in ``corrupt`` (per role) as well as in ``Streams.counts``."""
+    corrupt = Counter() if corrupt is None else corrupt
+    rows: dict[str, list] = {r: [] for r in SMALL_ROLES}
+    topics = {r: roles[r] for r in SMALL_ROLES if r in roles}
+    for role, log_time, msg in bag.messages(topics, corrupt):
+        if t_end is not None and log_time > t_end:
+            break
+        t = stamp_of(msg, log_time)
+        rows[role].append((t, str(msg.data)) if role == "terrain" else _ROWS[role][0](msg, t))
+    out, counts = {}, {}
+    for role, (_, width) in _ROWS.items():
+        a = np.asarray(rows[role], dtype=np.float64).reshape(-1, width)
+        order, counts[role] = clean_stamps(a[:, 0])
+        a = a[order]
+        out[role] = a[np.isfinite(a[:, 1:]).all(axis=1) | (role == "imu")]
+    t_terrain = np.array([x[0] for x in rows["terrain"]], dtype=np.float64)
+    order, counts["terrain"] = clean_stamps(t_terrain)
+    terrain = (t_terrain[order], [rows["terrain"][i][1] for i in order])
+    for role in SMALL_ROLES:
+        counts[role]["corrupt"] = corrupt[role]
+    return Streams(
+        Imu.in_base(out["imu"], T_base_imu),
+        out["command"],
+        out["wheel_odometry"],
+        out["ground_truth"],
+        terrain,
+        counts,
+    )
