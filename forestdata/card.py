@@ -1,4 +1,6 @@
-"""The dataset card (``README.md`` of a dataset root) from the template in ``cards/``."""
+"""Cards from the templates in ``cards/`` (installed as ``forestdata.cards``): ``template``
+loads one (the dataset card here, the model card in ``forestdata.models.train``);
+``dataset_card`` renders the ``README.md`` of a dataset root."""
 
 from __future__ import annotations
 
@@ -6,12 +8,12 @@ from importlib.resources import files
 from string import Template
 
 from forestdata import __version__
-from forestdata.dataset import availability_fraction, part_label
-from forestdata.schema import FPS, MODALITIES, Schema
+from forestdata.schema import FPS, MODALITIES, Schema, availability_fraction, part_label
 
 
 def template(name: str) -> Template:
-    """A card template shipped in ``cards/`` (installed as ``forestdata.cards``)."""
+    """The card template ``cards/<name>`` (``dataset_card.md``, ``model_card.md``), read from the
+    installed package ``forestdata.cards``."""
     return Template(files("forestdata.cards").joinpath(name).read_text())
 
 
@@ -23,6 +25,7 @@ def dataset_card(
     schema = Schema.from_dict(meta["schema"])
     frames = sum(e["num_frames"] for e in episodes)
     avail = availability_fraction(episodes)
+    grid = schema.heightmap
     return template("dataset_card.md").substitute(
         license=license,
         repo_id=meta["repo_id"],
@@ -38,6 +41,9 @@ def dataset_card(
         duration_min=f"{frames / FPS / 60:.1f}",
         num_frames=frames,
         with_truth="yes" if schema.with_truth else "no",
+        heightmap_cells=grid.cells,
+        heightmap_size_m=f"{grid.size_m:g}",
+        heightmap_cell_cm=f"{100 * grid.cell_m:.3g}",
         availability_rows="\n".join(f"| {m} | {avail[m]:.3f} |" for m in MODALITIES),
         episode_rows="\n".join(
             f"| {e['episode_index']} | {e['trajectory']} | {part_label(e)} | {e['site']} "

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from forestdata.card import dataset_card
 from forestdata.schema import (
     CODEBASE_VERSION,
     EPISODE_META_FILE,
@@ -313,8 +314,6 @@ class DatasetWriter:
             "episodes": self._episodes,
         }
         (self._tmp / "meta" / EPISODE_META_FILE).write_text(json.dumps(meta, indent=1))
-        from forestdata.card import dataset_card
-
         (self._tmp / "README.md").write_text(dataset_card(meta, **self.card))
         if self.root.exists():  # overwrite: swap only now that the new dataset is complete
             old = self.root.parent / f".{self.root.name}.old-{uuid.uuid4().hex[:8]}"
@@ -360,20 +359,6 @@ def write_dataset(
         for episode in episodes:
             writer.add_episode(episode)
     return writer.root
-
-
-def part_label(entry: dict) -> str:
-    """``k/n`` for a metadata entry that is part ``k`` (from 1) of ``n`` of its trajectory."""
-    return f"{entry.get('part_index', 0) + 1}/{entry.get('part_count', 1)}"
-
-
-def availability_fraction(episodes: list[dict]) -> dict[str, float]:
-    """Fraction of frames holding each modality, pooled over episode metadata entries."""
-    frames = sum(e["num_frames"] for e in episodes)
-    return {
-        m: sum(e["quality"]["modality_fraction"][m] * e["num_frames"] for e in episodes) / frames
-        for m in MODALITIES
-    }
 
 
 def read_episode_meta(root: str | os.PathLike) -> dict:

@@ -48,6 +48,14 @@ def quat_conj(q: np.ndarray) -> np.ndarray:
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
+def quat_from_yaw(yaw: np.ndarray) -> np.ndarray:
+    """Quaternions ``(..., 4)`` of rotations about z by ``yaw`` radians (``w >= 0``)."""
+    half = 0.5 * np.asarray(yaw, dtype=np.float64)
+    o = np.zeros_like(half)
+    q = np.stack([np.cos(half), o, o, np.sin(half)], axis=-1)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` (normalised first)."""
     w, x, y, z = np.moveaxis(quat_canonical(q), -1, 0)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from forestdata.dataset import availability_fraction, part_label, read_episode_meta
-from forestdata.schema import FPS
+from forestdata.dataset import read_episode_meta
+from forestdata.schema import FPS, availability_fraction, part_label
 
 
 def summarize(root: str | os.PathLike) -> str:

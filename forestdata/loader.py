@@ -22,8 +22,14 @@ from pathlib import Path
 
 import numpy as np
 
-from forestdata.dataset import availability_fraction, read_episode_meta
-from forestdata.schema import MODALITIES, MODEL_MODALITIES, Schema
+from forestdata.dataset import read_episode_meta
+from forestdata.schema import (
+    HEIGHTMAP_CHANNELS,
+    MODALITIES,
+    MODEL_MODALITIES,
+    Schema,
+    availability_fraction,
+)
 
 IMAGE_KEY = "observation.images.front"
 HEIGHTMAP_MASK_KEY = "observation.lidar.heightmap_mask"
@@ -173,12 +179,12 @@ class ForestDataset:
                 mean = sums / max(count, 1)
                 std = np.sqrt(np.maximum(sq / max(count, 1) - mean**2, 0.0))
             elif key == "observation.lidar.heightmap":
-                chans = [[] for _ in range(3)]
+                chans = [[] for _ in HEIGHTMAP_CHANNELS]
                 for e in eps:
                     keep = e["observation.available"][:, j]
                     x, m = e[key][keep], e[HEIGHTMAP_MASK_KEY][keep]
-                    for c in range(3):
-                        chans[c].append(x[:, c][m])
+                    for c, values in enumerate(chans):
+                        values.append(x[:, c][m])
                 vals = [np.concatenate(c) if c else np.zeros(0) for c in chans]
                 mean = np.array([v.mean() if v.size else 0.0 for v in vals])
                 std = np.array([v.std() if v.size else 1.0 for v in vals])

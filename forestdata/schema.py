@@ -30,11 +30,29 @@ FILL_VALUE: float = 0.0
 
 #: Heightmap channels, in order.
 HEIGHTMAP_CHANNELS: tuple[str, ...] = ("mean_z", "std_z", "mean_intensity")
-#: Side of the heightmap square centred on the robot, metres.
-HEIGHTMAP_SIZE_M: float = 2.0
+
+
+@dataclass(frozen=True)
+class HeightmapGeometry:
+    """The heightmap grid: ``cells x cells`` square cells over a square of side ``size_m``
+    (metres) centred on the base origin, gravity-aligned, rotated with the heading (row 0 = the
+    front edge, column 0 = the left edge)."""
+
+    cells: int
+    size_m: float
+
+    @property
+    def cell_m(self) -> float:
+        """Side of one cell, metres."""
+        return self.size_m / self.cells
+
+
+#: The heightmap geometry, in one place: 64 x 64 cells over 2 m (3.1 cm cells). The cell count
+#: is a ``Schema`` setting (``heightmap_cells``, this by default); the side is fixed. The
+#: converter's defaults (``conversion/profile.py``, ``conversion/heightmap.py``) are these.
+HEIGHTMAP = HeightmapGeometry(cells=64, size_m=2.0)
 
 DEFAULT_IMAGE_SIZE: int = 64
-DEFAULT_HEIGHTMAP_CELLS: int = 64
 
 #: The LeRobot codebase version the datasets are written in.
 CODEBASE_VERSION: str = "v3.0"
@@ -71,7 +89,7 @@ class Schema:
     """The features of one dataset (image size and truth features are settings)."""
 
     image_size: int = DEFAULT_IMAGE_SIZE
-    heightmap_cells: int = DEFAULT_HEIGHTMAP_CELLS
+    heightmap_cells: int = HEIGHTMAP.cells
     with_truth: bool = False
     terrain_names: tuple[str, ...] = ()
     features: dict[str, Feature] = field(init=False, repr=False, compare=False)
@@ -85,6 +103,11 @@ class Schema:
     @property
     def keys(self) -> list[str]:
         return list(self.features)
+
+    @property
+    def heightmap(self) -> HeightmapGeometry:
+        """The heightmap grid of this dataset (``heightmap_cells`` over ``HEIGHTMAP.size_m``)."""
+        return HeightmapGeometry(cells=self.heightmap_cells, size_m=HEIGHTMAP.size_m)
 
     def modality_features(self, modality: str) -> list[Feature]:
         return [f for f in self.features.values() if f.modality == modality]
@@ -156,7 +179,7 @@ def _features(s: Schema) -> list[Feature]:
             ["channel", "row", "col"],
             "m, m, intensity",
             f"channels {', '.join(HEIGHTMAP_CHANNELS)} of the registered lidar points per cell "
-            f"of a {HEIGHTMAP_SIZE_M:g} m square centred on the robot, gravity-aligned, rotated "
+            f"of a {s.heightmap.size_m:g} m square centred on the robot, gravity-aligned, rotated "
             "with the heading (row 0 = front, col 0 = left); mean_z relative to the base "
             f"origin; empty cells hold {FILL_VALUE} and are false in the mask",
             modality="lidar",
@@ -266,3 +289,20 @@ MODEL_MODALITIES: dict[str, tuple[str, str]] = {
     "lidar": ("observation.lidar.heightmap", "lidar"),
     "camera": ("observation.images.front", "camera"),
 }
+
+
+# --- episode metadata entries (``meta/EPISODE_META_FILE``, one per LeRobot episode) -----------
+
+
+def part_label(entry: dict) -> str:
+    """``k/n`` for a metadata entry that is part ``k`` (from 1) of ``n`` of its trajectory."""
+    return f"{entry.get('part_index', 0) + 1}/{entry.get('part_count', 1)}"
+
+
+def availability_fraction(episodes: list[dict]) -> dict[str, float]:
+    """Fraction of frames holding each modality, pooled over episode metadata entries."""
+    frames = sum(e["num_frames"] for e in episodes)
+    return {
+        m: sum(e["quality"]["modality_fraction"][m] * e["num_frames"] for e in episodes) / frames
+        for m in MODALITIES
+    }

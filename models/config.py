@@ -26,6 +26,15 @@ VECTOR_SIZES: dict[str, int] = {
     if len(_FEATURES[key].shape) == 1
 }
 IMAGE_MODALITIES: tuple[str, ...] = ("lidar", "camera")
+#: The evaluation's modality conditions (the paper's): the modalities a model may filter with.
+CONDITIONS: dict[str, tuple[str, ...]] = {
+    "all": MODALITY_NAMES,
+    "vision": ("camera",),
+    "proprioception": ("linear_velocity", "angular_velocity", "accelerometer"),
+    "lidar": ("lidar",),
+    "no-camera": ("linear_velocity", "angular_velocity", "accelerometer", "lidar"),
+    "exteroception": ("camera", "lidar"),
+}
 
 
 @dataclass

@@ -142,6 +142,12 @@ def pool_arrays(
     return out
 
 
+def episode_window(ds, episode: int) -> dict:
+    """The whole episode as one window (the loader's layout, ``(N, ...)`` tensors)."""
+    n = len(ds.arrays(episode)["action"])
+    return ds.windows([episode], length=n, stride=n).batch([0], squeeze=True)
+
+
 def prepare_inputs(
     batch: dict[str, torch.Tensor],
     normalizer: Normalizer,

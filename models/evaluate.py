@@ -23,29 +23,16 @@ from typing import Any
 
 import numpy as np
 import torch
-from forestdata.models.config import MODALITY_NAMES
+from forestdata.models.config import CONDITIONS, MODALITY_NAMES
+from forestdata.models.data import episode_window
 from forestdata.models.distributions import integrate_poses
 
 from forestdata.loader import load_episodes
 from forestdata.schema import DT
 
-CONDITIONS: dict[str, tuple[str, ...]] = {
-    "all": MODALITY_NAMES,
-    "vision": ("camera",),
-    "proprioception": ("linear_velocity", "angular_velocity", "accelerometer"),
-    "lidar": ("lidar",),
-    "no-camera": ("linear_velocity", "angular_velocity", "accelerometer", "lidar"),
-    "exteroception": ("camera", "lidar"),
-}
 HORIZONS: dict[str, int] = {"1s": 10, "3s": 30}
 #: Frames of context before the first evaluated start (the filter's warm-up), 1 s.
 MIN_CONTEXT = 10
-
-
-def episode_window(ds, episode: int) -> dict:
-    """The whole episode as one window (the loader's layout, ``(N, ...)`` tensors)."""
-    n = len(ds.arrays(episode)["action"])
-    return ds.windows([episode], length=n, stride=n).batch([0], squeeze=True)
 
 
 def start_frames(n_frames: int, horizon: int, stride: int = 1, min_context: int = MIN_CONTEXT):
@@ -218,7 +205,7 @@ def run_fold(
             if not done:
                 train(
                     name,
-                    data_root,
+                    ds,
                     folder,
                     preset=preset,
                     exclude_trajectories=[held],
@@ -263,13 +250,14 @@ def run_folds(
     base = dict(models=list(models), data_root=data_root, out_dir=out_dir, **kwargs)
     if jobs <= 1 or len(folds) <= 1:
         return [run_fold(fold=k, **base) for k in folds]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
+
+    from forestdata.workers import worker_pool
 
     overrides = {**(kwargs.get("overrides") or {}), "train.threads": 1}
     base.update(overrides=overrides, progress=False)
     paths: dict[int, Path] = {}
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as pool:
+    with worker_pool(min(jobs, len(folds)), threads=1) as pool:
         futures = {pool.submit(_run_fold_worker, {**base, "fold": k}): k for k in folds}
         for fut in as_completed(futures):
             k = futures[fut]

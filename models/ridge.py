@@ -39,7 +39,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from forestdata.models.config import MODALITY_NAMES
+from forestdata.models.config import CONDITIONS, MODALITY_NAMES
+from forestdata.models.data import episode_window
 from forestdata.models.distributions import yaw_quaternion
 
 from forestdata.schema import DT
@@ -244,8 +245,6 @@ class RidgeModel:
         lam: float | None = None,
     ) -> RidgeModel:
         """Fit on every start ``t`` (every ``stride``-th) of the episodes with ``t+H`` inside."""
-        from forestdata.models.evaluate import CONDITIONS, episode_window
-
         if not episodes:
             raise ValueError("ridge: fit needs at least one training episode")
         conditions = CONDITIONS if conditions is None else conditions

@@ -18,29 +18,11 @@ from pathlib import Path
 import numpy as np
 
 from forestdata.dataset import Episode, write_dataset
+from forestdata.geometry import quat_from_yaw, quat_mul
 from forestdata.schema import DT, MODALITIES, Schema
 
 TRACTION = {"grip": 1.0, "ice": 0.35}
 COLOUR = {"grip": (90, 90, 90), "ice": (235, 240, 250)}
-
-
-def _yaw_quat(angle: np.ndarray) -> np.ndarray:
-    return np.stack(
-        [np.cos(angle / 2), np.zeros_like(angle), np.zeros_like(angle), np.sin(angle / 2)], -1
-    )
-
-
-def _quat_mul(q: np.ndarray, r: np.ndarray) -> np.ndarray:
-    w1, x1, y1, z1 = q
-    w2, x2, y2, z2 = r
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
-    )
 
 
 def _segments(rng: np.random.Generator, n: int, low: int, high: int) -> np.ndarray:
@@ -72,7 +54,7 @@ def make_traction_episode(
         v[t] = v[t - 1] + 0.5 * (k[t - 1] * action[t - 1, 0] - v[t - 1])
         w[t] = w[t - 1] + 0.5 * (k[t - 1] * action[t - 1, 1] - w[t - 1])
     lin = np.stack([v + rng.normal(0, 0.01, n), np.zeros(n), np.zeros(n)], 1)
-    rot = _yaw_quat(w * DT)
+    rot = quat_from_yaw(w * DT)
     pos = np.zeros((n, 3))
     ori = np.zeros((n, 4))
     ori[0] = (1, 0, 0, 0)
@@ -80,7 +62,7 @@ def make_traction_episode(
     for t in range(1, n):
         pos[t] = pos[t - 1] + np.array([np.cos(yaw), np.sin(yaw), 0.0]) * v[t] * DT
         yaw += w[t] * DT
-        ori[t] = _quat_mul(ori[t - 1], rot[t])
+        ori[t] = quat_mul(ori[t - 1], rot[t])
         ori[t] /= np.linalg.norm(ori[t])
     acc = np.stack([np.gradient(v, DT) + rng.normal(0, 0.05, n), w * v, np.full(n, 9.81)], 1)
 

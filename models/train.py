@@ -17,9 +17,7 @@ import json
 import platform
 import time
 from datetime import UTC, datetime
-from importlib.resources import files
 from pathlib import Path
-from string import Template
 from typing import Any
 
 import numpy as np
@@ -43,7 +41,8 @@ from forestdata.models.predictor import (
 from forestdata.models.rssm import MRSSM
 from forestdata.models.zoo import get_entry
 
-from forestdata.loader import WindowDataset, load_episodes
+from forestdata.card import template
+from forestdata.loader import ForestDataset, WindowDataset, load_episodes
 
 CHECKPOINT_FILE = "checkpoint.pt"
 CURVES_CSV = "curves.csv"
@@ -111,15 +110,6 @@ def plot_curves(out: Path, rows: list[dict]) -> None:
     plt.close(fig)
 
 
-def card_template() -> Template:
-    """The model card template ``cards/model_card.md`` (installed as ``forestdata.cards``)."""
-    try:
-        text = files("forestdata.cards").joinpath("model_card.md").read_text()
-    except (ModuleNotFoundError, FileNotFoundError):
-        text = (Path(__file__).resolve().parents[1] / "cards" / "model_card.md").read_text()
-    return Template(text)
-
-
 def write_model_card(out: Path, results: str | None = None) -> Path:
     """Render ``model_card.md`` from the folder's config and meta; ``results``: markdown for
     the results section (kept from the existing card when ``None``)."""
@@ -130,7 +120,7 @@ def write_model_card(out: Path, results: str | None = None) -> Path:
     if results is None and RESULTS_BEGIN in old:
         results = old.split(RESULTS_BEGIN, 1)[1].split(RESULTS_END, 1)[0].strip()
     final = meta.get("final_losses", {})
-    text = card_template().substitute(
+    text = template(CARD_FILE).substitute(
         model=meta["model"],
         description=meta["description"],
         date=meta["date"],
@@ -226,8 +216,7 @@ def heldout_openloop_errors(
 
 def _data_meta(
     model_name: str,
-    ds,
-    data_root: Path,
+    ds: ForestDataset,
     episodes: list[int],
     sites: list[str] | None,
     exclude_trajectories: list[str] | None,
@@ -237,7 +226,7 @@ def _data_meta(
         "model": model_name,
         "description": get_entry(model_name).description,
         "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "data_root": str(Path(data_root).resolve()),
+        "data_root": str(Path(ds.root).resolve()),
         "sites": sorted({ds.episodes[e]["site"] for e in episodes}),
         "site_filter": sites,
         "train_trajectories": [ds.episodes[e]["trajectory"] for e in episodes],
@@ -246,28 +235,33 @@ def _data_meta(
     }
 
 
+def _loaded(data: str | Path | ForestDataset) -> ForestDataset:
+    """``data`` itself when already loaded (its arrays are reused), else the dataset at it."""
+    return data if isinstance(data, ForestDataset) else load_episodes(data)
+
+
 def fit_ridge(
     model_name: str,
-    data_root: str | Path,
+    data_root: str | Path | ForestDataset,
     out_dir: str | Path,
     exclude_trajectories: list[str] | None = None,
     sites: list[str] | None = None,
 ) -> Path:
-    """Fit the closed-form ``ridge`` entry on the selected episodes; write ``out_dir`` with
-    its coefficients and ``meta.json`` (written last: its presence marks a finished fit)."""
+    """Fit the closed-form ``ridge`` entry on the selected episodes of ``data_root`` (a dataset
+    root, or a loaded ``ForestDataset``); write ``out_dir`` with its coefficients and
+    ``meta.json`` (written last: its presence marks a finished fit)."""
     from forestdata.models.ridge import RidgeModel
 
-    data_root, out = Path(data_root), Path(out_dir)
-    ds = load_episodes(data_root)
+    ds, out = _loaded(data_root), Path(out_dir)
     episodes = ds.select(sites=sites, exclude_trajectories=exclude_trajectories)
     if not episodes:
-        raise ValueError(f"{data_root}: no training episodes left after the selection")
+        raise ValueError(f"{ds.root}: no training episodes left after the selection")
     t0 = time.perf_counter()
     model = RidgeModel.fit(ds, episodes)
     out.mkdir(parents=True, exist_ok=True)
     model.save(out)
     meta = {
-        **_data_meta(model_name, ds, data_root, episodes, sites, exclude_trajectories),
+        **_data_meta(model_name, ds, episodes, sites, exclude_trajectories),
         "steps_done": 0,
         "wall_time_s": time.perf_counter() - t0,
     }
@@ -277,7 +271,7 @@ def fit_ridge(
 
 def train(
     model_name: str,
-    data_root: str | Path,
+    data_root: str | Path | ForestDataset,
     out_dir: str | Path,
     preset: str = "study",
     exclude_trajectories: list[str] | None = None,
@@ -289,7 +283,11 @@ def train(
     progress: bool = True,
 ) -> Path:
     """Train zoo entry ``model_name`` on the episodes of ``data_root`` (minus the excluded
-    trajectories; only ``sites`` when given) and write the model folder ``out_dir``."""
+    trajectories; only ``sites`` when given) and write the model folder ``out_dir``.
+
+    ``data_root``: a dataset root, or a ``ForestDataset`` already loaded (``load_episodes``):
+    its preloaded arrays are used as they are, so that callers training several models on one
+    dataset (``evaluate.run_fold``) read and decode it once."""
     entry = get_entry(model_name)
     if not entry.learned:
         raise ValueError(
@@ -311,15 +309,14 @@ def train(
         if steps is not None:
             cfg.train.steps = steps
         old_meta = None
-    data_root = Path(data_root)
-    ds = load_episodes(data_root)
+    ds = _loaded(data_root)
     episodes = ds.select(sites=sites, exclude_trajectories=exclude_trajectories)
     if not episodes:
-        raise ValueError(f"{data_root}: no training episodes left after the selection")
+        raise ValueError(f"{ds.root}: no training episodes left after the selection")
     if old_meta is None:
         cfg.model.modalities = _present_modalities(ds, episodes, tuple(cfg.model.modalities))
         if not cfg.model.modalities:
-            raise ValueError(f"{data_root}: the training episodes hold no available modality")
+            raise ValueError(f"{ds.root}: the training episodes hold no available modality")
     tc = cfg.train
     if tc.threads:
         torch.set_num_threads(tc.threads)
@@ -328,7 +325,7 @@ def train(
         ds, episodes, tc.seq_len, tc.holdout_fraction, cfg.model.image_size
     )
     if len(windows) == 0:
-        raise ValueError(f"{data_root}: no training episode has {tc.seq_len} frames (seq_len)")
+        raise ValueError(f"{ds.root}: no training episode has {tc.seq_len} frames (seq_len)")
 
     out.mkdir(parents=True, exist_ok=True)
     iso = ISOTROPIC_NAMES if cfg.model.isotropic_vectors else ()
@@ -357,7 +354,7 @@ def train(
             torch.cuda.set_rng_state_all(ck["cuda_rng"])
 
     meta = {
-        **_data_meta(model_name, ds, data_root, episodes, sites, exclude_trajectories),
+        **_data_meta(model_name, ds, episodes, sites, exclude_trajectories),
         "preset": old_meta["preset"] if old_meta else preset,
         "device": str(device),
         "machine": f"{platform.machine()} {platform.processor()} {torch.get_num_threads()} threads",

@@ -14,7 +14,6 @@ branches, trunks) on top of the command alone: R^2 of two least-squares fits.
 from __future__ import annotations
 
 import numpy as np
-
 from forestdata.simulator import terrain as T
 from forestdata.simulator.robot import Trajectory
 from forestdata.simulator.world import World

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
 from forestdata.simulator import raycast
 from forestdata.simulator import terrain as T
 from forestdata.simulator.rig import CAMERA, sensor_pose

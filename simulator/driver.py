@@ -11,7 +11,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from forestdata.simulator.world import World
 
 CMD_RATE = 20.0  # Hz

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-
 from forestdata.simulator import terrain as T
 from forestdata.simulator.robot import Trajectory
 from forestdata.simulator.world import World

@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
 from forestdata.simulator import raycast
 from forestdata.simulator import terrain as T
 from forestdata.simulator.rig import VELODYNE, sensor_pose

@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from forestdata.geometry import matrix_to_quat
+
 CAMERA_PITCH_DEG = 10.0
 
 
@@ -24,9 +26,7 @@ class Extrinsic:
 
     def quaternion(self) -> np.ndarray:
         """(w, x, y, z) of ``rotation``."""
-        from forestdata.simulator.robot import matrix_to_quaternion
-
-        return matrix_to_quaternion(self.rotation)
+        return matrix_to_quat(self.rotation)
 
 
 def _pitch(deg: float) -> np.ndarray:

@@ -18,6 +18,12 @@ Model (integrated at ``RATE`` = 200 Hz, semi-implicit Euler):
 Frames: ``world`` (z up); ``base_link`` x forward, y left, z up, origin at axle height above the
 centre of the wheel contact patch. Euler angles are ZYX: ``R = Rz(yaw) Ry(pitch) Rx(roll)``
 (positive pitch = nose down, positive roll = left side up).
+
+Rotations: the body's state is its Euler angles, so ``euler_to_matrix`` is the simulator's own
+(``forestdata.geometry`` has no Euler angles); every other rotation function (rotation logs,
+quaternions) is ``forestdata.geometry``'s, with its conventions (``(w, x, y, z)``, ``R`` maps
+``base_link`` vectors to ``world``). Why sharing them keeps the conversion tests an independent
+check: ``simulator/README.md``.
 """
 
 from __future__ import annotations
@@ -26,10 +32,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-
 from forestdata.simulator import terrain as T
 from forestdata.simulator.driver import CMD_RATE, TeleopDriver
 from forestdata.simulator.world import World
+
+from forestdata.geometry import so3_log
 
 RATE = 200.0  # Hz, integration rate and rate of the stored trajectory
 G = 9.81
@@ -113,7 +120,7 @@ class Trajectory:
         """(N, 3) angular velocity in base_link (rad/s), from consecutive rotations."""
         r = self.rotations()
         rel = np.einsum("nji,njk->nik", r[:-1], r[1:])  # R_k^T R_{k+1}
-        w = rotation_log(rel) / np.diff(self.t)[:, None]
+        w = so3_log(rel) / np.diff(self.t)[:, None]
         mid = np.concatenate([w[:1], 0.5 * (w[1:] + w[:-1]), w[-1:]], axis=0)
         return mid
 
@@ -137,32 +144,6 @@ def euler_to_matrix(roll, pitch, yaw) -> np.ndarray:
     r[..., 2, 1] = cp * sr
     r[..., 2, 2] = cp * cr
     return r
-
-
-def rotation_log(r: np.ndarray) -> np.ndarray:
-    """Rotation vectors (..., 3) of rotation matrices (..., 3, 3) (small or moderate angles)."""
-    cos = np.clip((np.trace(r, axis1=-2, axis2=-1) - 1.0) / 2.0, -1.0, 1.0)
-    ang = np.arccos(cos)
-    vee = np.stack(
-        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]],
-        axis=-1,
-    )
-    s = np.sin(ang)
-    scale = np.where(s > 1e-9, ang / np.maximum(2.0 * s, 1e-12), 0.5)
-    return vee * scale[..., None]
-
-
-def matrix_to_quaternion(r: np.ndarray) -> np.ndarray:
-    """Quaternions (..., 4) as (w, x, y, z), ``w >= 0``, of rotation matrices (..., 3, 3)."""
-    w = np.sqrt(np.clip(1.0 + r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2], 0, None)) / 2.0
-    x = np.sqrt(np.clip(1.0 + r[..., 0, 0] - r[..., 1, 1] - r[..., 2, 2], 0, None)) / 2.0
-    y = np.sqrt(np.clip(1.0 - r[..., 0, 0] + r[..., 1, 1] - r[..., 2, 2], 0, None)) / 2.0
-    z = np.sqrt(np.clip(1.0 - r[..., 0, 0] - r[..., 1, 1] + r[..., 2, 2], 0, None)) / 2.0
-    x = np.copysign(x, r[..., 2, 1] - r[..., 1, 2])
-    y = np.copysign(y, r[..., 0, 2] - r[..., 2, 0])
-    z = np.copysign(z, r[..., 1, 0] - r[..., 0, 1])
-    q = np.stack([w, x, y, z], axis=-1)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 class CommandSource:

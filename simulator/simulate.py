@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-
 from forestdata.simulator import camera as cam
 from forestdata.simulator import lidar as lid
 from forestdata.simulator import terrain as T
@@ -31,11 +30,13 @@ from forestdata.simulator.robot import (
     CommandSource,
     RobotParams,
     Trajectory,
+    euler_to_matrix,
     free_start,
-    matrix_to_quaternion,
     simulate_motion,
 )
 from forestdata.simulator.world import SiteConfig, World, build_world, load_site
+
+from forestdata.geometry import matrix_to_quat, quat_from_yaw
 
 IMU_RATE = 100.0
 ODOM_RATE = 50.0
@@ -187,9 +188,7 @@ def imu_samples(traj: Trajectory, world: World, times: np.ndarray, rng: np.rando
     roll = np.interp(times, traj.t, traj.roll) + rng.normal(0, 0.003, n)
     pitch = np.interp(times, traj.t, traj.pitch) + rng.normal(0, 0.003, n)
     yaw = np.interp(times, traj.t, traj.yaw) + np.cumsum(rng.normal(0, 1e-4 * math.sqrt(dt), n))
-    from forestdata.simulator.robot import euler_to_matrix
-
-    q = matrix_to_quaternion(euler_to_matrix(roll, pitch, yaw) @ IMU.rotation)
+    q = matrix_to_quat(euler_to_matrix(roll, pitch, yaw) @ IMU.rotation)
     return q, w, f
 
 
@@ -207,9 +206,7 @@ def wheel_odometry(traj: Trajectory, times: np.ndarray, rng: np.random.Generator
     xs, ys, yaws = (np.interp(times, traj.t, a) for a in (x, y, yaw))
     vs = np.interp(times, traj.t, v) + rng.normal(0, 0.005, len(times))
     ws = np.interp(times, traj.t, w) + rng.normal(0, 0.005, len(times))
-    q = np.stack([np.cos(yaws / 2), 0 * yaws, 0 * yaws, np.sin(yaws / 2)], axis=1)
-    q = q * np.where(q[:, :1] < 0, -1, 1)
-    return np.stack([xs, ys, 0 * xs], axis=1), q, vs, ws
+    return np.stack([xs, ys, 0 * xs], axis=1), quat_from_yaw(yaws), vs, ws
 
 
 def _first_kept(times: np.ndarray, modality: str, faults: Faults) -> int:
@@ -267,7 +264,7 @@ def simulate_trajectory(
     imu_q, imu_w, imu_f = imu_samples(traj, world, imu_t, rngs["imu"])
     od_p, od_q, od_v, od_w = wheel_odometry(traj, odom_t, rngs["odom"])
     gt_p, gt_r = traj.interp(gt_t)
-    gt_q = matrix_to_quaternion(gt_r)
+    gt_q = matrix_to_quat(gt_r)
     v_world = traj.velocity_world()
     v_gt = np.stack([np.interp(gt_t, traj.t, v_world[:, k]) for k in range(3)], axis=1)
     v_gt_body = np.einsum("nji,nj->ni", gt_r, v_gt)
@@ -396,9 +393,9 @@ def simulate_site(
     indices = list(range(first_index, first_index + n))
     args = [(out, cfg, i, minutes * 60.0, seed, settings) for i in indices]
     if jobs > 1 and n > 1:
-        from concurrent.futures import ProcessPoolExecutor
+        from forestdata.workers import worker_pool
 
-        with ProcessPoolExecutor(max_workers=min(jobs, n)) as pool:
+        with worker_pool(min(jobs, n)) as pool:  # spawned: never a fork of a threaded process
             results = list(pool.map(_simulate_one, args))
     else:
         results = [_simulate_one(a) for a in args]

@@ -16,16 +16,15 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from scipy import ndimage
-
 from forestdata.simulator import terrain as T
+from scipy import ndimage
 
 SITES_PACKAGE = "forestdata.simulator"
 
 
 @dataclass(frozen=True)
 class SiteConfig:
-    """A site preset (one YAML file under ``forestdata/simulator/sites/``).
+    """A site preset (one YAML file under ``simulator/sites/``).
 
     Lengths in metres, angles in degrees, densities per hectare.
     """

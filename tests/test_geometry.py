@@ -30,6 +30,14 @@ def test_rotation_about_z_closed_form():
     assert g.quat_angle(q) == pytest.approx(yaw)
 
 
+def test_quat_from_yaw_is_the_rotation_about_z_with_w_nonnegative():
+    yaw = np.array([-3.5, -np.pi / 2, 0.0, 0.3, 2.0, 4.0])
+    q = g.quat_from_yaw(yaw)
+    np.testing.assert_allclose(q, g.matrix_to_quat(g.rot_z(yaw)), atol=1e-12)
+    assert np.all(q[:, 0] >= 0)
+    np.testing.assert_allclose(q[3], [np.cos(0.15), 0, 0, np.sin(0.15)], atol=1e-15)
+
+
 def test_quat_mul_matches_matrix_product():
     R1, R2 = _random_rotations(50, 1), _random_rotations(50, 2)
     q = g.quat_mul(g.matrix_to_quat(R1), g.matrix_to_quat(R2))

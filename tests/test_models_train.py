@@ -157,6 +157,43 @@ def test_resume_and_seed_are_deterministic(toy_root, tmp_path, fast_model):
     assert [int(r["step"]) for r in rows] == [1, 2, 3, 4, 5, 6]
 
 
+def test_train_given_a_loaded_dataset_equals_train_given_its_root(
+    toy_root, tmp_path, fast_model, monkeypatch
+):
+    """``train`` reuses a loaded ``ForestDataset`` (``run_fold`` passes its own): no reload,
+    and the same model folder as from the root (``fast_model``)."""
+    import forestdata.models.train as train_module
+    from forestdata.models.ridge import RidgeModel
+
+    ds = load_episodes(toy_root)
+
+    def no_reload(root):
+        raise AssertionError(f"train reloaded {root}")
+
+    monkeypatch.setattr(train_module, "load_episodes", no_reload)
+    kw = dict(preset="tiny", exclude_trajectories=["toy-3"], overrides=FAST, progress=False)
+    out = train("mrssm-newelbo", ds, tmp_path / "loaded", steps=6, **kw)
+    a = torch.load(fast_model / "model.pt", weights_only=True)
+    b = torch.load(out / "model.pt", weights_only=True)
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
+    meta_a, meta_b = (json.loads((f / "meta.json").read_text()) for f in (fast_model, out))
+    for key in ("data_root", "train_trajectories", "excluded_trajectories", "train_frames"):
+        assert meta_a[key] == meta_b[key], key
+    assert (fast_model / "normalization.json").read_text() == (
+        out / "normalization.json"
+    ).read_text()
+    # ridge (closed form): the same coefficients from the loaded dataset as from the root
+    ridge_ds = train("ridge", ds, tmp_path / "ridge-ds", exclude_trajectories=["toy-3"])
+    monkeypatch.undo()
+    ridge_root = train("ridge", toy_root, tmp_path / "ridge-root", exclude_trajectories=["toy-3"])
+    fa, fb = RidgeModel.load(ridge_ds).fits, RidgeModel.load(ridge_root).fits
+    assert sorted(fa) == sorted(fb)
+    for key in fa:
+        for name in fa[key]:
+            np.testing.assert_array_equal(fa[key][name], fb[key][name], err_msg=f"{key} {name}")
+
+
 def test_inference_api(fast_model, toy_root):
     model = load_model(fast_model, "cpu")
     ds = load_episodes(toy_root)

@@ -20,7 +20,7 @@ BIN = Path(sys.executable).parent
 def test_wheel_contains_every_subpackage_and_imports(tmp_path):
     src = tmp_path / "src"
     src.mkdir()
-    for name in ("forestdata", "models", "conversion", "cards"):
+    for name in ("forestdata", "simulator", "models", "conversion", "cards"):
         shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
     for name in ("pyproject.toml", "README.md"):
         shutil.copy(REPO / name, src / name)
@@ -55,7 +55,8 @@ def test_wheel_contains_every_subpackage_and_imports(tmp_path):
         "forestdata/conversion/profiles/montmorency.yaml",
     ):
         assert needed in names, needed
-    assert not any(n.startswith(("models/", "conversion/", "cards/", "tests/")) for n in names)
+    top = ("simulator/", "models/", "conversion/", "cards/", "tests/")
+    assert not any(n.startswith(top) for n in names)
     target = tmp_path / "site"
     subprocess.run(
         [
@@ -89,7 +90,12 @@ def test_wheel_contains_every_subpackage_and_imports(tmp_path):
 
 def test_editable_install_imports_subpackages():
     r = subprocess.run(
-        [sys.executable, "-c", "import forestdata.models, forestdata.conversion, forestdata.cards"],
+        [
+            sys.executable,
+            "-c",
+            "import forestdata.models, forestdata.conversion, forestdata.simulator, "
+            "forestdata.cards",
+        ],
         cwd="/",
         capture_output=True,
         text=True,

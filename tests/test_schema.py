@@ -60,3 +60,41 @@ def test_model_modalities_follow_the_availability_order():
     features = Schema().features
     for key, flag in MODEL_MODALITIES.values():
         assert features[key].modality == flag
+
+
+def _card_meta(schema: Schema) -> dict:
+    entry = {
+        "episode_index": 0,
+        "trajectory": "t-0",
+        "site": "s",
+        "num_frames": 20,
+        "duration_s": 2.0,
+        "quality": {"heightmap_coverage": 0.5, "modality_fraction": dict.fromkeys(MODALITIES, 1.0)},
+    }
+    return {
+        "episodes": [entry],
+        "schema": schema.to_dict(),
+        "repo_id": "local/test",
+        "codebase_version": "v3.0",
+    }
+
+
+def test_heightmap_geometry_is_the_schemas_and_the_card_reads_it(monkeypatch):
+    import forestdata.schema as schema_module
+    from forestdata.card import dataset_card
+    from forestdata.schema import HEIGHTMAP, HeightmapGeometry
+
+    assert (HEIGHTMAP.cells, HEIGHTMAP.size_m) == (64, 2.0)
+    assert Schema().heightmap == HEIGHTMAP and Schema().heightmap_cells == HEIGHTMAP.cells
+    grid = Schema(heightmap_cells=16).heightmap
+    assert grid.size_m == HEIGHTMAP.size_m and grid.cell_m == HEIGHTMAP.size_m / 16
+    card = dataset_card(_card_meta(Schema(heightmap_cells=16)))
+    assert "Heightmap: 16 x 16 cells of 12.5 cm over a 2 m square" in card
+    assert "per cell of a 2 m square centred on the robot" in card  # the feature's text
+    # one place: another side in the schema changes the feature text and the card with it
+    monkeypatch.setattr(schema_module, "HEIGHTMAP", HeightmapGeometry(cells=64, size_m=3.2))
+    s = Schema()
+    assert "of a 3.2 m square" in s.features["observation.lidar.heightmap"].description
+    card = dataset_card(_card_meta(s))
+    assert "Heightmap: 64 x 64 cells of 5 cm over a 3.2 m square" in card
+    assert " 2 m square" not in card

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from forestdata.simulator import terrain as T
 from forestdata.simulator.calibration import control_error, summarize
 from forestdata.simulator.robot import CommandSource, simulate_motion

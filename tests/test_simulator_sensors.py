@@ -6,9 +6,6 @@ import cv2
 import numpy as np
 import pytest
 import yaml
-from rosbags.highlevel import AnyReader
-from rosbags.highlevel.anyreader import AnyReaderError
-
 from forestdata.simulator import lidar as L
 from forestdata.simulator import raycast
 from forestdata.simulator import terrain as T
@@ -24,6 +21,8 @@ from forestdata.simulator.simulate import (
     simulate_trajectory,
 )
 from forestdata.simulator.world import build_world, load_site
+from rosbags.highlevel import AnyReader
+from rosbags.highlevel.anyreader import AnyReaderError
 
 RATES = {
     "/velodyne_packets": ("velodyne_msgs/msg/VelodyneScan", 10.0),
