@@ -65,7 +65,7 @@ def main() -> None:
             np.load(folder / "truth.pose.orientation.npy")[inside],
             np.load(folder / "truth.pose.position.npy")[inside],
         )
-    cell = profile["heightmap"]["size_m"] / profile["heightmap"]["cells"]
+    cell = profile.heightmap.size_m / profile.heightmap.cells
     dxy = np.linalg.norm(refined[:, :2, 3] - fused[:, :2, 3], axis=1)
     dz = np.abs(refined[:, 2, 3] - fused[:, 2, 3])
     dyaw = np.degrees(np.abs(np.angle(np.exp(1j * (_yaw(refined) - _yaw(fused))))))

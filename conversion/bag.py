@@ -254,12 +254,12 @@ class BagSet:
         roles: dict[str, str] = {}
         notes: dict[str, str] = {}
         for role, spec in profile.topics.items():
-            name = spec["topic"]
+            name = spec.topic
             if name and name in have:
-                if have[name] not in spec["types"]:
+                if have[name] not in spec.types:
                     raise MissingTopicError(
                         f"{self._names()}: topic {name} (role {role}) has type {have[name]}, "
-                        f"the profile accepts {spec['types']}"
+                        f"the profile accepts {spec.types}"
                     )
                 roles[role] = name
                 notes[role] = "by name"
@@ -267,15 +267,15 @@ class BagSet:
         for role, spec in profile.topics.items():
             if role in roles:
                 continue
-            if not spec["match_by_type"]:
-                notes[role] = f"not found (profile topic {spec['topic']!r}, matched by name only)"
+            if not spec.match_by_type:
+                notes[role] = f"not found (profile topic {spec.topic!r}, matched by name only)"
                 continue
-            cands = sorted(t for t, ty in have.items() if ty in spec["types"] and t not in taken)
+            cands = sorted(t for t, ty in have.items() if ty in spec.types and t not in taken)
             if len(cands) == 1:
                 roles[role] = cands[0]
                 taken.add(cands[0])
                 notes[role] = (
-                    f"by type {have[cands[0]]} (profile topic {spec['topic']!r} not in bag; "
+                    f"by type {have[cands[0]]} (profile topic {spec.topic!r} not in bag; "
                     f"set topics.{role}.topic: {cands[0]})"
                 )
             elif len(cands) > 1:
@@ -283,8 +283,8 @@ class BagSet:
                     f"ambiguous: {cands} all have an accepted type; set topics.{role}.topic"
                 )
             else:
-                notes[role] = f"not found (profile expects {spec['topic']!r} of {spec['types']})"
-        missing = [r for r, s in profile.topics.items() if s["required"] and r not in roles]
+                notes[role] = f"not found (profile expects {spec.topic!r} of {spec.types})"
+        missing = [r for r, s in profile.topics.items() if s.required and r not in roles]
         if missing:
             lines = [f"{self._names()}: required role(s) {missing} not found in the bag."]
             lines.append("The bag has:")
@@ -292,7 +292,7 @@ class BagSet:
             lines.append(f"The profile '{profile.name}' expects:")
             for r in missing:
                 s = profile.topics[r]
-                lines.append(f"  {r}: topic {s['topic']!r} of type {s['types']} ({notes[r]})")
+                lines.append(f"  {r}: topic {s.topic!r} of type {s.types} ({notes[r]})")
             raise MissingTopicError("\n".join(lines), roles, notes)
         return roles, notes
 

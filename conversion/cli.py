@@ -24,13 +24,13 @@ def inspect(
     """List topics, types, counts, rates, time span, and the profile roles each topic fills."""
     from forestdata.conversion.bag import BagError, find_trajectories, read_sites_file
     from forestdata.conversion.inspect import inspect_bag
-    from forestdata.conversion.profile import load_profile
+    from forestdata.conversion.profile import ProfileError, load_profile
 
-    prof = load_profile(profile)
     try:
+        prof = load_profile(profile)
         for traj in find_trajectories(bag, read_sites_file(bag)):
             typer.echo(inspect_bag(traj, prof, assume_serialization))
-    except BagError as e:
+    except (BagError, ProfileError) as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from e
 

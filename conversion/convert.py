@@ -53,9 +53,11 @@ def resolve_sites(trajs, profile: Profile, sites_file: dict, site_flag: str | No
     profile's ``sites``, then ``--site``; an episode without a site is an error."""
     out = {}
     for t in trajs:
-        entry = sites_file.get(t.name) or profile["sites"].get(t.name)
+        entry, known = sites_file.get(t.name), profile.sites.get(t.name)
         if entry:
             out[t.name] = (str(entry["site"]), str(entry.get("trajectory", t.name)))
+        elif known:
+            out[t.name] = (known.site, known.trajectory or t.name)
         elif site_flag:
             out[t.name] = (site_flag, t.name)
         else:
@@ -132,9 +134,9 @@ def _schema(caches: list[Path], profile: Profile, with_truth: bool | None):
         raise BagError(f"episodes were converted with different image sizes {image_size}")
     return Schema(
         image_size=image_size.pop(),
-        heightmap_cells=int(profile["heightmap"]["cells"]),
+        heightmap_cells=profile.heightmap.cells,
         with_truth=truth,
-        terrain_names=tuple(profile["terrain_classes"]),
+        terrain_names=tuple(profile.terrain_classes),
     )
 
 

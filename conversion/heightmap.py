@@ -14,7 +14,7 @@ from collections import deque
 
 import numpy as np
 
-from forestdata.schema import FILL_VALUE
+from forestdata.schema import FILL_VALUE, HEIGHTMAP
 
 
 def heightmap(
@@ -22,8 +22,8 @@ def heightmap(
     intensity: np.ndarray,
     position: np.ndarray,
     yaw: float,
-    cells: int = 64,
-    size_m: float = 2.0,
+    cells: int = HEIGHTMAP.cells,
+    size_m: float = HEIGHTMAP.size_m,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Heightmap ``(3, cells, cells)`` float32 and mask ``(cells, cells)`` bool.
 
@@ -37,7 +37,9 @@ def heightmap(
     )
 
 
-def heightmap_from_stats(xy, n, sz, szz, si, position, yaw, cells=64, size_m=2.0):
+def heightmap_from_stats(
+    xy, n, sz, szz, si, position, yaw, cells=HEIGHTMAP.cells, size_m=HEIGHTMAP.size_m
+):
     """``heightmap`` from weighted samples: at horizontal positions ``xy`` (K, 2), ``n`` points
     with sums of z (``sz``), z^2 (``szz``) and intensity (``si``); z in the map frame."""
     d = xy - position[:2]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 from forestdata.conversion.fusion import fuse_attitude, interp_rows, smooth_positions_imu
 from forestdata.conversion.odometry import scan_failures
+from forestdata.conversion.profile import LabelsConfig, Profile
 from forestdata.conversion.resample import hold_command, window_mean
 from forestdata.conversion.streams import Imu, Streams
 
@@ -32,7 +33,7 @@ def label_frames(
     streams: Streams,
     lidar_ok: np.ndarray,
     camera_ok: np.ndarray,
-    profile,
+    profile: Profile,
 ) -> tuple[dict[str, np.ndarray], np.ndarray, dict]:
     """The grid's label, pose, IMU and command features, the availability flags (N, 5) and
     the label-quality figures.
@@ -45,11 +46,11 @@ def label_frames(
     )
     P = interpolate_poses(scan_stamps, label_poses, grid)  # T_map_base at the grid times
     linear, angular = velocity_labels(P, DT)
-    velocity_ok = velocity_available(scan_stamps, bad_scan, grid, float(profile["lidar_timeout"]))
+    velocity_ok = velocity_available(scan_stamps, bad_scan, grid, profile.lidar_timeout)
     imu_mean, imu_ok = window_mean(imu.t, imu.acc, grid, DT)
     imu_ok &= np.isfinite(imu_mean).all(axis=1)
     command = streams.command
-    action = hold_command(command[:, 0], command[:, 1:3], grid, float(profile["command_timeout"]))
+    action = hold_command(command[:, 0], command[:, 1:3], grid, profile.command_timeout)
     flags = {
         "velocity_linear": velocity_ok,
         "velocity_angular": velocity_ok,
@@ -73,14 +74,14 @@ def label_frames(
     return frames, available, quality
 
 
-def _label_trajectory_checked(stamps, poses, imu: Imu, wheel: np.ndarray, profile):
+def _label_trajectory_checked(stamps, poses, imu: Imu, wheel: np.ndarray, profile: Profile):
     """The label poses at the scan stamps, the failed scans (``bad[k]``: the interval
     ``(stamps[k-1], stamps[k]]``, by ``scan_failures`` or the smoother's gate) and quality."""
     bad_scan, failure_counts = scan_failures(
-        stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile["odometry"]
+        stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry
     )
     label_poses, fusion_quality, rejected = label_trajectory(
-        stamps, poses, imu.t, imu.gyro, imu.acc, profile["labels"]
+        stamps, poses, imu.t, imu.gyro, imu.acc, profile.labels
     )
     quality = {"label_trajectory": fusion_quality, "odometry_failures": failure_counts}
     return label_poses, bad_scan | rejected, quality
@@ -103,27 +104,27 @@ def velocity_available(stamps, bad_scan, grid, lidar_timeout: float) -> np.ndarr
     return ok
 
 
-def label_trajectory(stamps, poses, imu_t, gyro_base, acc_base, settings: dict):
+def label_trajectory(stamps, poses, imu_t, gyro_base, acc_base, settings: LabelsConfig):
     """The base poses at the scan stamps that the labels are computed from.
 
-    With an IMU (and ``settings['fusion']``): lidar-inertial smoothing (``fusion``): fused
+    With an IMU (and ``settings.fusion``): lidar-inertial smoothing (``fusion``): fused
     attitude, RTS-smoothed positions; scans the innovation gate rejects are returned as a mask.
     Without: positions smoothed by ``smooth_positions`` over ``smooth_scans`` scans.
     Returns ``(poses (K, 4, 4), quality dict, rejected (K,) bool)``.
     """
     k = len(stamps)
-    if settings.get("fusion", True) and len(imu_t) > 10 and k > 5:
-        R, bias = fuse_attitude(stamps, poses, imu_t, gyro_base, float(settings["tau"]))
+    if settings.fusion and len(imu_t) > 10 and k > 5:
+        R, bias = fuse_attitude(stamps, poses, imu_t, gyro_base, settings.tau)
         p, _, rejected = smooth_positions_imu(
             stamps,
             poses[:, :3, 3],
             imu_t,
             acc_base,
             R,
-            sigma_lidar=float(settings["sigma_lidar"]),
-            sigma_acc=float(settings["sigma_acc"]),
-            sigma_bias=float(settings["sigma_bias"]),
-            gate=float(settings["gate"]),
+            sigma_lidar=settings.sigma_lidar,
+            sigma_acc=settings.sigma_acc,
+            sigma_bias=settings.sigma_bias,
+            gate=settings.gate,
         )
         # mean specific force in the map frame: +g up when the map is level (check)
         f_map = np.einsum("nij,nj->ni", R, interp_rows(stamps, imu_t, acc_base))
@@ -137,10 +138,10 @@ def label_trajectory(stamps, poses, imu_t, gyro_base, acc_base, settings: dict):
             "gravity_tilt_check_deg": tilt,
         }
         return make_transform(R, p), q, rejected
-    out = smooth_positions(stamps, poses, int(settings["smooth_scans"]))
+    out = smooth_positions(stamps, poses, settings.smooth_scans)
     return (
         out,
-        {"method": "savgol", "smooth_scans": int(settings["smooth_scans"])},
+        {"method": "savgol", "smooth_scans": settings.smooth_scans},
         np.zeros(k, dtype=bool),
     )
 

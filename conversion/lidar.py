@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from forestdata.conversion.profile import LidarConfig
 
 #: PointCloud2 ``PointField.datatype`` codes -> numpy type.
 _PC2_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
@@ -168,11 +169,11 @@ class PointCloud2Decoder:
         return _finish(xyz, intensity, times, stamp, self.min_range, self.max_range)
 
 
-def make_decoder(msgtype: str, lidar_settings: dict):
+def make_decoder(msgtype: str, lidar_settings: LidarConfig):
     """The decoder for a lidar topic's message type."""
-    lo, hi = float(lidar_settings["min_range"]), float(lidar_settings["max_range"])
+    lo, hi = lidar_settings.min_range, lidar_settings.max_range
     if msgtype == "velodyne_msgs/msg/VelodyneScan":
-        return PacketDecoder(str(lidar_settings["model"]), lo, hi)
+        return PacketDecoder(lidar_settings.model, lo, hi)
     if msgtype == "sensor_msgs/msg/PointCloud2":
         return PointCloud2Decoder(lo, hi)
     raise LidarError(f"no lidar decoder for message type {msgtype}")

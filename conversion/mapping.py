@@ -60,7 +60,7 @@ def export_map(
     clouds = []
     with BagSet(paths, settings.get("assume_serialization")) as bag:
         topic = settings["roles"]["lidar"]
-        decoder = make_decoder(bag.reader.topics[topic].msgtype, prof["lidar"])
+        decoder = make_decoder(bag.reader.topics[topic].msgtype, prof.lidar)
         for _, _, msg in bag.messages({"lidar": topic}):
             scan = decoder.decode(msg)
             if scan is None:

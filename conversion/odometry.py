@@ -31,13 +31,14 @@ from collections import deque
 
 import numpy as np
 from forestdata.conversion.lidar import Scan
+from forestdata.conversion.profile import OdometryConfig, RefinementConfig
 
 
 class OdometryError(RuntimeError):
     pass
 
 
-def _kiss_icp(odometry: dict, min_range: float, max_range: float):
+def _kiss_icp(odometry: OdometryConfig, min_range: float, max_range: float):
     import os
 
     from kiss_icp.config import load_config
@@ -48,9 +49,9 @@ def _kiss_icp(odometry: dict, min_range: float, max_range: float):
     # returns keeps every point we pass
     cfg.data.max_range = max_range + 1.0
     cfg.data.min_range = max(0.0, min_range - 0.5)
-    cfg.data.deskew = bool(odometry["deskew"])
-    cfg.mapping.voxel_size = float(odometry["voxel_size"])
-    cfg.mapping.max_points_per_voxel = int(odometry["max_points_per_voxel"])
+    cfg.data.deskew = odometry.deskew
+    cfg.mapping.voxel_size = odometry.voxel_size
+    cfg.mapping.max_points_per_voxel = odometry.max_points_per_voxel
     # a worker of `convert --jobs N` gets its share of the cores (0: all)
     cfg.registration.max_num_threads = int(os.environ.get("FORESTDATA_THREADS", "0"))
     return KissICP(cfg)
@@ -73,13 +74,13 @@ class LidarOdometry:
     """Point-to-plane refinement seeded by constant velocity or kiss-icp, or kiss-icp alone;
     one scan at a time."""
 
-    def __init__(self, odometry: dict, refinement: dict | None) -> None:
-        self.min_range = float(odometry["min_range"])
-        self.max_range = float(odometry["max_range"])
-        self.deskew = bool(odometry["deskew"])
-        self.subsample = max(1, int(odometry.get("subsample", 1)))
-        self.refinement = refinement if refinement and refinement.get("enabled") else None
-        seed = self.refinement.get("seed", "constant_velocity") if self.refinement else "kiss_icp"
+    def __init__(self, odometry: OdometryConfig, refinement: RefinementConfig | None) -> None:
+        self.min_range = odometry.min_range
+        self.max_range = odometry.max_range
+        self.deskew = odometry.deskew
+        self.subsample = max(1, odometry.subsample)
+        self.refinement = refinement if refinement and refinement.enabled else None
+        seed = self.refinement.seed if self.refinement else "kiss_icp"
         if seed not in ("constant_velocity", "kiss_icp"):
             raise OdometryError(
                 f"refinement.seed '{seed}' is not one of constant_velocity, kiss_icp"
@@ -88,7 +89,7 @@ class LidarOdometry:
             _kiss_icp(odometry, self.min_range, self.max_range) if seed == "kiss_icp" else None
         )
         self.o3d = _open3d() if self.refinement else None
-        self._map: deque = deque(maxlen=int(refinement["map_scans"]) if self.refinement else 1)
+        self._map: deque = deque(maxlen=self.refinement.map_scans if self.refinement else 1)
         self._target = None
         self._since_target = 0
         self._key_pose = np.eye(4)  # pose of the last scan added to the local map
@@ -107,7 +108,7 @@ class LidarOdometry:
         ``odometry.max_range`` for kiss-icp. ``deskew_points`` deskews any subset of the scan
         with the final motion.
         """
-        hi = self.max_range if self.kiss else float(self.refinement["max_range"])
+        hi = self.max_range if self.kiss else self.refinement.max_range
         r2 = np.einsum("ij,ij->i", scan.points, scan.points)
         keep = np.flatnonzero((r2 >= self.min_range**2) & (r2 <= hi**2))[:: self.subsample]
         pts = np.ascontiguousarray(scan.points[keep], dtype=np.float64)
@@ -131,7 +132,7 @@ class LidarOdometry:
             frame = np.asarray(frame)
             if self.refinement:
                 r2 = np.einsum("ij,ij->i", frame, frame)
-                frame = frame[r2 <= float(self.refinement["max_range"]) ** 2]
+                frame = frame[r2 <= self.refinement.max_range**2]
             kiss_pose = np.array(self.kiss.last_pose, copy=True)
             if self._kiss_prev is None:
                 pose = kiss_pose
@@ -193,7 +194,7 @@ class LidarOdometry:
         one (0: every scan). A map of keyframes spans metres, not the last second: the
         odometry drifts only while the robot moves, and less."""
         s = self.refinement
-        step_m, step_deg = float(s.get("keyframe_m", 0.0)), float(s.get("keyframe_deg", 0.0))
+        step_m, step_deg = s.keyframe_m, s.keyframe_deg
         if self._map and (step_m > 0 or step_deg > 0):
             rel = np.linalg.inv(self._key_pose) @ pose
             moved = np.linalg.norm(rel[:3, 3])
@@ -201,15 +202,15 @@ class LidarOdometry:
             if moved < step_m and turned < step_deg:
                 return
         self._key_pose = pose
-        pc = self._cloud(frame).voxel_down_sample(float(s["map_voxel_size"]))
+        pc = self._cloud(frame).voxel_down_sample(s.map_voxel_size)
         pc.transform(pose)
         self._map.append(np.asarray(pc.points))
         self._since_target += 1
         # rebuild the target (downsampled map + normals) every few scans: normals need density
-        if self._target is None or self._since_target >= int(s["rebuild_every"]):
+        if self._target is None or self._since_target >= s.rebuild_every:
             o3d = self.o3d
             target = self._cloud(np.concatenate(list(self._map))).voxel_down_sample(
-                float(s["map_voxel_size"])
+                s.map_voxel_size
             )
             target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.8, max_nn=15))
             self._target = target
@@ -221,17 +222,15 @@ class LidarOdometry:
         o3d, s = self.o3d, self.refinement
         if self._target is None:
             return guess
-        src = self._cloud(frame).voxel_down_sample(float(s["voxel_size"]))
+        src = self._cloud(frame).voxel_down_sample(s.voxel_size)
         reg = o3d.pipelines.registration
         result = reg.registration_icp(
             src,
             self._target,
-            float(s["max_correspondence"]),
+            s.max_correspondence,
             guess,
-            reg.TransformationEstimationPointToPlane(
-                reg.TukeyLoss(k=float(s["max_correspondence"]))
-            ),
-            reg.ICPConvergenceCriteria(max_iteration=int(s["max_iterations"])),
+            reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=s.max_correspondence)),
+            reg.ICPConvergenceCriteria(max_iteration=s.max_iterations),
         )
         if result.fitness < 0.2:  # too few matches: keep the seed's motion
             return guess
@@ -296,7 +295,7 @@ def scan_failures(
     gyro_base: np.ndarray,
     wheel_t: np.ndarray,
     wheel_v: np.ndarray,
-    settings: dict,
+    settings: OdometryConfig,
 ) -> tuple[np.ndarray, dict]:
     """Flag scan intervals ``(stamps[k-1], stamps[k]]`` where the odometry is implausible.
 
@@ -319,7 +318,7 @@ def scan_failures(
     speed = np.linalg.norm(rel[:, :3, 3], axis=1) / dt
     rotvec = so3_log(rel[:, :3, :3])
     rate = np.linalg.norm(rotvec, axis=1) / dt
-    jump = (speed > settings["max_speed"]) | (rate > settings["max_rate"])
+    jump = (speed > settings.max_speed) | (rate > settings.max_rate)
     gyro_bad = np.zeros(k - 1, dtype=bool)
     if len(gyro_t) > 1:
         inc = 0.5 * (gyro_base[1:] + gyro_base[:-1]) * np.diff(gyro_t)[:, None]
@@ -328,7 +327,7 @@ def scan_failures(
         hi = np.stack([np.interp(stamps[1:], gyro_t, c[:, i]) for i in range(3)], 1)
         covered = (stamps[:-1] >= gyro_t[0]) & (stamps[1:] <= gyro_t[-1])
         diff = np.linalg.norm(rotvec - (hi - lo), axis=1) / dt
-        gyro_bad = covered & (diff > settings["max_gyro_disagreement"])
+        gyro_bad = covered & (diff > settings.max_gyro_disagreement)
     wheel_bad = np.zeros(k - 1, dtype=bool)
     if len(wheel_t) > 1:
         mid = 0.5 * (stamps[:-1] + stamps[1:])
@@ -337,7 +336,7 @@ def scan_failures(
         # one-sided: wheels that slip turn faster than the robot moves, which is no lidar
         # failure; lidar motion well beyond the wheels' is
         v_lidar = np.abs(rel[:, 0, 3] / dt)
-        wheel_bad = covered & (v_lidar - np.abs(vw) > settings["max_wheel_disagreement"])
+        wheel_bad = covered & (v_lidar - np.abs(vw) > settings.max_wheel_disagreement)
     bad[1:] = jump | gyro_bad | wheel_bad
     counts = {"jump": int(jump.sum()), "gyro": int(gyro_bad.sum()), "wheel": int(wheel_bad.sum())}
     return bad, counts

@@ -34,7 +34,7 @@ import time
 from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +45,7 @@ from forestdata.conversion.heightmap import RollingMap
 from forestdata.conversion.labels import label_frames
 from forestdata.conversion.lidar import LidarError, Scan, make_decoder
 from forestdata.conversion.odometry import LidarOdometry, OdometryError, gravity_rotation
-from forestdata.conversion.profile import Profile
+from forestdata.conversion.profile import SENSORS, Profile
 from forestdata.conversion.resample import grid_index, grid_length
 from forestdata.conversion.streams import Imu, read_small_streams
 from forestdata.conversion.truth import label_errors, truth_frames
@@ -100,18 +100,18 @@ class StageTimer:
 
 def _extrinsics(profile: Profile, tf: dict) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Pose of each sensor in base (4x4) from the profile, else the bag's static transforms."""
-    frames, out, how = profile["frames"], {}, {}
-    for sensor in ("lidar", "imu", "camera"):
-        given = profile["extrinsics"].get(sensor)
+    base, out, how = profile.frames.base, {}, {}
+    for sensor in SENSORS:
+        given, frame = profile.extrinsics.get(sensor), getattr(profile.frames, sensor)
         if given is not None:
             x = np.asarray(given, dtype=np.float64)
             out[sensor] = transform_from_quat(x[3:7], x[:3])
             how[sensor] = "profile"
-        elif (frames["base"], frames[sensor]) in tf:
-            out[sensor] = tf[(frames["base"], frames[sensor])]
+        elif (base, frame) in tf:
+            out[sensor] = tf[(base, frame)]
             how[sensor] = "tf_static"
-        elif (frames[sensor], frames["base"]) in tf:
-            out[sensor] = invert_transform(tf[(frames[sensor], frames["base"])])
+        elif (frame, base) in tf:
+            out[sensor] = invert_transform(tf[(frame, base)])
             how[sensor] = "tf_static (inverted)"
         else:
             out[sensor] = np.eye(4)
@@ -165,24 +165,16 @@ class LidarPass:
         timer: StageTimer,
         source: Path,
     ) -> None:
-        hm = profile["heightmap"]
-        self.cells, self.size_m = int(hm["cells"]), float(hm["size_m"])
+        hm = profile.heightmap
+        self.cells, self.size_m = hm.cells, hm.size_m
         # m^2: lidar points within the rolling map's radius (+ 1 m margin) go into the map
-        self.near_r2 = (float(hm["map_radius_m"]) + 1.0) ** 2
-        self.rolling_map = RollingMap(
-            int(hm["max_scans"]),
-            float(hm["map_radius_m"]),
-            float(hm["fine_m"]),
-            float(hm["window_m"]),
-        )
-        self.odometry = LidarOdometry(
-            profile["odometry"], profile["refinement"] if refine else None
-        )
-        self.lidar_settings = profile["lidar"]
-        self.lidar_timeout = float(profile["lidar_timeout"])  # s: longer scan gaps are stale
-        self.max_gap = float(profile["odometry"]["max_gap_s"])  # s: longer ones are an error
-        self.still_seconds = float(profile["gravity"]["still_seconds"])
-        self.gyro_still = float(profile["gravity"]["gyro_still"])
+        self.near_r2 = (hm.map_radius_m + 1.0) ** 2
+        self.rolling_map = RollingMap(hm.max_scans, hm.map_radius_m, hm.fine_m, hm.window_m)
+        self.odometry = LidarOdometry(profile.odometry, profile.refinement if refine else None)
+        self.lidar_settings = profile.lidar
+        self.lidar_timeout = profile.lidar_timeout  # s: longer scan gaps are stale
+        self.max_gap = profile.odometry.max_gap_s  # s: longer ones are an error
+        self.gravity = profile.gravity
         self.imu, self.timer, self.source = imu, timer, source
         self.T_base_lidar = T_base_lidar
         self.T_lidar_base = invert_transform(T_base_lidar)
@@ -262,8 +254,8 @@ class LidarPass:
             imu.acc,
             imu.gyro,
             stamp,
-            self.still_seconds,
-            self.gyro_still,
+            self.gravity.still_seconds,
+            self.gravity.gyro_still,
             imu.orientation,
             imu.R_base_imu,
         )
@@ -367,7 +359,7 @@ def process_trajectory(
     """Convert one trajectory to its cache folder ``work_dir/<trajectory>`` and return it."""
     options = options or Options()
     cache, timer = CacheWriter(work_dir, trajectory), StageTimer()
-    image_size = options.image_size or profile["camera"]["image_size"]
+    image_size = options.image_size or profile.camera.image_size
     with BagSet(traj.paths, options.assume_serialization) as bag:
         roles, role_notes = bag.resolve_roles(profile)
         t_end = bag.start_time + options.max_seconds if options.max_seconds else None
@@ -395,7 +387,7 @@ def process_trajectory(
     quality["gravity_method"] = lidar.gravity_method
     quality["input"] = {"lidar": lidar.counts, "camera": camera_counts, **streams.counts}
     if streams.has_truth:  # simulator bags: truth.* and the labels' error
-        classes = profile["terrain_classes"]
+        classes = profile.terrain_classes
         frames.update(truth_frames(streams.ground_truth, streams.terrain, lidar.grid, classes))
         quality["truth"] = label_errors(frames, available)
     timer.seconds["total"] = sum(timer.seconds.values())
@@ -415,7 +407,7 @@ def process_trajectory(
         "timing_s": timer.seconds,
         "lidar_scans": int(len(lidar.stamps)),
         "has_truth": streams.has_truth,
-        "terrain_classes": list(profile["terrain_classes"]),
+        "terrain_classes": list(profile.terrain_classes),
     }
     return cache.commit(frames, len(lidar.grid), meta, lidar.stamps, lidar.poses)
 
@@ -444,8 +436,8 @@ def _settings(traj, profile, options, roles, role_notes, extrinsics, extrinsics_
         "extrinsics": extrinsics_how,
         "T_base_lidar": extrinsics["lidar"].tolist(),
         "refine": options.refine,
-        "odometry": profile["odometry"],
-        "refinement": profile["refinement"] if options.refine else None,
-        "heightmap": profile["heightmap"],
-        "command_timeout": profile["command_timeout"],
+        "odometry": asdict(profile.odometry),
+        "refinement": asdict(profile.refinement) if options.refine else None,
+        "heightmap": asdict(profile.heightmap),
+        "command_timeout": profile.command_timeout,
     }

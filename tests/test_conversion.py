@@ -42,9 +42,9 @@ def small_bag(tmp_path_factory) -> Path:
 def test_shipped_profiles_load():
     assert {"montmorency", "simulator"} <= set(shipped_profiles())
     p = load_profile("montmorency")
-    assert p.topics["lidar"]["types"] == ["velodyne_msgs/msg/VelodyneScan"]
-    assert p["lidar"]["model"] == "HDL32E"
-    assert load_profile("simulator")["terrain_classes"][0] == "packed_soil"
+    assert p.topics["lidar"].types == ["velodyne_msgs/msg/VelodyneScan"]
+    assert p.lidar.model == "HDL32E"
+    assert load_profile("simulator").terrain_classes[0] == "packed_soil"
 
 
 def test_profile_errors(tmp_path):
@@ -67,8 +67,8 @@ def test_user_profile_overrides_defaults(tmp_path):
     )
     p = load_profile(f)
     assert p.name == "myrobot"
-    assert p["odometry"]["voxel_size"] == 0.3
-    assert p["odometry"]["max_range"] == 40.0  # default kept
+    assert p.odometry.voxel_size == 0.3
+    assert p.odometry.max_range == 40.0  # default kept
 
 
 # --- bags ---------------------------------------------------------------------------------------
@@ -402,12 +402,12 @@ def test_real_packet_bag_converts_with_a_user_profile(tmp_path, folder, model):
 def test_simulator_profile_terrain_classes_match_the_simulator_list():
     listing = Path(__file__).resolve().parents[1] / "simulator" / "TERRAIN_CLASSES.txt"
     names = [ln.strip() for ln in listing.read_text().splitlines() if ln.strip()]
-    assert load_profile("simulator")["terrain_classes"] == names
+    assert load_profile("simulator").terrain_classes == names
 
 
 def test_scan_failures_flag_jumps_gyro_and_wheel_disagreement():
     from forestdata.conversion.odometry import scan_failures
-    from forestdata.conversion.profile import DEFAULTS
+    from forestdata.conversion.profile import OdometryConfig
 
     from forestdata.geometry import make_transform, rot_z
 
@@ -421,7 +421,7 @@ def test_scan_failures_flag_jumps_gyro_and_wheel_disagreement():
     gyro_t = 99.0 + 0.01 * np.arange(400)
     wheel_t = gyro_t.copy()
     bad, counts = scan_failures(
-        stamps, poses, gyro_t, np.zeros((400, 3)), wheel_t, np.full(400, 0.5), DEFAULTS["odometry"]
+        stamps, poses, gyro_t, np.zeros((400, 3)), wheel_t, np.full(400, 0.5), OdometryConfig()
     )
     assert bad[8] and bad[14]
     assert counts["jump"] >= 1 and counts["gyro"] == 1 and counts["wheel"] >= 1
@@ -434,7 +434,7 @@ def test_scan_failures_flag_jumps_gyro_and_wheel_disagreement():
         np.zeros((400, 3)),
         wheel_t,
         np.full(400, 3.0),
-        DEFAULTS["odometry"],
+        OdometryConfig(),
     )
     assert not bad2.any()
 

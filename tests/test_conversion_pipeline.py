@@ -2,6 +2,7 @@
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from forestdata.schema import MODALITIES
 
 def _profile():
     p = load_profile("simulator")
-    p.topics["lidar"]["topic"] = "/velodyne_points"
+    p.topics["lidar"] = replace(p.topics["lidar"], topic="/velodyne_points")
     return p
 
 
@@ -314,7 +315,7 @@ def test_odometry_tracks_the_motion_with_either_seed(seed):
 
     prof = load_profile("simulator")
     motion = Motion(v=0.8, w=0.3, still=0.3, duration=3.0)
-    odo = LidarOdometry(prof["odometry"], prof["refinement"] | {"seed": seed})
+    odo = LidarOdometry(prof.odometry, replace(prof.refinement, seed=seed))
     T_bl = make_transform(np.eye(3), LIDAR_IN_BASE)
     poses, truth = [], []
     for k in range(25):
