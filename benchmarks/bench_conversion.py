@@ -36,7 +36,7 @@ def heightmap_terrain_error(root: Path, episode: dict, bag_dir: Path, every: int
     from forestdata.simulator.world import build_world, load_site
 
     from forestdata.geometry import interpolate_poses, transform_from_quat, yaw_of
-    from forestdata.schema import DT
+    from forestdata.schema import DT, HEIGHTMAP
 
     settings = episode["settings"]
     sites = read_sites_file(bag_dir)
@@ -65,14 +65,13 @@ def heightmap_terrain_error(root: Path, episode: dict, bag_dir: Path, every: int
     T = interpolate_poses(gt[:, 0], transform_from_quat(gt[:, 4:8], gt[:, 1:4]), grid)
     hm_col = t.column("observation.lidar.heightmap").to_numpy(zero_copy_only=False)
     mk_col = t.column("observation.lidar.heightmap_mask").to_numpy(zero_copy_only=False)
-    n = 64
-    cell = 2.0 / n
-    centre = 1.0 - (np.arange(n) + 0.5) * cell  # row -> forward, col -> left
+    n, cell, side = HEIGHTMAP.cells, HEIGHTMAP.cell_m, HEIGHTMAP.size_m
+    centre = side / 2 - (np.arange(n) + 0.5) * cell  # row -> forward, col -> left
     fwd, left = np.meshgrid(centre, centre, indexing="ij")
     errs = []
     for j, i in enumerate(keep):
-        mean_z = np.stack(hm_col[i][0])
-        mask = np.stack(mk_col[i])
+        mean_z = np.asarray(hm_col[i]).reshape(3, n, n)[0]  # stored flat (C order)
+        mask = np.asarray(mk_col[i]).reshape(n, n)
         if not mask.any():
             continue
         yaw = float(yaw_of(T[j, :3, :3]))

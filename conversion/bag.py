@@ -22,6 +22,8 @@ import numpy as np
 import yaml
 from forestdata.conversion.profile import Profile
 
+from forestdata.errors import UserError
+
 VELODYNE_TYPES = {
     "velodyne_msgs/msg/VelodynePacket": "builtin_interfaces/Time stamp\nuint8[1206] data\n",
     "velodyne_msgs/msg/VelodyneScan": (
@@ -30,7 +32,7 @@ VELODYNE_TYPES = {
 }
 
 
-class BagError(RuntimeError):
+class BagError(UserError, RuntimeError):
     """A bag cannot be read, or does not hold what the profile needs; the message says why."""
 
 
@@ -226,22 +228,37 @@ class BagSet:
     def end_time(self) -> float:
         return self.reader.end_time * 1e-9
 
-    def topic_spans(self) -> list[TopicSummary]:
+    def topic_spans(self, progress: bool = False) -> list[TopicSummary]:
         """One summary per topic: type, message count, first/last log time (s), rate (Hz).
 
-        Reads every message's raw bytes once (no deserialisation)."""
-        out = []
-        for topic, info in sorted(self.reader.topics.items()):
-            first = last = None
-            n = 0
-            for _, t, _ in self.reader.messages(connections=info.connections):
-                first = t if first is None else first
-                last = t
-                n += 1
-            out.append(
-                TopicSummary(topic, info.msgtype, n, (first or 0) * 1e-9, (last or 0) * 1e-9)
+        Reads every message's raw bytes once, in one pass (no deserialisation); ``progress``:
+        a tqdm bar on stderr (shown after 2 s)."""
+        from tqdm import tqdm
+
+        conns = self.reader.connections
+        first: dict[str, int] = {}
+        last: dict[str, int] = {}
+        count: Counter = Counter()
+        total = sum(c.msgcount for c in conns)
+        bar = tqdm(
+            total=total, desc="reading", unit="msg", leave=False, delay=2.0, disable=not progress
+        )
+        with bar:
+            for conn, t, _ in self.reader.messages(connections=conns) if conns else ():
+                first.setdefault(conn.topic, t)
+                last[conn.topic] = t
+                count[conn.topic] += 1
+                bar.update(1)
+        return [
+            TopicSummary(
+                topic,
+                info.msgtype,
+                count[topic],
+                first.get(topic, 0) * 1e-9,
+                last.get(topic, 0) * 1e-9,
             )
-        return out
+            for topic, info in sorted(self.reader.topics.items())
+        ]
 
     def resolve_roles(self, profile: Profile) -> tuple[dict[str, str], dict[str, str]]:
         """Map the profile's topic roles to this bag's topics.

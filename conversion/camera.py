@@ -5,7 +5,9 @@ the frame whose window ``(t - dt, t]`` holds its stamp (``resample.grid_index``)
 ``size x size`` (area interpolation) and written into a memory-mapped ``.npy`` of
 ``(N, 3, size, size)`` uint8 RGB; a later image of the same window replaces an earlier one
 (the latest frame). Frames without an image stay black and unavailable; undecodable images
-are counted as corrupt.
+are counted as corrupt. Raw images of every standard ROS encoding are decoded
+(``raw_image_to_rgb``: rosbags-image, through OpenCV's colour conversions), compressed ones
+by OpenCV's ``imdecode``.
 """
 
 from __future__ import annotations
@@ -16,6 +18,8 @@ from pathlib import Path
 import numpy as np
 from forestdata.conversion.bag import BagSet, stamp_of
 from forestdata.conversion.resample import grid_index
+
+from forestdata.errors import InputError
 
 
 def camera_pass(
@@ -58,16 +62,54 @@ def _decode_image(msg, cv2) -> np.ndarray | None:
         if hasattr(msg, "format"):  # CompressedImage
             bgr = cv2.imdecode(np.asarray(msg.data, dtype=np.uint8), cv2.IMREAD_COLOR)
             return None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-        a = np.asarray(msg.data, dtype=np.uint8)
-        enc = msg.encoding.lower()
-        ch = {"rgb8": 3, "bgr8": 3, "mono8": 1, "rgba8": 4, "bgra8": 4}.get(enc)
-        if ch is None:
-            return None
-        a = a.reshape(msg.height, msg.step)[:, : msg.width * ch].reshape(msg.height, msg.width, ch)
-        if enc == "mono8":
-            return np.repeat(a, 3, axis=2)
-        if enc.startswith("bgr"):
-            return a[..., 2::-1].copy()
-        return a[..., :3].copy()
-    except Exception:
+        return raw_image_to_rgb(msg)
+    except Exception:  # an unknown encoding, a size that does not fit the data, ...
         return None
+
+
+#: OpenCV's generic types (no colour order; cv_bridge's ``passthrough`` encoding of an OpenCV
+#: image) read as OpenCV holds images: one channel grey, three BGR, four BGRA.
+_GENERIC = {
+    f"{depth}UC{n}": f"{name}{depth}"
+    for depth in (8, 16)
+    for n, name in ((1, "mono"), (3, "bgr"), (4, "bgra"))
+} | {"8U": "mono8", "16U": "mono16"}
+#: YUV 4:2:0 encodings: 1.5 rows of bytes per row of pixels.
+_YUV420 = ("nv12", "nv21")
+
+
+def raw_image_to_rgb(msg) -> np.ndarray:
+    """RGB uint8 (H, W, 3) of a raw ``sensor_msgs/Image`` of any standard encoding.
+
+    The rows (``step`` bytes each, padding dropped) in the message's byte order
+    (``is_bigendian``) are converted by rosbags-image, that is OpenCV's ``cvtColor``: colour
+    orders, alpha dropped, grey repeated, Bayer patterns demosaiced, YUV 4:2:2 and 4:2:0;
+    16-bit images are scaled to 8 bit (``round(v * 255 / 65535)``). Generic types
+    (``8UC3``, ``16UC1``, ...) are read as OpenCV's (``_GENERIC``). Raises on an encoding it
+    does not know (float images such as ``32FC1`` depth) or data that does not fit the size.
+    """
+    from types import SimpleNamespace
+
+    from rosbags.image import image_to_cvimage
+    from rosbags.image.image import to_cvtype
+
+    enc = _GENERIC.get(msg.encoding.strip().upper()) or msg.encoding.strip().lower()
+    depth, _, typestr, channels = to_cvtype(enc)
+    if typestr not in ("uint8", "uint16"):
+        raise InputError(f"image encoding {msg.encoding!r}: not an 8- or 16-bit image")
+    rows = msg.height * 3 // 2 if enc in _YUV420 else msg.height
+    row_bytes = msg.width * channels * depth // 8
+    data = np.asarray(msg.data, dtype=np.uint8).reshape(-1)
+    if msg.step > row_bytes:  # padded rows
+        data = data[: rows * msg.step].reshape(rows, msg.step)[:, :row_bytes]
+    packed = SimpleNamespace(
+        height=rows,
+        width=msg.width,
+        encoding=enc,
+        is_bigendian=bool(msg.is_bigendian),
+        data=np.ascontiguousarray(data).reshape(-1),
+    )
+    rgb = image_to_cvimage(packed, "rgb16" if depth == 16 else "rgb8")
+    if rgb.dtype == np.uint16:
+        rgb = (rgb.astype(np.uint32) * 255 + 32767) // 65535
+    return np.ascontiguousarray(rgb, dtype=np.uint8)

@@ -20,19 +20,32 @@ def inspect(
         help="Read ROS 2 bags whose metadata leaves the serialization format empty as this "
         "format (cdr).",
     ),
+    write_profile: Path = typer.Option(
+        None,
+        help="Write a starting profile YAML for the bag (its first trajectory) to this file: "
+        "each role filled by the topic of a matching type or name; check the lines marked "
+        "CHECK. The roles are then matched with it instead of --profile.",
+    ),
+    overwrite: bool = typer.Option(False, help="With --write-profile: replace an existing file."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """List topics, types, counts, rates, time span, and the profile roles each topic fills."""
-    from forestdata.conversion.bag import BagError, find_trajectories, read_sites_file
+    from forestdata.conversion.bag import find_trajectories, read_sites_file
     from forestdata.conversion.inspect import inspect_bag
-    from forestdata.conversion.profile import ProfileError, load_profile
+    from forestdata.conversion.profile import load_profile
 
-    try:
-        prof = load_profile(profile)
-        for traj in find_trajectories(bag, read_sites_file(bag)):
-            typer.echo(inspect_bag(traj, prof, assume_serialization))
-    except (BagError, ProfileError) as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from e
+    # errors (a bad bag or profile, an existing file) end in forestdata.cli.run: one line
+    if write_profile is not None and write_profile.exists() and not overwrite:
+        raise FileExistsError(f"{write_profile} already exists; pass --overwrite to replace it")
+    trajs = find_trajectories(bag, read_sites_file(bag))
+    prof = None if write_profile else load_profile(profile)
+    for i, traj in enumerate(trajs):  # the first trajectory scaffolds the profile
+        scaffold = write_profile if i == 0 else None
+        typer.echo(inspect_bag(traj, prof, assume_serialization, not quiet, scaffold, overwrite))
+        if scaffold is not None:
+            prof = load_profile(scaffold)
+    if write_profile is not None:
+        typer.echo(f"wrote {write_profile} (from trajectory {trajs[0].name})")
 
 
 def convert(
@@ -71,39 +84,39 @@ def convert(
         help="Write a longer trajectory as consecutive LeRobot episodes of at most this many "
         "frames (10 a second; bounds the writer's memory); 0: one episode per trajectory.",
     ),
+    license: str = typer.Option(
+        "apache-2.0", help="Licence of the dataset card (a hub licence id, e.g. cc-by-4.0)."
+    ),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
 ) -> None:
     """Convert bags to a forestdata (LeRobot v3.0) dataset: one episode per trajectory."""
-    from forestdata.conversion.bag import BagError
     from forestdata.conversion.convert import convert as run
-    from forestdata.conversion.odometry import OdometryError
-    from forestdata.conversion.pipeline import ConversionError, Options
-    from forestdata.conversion.profile import ProfileError
+    from forestdata.conversion.pipeline import Options
 
     opts = Options(
         refine=refine,
         assume_serialization=assume_serialization,
         image_size=image_size,
         max_seconds=max_seconds,
+        progress=not quiet,
     )
-    try:
-        root = run(
-            bag_dir,
-            out_root,
-            profile,
-            jobs=jobs,
-            resume=resume,
-            site=site,
-            options=opts,
-            overwrite=overwrite,
-            keep_work=keep_work,
-            repo_id=repo_id,
-            report=report,
-            use_videos=video,
-            max_episode_frames=max_episode_frames or None,
-        )
-    except (BagError, ProfileError, ConversionError, OdometryError, FileExistsError) as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from e
+    # errors (a bad bag or profile, an existing OUT_ROOT) end in forestdata.cli.run: one line
+    root = run(
+        bag_dir,
+        out_root,
+        profile,
+        jobs=jobs,
+        resume=resume,
+        site=site,
+        options=opts,
+        overwrite=overwrite,
+        keep_work=keep_work,
+        repo_id=repo_id,
+        report=report,
+        use_videos=video,
+        max_episode_frames=max_episode_frames or None,
+        license=license,
+    )
     if report:
         typer.echo(f"reports: {root / 'reports'}")
     typer.echo(f"wrote {root}")
@@ -116,9 +129,12 @@ def map(  # noqa: A001 - the command's name
     bag_dir: Path = typer.Option(None, help="Folder of the source bags (default: recorded)."),
     voxel: float = typer.Option(0.1, help="Voxel size of the exported map, m."),
     profile: str = typer.Option(None, help="Profile (default: the one the episode used)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Export an episode's registered lidar map (gravity-aligned map frame) as a point cloud."""
     from forestdata.conversion.mapping import export_map
 
-    n = export_map(root, episode, out, bag_dir=bag_dir, voxel=voxel, profile=profile)
+    n = export_map(
+        root, episode, out, bag_dir=bag_dir, voxel=voxel, profile=profile, progress=not quiet
+    )
     typer.echo(f"wrote {out} ({n} points)")

@@ -135,6 +135,7 @@ def _schema(caches: list[Path], profile: Profile, with_truth: bool | None):
     return Schema(
         image_size=image_size.pop(),
         heightmap_cells=profile.heightmap.cells,
+        heightmap_size_m=profile.heightmap.size_m,
         with_truth=truth,
         terrain_names=tuple(profile.terrain_classes),
     )
@@ -167,6 +168,7 @@ def convert(
     timings: dict | None = None,
     use_videos: bool = False,
     max_episode_frames: int | None = MAX_EPISODE_FRAMES,
+    license: str = "apache-2.0",
 ) -> Path:
     """Convert every trajectory in ``bag_dir`` and write the dataset at ``out_root``.
 
@@ -214,6 +216,8 @@ def convert(
         "overwrite": overwrite,
         "use_videos": use_videos,
         "max_episode_frames": max_episode_frames,
+        "robot_type": profile.robot,  # the card's and lerobot's robot_type
+        "license": license,  # a hub licence id, in the card
     }
     desc = f"Converted from {len(trajs)} bag(s) with profile '{profile.name}'."
     _write_dataset(out_root, schema, [f for _, f in caches], desc, options, writer_options)

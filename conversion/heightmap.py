@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
+from forestdata.conversion.profile import ProfileError
 
 from forestdata.schema import FILL_VALUE, HEIGHTMAP
 
@@ -93,7 +94,10 @@ class RollingMap:
     ) -> None:
         self.max_scans, self.radius, self.fine = max_scans, radius, fine
         if window <= 2 * radius:  # a scan's cells would share grid cells
-            raise ValueError(f"the rolling map window ({window} m) must exceed 2 x radius")
+            raise ProfileError(
+                f"heightmap.window_m: the rolling map window ({window} m) must exceed "
+                f"2 * heightmap.map_radius_m ({radius} m)"
+            )
         self.size = int(np.ceil(window / fine))
         self.window = self.size * fine
         # per scan: its centre (2,), flat grid index (K,) and statistics (K, 4) of its cells
@@ -141,8 +145,8 @@ class RollingMap:
         r = size_m / np.sqrt(2.0) + self.fine
         # 0.5 m: how far the robot may be from the last scan's centre at a heightmap time
         if r + self.radius + 0.5 >= 0.5 * self.window:
-            raise ValueError(
-                f"a {size_m} m heightmap needs a rolling map window above "
+            raise ProfileError(
+                f"heightmap.window_m: a {size_m} m heightmap needs a rolling map window above "
                 f"{2 * (r + self.radius + 0.5):.1f} m (window {self.window:.1f} m)"
             )
         if not self.scans:

@@ -1,15 +1,33 @@
-"""``forestdata inspect``: what a bag holds and which profile roles its topics fill."""
+"""``forestdata inspect``: what a bag holds and which profile roles its topics fill; with
+``--write-profile``, a starting profile for the bag (``scaffold``)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from forestdata.conversion.bag import BagSet, MissingTopicError, Trajectory
-from forestdata.conversion.profile import Profile
+from forestdata.conversion.profile import Profile, load_profile
 
 
-def inspect_bag(traj: Trajectory, profile: Profile, assume_serialization: str | None = None) -> str:
-    """A text table: topic, type, count, rate (Hz), span (s), role; then the role matching."""
+def inspect_bag(
+    traj: Trajectory,
+    profile: Profile | None,
+    assume_serialization: str | None = None,
+    progress: bool = False,
+    write_profile: Path | None = None,
+    overwrite: bool = False,
+) -> str:
+    """A text table: topic, type, count, rate (Hz), span (s), role; then the role matching.
+
+    ``progress``: a bar on stderr while the messages are read. ``write_profile``: first write
+    a starting profile for this bag there (``scaffold.write_profile``; an existing file only
+    with ``overwrite``), and match the roles with it instead of ``profile``."""
     with BagSet(traj.paths, assume_serialization) as bag:
-        topics = bag.topic_spans()
+        topics = bag.topic_spans(progress)
+        if write_profile is not None:
+            from forestdata.conversion.scaffold import write_profile as scaffold
+
+            profile = load_profile(scaffold(bag, topics, write_profile, overwrite))
         try:
             roles, notes = bag.resolve_roles(profile)
             problem = ""

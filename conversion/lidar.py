@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 from forestdata.conversion.profile import LidarConfig
 
+from forestdata.errors import UserError
+
 #: PointCloud2 ``PointField.datatype`` codes -> numpy type.
 _PC2_TYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 #: Per-point time field names, in order of preference.
@@ -19,8 +21,8 @@ TIME_FIELDS = ("time", "t", "timestamp", "time_stamp", "offset_time")
 INTENSITY_FIELDS = ("intensity", "reflectivity", "i")
 
 
-class LidarError(ValueError):
-    pass
+class LidarError(UserError, ValueError):
+    """A lidar message cannot be decoded with the profile's settings."""
 
 
 @dataclass

@@ -27,10 +27,13 @@ def export_map(
     bag_dir: Path | None = None,
     voxel: float = 0.1,
     profile: str | None = None,
+    progress: bool = False,
 ) -> int:
     """Write the map of the trajectory of LeRobot episode ``episode`` of dataset ``root`` (all
-    its parts, see ``forestdata.dataset.MAX_EPISODE_FRAMES``) to ``out``; returns its size."""
+    its parts, see ``forestdata.dataset.MAX_EPISODE_FRAMES``) to ``out``; returns its size.
+    ``progress``: a tqdm bar on stderr over the scans (shown after 2 s)."""
     import pyarrow.parquet as pq
+    from tqdm import tqdm
 
     from forestdata.dataset import read_episode_meta
 
@@ -57,23 +60,19 @@ def export_map(
     T_map_base = transform_from_quat(quat, pos)
     T_base_lidar = np.asarray(settings["T_base_lidar"])
     grid_t = float(settings.get("grid_start", grid or 0.0)) + DT * np.arange(len(pos))
-    clouds = []
     with BagSet(paths, settings.get("assume_serialization")) as bag:
         topic = settings["roles"]["lidar"]
         decoder = make_decoder(bag.reader.topics[topic].msgtype, prof.lidar)
-        for _, _, msg in bag.messages({"lidar": topic}):
-            scan = decoder.decode(msg)
-            if scan is None:
-                continue
-            inside = (scan.times >= grid_t[0]) & (scan.times <= grid_t[-1])
-            if not inside.any():
-                continue
-            # T_map_lidar at each point's own time
-            P = interpolate_poses(grid_t, T_map_base, scan.times[inside]) @ T_base_lidar
-            pts = np.einsum("nij,nj->ni", P[:, :3, :3], scan.points[inside]) + P[:, :3, 3]
-            pc = o3d.geometry.PointCloud()
-            pc.points = o3d.utility.Vector3dVector(pts)
-            clouds.append(np.asarray(pc.voxel_down_sample(voxel).points))
+        scans = tqdm(
+            bag.messages({"lidar": topic}),
+            total=bag.count(topic),
+            desc="placing scans",
+            unit="scan",
+            leave=False,
+            delay=2.0,
+            disable=not progress,
+        )
+        clouds = _placed_scans(scans, decoder, grid_t, T_map_base, T_base_lidar, voxel, o3d)
     if not clouds:
         raise BagError(f"{paths}: no lidar scan inside episode {episode}")
     pc = o3d.geometry.PointCloud()
@@ -83,3 +82,24 @@ def export_map(
     if not o3d.io.write_point_cloud(str(out), pc):
         raise BagError(f"{out}: Open3D could not write the point cloud (use .ply, .pcd or .xyz)")
     return len(pc.points)
+
+
+def _placed_scans(messages, decoder, grid_t, T_map_base, T_base_lidar, voxel, o3d) -> list:
+    """Each scan's points inside the grid's time span, in the map frame: the base pose
+    ``T_map_base`` (N, 4, 4) at the grid times ``grid_t`` interpolated at each point's own
+    time, then the lidar's ``T_base_lidar``; voxel-downsampled per scan. A list of (K, 3)."""
+    clouds = []
+    for _, _, msg in messages:
+        scan = decoder.decode(msg)
+        if scan is None:
+            continue
+        inside = (scan.times >= grid_t[0]) & (scan.times <= grid_t[-1])
+        if not inside.any():
+            continue
+        # T_map_lidar at each point's own time
+        P = interpolate_poses(grid_t, T_map_base, scan.times[inside]) @ T_base_lidar
+        pts = np.einsum("nij,nj->ni", P[:, :3, :3], scan.points[inside]) + P[:, :3, 3]
+        pc = o3d.geometry.PointCloud()
+        pc.points = o3d.utility.Vector3dVector(pts)
+        clouds.append(np.asarray(pc.voxel_down_sample(voxel).points))
+    return clouds

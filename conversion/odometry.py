@@ -33,9 +33,11 @@ import numpy as np
 from forestdata.conversion.lidar import Scan
 from forestdata.conversion.profile import OdometryConfig, RefinementConfig
 
+from forestdata.errors import UserError
 
-class OdometryError(RuntimeError):
-    pass
+
+class OdometryError(UserError, RuntimeError):
+    """The lidar odometry cannot register a scan (too few points in range, no convergence)."""
 
 
 def _kiss_icp(odometry: OdometryConfig, min_range: float, max_range: float):
@@ -62,10 +64,10 @@ def _open3d():
         import open3d as o3d
     except Exception as e:  # ImportError, or OSError for a missing libusb-1.0
         raise OdometryError(
-            f"the refinement stage needs Open3D, which cannot be imported ({e}). Install it "
-            "(pip install 'forestdata[open3d]'; on Debian/Ubuntu also apt-get install "
-            "libusb-1.0-0), or pass --no-refine to convert with kiss-icp alone (less accurate "
-            "labels)."
+            f"the refinement stage needs Open3D (a dependency of forestdata), which cannot be "
+            f"imported ({e}). Reinstall it (pip install 'open3d>=0.18'; on Debian/Ubuntu its "
+            "system library too: apt-get install libusb-1.0-0), or pass --no-refine to convert "
+            "with kiss-icp alone (less accurate labels)."
         ) from e
     return o3d
 

@@ -50,6 +50,7 @@ from forestdata.conversion.resample import grid_index, grid_length
 from forestdata.conversion.streams import Imu, read_small_streams
 from forestdata.conversion.truth import label_errors, truth_frames
 
+from forestdata.errors import UserError
 from forestdata.geometry import (
     interpolate_poses,
     invert_transform,
@@ -64,8 +65,8 @@ HEIGHTMAP_MASK = "observation.lidar.heightmap_mask"
 IMAGES = "observation.images.front"
 
 
-class ConversionError(RuntimeError):
-    pass
+class ConversionError(UserError, RuntimeError):
+    """A trajectory cannot be converted; the message names it and says why."""
 
 
 @dataclass

@@ -23,15 +23,21 @@ Loading checks the file against the schema: each value is converted to its field
 string ``"1e-3"``, as PyYAML reads that number, becomes a float; ``64.0`` an integer), and a
 value that cannot be, an unknown key or an unknown role is a ``ProfileError`` naming the file
 and the key path, with the closest known name (``robot.yaml: unknown key 'heightmap.cell'
-(did you mean 'heightmap.cells'?)``). The stages read typed attributes
-(``profile.heightmap.cells``); ``episode.json`` records the sections as plain dicts
-(``dataclasses.asdict``).
+(did you mean 'heightmap.cells'?)``). Then the values are checked: a field declared with
+``bounded`` has its range next to its default (``voxel_size: float = bounded(1.0, gt=0)``;
+a bound may name another key, ``max_range`` ``gt="lidar.min_range"``), and each extrinsic
+quaternion must have norm 1 within 1e-3; a value outside is a ``ProfileError`` naming the file
+and key path too (``robot.yaml: odometry.voxel_size: must be > 0, got -1.0``). The stages
+read typed attributes (``profile.heightmap.cells``); ``episode.json`` records the sections as
+plain dicts (``dataclasses.asdict``).
 """
 
 from __future__ import annotations
 
 import difflib
 import math
+import operator
+import re
 import types
 import typing
 from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
@@ -41,6 +47,7 @@ from typing import Any, Literal
 
 import yaml
 
+from forestdata.errors import UserError
 from forestdata.schema import DEFAULT_IMAGE_SIZE, HEIGHTMAP
 
 ROLES: tuple[str, ...] = (
@@ -59,11 +66,30 @@ BY_NAME_ONLY: tuple[str, ...] = ("ground_truth", "terrain")
 SENSORS: tuple[str, ...] = ("lidar", "imu", "camera")
 
 
-class ProfileError(ValueError):
+class ProfileError(UserError, ValueError):
     """A profile file is malformed."""
 
 
 # --- the schema -------------------------------------------------------------------------------
+
+#: The comparisons a field's ``bounds`` may name (``bounded``), with the sign an error shows.
+_BOUND_OPS = {
+    "gt": (operator.gt, ">"),
+    "ge": (operator.ge, ">="),
+    "lt": (operator.lt, "<"),
+    "le": (operator.le, "<="),
+}
+
+
+def bounded(default: Any, **bounds: float | str) -> Any:
+    """A field with ``default`` whose loaded value must satisfy ``bounds`` (``gt``, ``ge``,
+    ``lt``, ``le``): each a number, or another field's key path from the profile's top,
+    optionally scaled (``"lidar.min_range"``, ``"2 * heightmap.map_radius_m"``). Checked by
+    ``load_profile`` once the whole profile is built (``_check_bounds``)."""
+    unknown = set(bounds) - set(_BOUND_OPS)
+    if unknown:
+        raise TypeError(f"unknown bound(s) {sorted(unknown)}; known: {', '.join(_BOUND_OPS)}")
+    return field(default=default, metadata={"bounds": bounds})
 
 
 @dataclass(frozen=True)
@@ -92,8 +118,9 @@ class LidarConfig:
     """Decoding the scans (``conversion.lidar``)."""
 
     model: str = "HDL32E"  # velodyne-decoder model name, for VelodyneScan packet bags
-    min_range: float = 1.0  # m, nearer points are dropped when decoding
-    max_range: float = 60.0  # m, farther points are dropped when decoding
+    min_range: float = bounded(1.0, ge=0)  # m, nearer points are dropped when decoding
+    # m, farther points are dropped when decoding
+    max_range: float = bounded(60.0, gt="lidar.min_range")
 
 
 @dataclass(frozen=True)
@@ -104,18 +131,23 @@ class OdometryConfig:
     ``refinement.seed: kiss_icp`` (it seeds each refinement); the default seed is constant
     velocity, without kiss-icp."""
 
-    voxel_size: float = 1.0  # m, kiss-icp's map voxel
-    max_range: float = 40.0  # m, farthest points kiss-icp gets (refinement: its own max_range)
-    min_range: float = 1.0  # m, nearer points are not registered (kiss-icp and refinement)
+    voxel_size: float = bounded(1.0, gt=0)  # m, kiss-icp's map voxel
+    # m, farthest points kiss-icp gets (refinement: its own max_range)
+    max_range: float = bounded(40.0, gt="odometry.min_range")
+    # m, nearer points are not registered (kiss-icp and refinement)
+    min_range: float = bounded(1.0, ge=0)
     deskew: bool = True  # deskew scans by their per-point times
-    max_points_per_voxel: int = 20  # kiss-icp
-    subsample: int = 3  # the registration gets every k-th point in range (it voxelizes anyway)
-    max_gap_s: float = 5.0  # s, a larger forward jump of the lidar stamps is an error
+    max_points_per_voxel: int = bounded(20, ge=1)  # kiss-icp
+    # the registration gets every k-th point in range (it voxelizes anyway)
+    subsample: int = bounded(3, ge=1)
+    # s, a larger forward jump of the lidar stamps is an error
+    max_gap_s: float = bounded(5.0, ge="lidar_timeout")
     # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed
-    max_speed: float = 3.0  # m/s: faster motion between scans is a jump
-    max_rate: float = 3.0  # rad/s: so is faster rotation
-    max_gyro_disagreement: float = 0.35  # rad/s between scan rotation and integrated gyro
-    max_wheel_disagreement: float = 1.5  # m/s of scan speed above the wheel odometry
+    max_speed: float = bounded(3.0, gt=0)  # m/s: faster motion between scans is a jump
+    max_rate: float = bounded(3.0, gt=0)  # rad/s: so is faster rotation
+    # rad/s between scan rotation and integrated gyro
+    max_gyro_disagreement: float = bounded(0.35, gt=0)
+    max_wheel_disagreement: float = bounded(1.5, gt=0)  # m/s of scan speed above the wheel odometry
 
 
 @dataclass(frozen=True)
@@ -127,35 +159,42 @@ class RefinementConfig:
     # how each scan is deskewed and predicted: constant_velocity (the last refined motion), or
     # kiss_icp (kiss-icp with the odometry settings registers it first: about twice the time)
     seed: Literal["constant_velocity", "kiss_icp"] = "constant_velocity"
-    voxel_size: float = 0.3  # m, scan voxel for the registration
-    map_voxel_size: float = 0.25  # m, local map voxel
-    map_scans: int = 10  # keyframes in the local map
-    keyframe_m: float = 0.5  # m moved, or
-    keyframe_deg: float = 5.0  # degrees turned since the last keyframe: a scan joins the map
-    rebuild_every: int = 1  # keyframes between rebuilds of the map and its normals
-    max_iterations: int = 12  # ICP iterations per scan
-    max_correspondence: float = 0.5  # m, also the Tukey kernel width
-    max_range: float = 25.0  # m, scan points used
-    imu_attitude_weight: float = 0.02  # not read by the converter (recorded in episode.json)
+    voxel_size: float = bounded(0.3, gt=0)  # m, scan voxel for the registration
+    map_voxel_size: float = bounded(0.25, gt=0)  # m, local map voxel
+    map_scans: int = bounded(10, ge=1)  # keyframes in the local map
+    keyframe_m: float = bounded(0.5, ge=0)  # m moved, or
+    # degrees turned since the last keyframe: a scan joins the map
+    keyframe_deg: float = bounded(5.0, ge=0)
+    rebuild_every: int = bounded(1, ge=1)  # keyframes between rebuilds of the map and its normals
+    max_iterations: int = bounded(12, ge=1)  # ICP iterations per scan
+    max_correspondence: float = bounded(0.5, gt=0)  # m, also the Tukey kernel width
+    max_range: float = bounded(25.0, gt="odometry.min_range")  # m, scan points used
+    # not read by the converter (recorded in episode.json)
+    imu_attitude_weight: float = bounded(0.02, ge=0)
 
 
 @dataclass(frozen=True)
 class HeightmapConfig:
     """The heightmaps and the rolling map they are read from (``conversion.heightmap``)."""
 
-    cells: int = HEIGHTMAP.cells  # cells x cells heightmap (the schema's heightmap geometry)
-    size_m: float = HEIGHTMAP.size_m  # m, side of the heightmap square
-    map_radius_m: float = 2.5  # m, each scan cropped to this radius around the robot
-    max_scans: int = 60  # scans in the rolling map
-    fine_m: float = 0.015  # m, rolling-map grid (finer than a heightmap cell, 0.031 m)
-    window_m: float = 10.0  # m, the rolling-map grid wraps around every window_m
+    # cells x cells heightmap (the schema's heightmap geometry)
+    cells: int = bounded(HEIGHTMAP.cells, ge=1)
+    size_m: float = bounded(HEIGHTMAP.size_m, gt=0)  # m, side of the heightmap square
+    # m, each scan cropped to this radius around the robot
+    map_radius_m: float = bounded(2.5, ge="0.5 * heightmap.size_m")
+    max_scans: int = bounded(60, ge=1)  # scans in the rolling map
+    # m, rolling-map grid (finer than a heightmap cell, 0.031 m)
+    fine_m: float = bounded(0.015, gt=0)
+    # m, the rolling-map grid wraps around every window_m (more than the crop diameter)
+    window_m: float = bounded(10.0, gt="2 * heightmap.map_radius_m")
 
 
 @dataclass(frozen=True)
 class CameraConfig:
     """The images on the grid (``conversion.camera``)."""
 
-    image_size: int = DEFAULT_IMAGE_SIZE  # px, side of the square images (--image-size wins)
+    # px, side of the square images (--image-size wins)
+    image_size: int = bounded(DEFAULT_IMAGE_SIZE, ge=1)
 
 
 @dataclass(frozen=True)
@@ -164,20 +203,20 @@ class LabelsConfig:
     (``conversion.fusion``), or without IMU a Savitzky-Golay fit of the positions."""
 
     fusion: bool = True  # false: Savitzky-Golay even with an IMU
-    tau: float = 1.0  # s, attitude: gyro over lidar time constant
-    sigma_lidar: float = 0.04  # m per scan
-    sigma_acc: float = 0.1  # m/s^2
-    sigma_bias: float = 0.02  # m/s^2 / sqrt(s)
-    gate: float = 6.0  # sigmas: scans with a larger innovation are rejected
-    smooth_scans: int = 7  # Savitzky-Golay (quadratic) window, scans
+    tau: float = bounded(1.0, gt=0)  # s, attitude: gyro over lidar time constant
+    sigma_lidar: float = bounded(0.04, gt=0)  # m per scan
+    sigma_acc: float = bounded(0.1, gt=0)  # m/s^2
+    sigma_bias: float = bounded(0.02, ge=0)  # m/s^2 / sqrt(s)
+    gate: float = bounded(6.0, gt=0)  # sigmas: scans with a larger innovation are rejected
+    smooth_scans: int = bounded(7, ge=0)  # Savitzky-Golay (quadratic) window, scans
 
 
 @dataclass(frozen=True)
 class GravityConfig:
     """Levelling the map frame at the first scan (``odometry.gravity_rotation``)."""
 
-    still_seconds: float = 1.0  # s of the robot standing still near the first scan
-    gyro_still: float = 0.05  # rad/s, below which the robot stands still
+    still_seconds: float = bounded(1.0, gt=0)  # s of the robot standing still near the first scan
+    gyro_still: float = bounded(0.05, gt=0)  # rad/s, below which the robot stands still
 
 
 @dataclass(frozen=True)
@@ -203,9 +242,10 @@ class Profile:
     refinement: RefinementConfig = field(default_factory=RefinementConfig)
     heightmap: HeightmapConfig = field(default_factory=HeightmapConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
-    command_timeout: float = 0.5  # s, an older command is stale: zero action
-    imu_timeout: float = 0.05  # s, not read by the converter
-    lidar_timeout: float = 0.25  # s, scans further apart: no heightmaps, no velocity labels
+    command_timeout: float = bounded(0.5, gt=0)  # s, an older command is stale: zero action
+    imu_timeout: float = bounded(0.05, gt=0)  # s, not read by the converter
+    # s, scans further apart: no heightmaps, no velocity labels
+    lidar_timeout: float = bounded(0.25, gt=0)
     labels: LabelsConfig = field(default_factory=LabelsConfig)
     gravity: GravityConfig = field(default_factory=GravityConfig)
     sites: dict[str, SiteEntry] = field(default_factory=dict)
@@ -336,14 +376,58 @@ def _topics(raw: Any) -> dict[str, TopicSpec]:
     return topics
 
 
+#: How far an extrinsic quaternion's norm may be from 1.
+QUATERNION_NORM_TOLERANCE = 1e-3
+
+
 def _check_extrinsics(extrinsics: dict[str, list[float]]) -> None:
+    """Known sensors, 7 finite numbers each, a unit quaternion (within 1e-3)."""
     for sensor, pose in extrinsics.items():
+        path = f"extrinsics.{sensor}"
         if sensor not in SENSORS:
             raise _Invalid("extrinsics", f"unknown sensor '{sensor}' ({_hint(sensor, SENSORS)})")
         if len(pose) != 7:
+            raise _Invalid(path, f"expected [x, y, z, qw, qx, qy, qz], got {pose!r}")
+        if not all(math.isfinite(v) for v in pose):
+            raise _Invalid(path, f"expected finite numbers, got {pose!r}")
+        norm = math.sqrt(sum(v * v for v in pose[3:]))
+        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
             raise _Invalid(
-                f"extrinsics.{sensor}", f"expected [x, y, z, qw, qx, qy, qz], got {pose!r}"
+                path,
+                f"the {sensor} rotation [qw, qx, qy, qz] = {pose[3:]} has norm {norm:.6g}; "
+                f"expected a unit quaternion (norm 1 within {QUATERNION_NORM_TOLERANCE:g})",
             )
+
+
+_BOUND_PATH = re.compile(r"(?:(?P<scale>[0-9.]+) \* )?(?P<path>[a-z_][a-z0-9_.]*)")
+
+
+def _bound_value(profile: Profile, bound: float | str) -> tuple[float, str]:
+    """A bound's value and how an error names it (``lidar.min_range = 1``)."""
+    if not isinstance(bound, str):
+        return bound, f"{bound:g}"
+    m = _BOUND_PATH.fullmatch(bound)
+    if m is None:
+        raise TypeError(f"bound {bound!r}: expected a number or '[k * ]key.path'")
+    value: Any = profile
+    for part in m["path"].split("."):
+        value = getattr(value, part)
+    value *= float(m["scale"] or 1.0)
+    return value, f"{bound} = {value:g}"
+
+
+def _check_bounds(section: Any, profile: Profile, path: str = "") -> None:
+    """Each ``bounded`` field of ``section`` (a dataclass, the profile at the top) and of its
+    dataclass fields, against its bounds: ``_Invalid`` naming the key path otherwise."""
+    for f in fields(section):
+        value, key = getattr(section, f.name), _key(path, f.name)
+        if is_dataclass(value):
+            _check_bounds(value, profile, key)
+        for op, bound in f.metadata.get("bounds", {}).items():
+            compare, sign = _BOUND_OPS[op]
+            limit, text = _bound_value(profile, bound)
+            if not compare(value, limit):
+                raise _Invalid(key, f"must be {sign} {text}, got {value!r}")
 
 
 def profile_from_dict(raw: Any, label: str, name: str, source: str = "") -> Profile:
@@ -354,6 +438,7 @@ def profile_from_dict(raw: Any, label: str, name: str, source: str = "") -> Prof
     try:
         profile = _build(Profile, body, topics=_topics(raw.get("topics")), source=source)
         _check_extrinsics(profile.extrinsics)
+        _check_bounds(profile, profile)
     except _Invalid as e:
         where = f"{e.path}: " if e.path else ""
         raise ProfileError(f"{label}: {where}{e.msg}") from None

@@ -1,14 +1,28 @@
 """Cards from the templates in ``cards/`` (installed as ``forestdata.cards``): ``template``
 loads one (the dataset card here, the model card in ``forestdata.models.train``);
-``dataset_card`` renders the ``README.md`` of a dataset root."""
+``dataset_card`` renders the ``README.md`` of a dataset root.
+
+The dataset card holds what lerobot's own card helper
+(``lerobot.datasets.utils.create_lerobot_dataset_card``, run by ``push_to_hub``) writes: the
+YAML header (``license``, ``task_categories: [robotics]``, the ``LeRobot`` tag, ``configs``
+over ``data/*/*.parquet``), the LeRobot line, homepage / paper / licence, the dataset structure
+(``meta/info.json``) and a citation, beside forestdata's own sections."""
 
 from __future__ import annotations
 
+import json
 from importlib.resources import files
 from string import Template
 
 from forestdata import __version__
-from forestdata.schema import FPS, MODALITIES, Schema, availability_fraction, part_label
+from forestdata.schema import (
+    FPS,
+    MODALITIES,
+    Feature,
+    Schema,
+    availability_fraction,
+    part_label,
+)
 
 
 def template(name: str) -> Template:
@@ -17,17 +31,39 @@ def template(name: str) -> Template:
     return Template(files("forestdata.cards").joinpath(name).read_text())
 
 
+#: What lerobot's card writes where a field is not known.
+MORE_INFORMATION = "[More Information Needed]"
+
+
 def dataset_card(
-    meta: dict, *, license: str = "apache-2.0", robot_type: str = "husky", description: str = ""
+    meta: dict,
+    *,
+    license: str = "apache-2.0",
+    robot_type: str = "husky",
+    description: str = "",
+    info: dict | None = None,
+    homepage: str = "",
+    paper: str = "",
+    citation_bibtex: str = "",
 ) -> str:
-    """Render the dataset card from the forestdata episode metadata."""
+    """Render the dataset card from the forestdata episode metadata and lerobot's
+    ``meta/info.json`` (``info``, shown as the dataset structure, as lerobot's card does)."""
     episodes = meta["episodes"]
     schema = Schema.from_dict(meta["schema"])
     frames = sum(e["num_frames"] for e in episodes)
     avail = availability_fraction(episodes)
     grid = schema.heightmap
+    structure = (
+        f"[meta/info.json](meta/info.json):\n```json\n{json.dumps(info, indent=4)}\n```"
+        if info
+        else MORE_INFORMATION
+    )
     return template("dataset_card.md").substitute(
         license=license,
+        homepage=homepage or MORE_INFORMATION,
+        paper=paper or MORE_INFORMATION,
+        citation_bibtex=citation_bibtex or MORE_INFORMATION,
+        dataset_structure=structure,
         repo_id=meta["repo_id"],
         description=description or "Multimodal off-road robot episodes.",
         codebase_version=meta["codebase_version"],
@@ -52,10 +88,14 @@ def dataset_card(
             for e in episodes
         ),
         feature_rows="\n".join(
-            f"| `{f.key}` | {f.dtype} | {tuple(f.shape)} | {f.unit} | {f.description} |"
+            f"| `{f.key}` | {f.dtype} | {_shape(f)} | {f.unit} | {f.description} |"
             for f in schema.features.values()
         ),
     )
+
+
+def _shape(f: Feature) -> str:
+    return f"{tuple(f.shape)}, stored flat {f.stored_shape}" if f.flat else str(tuple(f.shape))
 
 
 def _parts_note(max_frames: int | None) -> str:

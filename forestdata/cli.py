@@ -14,20 +14,23 @@ from forestdata import __version__
 
 app = typer.Typer(no_args_is_help=True, add_completion=False, pretty_exceptions_enable=False)
 
-#: Errors that are the user's input, not a bug: shown as one line, exit status 2.
-USER_ERRORS = (FileNotFoundError, FileExistsError, ValueError, KeyError, RuntimeError)
+#: Set by the global ``--debug`` option: show the traceback of a user error too.
+_DEBUG = {"on": False}
 
 
-def run() -> None:
-    """Console entry point: user errors become a one-line message, not a traceback."""
+def run(args: list[str] | None = None) -> None:
+    """Console entry point. A user error (``forestdata.errors``: the project's error classes,
+    a missing or existing path) is one line on stderr, exit status 2; any other exception is a
+    bug: its traceback, exit status 1. ``--debug`` shows the traceback of a user error too."""
     import sys
 
+    from forestdata.errors import report
+
+    _DEBUG["on"] = False
     try:
-        app()
-    except USER_ERRORS as e:
-        msg = e.args[0] if isinstance(e, KeyError) and e.args else e
-        typer.echo(f"error: {msg}", err=True)
-        sys.exit(2)
+        app(args=args, prog_name="forestdata")
+    except Exception as e:  # noqa: BLE001 - sorted into user error / bug by report()
+        sys.exit(report(e, debug=_DEBUG["on"]))
 
 
 def _version(value: bool) -> None:
@@ -41,8 +44,12 @@ def main(
     version: bool = typer.Option(
         False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
     ),
+    debug: bool = typer.Option(
+        False, "--debug", help="Show the traceback of an input error too (exit status 2)."
+    ),
 ) -> None:
     """forestdata: multimodal episode datasets and a dynamics model zoo for off-road robots."""
+    _DEBUG["on"] = debug
 
 
 @app.command()
@@ -51,6 +58,25 @@ def info(root: Path = typer.Argument(..., help="Dataset root (a LeRobot v3.0 dat
     from forestdata.info import summarize
 
     typer.echo(summarize(root))
+
+
+@app.command()
+def view(
+    root: Path = typer.Argument(..., help="Dataset root (a LeRobot v3.0 dataset)."),
+    episode: int = typer.Argument(..., help="Episode (trajectory) index, as `info` lists them."),
+    out: Path = typer.Option(
+        None, "--out", help="Video file: .mp4 or .gif (default: episode-EPISODE.mp4)."
+    ),
+    every: int = typer.Option(1, "--every", help="Render every K-th frame (real time kept)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+) -> None:
+    """One video of an episode: camera, heightmap channels, commanded vs measured velocity."""
+    from forestdata.view import render_episode
+
+    path = render_episode(
+        root, episode, out or Path(f"episode-{episode}.mp4"), every=every, progress=not quiet
+    )
+    typer.echo(f"wrote {path}")
 
 
 # --- subcommands of the other parts: one registration line each ---
@@ -67,6 +93,9 @@ from forestdata.models import cli as models_cli  # noqa: E402
 app.command("zoo")(models_cli.zoo)
 app.command("train")(models_cli.train)
 app.command("eval")(models_cli.eval)
+from forestdata import hub  # noqa: E402
+
+app.command("push")(hub.push)
 
 
 @app.command()
@@ -80,8 +109,11 @@ def demo(
     jobs: int = typer.Option(
         2, "--jobs", help="Parallel processes (simulation, conversion, folds)."
     ),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
 ) -> None:
     """The main job on the embedded default data: simulate -> convert -> train -> evaluate."""
     from forestdata.demo import run_demo
 
-    run_demo(out, site, trajectories, minutes, preset=preset, steps=steps, jobs=jobs)
+    run_demo(
+        out, site, trajectories, minutes, preset=preset, steps=steps, jobs=jobs, progress=not quiet
+    )

@@ -10,6 +10,25 @@ Fill values: wherever a frame's availability flag for a modality is false, the w
 modality's fill value (``FILL_VALUE``; the identity quaternion for quaternions; a black image;
 an all-false heightmap mask), whatever the input held there, so that no stale copy can pass for
 data. Heightmap cells outside ``observation.lidar.heightmap_mask`` hold ``FILL_VALUE`` too.
+
+Derived features (``observation.state``) are computed here from their components, after the
+fill values. Features with ``Feature.flat`` are handed to lerobot flattened.
+
+Statistics (``meta/stats.json`` and each episode's ``stats/*`` columns of
+``meta/episodes/*.parquet``, what lerobot's normalisation and its dataset tools read) are in
+lerobot's own format (``min, max, mean, std, count, q01 ... q99`` per value; images per channel
+in [0, 1], from a sample of frames as lerobot takes it) but computed over the frames that hold
+real data only (``Schema.modalities_of``): fill values never enter them. An episode with no such
+frame for a feature has ``count`` 0, ``min`` +inf and ``max`` -inf, so that lerobot's
+count-weighted aggregation (``aggregate_stats``, also run by ``delete_episodes`` and
+``split_dataset``) gives the statistics of the available frames exactly. (Heightmap cells outside
+the mask enter as their stored 0 within a lidar frame: lerobot's format has one count per
+feature.) lerobot's own per-episode computation is replaced by this one for the schema's
+features while ``save_episode`` runs (``_lerobot_episode_hooks``).
+
+Each LeRobot episode's row of ``meta/episodes/*.parquet`` also carries the trajectory identity
+(``EPISODE_COLUMNS``: trajectory, site, part index and count, frame offset), which
+``forestdata.loader`` reads when ``meta/forestdata_episodes.json`` is missing or out of date.
 """
 
 from __future__ import annotations
@@ -18,7 +37,8 @@ import json
 import os
 import shutil
 import uuid
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from forestdata.card import dataset_card
+from forestdata.errors import InputError
 from forestdata.schema import (
     CODEBASE_VERSION,
     EPISODE_META_FILE,
@@ -37,6 +58,12 @@ from forestdata.schema import (
 
 EPISODE_META_FORMAT = "forestdata-episodes/1"
 DEFAULT_REPO_ID = "local/forestdata"
+DEFAULT_ROBOT_TYPE = "husky"
+DEFAULT_LICENSE = "apache-2.0"
+#: The default task text of an episode (``Episode.meta["task"]`` overrides it).
+TASK_FORMAT = "traverse forest site {site}"
+#: The trajectory identity written into each LeRobot episode's row of ``meta/episodes/``.
+EPISODE_COLUMNS = ("trajectory", "site", "part_index", "part_count", "trajectory_frame_offset")
 # Longest LeRobot episode the writer makes (frames at FPS = 10: 2 minutes). A longer trajectory
 # is written as consecutive LeRobot episodes ("parts", same ``trajectory`` in the metadata),
 # because lerobot's ``save_episode`` holds several copies of an episode in memory (about
@@ -55,8 +82,11 @@ class Episode:
     (or anything with ``shape``, ``dtype`` and slicing, e.g. a memory-mapped ``.npy``: the
     writer reads it part by part).
 
+    Derived features (``Schema.derived``: ``observation.state``) need not be given; the writer
+    computes them from their components and replaces any value given.
+
     ``meta`` keys: ``trajectory`` (unique in the dataset), ``site``; optional ``task`` (default
-    ``traverse forest site {site}``), ``sources`` (list of ``{"file", "sha256"}``),
+    ``TASK_FORMAT``), ``sources`` (list of ``{"file", "sha256"}``),
     ``start_time`` (unix seconds), ``profile``, ``settings`` (dict), ``quality`` (dict of
     label-quality figures).
     """
@@ -79,7 +109,7 @@ def _check_structure(episode: Episode, schema: Schema, name: str) -> int:
     """Keys, meta, shapes and dtypes of an episode (read from the arrays' headers, so that
     memory-mapped arrays are not read); returns the number of frames."""
     frames = episode.frames
-    expected, got = set(schema.keys), set(frames)
+    expected, got = set(schema.keys), set(frames) - {f.key for f in schema.derived}
     if expected - got:
         raise DatasetValidationError(f"{name}: missing key(s) {sorted(expected - got)}")
     if got - expected:
@@ -92,8 +122,8 @@ def _check_structure(episode: Episode, schema: Schema, name: str) -> int:
     n = len(frames["action"])
     if n < 2:
         raise DatasetValidationError(f"{name}: an episode needs at least 2 frames, got {n}")
-    for key, f in schema.features.items():
-        a = frames[key]
+    for key in schema.keys:
+        f, a = schema.features[key], frames[key]
         if not hasattr(a, "shape"):
             a = np.asarray(a)
         want_dtype = np.dtype("uint8" if f.dtype == "image" else f.dtype)
@@ -109,27 +139,33 @@ def _check_structure(episode: Episode, schema: Schema, name: str) -> int:
     return n
 
 
+def real_frames(frames: dict[str, np.ndarray], schema: Schema, key: str) -> np.ndarray:
+    """Per frame, whether ``frames[key]`` holds real data (all its modalities available)."""
+    available = frames["observation.available"]
+    keep = np.ones(len(available), dtype=bool)
+    for m in schema.modalities_of(key):
+        keep &= available[:, MODALITIES.index(m)]
+    return keep
+
+
 def _validated_frames(
     episode: Episode, schema: Schema, name: str, start: int, stop: int
 ) -> dict[str, np.ndarray]:
     """Frames ``[start, stop)`` of a structurally checked episode, copied, with fill values
-    applied; raises on non-finite values or non-unit quaternions where available (the
-    message gives the frame index within the episode)."""
+    applied and the derived features computed; raises on non-finite values or non-unit
+    quaternions where available (the message gives the frame index within the episode)."""
     out = {k: np.array(episode.frames[k][start:stop]) for k in schema.keys}
     n = stop - start
-    available = out["observation.available"]
     mask = out["observation.lidar.heightmap_mask"]
-    for key, f in schema.features.items():
-        a = out[key]
-        present = (
-            available[:, MODALITIES.index(f.modality)] if f.modality else np.ones(n, dtype=bool)
-        )
+    for key in schema.keys:
+        f, a = schema.features[key], out[key]
+        real = real_frames(out, schema, key)
         if f.modality:
-            a[~present] = _fill_for(f)
+            a[~real] = _fill_for(f)
         if key == "observation.lidar.heightmap":
             a[np.broadcast_to(~mask[:, None], a.shape)] = f.fill
         if a.dtype.kind == "f":
-            bad = ~np.isfinite(a.reshape(n, -1)).all(axis=1) & present
+            bad = ~np.isfinite(a.reshape(n, -1)).all(axis=1) & real
             if bad.any():
                 t = int(np.argmax(bad))
                 raise DatasetValidationError(
@@ -139,7 +175,7 @@ def _validated_frames(
                 )
         if f.quaternion:
             norm = np.linalg.norm(a, axis=1)
-            bad = (np.abs(norm - 1.0) > 1e-3) & present
+            bad = (np.abs(norm - 1.0) > 1e-3) & real
             if bad.any():
                 t = int(np.argmax(bad))
                 raise DatasetValidationError(
@@ -147,6 +183,8 @@ def _validated_frames(
                     f"(norm {norm[t]:.4f})"
                 )
             a[a[:, 0] < 0] *= -1.0  # (w, x, y, z) with w >= 0
+    for f in schema.derived:
+        out[f.key] = np.concatenate([out[k] for k in f.components], axis=-1)
     return out
 
 
@@ -162,13 +200,130 @@ def validate_episode(
     return _validated_frames(episode, schema, name, 0, n)
 
 
+# --- statistics in lerobot's format, over real data only ----------------------------------------
+
+#: Columns of a feature's values taken at once by ``_value_stats`` (bounds its temporary memory).
+_STATS_BLOCK = 2048
+
+
+def _value_stats(values: np.ndarray, count: int, fill: np.ndarray) -> dict[str, np.ndarray]:
+    """lerobot's statistics of ``values`` ``(samples, d)``, per column: ``min, max, mean, std,
+    count`` and the quantiles of ``lerobot.datasets.compute_stats.DEFAULT_QUANTILES`` (exact
+    here). No sample: ``count`` 0, the fill value as mean and quantiles, +inf / -inf as min / max
+    (neutral in lerobot's count-weighted aggregation)."""
+    from lerobot.datasets.compute_stats import DEFAULT_QUANTILES
+
+    names = [f"q{int(q * 100):02d}" for q in DEFAULT_QUANTILES]
+    d = values.shape[1]
+    if len(values) == 0:
+        fill = np.broadcast_to(np.asarray(fill, np.float64), (d,)).copy()
+        out = {"min": np.full(d, np.inf), "max": np.full(d, -np.inf), "mean": fill}
+        out.update(std=np.zeros(d), count=np.array([0]), **{q: fill.copy() for q in names})
+        return out
+    if values.dtype == bool:
+        values = values.view(np.uint8)
+    out = {k: np.empty(d) for k in ("min", "max", "mean", "std", *names)}
+    for j in range(0, d, _STATS_BLOCK):
+        v = values[:, j : j + _STATS_BLOCK]
+        cols = slice(j, j + v.shape[1])
+        out["min"][cols], out["max"][cols] = v.min(axis=0), v.max(axis=0)
+        out["mean"][cols] = v.mean(axis=0, dtype=np.float64)
+        out["std"][cols] = v.std(axis=0, dtype=np.float64)
+        for q, row in zip(names, np.quantile(v, DEFAULT_QUANTILES, axis=0), strict=True):
+            out[q][cols] = row
+    out["count"] = np.array([count])
+    return out
+
+
+def episode_stats(frames: dict[str, np.ndarray], schema: Schema) -> dict[str, dict]:
+    """The statistics of one LeRobot episode's schema features in lerobot's format, over the
+    frames that hold real data (``real_frames``): vectors per value (flat features per stored
+    value), the camera per channel ``(3, 1, 1)`` in [0, 1] over a sample of frames taken as
+    lerobot takes it (``sample_indices``; every frame up to 100)."""
+    from lerobot.datasets.compute_stats import sample_indices
+
+    out = {}
+    for key, f in schema.features.items():
+        x = frames[key][real_frames(frames, schema, key)]
+        if f.dtype == "image":
+            x = x[sample_indices(len(x))] if len(x) else x
+            st = _value_stats(x.transpose(0, 2, 3, 1).reshape(-1, 3), len(x), np.zeros(3))
+            out[key] = {k: v if k == "count" else v.reshape(3, 1, 1) / 255 for k, v in st.items()}
+        else:
+            parts = [schema.features[k] for k in f.components] or [f]
+            fill = np.concatenate([_fill_for(p).reshape(-1) for p in parts])
+            out[key] = _value_stats(x.reshape(len(x), len(fill)), len(x), fill)
+    return out
+
+
+def accumulate_stats(total: dict | None, episode: dict[str, dict]) -> dict[str, dict]:
+    """The running ``meta/stats.json``: lerobot's ``aggregate_stats`` (what its tools compute
+    over all episodes; exact pairwise too) of ``total`` and one more episode's statistics, except
+    that a feature without real data on one side (count 0) is the other side's statistics
+    (lerobot's 0 / 0 would give NaN, and NaN would stay)."""
+    from lerobot.datasets.compute_stats import aggregate_stats
+
+    if total is None:
+        return episode
+    out = dict(total)
+    for key, new in episode.items():
+        old = total.get(key)
+        if old is None or int(old["count"].sum()) == 0:
+            out[key] = new
+        elif int(new["count"].sum()) > 0:
+            out[key] = aggregate_stats([{key: old}, {key: new}])[key]
+    return out
+
+
+def finished_stats(total: dict[str, dict]) -> dict[str, dict]:
+    """``accumulate_stats``'s total as written: a feature without real data in any episode gets
+    its fill value as min and max too (finite, instead of +inf / -inf)."""
+    out = {}
+    for key, st in total.items():
+        out[key] = dict(st)
+        if int(st["count"].sum()) == 0:
+            out[key]["min"] = out[key]["max"] = st["mean"]
+    return out
+
+
+@contextmanager
+def _lerobot_episode_hooks(
+    ds, stats: dict[str, dict], columns: dict[str, Any], saved: Callable[[dict], None]
+) -> Iterator[None]:
+    """While lerobot's ``save_episode`` runs: its per-episode statistics of the schema features
+    are ``stats`` (its own computation still runs for its default features: index, timestamp
+    ...), the episode's row of ``meta/episodes/`` gets ``columns``, and ``saved`` receives the
+    episode's complete statistics as lerobot saves them. (It swaps lerobot's module function
+    for the duration: one writer at a time in a process.)"""
+    import lerobot.datasets.lerobot_dataset as lerobot_module
+
+    compute = lerobot_module.compute_episode_stats
+    save = ds.meta.save_episode
+
+    def compute_episode_stats(buffer: dict, features: dict) -> dict:
+        return {**compute({k: v for k, v in buffer.items() if k not in stats}, features), **stats}
+
+    def save_episode(index, length, tasks, episode_stats, metadata) -> None:
+        saved(episode_stats)
+        save(index, length, tasks, episode_stats, {**metadata, **columns})
+
+    lerobot_module.compute_episode_stats = compute_episode_stats
+    ds.meta.save_episode = save_episode
+    try:
+        with np.errstate(invalid="ignore", divide="ignore"):  # count-0 running aggregates
+            yield
+    finally:
+        lerobot_module.compute_episode_stats = compute
+        del ds.meta.save_episode  # back to the class's method
+
+
 def part_bounds(n: int, max_frames: int | None) -> list[tuple[int, int]]:
     """``[start, stop)`` frame ranges of the LeRobot episodes a trajectory of ``n`` frames is
     written as: one, or ``ceil(n / max_frames)`` consecutive parts of near-equal length."""
     if max_frames is None or n <= max_frames:
         return [(0, n)]
     if max_frames < 2:
-        raise ValueError(f"max_episode_frames must be >= 2, got {max_frames}")
+        raise InputError(f"max_episode_frames must be >= 2, got {max_frames}")
     count = -(-n // max_frames)
     edges = np.linspace(0, n, count + 1).round().astype(int)
     return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
@@ -197,7 +352,7 @@ def _episode_summary(
         "part_count": part[1],
         "trajectory_frame_offset": part[2],
         "site": str(meta["site"]),
-        "task": meta.get("task") or f"traverse forest site {meta['site']}",
+        "task": meta.get("task") or TASK_FORMAT.format(site=meta["site"]),
         "num_frames": n,
         "duration_s": n / FPS,
         "start_time": meta.get("start_time"),
@@ -218,6 +373,9 @@ class DatasetWriter:
     ``max_episode_frames``: a trajectory longer than this is written as several consecutive
     LeRobot episodes (see ``MAX_EPISODE_FRAMES``); ``None`` writes every trajectory whole.
 
+    ``robot_type`` (``info.json`` and the card; e.g. a conversion profile's ``robot``) and
+    ``license`` (the card's, a hub licence identifier): empty or ``None`` means the default.
+
     Use as a context manager: leaving the block by an exception removes everything written;
     leaving it normally finalizes. ``root`` must not exist unless ``overwrite`` is true (the old
     dataset is replaced only once the new one is complete).
@@ -230,8 +388,8 @@ class DatasetWriter:
         *,
         repo_id: str = DEFAULT_REPO_ID,
         overwrite: bool = False,
-        robot_type: str = "husky",
-        license: str = "apache-2.0",
+        robot_type: str | None = DEFAULT_ROBOT_TYPE,
+        license: str | None = DEFAULT_LICENSE,
         description: str = "",
         use_videos: bool = False,
         max_episode_frames: int | None = MAX_EPISODE_FRAMES,
@@ -242,10 +400,15 @@ class DatasetWriter:
                 f"{self.root} already exists; pass overwrite=True (CLI: --overwrite) to replace it"
             )
         self.schema, self.repo_id = schema, repo_id
-        self.card = {"license": license, "robot_type": robot_type, "description": description}
+        self.card = {
+            "license": license or DEFAULT_LICENSE,
+            "robot_type": robot_type or DEFAULT_ROBOT_TYPE,
+            "description": description,
+        }
         self._tmp = self.root.parent / f".{self.root.name}.partial-{uuid.uuid4().hex[:8]}"
         self.root.parent.mkdir(parents=True, exist_ok=True)
         self._episodes: list[dict] = []
+        self._stats: dict | None = None  # meta/stats.json so far (accumulate_stats)
         self._lerobot = None
         self._use_videos = use_videos
         self.max_episode_frames = max_episode_frames
@@ -287,22 +450,34 @@ class DatasetWriter:
             frames = _validated_frames(episode, self.schema, name, start, stop)
             i = len(self._episodes)
             summary = _episode_summary(episode.meta, frames, i, (k, len(bounds), start))
+            stats = episode_stats(frames, self.schema)
+            for key, f in self.schema.features.items():
+                if f.flat:
+                    frames[key] = frames[key].reshape(len(frames[key]), -1)
             for t in range(stop - start):
                 frame = {key: v[t] for key, v in frames.items()}
                 frame[image_key] = np.ascontiguousarray(frame[image_key].transpose(1, 2, 0))
                 frame["task"] = summary["task"]
                 ds.add_frame(frame)
             del frames
-            ds.save_episode()
+            columns = {c: summary[c] for c in EPISODE_COLUMNS}
+            with _lerobot_episode_hooks(ds, stats, columns, self._saved):
+                ds.save_episode()
             self._episodes.append(summary)
             written.append(i)
         return written
+
+    def _saved(self, episode_stats: dict) -> None:
+        self._stats = accumulate_stats(self._stats, episode_stats)
 
     def finalize(self) -> Path:
         """Close lerobot's writer, add metadata and card, and move the dataset into place."""
         if not self._episodes:
             raise DatasetValidationError(f"{self.root}: no episode was added")
+        from lerobot.datasets.utils import write_stats
+
         self._dataset().finalize()
+        write_stats(finished_stats(self._stats), self._tmp)  # lerobot's, without NaN
         meta = {
             "format": EPISODE_META_FORMAT,
             "codebase_version": CODEBASE_VERSION,
@@ -314,7 +489,8 @@ class DatasetWriter:
             "episodes": self._episodes,
         }
         (self._tmp / "meta" / EPISODE_META_FILE).write_text(json.dumps(meta, indent=1))
-        (self._tmp / "README.md").write_text(dataset_card(meta, **self.card))
+        info = json.loads((self._tmp / "meta" / "info.json").read_text())
+        (self._tmp / "README.md").write_text(dataset_card(meta, info=info, **self.card))
         if self.root.exists():  # overwrite: swap only now that the new dataset is complete
             old = self.root.parent / f".{self.root.name}.old-{uuid.uuid4().hex[:8]}"
             self.root.rename(old)
@@ -371,5 +547,5 @@ def read_episode_meta(root: str | os.PathLike) -> dict:
         )
     meta = json.loads(path.read_text())
     if meta.get("format") != EPISODE_META_FORMAT:
-        raise ValueError(f"{path}: unknown format {meta.get('format')!r}")
+        raise InputError(f"{path}: unknown format {meta.get('format')!r}")
     return meta

@@ -30,9 +30,13 @@ def run_demo(
     jobs: int = 2,
     models: tuple[str, ...] = DEMO_MODELS,
     stride: int = 5,
+    progress: bool = True,
 ) -> Path:
-    """Run the demo into ``out``; returns the path of the results table (markdown)."""
+    """Run the demo into ``out``; returns the path of the results table (markdown).
+    ``progress``: progress bars on stderr (simulation, conversion, training and scoring; with
+    ``jobs`` > 1 the folds report when they finish)."""
     from forestdata.conversion.convert import convert
+    from forestdata.conversion.pipeline import Options
     from forestdata.info import summarize
     from forestdata.models.evaluate import collect, results_markdown, run_folds
     from forestdata.simulator import simulate_site
@@ -46,7 +50,9 @@ def run_demo(
         print(f"   {done} exists: keeping the simulated bags")
     else:
         tmp = out / "bags.partial"
-        paths = simulate_site(tmp, site, n=trajectories, minutes=minutes, seed=seed, jobs=jobs)
+        paths = simulate_site(
+            tmp, site, n=trajectories, minutes=minutes, seed=seed, jobs=jobs, progress=progress
+        )
         tmp.rename(bags)
         print(f"   wrote {len(paths)} bags in {time.perf_counter() - t:.0f} s")
 
@@ -54,7 +60,14 @@ def run_demo(
     if (dataset / "meta" / "info.json").is_file():
         print(f"   {dataset} exists: keeping the dataset")
     else:
-        convert(bags, dataset, profile="simulator", jobs=jobs, resume=True)
+        convert(
+            bags,
+            dataset,
+            profile="simulator",
+            jobs=jobs,
+            resume=True,
+            options=Options(progress=progress),
+        )
         print(f"   converted in {time.perf_counter() - t:.0f} s")
     print(summarize(dataset))
 
@@ -78,7 +91,7 @@ def run_demo(
         preset=preset,
         steps=steps,
         stride=stride,
-        progress=False,
+        progress=progress,
     )
     table = results_markdown(collect(results))  # also writes results.md, .json, violins
     path = results / "results.md"

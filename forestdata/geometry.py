@@ -1,4 +1,7 @@
-"""Rotations and rigid transforms: small, pure, vectorised numpy functions.
+"""Rotations and rigid transforms: small, pure, vectorised functions on numpy arrays.
+
+The rotation maths is scipy's (``scipy.spatial.transform.Rotation`` and ``RigidTransform``);
+a function is hand-written only where scipy has no equivalent (its docstring says why).
 
 Conventions (as in ``forestdata.schema``):
 
@@ -12,52 +15,75 @@ Conventions (as in ``forestdata.schema``):
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import RigidTransform, Rotation
 
 _EPS = 1e-12
+_IDENTITY_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
+
+# scipy's ``Rotation`` takes quaternions scalar-last by default: every call here passes
+# ``scalar_first=True`` (scipy >= 1.14) for the ``(w, x, y, z)`` order, and canonical output
+# (``w >= 0``). Batches are flattened to one axis for scipy and reshaped back, so any leading
+# batch shape works.
+
+
+def _rotations(q: np.ndarray) -> Rotation:
+    """scipy rotations of quaternions ``(..., 4)`` flattened to ``(K, 4)``, normalised; a zero
+    quaternion (which scipy rejects) is the identity, as the closed forms made it."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    zero = np.linalg.norm(q, axis=-1, keepdims=True) < _EPS
+    return Rotation.from_quat(np.where(zero, _IDENTITY_QUAT, q), scalar_first=True)
+
+
+def _from_matrices(R: np.ndarray) -> Rotation:
+    return Rotation.from_matrix(np.asarray(R, dtype=np.float64).reshape(-1, 3, 3))
+
+
+def _quat(rot: Rotation, shape: tuple[int, ...]) -> np.ndarray:
+    """``(w, x, y, z)`` quaternions of ``rot`` with ``w >= 0``, shaped ``shape + (4,)``."""
+    return rot.as_quat(canonical=True, scalar_first=True).reshape(shape + (4,))
 
 
 # --- quaternions ------------------------------------------------------------------------------
 
 
 def quat_canonical(q: np.ndarray) -> np.ndarray:
-    """Normalise quaternions ``(..., 4)`` to unit norm and ``w >= 0``."""
+    """Normalise quaternions ``(..., 4)`` to unit norm and ``w >= 0``.
+
+    Hand-written: scipy's canonical form also flips a ``w = 0`` quaternion by its first
+    nonzero component and rejects a zero norm; this keeps the sign unless ``w < 0`` (the
+    schema's convention) and leaves a zero quaternion zero."""
     q = np.asarray(q, dtype=np.float64)
     q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), _EPS)
     return np.where(q[..., :1] < 0, -q, q)
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` of quaternions ``(..., 4)`` (the rotation ``R(a) R(b)``)."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
+    """Hamilton product ``a * b`` of quaternions ``(..., 4)`` (the rotation ``R(a) R(b)``),
+    broadcast; the inputs are normalised first, the product's sign is kept (not canonical)."""
+    a, b = np.broadcast_arrays(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64))
+    product = _rotations(a) * _rotations(b)
+    return product.as_quat(scalar_first=True).reshape(a.shape)
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
-    """Conjugate (the inverse rotation for unit quaternions)."""
+    """Conjugate: the inverse rotation of unit quaternions ``(..., 4)`` (normalised first)."""
     q = np.asarray(q, dtype=np.float64)
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+    return _rotations(q).inv().as_quat(scalar_first=True).reshape(q.shape)
 
 
 def quat_from_yaw(yaw: np.ndarray) -> np.ndarray:
     """Quaternions ``(..., 4)`` of rotations about z by ``yaw`` radians (``w >= 0``)."""
-    half = 0.5 * np.asarray(yaw, dtype=np.float64)
-    o = np.zeros_like(half)
-    q = np.stack([np.cos(half), o, o, np.sin(half)], axis=-1)
-    return np.where(q[..., :1] < 0, -q, q)
+    yaw = np.asarray(yaw, dtype=np.float64)
+    return _quat(Rotation.from_euler("z", yaw.reshape(-1, 1)), yaw.shape)
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` (normalised first)."""
+    """Rotation matrices ``(..., 3, 3)`` of quaternions ``(..., 4)`` (normalised first).
+
+    Hand-written closed form, kept bit for bit: scipy's ``Rotation.as_matrix`` agrees to one
+    ulp, but the converter levels the map with it (``odometry.gravity_rotation``, with
+    ``rot_z``) and the reference bags' first heightmap has a lidar point on a cell edge, so
+    the last bit moves it (``tests/data/conversion_reference.npz`` pins that output)."""
     w, x, y, z = np.moveaxis(quat_canonical(q), -1, 0)
     return np.stack(
         [
@@ -70,79 +96,24 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_quat(R: np.ndarray) -> np.ndarray:
-    """Quaternions ``(..., 4)`` (``w >= 0``) of rotation matrices ``(..., 3, 3)``.
-
-    Shepperd's method: picks the numerically largest of ``w, x, y, z`` per matrix.
-    """
+    """Quaternions ``(..., 4)`` (``w >= 0``) of rotation matrices ``(..., 3, 3)``."""
     R = np.asarray(R, dtype=np.float64)
-    m = R.reshape(-1, 3, 3)
-    tr = np.trace(m, axis1=1, axis2=2)
-    diag = np.stack([tr, m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
-    k = np.argmax(diag, axis=1)
-    q = np.empty((m.shape[0], 4))
-    for i in range(4):
-        s = k == i
-        if not s.any():
-            continue
-        r = m[s]
-        if i == 0:
-            t = np.sqrt(np.maximum(1.0 + tr[s], _EPS)) * 2
-            q[s] = np.stack(
-                [
-                    0.25 * t,
-                    (r[:, 2, 1] - r[:, 1, 2]) / t,
-                    (r[:, 0, 2] - r[:, 2, 0]) / t,
-                    (r[:, 1, 0] - r[:, 0, 1]) / t,
-                ],
-                1,
-            )
-        elif i == 1:
-            t = np.sqrt(np.maximum(1.0 + r[:, 0, 0] - r[:, 1, 1] - r[:, 2, 2], _EPS)) * 2
-            q[s] = np.stack(
-                [
-                    (r[:, 2, 1] - r[:, 1, 2]) / t,
-                    0.25 * t,
-                    (r[:, 0, 1] + r[:, 1, 0]) / t,
-                    (r[:, 0, 2] + r[:, 2, 0]) / t,
-                ],
-                1,
-            )
-        elif i == 2:
-            t = np.sqrt(np.maximum(1.0 + r[:, 1, 1] - r[:, 0, 0] - r[:, 2, 2], _EPS)) * 2
-            q[s] = np.stack(
-                [
-                    (r[:, 0, 2] - r[:, 2, 0]) / t,
-                    (r[:, 0, 1] + r[:, 1, 0]) / t,
-                    0.25 * t,
-                    (r[:, 1, 2] + r[:, 2, 1]) / t,
-                ],
-                1,
-            )
-        else:
-            t = np.sqrt(np.maximum(1.0 + r[:, 2, 2] - r[:, 0, 0] - r[:, 1, 1], _EPS)) * 2
-            q[s] = np.stack(
-                [
-                    (r[:, 1, 0] - r[:, 0, 1]) / t,
-                    (r[:, 0, 2] + r[:, 2, 0]) / t,
-                    (r[:, 1, 2] + r[:, 2, 1]) / t,
-                    0.25 * t,
-                ],
-                1,
-            )
-    return quat_canonical(q).reshape(R.shape[:-2] + (4,))
+    return _quat(_from_matrices(R), R.shape[:-2])
 
 
 def quat_angle(q: np.ndarray) -> np.ndarray:
     """Rotation angle in radians, in ``[0, pi]``, of quaternions ``(..., 4)``."""
-    q = quat_canonical(q)
-    return 2.0 * np.arctan2(np.linalg.norm(q[..., 1:], axis=-1), q[..., 0])
+    q = np.asarray(q, dtype=np.float64)
+    return _rotations(q).magnitude().reshape(q.shape[:-1])
 
 
 # --- SO(3) -----------------------------------------------------------------------------------
 
 
 def hat(v: np.ndarray) -> np.ndarray:
-    """Skew-symmetric matrices ``(..., 3, 3)`` of vectors ``(..., 3)``: ``hat(a) b = a x b``."""
+    """Skew-symmetric matrices ``(..., 3, 3)`` of vectors ``(..., 3)``: ``hat(a) b = a x b``.
+
+    Hand-written: scipy has no skew-symmetric (cross-product) matrix."""
     v = np.asarray(v, dtype=np.float64)
     x, y, z = np.moveaxis(v, -1, 0)
     o = np.zeros_like(x)
@@ -152,50 +123,40 @@ def hat(v: np.ndarray) -> np.ndarray:
 
 
 def so3_exp(w: np.ndarray) -> np.ndarray:
-    """Rotation matrices of rotation vectors ``w`` (axis * angle, radians), Rodrigues' formula."""
+    """Rotation matrices of rotation vectors ``w`` (axis * angle, radians)."""
     w = np.asarray(w, dtype=np.float64)
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = hat(w)
-    small = th < 1e-8
-    a = np.where(small, 1.0 - th**2 / 6, np.sin(th) / np.where(small, 1.0, th))
-    b = np.where(small, 0.5 - th**2 / 24, (1 - np.cos(th)) / np.where(small, 1.0, th**2))
-    return np.eye(3) + a * K + b * (K @ K)
+    return Rotation.from_rotvec(w.reshape(-1, 3)).as_matrix().reshape(w.shape[:-1] + (3, 3))
 
 
 def so3_log(R: np.ndarray) -> np.ndarray:
     """Rotation vectors ``(..., 3)`` (axis * angle, angle in ``[0, pi]``) of rotation matrices."""
-    q = matrix_to_quat(R)
-    n = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
-    angle = 2.0 * np.arctan2(n, q[..., :1])
-    scale = np.where(n < 1e-12, 2.0, angle / np.maximum(n, 1e-12))
-    return q[..., 1:] * scale
+    R = np.asarray(R, dtype=np.float64)
+    return _from_matrices(R).as_rotvec().reshape(R.shape[:-2] + (3,))
 
 
 def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The smallest rotation ``R`` (3x3) with ``R a / |a| = b / |b|`` for 3-vectors ``a, b``."""
+    """The smallest rotation ``R`` (3x3) with ``R a / |a| = b / |b|`` for 3-vectors ``a, b``
+    (opposite vectors: a half turn about an axis orthogonal to ``a``)."""
     a = np.asarray(a, dtype=np.float64) / np.linalg.norm(a)
     b = np.asarray(b, dtype=np.float64) / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(np.dot(a, b))
-    if s < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        # opposite vectors: rotate pi about any axis orthogonal to a
-        perp = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(perp) < 1e-6:
-            perp = np.cross(a, [0.0, 1.0, 0.0])
-        return so3_exp(np.pi * perp / np.linalg.norm(perp))
-    return so3_exp(axis / s * np.arctan2(s, c))
+    rot, _ = Rotation.align_vectors(b[None], a[None])  # one pair: the smallest rotation
+    return rot.as_matrix()
 
 
 def yaw_of(R: np.ndarray) -> np.ndarray:
-    """Heading (rad) of rotations ``(..., 3, 3)``: the angle of the body x axis in the xy plane."""
+    """Heading (rad) of rotations ``(..., 3, 3)``: the angle of the body x axis in the xy plane.
+
+    Hand-written: scipy's ``as_euler("ZYX")`` yaw equals it except at pitch +-90 degrees,
+    where scipy warns and sets the yaw to zero; this one is the x axis' heading always."""
     R = np.asarray(R, dtype=np.float64)
     return np.arctan2(R[..., 1, 0], R[..., 0, 0])
 
 
 def rot_z(yaw: np.ndarray) -> np.ndarray:
-    """Rotations ``(..., 3, 3)`` about z by ``yaw`` radians."""
+    """Rotations ``(..., 3, 3)`` about z by ``yaw`` radians.
+
+    Hand-written closed form (``cos``, ``sin``), kept bit for bit for the reason
+    ``quat_to_matrix`` gives (scipy's ``Rotation.from_euler("z", yaw)`` agrees to one ulp)."""
     yaw = np.asarray(yaw, dtype=np.float64)
     c, s, o, i = np.cos(yaw), np.sin(yaw), np.zeros_like(yaw), np.ones_like(yaw)
     return np.stack(
@@ -207,7 +168,11 @@ def rot_z(yaw: np.ndarray) -> np.ndarray:
 
 
 def make_transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """4x4 transforms ``(..., 4, 4)`` from rotations ``(..., 3, 3)`` and translations."""
+    """4x4 transforms ``(..., 4, 4)`` from rotations ``(..., 3, 3)`` and translations.
+
+    Hand-written, like ``invert_transform`` and ``apply_transform``: plain algebra on the 4x4
+    arrays, which keeps the given matrices as they are (scipy's ``RigidTransform`` would
+    re-orthonormalise each rotation first)."""
     R, p = np.asarray(R, dtype=np.float64), np.asarray(p, dtype=np.float64)
     T = np.zeros(np.broadcast_shapes(R.shape[:-2], p.shape[:-1]) + (4, 4))
     T[..., :3, :3] = R
@@ -222,46 +187,38 @@ def transform_from_quat(q: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def invert_transform(T: np.ndarray) -> np.ndarray:
-    """Inverse of rigid transforms ``(..., 4, 4)``."""
+    """Inverse of rigid transforms ``(..., 4, 4)`` (``R^T``, ``-R^T p``; see ``make_transform``)."""
     T = np.asarray(T, dtype=np.float64)
     Rt = np.swapaxes(T[..., :3, :3], -1, -2)
     return make_transform(Rt, -(Rt @ T[..., :3, 3:4])[..., 0])
 
 
 def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Points ``(N, 3)`` mapped by one transform ``T`` (4x4)."""
+    """Points ``(N, 3)`` mapped by one transform ``T`` (4x4) (see ``make_transform``)."""
     return points @ T[:3, :3].T + T[:3, 3]
+
+
+def _rigid(T: np.ndarray) -> RigidTransform:
+    return RigidTransform.from_matrix(np.asarray(T, dtype=np.float64).reshape(-1, 4, 4))
+
+
+def _twist(exp_coords: np.ndarray) -> np.ndarray:
+    """``(rho, omega)`` twists of scipy's exponential coordinates ``(omega, rho)`` (and back)."""
+    return np.concatenate([exp_coords[..., 3:], exp_coords[..., :3]], axis=-1)
 
 
 def se3_log(T: np.ndarray) -> np.ndarray:
     """Twist coordinates ``(..., 6)`` = ``(rho, omega)`` of transforms (inverse of ``se3_exp``)."""
     T = np.asarray(T, dtype=np.float64)
-    w = so3_log(T[..., :3, :3])
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = hat(w)
-    small = th < 1e-6
-    ths = np.where(small, 1.0, th)
-    # V^-1 = I - K/2 + (1/th^2) (1 - th sin th / (2 (1 - cos th))) K^2
-    c = np.where(
-        small, 1.0 / 12.0, (1.0 - ths * np.sin(ths) / (2.0 * (1.0 - np.cos(ths)))) / ths**2
-    )
-    Vinv = np.eye(3) - 0.5 * K + c * (K @ K)
-    rho = (Vinv @ T[..., :3, 3:4])[..., 0]
-    return np.concatenate([rho, w], axis=-1)
+    return _twist(_rigid(T).as_exp_coords()).reshape(T.shape[:-2] + (6,))
 
 
 def se3_exp(xi: np.ndarray) -> np.ndarray:
-    """Transforms ``(..., 4, 4)`` of twists ``(..., 6)`` = ``(rho, omega)``."""
+    """Transforms ``(..., 4, 4)`` of twists ``(..., 6)`` = ``(rho, omega)``: the screw motion
+    (scipy's ``RigidTransform`` exponential map, whose coordinates are ``(omega, rho)``)."""
     xi = np.asarray(xi, dtype=np.float64)
-    rho, w = xi[..., :3], xi[..., 3:]
-    th = np.linalg.norm(w, axis=-1)[..., None, None]
-    K = hat(w)
-    small = th < 1e-6
-    ths = np.where(small, 1.0, th)
-    b = np.where(small, 0.5, (1 - np.cos(ths)) / ths**2)
-    c = np.where(small, 1.0 / 6.0, (ths - np.sin(ths)) / ths**3)
-    V = np.eye(3) + b * K + c * (K @ K)
-    return make_transform(so3_exp(w), (V @ rho[..., None])[..., 0])
+    T = RigidTransform.from_exp_coords(_twist(xi.reshape(-1, 6))).as_matrix()
+    return T.reshape(xi.shape[:-1] + (4, 4))
 
 
 def interpolate_poses(times: np.ndarray, poses: np.ndarray, query: np.ndarray) -> np.ndarray:
@@ -270,7 +227,7 @@ def interpolate_poses(times: np.ndarray, poses: np.ndarray, query: np.ndarray) -
     ``times`` (K,) strictly increasing, ``poses`` (K, 4, 4), ``query`` (M,) inside
     ``[times[0], times[-1]]`` (values outside are clamped to the end poses). Between samples
     ``a`` and ``b`` the pose is ``T_a exp(s log(T_a^-1 T_b))`` with ``s`` the time fraction
-    (constant body twist: the screw motion).
+    (constant body twist: the screw motion, whose rotation is the slerp of the two).
     """
     times = np.asarray(times, dtype=np.float64)
     query = np.clip(np.asarray(query, dtype=np.float64), times[0], times[-1])
@@ -278,8 +235,10 @@ def interpolate_poses(times: np.ndarray, poses: np.ndarray, query: np.ndarray) -
         return np.repeat(poses[:1], len(query), axis=0)
     i = np.clip(np.searchsorted(times, query, side="right") - 1, 0, len(times) - 2)
     s = (query - times[i]) / (times[i + 1] - times[i])
-    rel = invert_transform(poses[i]) @ poses[i + 1]
-    return poses[i] @ se3_exp(s[:, None] * se3_log(rel))
+    poses = np.asarray(poses, dtype=np.float64)
+    rel = se3_log(invert_transform(poses[:-1]) @ poses[1:])  # log(T_a^-1 T_b) per interval
+    # a sample's own time gives its pose exactly: exp(0) is the identity matrix
+    return poses[i] @ se3_exp(s[:, None] * rel[i])
 
 
 def velocity_labels(poses: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -1,17 +1,19 @@
-"""``forestdata info ROOT``: a plain-text summary of a dataset from its metadata."""
+"""``forestdata info ROOT``: a plain-text summary of a dataset from its metadata
+(``forestdata.loader.read_metadata``: the side file, or lerobot's episode metadata where the
+side file is gone, e.g. after lerobot's dataset tools)."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from forestdata.dataset import read_episode_meta
-from forestdata.schema import FPS, availability_fraction, part_label
+from forestdata.loader import read_metadata
+from forestdata.schema import EPISODE_META_FILE, FPS, availability_fraction, part_label
 
 
 def summarize(root: str | os.PathLike) -> str:
     """Episodes, trajectories, sites, duration, frames, availability and label quality."""
-    meta = read_episode_meta(root)
+    meta = read_metadata(root)
     eps = meta["episodes"]
     frames = sum(e["num_frames"] for e in eps)
     lines = [
@@ -20,6 +22,7 @@ def summarize(root: str | os.PathLike) -> str:
         f"sites        {', '.join(sorted({e['site'] for e in eps}))}",
         f"duration     {frames / FPS / 60:.1f} min ({frames} frames at {FPS} fps)",
         f"truth.*      {'yes' if meta['schema']['with_truth'] else 'no'}",
+        f"metadata     {meta.get('source', 'meta/' + EPISODE_META_FILE)}",
         "availability " + "  ".join(f"{m} {v:.3f}" for m, v in availability_fraction(eps).items()),
         "",
         f"{'ep':>3}  {'trajectory':<24} {'part':>5} {'site':<20} {'dur s':>7}  {'coverage':>8}",

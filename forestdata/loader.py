@@ -9,6 +9,18 @@ frames are preloaded once into memory as numpy arrays (``.arrays(ep)``; camera f
 from PNG once, kept as uint8), so that the training loop never decodes an image: ``.windows``
 returns a torch ``Dataset`` of fixed-length windows cut from those arrays.
 
+Where the episode metadata comes from (``read_metadata``): ``meta/forestdata_episodes.json``, the
+writer's side file, when it matches lerobot's own episode metadata (``meta/episodes/``: count,
+lengths and the trajectory identity each row carries, ``forestdata.dataset.EPISODE_COLUMNS``).
+lerobot's dataset tools write a new root without the side file, and some of them
+(``delete_episodes``, ``split_dataset`` in lerobot 0.4.4) drop the extra episode columns too
+(``merge_datasets`` keeps them). So: a side file that does not match is an error unless the
+episode rows carry the identity, which is then used instead (with a warning naming the file and
+the mismatch); without a side file the identity in the episode rows is used (the label-quality
+figures then are recomputed from lerobot's per-episode statistics); with neither, every LeRobot
+episode is read as a trajectory of its own (``episode-NNN``, with a warning: parts of one
+trajectory can no longer be joined).
+
 Time indices: window item ``[k]`` is dataset frame ``start + k`` of its episode, so
 ``action[k]`` is the command applied over ``[t_k, t_k + dt)`` and every observation ``[k]`` was
 measured over ``(t_k - dt, t_k]`` (see ``forestdata.schema``).
@@ -16,14 +28,26 @@ measured over ``(t_k - dt, t_k]`` (see ``forestdata.schema``).
 
 from __future__ import annotations
 
+import json
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from forestdata.dataset import read_episode_meta
+from forestdata.dataset import (
+    DEFAULT_REPO_ID,
+    EPISODE_COLUMNS,
+    EPISODE_META_FORMAT,
+    TASK_FORMAT,
+    read_episode_meta,
+)
+from forestdata.errors import InputError, UnknownNameError
+from forestdata.hub import resolve_dataset
 from forestdata.schema import (
+    EPISODE_META_FILE,
+    FPS,
     HEIGHTMAP_CHANNELS,
     MODALITIES,
     MODEL_MODALITIES,
@@ -103,10 +127,10 @@ class ForestDataset:
         known = set(self.trajectories)
         for t in (trajectories or []) + (exclude_trajectories or []):
             if t not in known:
-                raise KeyError(f"{self.root}: no trajectory '{t}' (have {sorted(known)})")
+                raise UnknownNameError(f"{self.root}: no trajectory '{t}' (have {sorted(known)})")
         for s in sites or []:
             if s not in self.sites:
-                raise KeyError(f"{self.root}: no site '{s}' (have {self.sites})")
+                raise UnknownNameError(f"{self.root}: no site '{s}' (have {self.sites})")
         return [
             e["episode_index"]
             for e in self.episodes
@@ -118,7 +142,7 @@ class ForestDataset:
     def _load(self) -> dict[int, dict[str, np.ndarray]]:
         if self._arrays is None:
             if self.camera_storage != "image":
-                raise ValueError(
+                raise InputError(
                     f"{self.root}: the camera is stored as video; the forestdata loader reads PNG "
                     "frames only (read it with LeRobotDataset(..., video_backend='pyav'), or "
                     "convert without video)"
@@ -135,15 +159,20 @@ class ForestDataset:
             ep_index = table.column("episode_index").to_numpy()
             columns = {}
             for key, f in self.schema.features.items():
+                if f.components and key not in table.column_names:
+                    continue  # a dataset written before the derived feature: computed below
                 col = table.column(key)
                 columns[key] = (
                     _decode_images(col) if f.dtype == "image" else _column_numpy(col, f.shape)
                 )
+            for f in self.schema.derived:
+                if f.key not in columns:
+                    columns[f.key] = np.concatenate([columns[k] for k in f.components], axis=-1)
             self._arrays = {}
             for e in self.episodes:  # rows are in global index order: parts follow each other
                 sel = np.flatnonzero(np.isin(ep_index, e["lerobot_episodes"]))
                 if len(sel) != e["num_frames"]:
-                    raise ValueError(
+                    raise InputError(
                         f"{self.root}: episode {e['episode_index']} ('{e['trajectory']}') has "
                         f"{len(sel)} frames in data/, its metadata says {e['num_frames']}"
                     )
@@ -264,10 +293,10 @@ class WindowDataset:
 
 def load_episodes(root: str | os.PathLike) -> ForestDataset:
     """Open a forestdata dataset root (written by ``forestdata.dataset``)."""
-    root = Path(root)
+    root = resolve_dataset(root)  # a folder, or a hub repo id through the hub cache
     if not (root / "meta" / "info.json").is_file():
         raise FileNotFoundError(f"{root} is not a LeRobot dataset (no meta/info.json)")
-    meta = read_episode_meta(root)
+    meta = read_metadata(root)
     return ForestDataset(
         root=root,
         schema=Schema.from_dict(meta["schema"]),
@@ -292,7 +321,7 @@ def join_parts(entries: list[dict], root: str | os.PathLike = "") -> list[dict]:
         if [p.get("part_index", 0) for p in parts] != list(range(count)) or [
             p.get("trajectory_frame_offset", 0) for p in parts
         ] != offsets.tolist():
-            raise ValueError(
+            raise InputError(
                 f"{root}: the parts of trajectory '{name}' are incomplete or out of order "
                 f"(LeRobot episodes {[p['episode_index'] for p in parts]})"
             )
@@ -318,3 +347,132 @@ def join_parts(entries: list[dict], root: str | os.PathLike = "") -> list[dict]:
 
 #: Keys of a part's metadata entry that do not describe the joined trajectory.
 PART_KEYS = ("part_index", "part_count", "trajectory_frame_offset")
+
+
+# --- the episode metadata, checked against lerobot's --------------------------------------------
+
+
+def read_metadata(root: str | os.PathLike) -> dict:
+    """The forestdata metadata of a dataset root, in the form of ``meta/forestdata_episodes.json``
+    (one entry per LeRobot episode), from that file or from lerobot's episode metadata (see the
+    module notes). Raises ``InputError`` naming the side file and the mismatch when the side
+    file does not match and lerobot's episode rows carry no trajectory identity."""
+    root = Path(root)
+    rows = lerobot_episode_rows(root)
+    identity = bool(rows) and all(c in rows[0] for c in EPISODE_COLUMNS)
+    side = root / "meta" / EPISODE_META_FILE
+    if side.is_file():
+        meta = read_episode_meta(root)
+        problem = _mismatch(meta["episodes"], rows, identity)
+        if problem is None:
+            return meta
+        if not identity:
+            raise InputError(
+                f"{side} does not match the dataset ({problem}), and meta/episodes/ carries no "
+                "trajectory identity (lerobot's delete_episodes and split_dataset drop it): "
+                f"remove {side.name} to read every LeRobot episode as a trajectory of its own"
+            )
+        warnings.warn(
+            f"{side} does not match the dataset ({problem}); using the trajectory identity of "
+            "meta/episodes/ instead",
+            stacklevel=2,
+        )
+    elif not identity:
+        warnings.warn(
+            f"{root}: no meta/{EPISODE_META_FILE} and no trajectory identity in meta/episodes/ "
+            "(a dataset written anew by lerobot's tools, e.g. delete_episodes): every LeRobot "
+            "episode is read as a trajectory of its own (episode-NNN); parts of one trajectory "
+            "are not joined",
+            stacklevel=2,
+        )
+    return _metadata_from_lerobot(root, rows)
+
+
+def lerobot_episode_rows(root: Path) -> list[dict]:
+    """lerobot's episode metadata (``meta/episodes/*/*.parquet``), one dict per LeRobot episode
+    in index order: ``episode_index``, ``length``, ``tasks``, the ``EPISODE_COLUMNS`` where
+    present, and the per-episode means and counts of ``observation.available`` and the
+    heightmap mask (from the ``stats/`` columns)."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    wanted = ["episode_index", "length", "tasks", *EPISODE_COLUMNS]
+    wanted += [
+        f"stats/{k}/{s}"
+        for k in ("observation.available", "observation.lidar.heightmap_mask")
+        for s in ("mean", "count")
+    ]
+    tables = []
+    for path in sorted((root / "meta" / "episodes").glob("*/*.parquet")):
+        names = set(pq.read_schema(path).names)
+        tables.append(pq.read_table(path, columns=[c for c in wanted if c in names]))
+    if not tables:
+        return []
+    rows = pa.concat_tables(tables, promote_options="default").to_pylist()
+    return sorted(rows, key=lambda r: r["episode_index"])
+
+
+def _mismatch(entries: list[dict], rows: list[dict], identity: bool) -> str | None:
+    """How the side file's entries disagree with lerobot's episode rows, or ``None``."""
+    if len(entries) != len(rows):
+        return f"it lists {len(entries)} LeRobot episodes, meta/episodes/ has {len(rows)}"
+    for e, r in zip(entries, rows, strict=True):
+        i = r["episode_index"]
+        if e["episode_index"] != i or e["num_frames"] != r["length"]:
+            return (
+                f"it lists episode {e['episode_index']} with {e['num_frames']} frames where "
+                f"meta/episodes/ has episode {i} with {r['length']}"
+            )
+        mine = (e["trajectory"], e.get("part_index", 0))
+        if identity and mine != (r["trajectory"], r["part_index"]):
+            return (
+                f"it lists episode {i} as trajectory '{mine[0]}' part {mine[1]}, meta/episodes/ "
+                f"as '{r['trajectory']}' part {r['part_index']}"
+            )
+    return None
+
+
+def _metadata_from_lerobot(root: Path, rows: list[dict]) -> dict:
+    """Side-file-like metadata from ``meta/info.json`` and lerobot's episode rows."""
+    info = json.loads((root / "meta" / "info.json").read_text())
+    features = info["features"]
+    schema = Schema.from_lerobot_features(features)
+    return {
+        "format": EPISODE_META_FORMAT,
+        "codebase_version": info.get("codebase_version"),
+        "repo_id": DEFAULT_REPO_ID,
+        "schema": schema.to_dict(),
+        "camera_storage": features["observation.images.front"]["dtype"],
+        "max_episode_frames": None,
+        "units": {},
+        "episodes": [_entry_from_row(r) for r in rows],
+        "source": "meta/episodes",
+    }
+
+
+def _entry_from_row(row: dict) -> dict:
+    """A side-file entry from one lerobot episode row (label quality from its statistics)."""
+    i, n = row["episode_index"], row["length"]
+    task = (row.get("tasks") or [""])[0]
+    prefix = TASK_FORMAT.split("{site}")[0]
+    site = row.get("site") or (task[len(prefix) :] if task.startswith(prefix) else "unknown")
+    available = row.get("stats/observation.available/mean") or [float("nan")] * len(MODALITIES)
+    mask, lidar = (
+        row.get("stats/observation.lidar.heightmap_mask/mean"),
+        row.get("stats/observation.lidar.heightmap_mask/count", [0]),
+    )
+    return {
+        "episode_index": i,
+        "trajectory": row.get("trajectory") or f"episode-{i:03d}",
+        "part_index": row.get("part_index", 0),
+        "part_count": row.get("part_count", 1),
+        "trajectory_frame_offset": row.get("trajectory_frame_offset", 0),
+        "site": site,
+        "task": task,
+        "num_frames": n,
+        "duration_s": n / FPS,
+        "quality": {
+            "modality_fraction": dict(zip(MODALITIES, map(float, available), strict=True)),
+            "heightmap_coverage": float(np.mean(mask)) if mask and lidar[0] else 0.0,
+        },
+    }

@@ -12,10 +12,22 @@ Conventions (written once, here):
 - SI units (m, s, rad, m/s, rad/s, m/s^2). Quaternions are ``(w, x, y, z)``, unit norm, ``w >= 0``.
 - ``base``: the robot's base frame, x forward, y left, z up. ``map``: the episode's odometry
   frame, its z axis aligned with gravity.
+
+LeRobot conventions (what a LeRobot user and a lerobot policy read):
+
+- ``observation.state`` is the proprioceptive vector, the concatenation of ``STATE_KEYS``
+  (a derived feature: the writer computes it from those keys, which stay in the dataset).
+  A lerobot policy reads ``observation.state``, ``observation.images.front`` and ``action``.
+- Features of more than one axis other than the camera (the heightmap and its mask) are stored
+  flattened to one axis (``Feature.flat``; lerobot's dataset tools read the data files with
+  pandas, which cannot filter datasets' ``Array2D``-``Array5D`` columns). Their LeRobot
+  ``names`` hold the shape: ``{"axes": [...], "shape": [...]}`` (C order);
+  ``LeRobotDataset`` items hold them flat, ``forestdata.loader`` gives them back shaped.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 FPS: int = 10
@@ -47,9 +59,10 @@ class HeightmapGeometry:
         return self.size_m / self.cells
 
 
-#: The heightmap geometry, in one place: 64 x 64 cells over 2 m (3.1 cm cells). The cell count
-#: is a ``Schema`` setting (``heightmap_cells``, this by default); the side is fixed. The
-#: converter's defaults (``conversion/profile.py``, ``conversion/heightmap.py``) are these.
+#: The default heightmap geometry, in one place: 64 x 64 cells over 2 m (3.1 cm cells). A
+#: dataset's own is a ``Schema`` setting (``heightmap_cells``, ``heightmap_size_m``: these by
+#: default, the profile's when converted). The converter's defaults (``conversion/profile.py``,
+#: ``conversion/heightmap.py``) are these.
 HEIGHTMAP = HeightmapGeometry(cells=64, size_m=2.0)
 
 DEFAULT_IMAGE_SIZE: int = 64
@@ -78,10 +91,22 @@ class Feature:
     fill: float = FILL_VALUE
     quaternion: bool = False
     truth: bool = False
+    #: Stored flattened to one axis in LeRobot (see the module notes); ``shape`` stays the
+    #: array's shape everywhere else.
+    flat: bool = False
+    #: A derived feature: the concatenation of these features along the last axis, computed by
+    #: the writer (not part of an input ``Episode``).
+    components: tuple[str, ...] = ()
+
+    @property
+    def stored_shape(self) -> tuple[int, ...]:
+        """The shape in LeRobot's ``features`` (and in ``LeRobotDataset`` items)."""
+        return (math.prod(self.shape),) if self.flat else tuple(self.shape)
 
     def lerobot(self) -> dict:
         """The entry of LeRobot's ``features`` dict."""
-        return {"dtype": self.dtype, "shape": tuple(self.shape), "names": self.names}
+        names = {"axes": self.names, "shape": list(self.shape)} if self.flat else self.names
+        return {"dtype": self.dtype, "shape": self.stored_shape, "names": names}
 
 
 @dataclass(frozen=True)
@@ -90,6 +115,7 @@ class Schema:
 
     image_size: int = DEFAULT_IMAGE_SIZE
     heightmap_cells: int = HEIGHTMAP.cells
+    heightmap_size_m: float = HEIGHTMAP.size_m  # m, side of the square
     with_truth: bool = False
     terrain_names: tuple[str, ...] = ()
     features: dict[str, Feature] = field(init=False, repr=False, compare=False)
@@ -102,12 +128,26 @@ class Schema:
 
     @property
     def keys(self) -> list[str]:
-        return list(self.features)
+        """The keys of an input ``Episode``: every feature but the derived ones."""
+        return [k for k, f in self.features.items() if not f.components]
+
+    @property
+    def derived(self) -> list[Feature]:
+        """The features the writer computes from others (``Feature.components``)."""
+        return [f for f in self.features.values() if f.components]
+
+    def modalities_of(self, key: str) -> tuple[str, ...]:
+        """The availability flags a frame of ``key`` needs to hold real data (all of them):
+        the feature's modality, or its components' for a derived feature; ``()``: always."""
+        f = self.features[key]
+        if f.components:
+            return tuple(m for k in f.components for m in self.modalities_of(k))
+        return (f.modality,) if f.modality else ()
 
     @property
     def heightmap(self) -> HeightmapGeometry:
-        """The heightmap grid of this dataset (``heightmap_cells`` over ``HEIGHTMAP.size_m``)."""
-        return HeightmapGeometry(cells=self.heightmap_cells, size_m=HEIGHTMAP.size_m)
+        """The heightmap grid of this dataset (``heightmap_cells`` over ``heightmap_size_m``)."""
+        return HeightmapGeometry(cells=self.heightmap_cells, size_m=self.heightmap_size_m)
 
     def modality_features(self, modality: str) -> list[Feature]:
         return [f for f in self.features.values() if f.modality == modality]
@@ -116,18 +156,61 @@ class Schema:
         return {
             "image_size": self.image_size,
             "heightmap_cells": self.heightmap_cells,
+            "heightmap_size_m": self.heightmap_size_m,
             "with_truth": self.with_truth,
             "terrain_names": list(self.terrain_names),
         }
+
+    @classmethod
+    def from_lerobot_features(cls, features: dict) -> Schema:
+        """The schema of a dataset from its LeRobot ``features`` (``meta/info.json``), for a
+        dataset whose forestdata metadata is gone (e.g. written anew by lerobot's tools)."""
+        image = features["observation.images.front"]["shape"]  # (3, H, W) as written
+        mask = features["observation.lidar.heightmap_mask"]
+        names = mask.get("names")
+        cells = (names["shape"] if isinstance(names, dict) else mask["shape"])[0]
+        terrain = features.get("truth.terrain") or {}
+        return cls(
+            image_size=int(image[-1]),
+            heightmap_cells=int(cells),
+            with_truth="truth.velocity.linear" in features,
+            terrain_names=tuple(terrain.get("names") or ()),
+        )
 
     @classmethod
     def from_dict(cls, d: dict) -> Schema:
         return cls(
             image_size=int(d["image_size"]),
             heightmap_cells=int(d["heightmap_cells"]),
+            heightmap_size_m=float(d.get("heightmap_size_m", HEIGHTMAP.size_m)),  # older datasets
             with_truth=bool(d["with_truth"]),
             terrain_names=tuple(d.get("terrain_names", ())),
         )
+
+
+#: The components of ``observation.state``, in order (3 + 4 + 3 = 10 values).
+STATE_KEYS: tuple[str, ...] = (
+    "observation.velocity.linear",
+    "observation.velocity.angular",
+    "observation.imu.linear_acceleration",
+)
+
+
+def _state_feature(parts: list[Feature]) -> Feature:
+    """``observation.state`` from its components: each value named ``<key>.<component>``
+    without the ``observation.`` prefix (``velocity.linear.x`` ... ``velocity.angular.w`` ...)."""
+    return Feature(
+        "observation.state",
+        "float32",
+        (sum(f.shape[0] for f in parts),),
+        [f"{f.key.removeprefix('observation.')}.{c}" for f in parts for c in f.names],
+        ", ".join(f.unit for f in parts),
+        "proprioceptive state, LeRobot's conventional key: the concatenation of "
+        + ", ".join(f"`{f.key}`" for f in parts)
+        + " (same values and fill values; a frame holds real data where all three are "
+        "available)",
+        components=tuple(f.key for f in parts),
+    )
 
 
 def _features(s: Schema) -> list[Feature]:
@@ -183,6 +266,7 @@ def _features(s: Schema) -> list[Feature]:
             "with the heading (row 0 = front, col 0 = left); mean_z relative to the base "
             f"origin; empty cells hold {FILL_VALUE} and are false in the mask",
             modality="lidar",
+            flat=True,
         ),
         Feature(
             "observation.lidar.heightmap_mask",
@@ -192,6 +276,7 @@ def _features(s: Schema) -> list[Feature]:
             "",
             "true where the heightmap cell holds at least one lidar point",
             modality="lidar",
+            flat=True,
         ),
         Feature(
             "observation.images.front",
@@ -228,6 +313,8 @@ def _features(s: Schema) -> list[Feature]:
             quaternion=True,
         ),
     ]
+    by_key = {f.key: f for f in feats}
+    feats.insert(1, _state_feature([by_key[k] for k in STATE_KEYS]))
     if s.with_truth:
         feats += [
             Feature(

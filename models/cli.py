@@ -7,6 +7,8 @@ from pathlib import Path
 
 import typer
 
+DATA_HELP = "Dataset root, or a hub dataset repo id (owner/name; read through the hub cache)."
+
 
 def zoo() -> None:
     """List the model zoo: one line per entry."""
@@ -17,7 +19,7 @@ def zoo() -> None:
 
 def train(
     model: str = typer.Option(..., "--model", help="Zoo entry (see `forestdata zoo`)."),
-    data: Path = typer.Option(..., "--data", help="Dataset root."),
+    data: Path = typer.Option(..., "--data", help=DATA_HELP),
     out: Path = typer.Option(..., "--out", help="Output folder of the trained model."),
     preset: str = typer.Option("study", "--preset", help="tiny, study or paper."),
     exclude_trajectory: list[str] = typer.Option(
@@ -54,7 +56,7 @@ def train(
 
 def eval(  # noqa: A001 - the command's name
     model: list[str] = typer.Option(..., "--model", help="Zoo entries (repeatable)."),
-    data: Path = typer.Option(..., "--data", help="Dataset root."),
+    data: Path = typer.Option(..., "--data", help=DATA_HELP),
     out: Path = typer.Option(..., "--out", help="Results folder."),
     loo: bool = typer.Option(False, "--loo", help="Leave-one-trajectory-out over a site."),
     fold: int = typer.Option(None, "--fold", help="Run one LOO fold only (then --collect)."),
@@ -63,7 +65,9 @@ def eval(  # noqa: A001 - the command's name
     preset: str = typer.Option("study", "--preset", help="Preset of the models trained per fold."),
     steps: int = typer.Option(None, "--steps", help="Training steps per fold."),
     checkpoint: Path = typer.Option(
-        None, "--checkpoint", help="Without --loo: the trained folder of a learned model."
+        None,
+        "--checkpoint",
+        help="Without --loo: the trained folder of a learned model, or its hub repo id.",
     ),
     trajectory: list[str] = typer.Option(
         None, "--trajectory", help="Without --loo: evaluated trajectories (default: all)."
@@ -134,7 +138,7 @@ def eval(  # noqa: A001 - the command's name
         ev.plot_velocity_predictions(
             predictor, ev.episode_window(ds, episodes[0]), out / f"velocity_{model[0]}.png"
         )
-    if checkpoint is not None:
+    if checkpoint is not None and checkpoint.is_dir() and getattr(predictor, "folder", None):
         from forestdata.models.train import write_model_card
 
         write_model_card(checkpoint, results=table)

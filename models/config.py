@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from forestdata.errors import InputError, UnknownNameError
 from forestdata.schema import MODEL_MODALITIES, Schema
 
 #: The five model modalities, in the order of ``observation.available`` (from the schema).
@@ -98,26 +99,26 @@ class ModelConfig:
 
     def validate(self) -> None:
         if self.fusion not in ("poe", "concat"):
-            raise ValueError(f"model.fusion must be 'poe' or 'concat', not {self.fusion!r}")
+            raise InputError(f"model.fusion must be 'poe' or 'concat', not {self.fusion!r}")
         if self.objective not in ("elbo", "mvae", "newelbo"):
-            raise ValueError(
+            raise InputError(
                 f"model.objective must be 'elbo', 'mvae' or 'newelbo', not {self.objective!r}"
             )
         if self.fusion == "concat" and self.objective != "elbo":
-            raise ValueError("fusion 'concat' needs all modalities: only objective 'elbo' fits")
+            raise InputError("fusion 'concat' needs all modalities: only objective 'elbo' fits")
         if self.kl_mode not in ("free_nats", "balance"):
-            raise ValueError(f"model.kl_mode must be 'free_nats' or 'balance': {self.kl_mode!r}")
+            raise InputError(f"model.kl_mode must be 'free_nats' or 'balance': {self.kl_mode!r}")
         unknown = set(self.modalities) - set(MODALITY_NAMES)
         if unknown:
-            raise ValueError(f"unknown modalities {sorted(unknown)}; known: {MODALITY_NAMES}")
+            raise InputError(f"unknown modalities {sorted(unknown)}; known: {MODALITY_NAMES}")
         if self.recon_reduction not in ("sum", "mean"):
-            raise ValueError(
+            raise InputError(
                 f"model.recon_reduction must be 'sum' or 'mean': {self.recon_reduction!r}"
             )
         if self.openloop_steps < 0 or self.openloop_stride < 1:
-            raise ValueError("model.openloop_steps must be >= 0 and model.openloop_stride >= 1")
+            raise InputError("model.openloop_steps must be >= 0 and model.openloop_stride >= 1")
         if self.image_size < 8 or self.image_size & (self.image_size - 1):
-            raise ValueError(f"model.image_size must be a power of two >= 8: {self.image_size}")
+            raise InputError(f"model.image_size must be a power of two >= 8: {self.image_size}")
 
 
 @dataclass
@@ -221,7 +222,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 def _set_field(obj: Any, name: str, value: Any) -> None:
     fields = {f.name: f for f in dataclasses.fields(obj)}
     if name not in fields:
-        raise KeyError(f"{type(obj).__name__} has no field {name!r}; fields: {sorted(fields)}")
+        raise UnknownNameError(
+            f"{type(obj).__name__} has no field {name!r}; fields: {sorted(fields)}"
+        )
     current = getattr(obj, name)
     if isinstance(value, str) and not isinstance(current, str):
         value = _parse_value(value)
@@ -250,12 +253,14 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
         if "." in key:
             section, name = key.split(".", 1)
             if section not in ("model", "train"):
-                raise KeyError(f"override {key!r}: section must be 'model' or 'train'")
+                raise UnknownNameError(f"override {key!r}: section must be 'model' or 'train'")
             _set_field(getattr(cfg, section), name, value)
             continue
         owners = [s for s in ("model", "train") if hasattr(getattr(cfg, s), key)]
         if len(owners) != 1:
-            raise KeyError(f"override {key!r}: no such field (or ambiguous); use model./train.")
+            raise UnknownNameError(
+                f"override {key!r}: no such field (or ambiguous); use model./train."
+            )
         _set_field(getattr(cfg, owners[0]), key, value)
     cfg.model.validate()
     return cfg
@@ -280,11 +285,17 @@ def load_config_file(path: Path) -> dict[str, Any]:
     if path.suffix in (".yaml", ".yml"):
         import yaml
 
-        data = yaml.safe_load(text) or {}
+        try:
+            data = yaml.safe_load(text) or {}
+        except yaml.YAMLError as e:
+            raise InputError(f"config file {path}: not valid YAML: {e}") from e
     else:
-        data = json.loads(text)
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise InputError(f"config file {path}: not valid JSON: {e}") from e
     if not isinstance(data, dict):
-        raise ValueError(f"config file {path}: expected a mapping at the top level")
+        raise InputError(f"config file {path}: expected a mapping at the top level")
     return flatten(data)
 
 
@@ -296,7 +307,7 @@ def make_config(
 ) -> Config:
     """Preset, then the zoo entry's settings, then a config file, then ``key=value`` overrides."""
     if preset not in PRESETS:
-        raise KeyError(f"unknown preset {preset!r}; presets: {sorted(PRESETS)}")
+        raise UnknownNameError(f"unknown preset {preset!r}; presets: {sorted(PRESETS)}")
     cfg = Config()
     apply_overrides(cfg, flatten(PRESETS[preset]))
     apply_overrides(cfg, entry_overrides or {})
@@ -311,7 +322,7 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item in items or []:
         if "=" not in item:
-            raise ValueError(f"override {item!r} must be key=value")
+            raise InputError(f"override {item!r} must be key=value")
         key, value = item.split("=", 1)
         out[key.strip()] = _parse_value(value.strip())
     return out

@@ -27,6 +27,7 @@ from forestdata.models.config import CONDITIONS, MODALITY_NAMES
 from forestdata.models.data import episode_window
 from forestdata.models.distributions import integrate_poses
 
+from forestdata.errors import InputError, UnknownNameError
 from forestdata.loader import load_episodes
 from forestdata.schema import DT
 
@@ -107,7 +108,7 @@ def get_predictor(name: str, folder: Path | None = None, device: str = "auto"):
     if not entry.learned:
         return baseline(name)
     if folder is None:
-        raise ValueError(f"{name} is a learned model: give its trained folder")
+        raise InputError(f"{name} is a learned model: give its trained folder")
     if entry.kind == "ridge":
         from forestdata.models.ridge import RidgeModel
 
@@ -124,29 +125,41 @@ def evaluate_predictor(
     conditions: dict[str, tuple[str, ...]] | None = None,
     horizons: dict[str, int] | None = None,
     stride: int = 1,
+    progress: bool = False,
 ) -> dict[str, dict[str, Any]]:
     """Errors of one predictor on some episodes: ``{condition: {horizon: {...}}}`` with the
-    pooled error lists and their summary."""
+    pooled error lists and their summary. ``progress``: a bar on stderr, one step per
+    condition, horizon and episode scored."""
+    from tqdm import tqdm
+
     conditions = conditions or CONDITIONS
     horizons = horizons or HORIZONS
     out: dict[str, dict[str, Any]] = {}
     windows = {e: episode_window(ds, e) for e in episodes}
-    for cname, cond in conditions.items():
-        if not applicable(predictor, cond):
-            continue
+    kept = {c: cond for c, cond in conditions.items() if applicable(predictor, cond)}
+    bar = tqdm(
+        total=len(kept) * len(horizons) * len(episodes),
+        desc=f"scoring {getattr(predictor, 'name', '')}".rstrip(),
+        unit="run",
+        disable=not progress,
+    )
+    for cname, cond in kept.items():
         out[cname] = {}
         for hname, h in horizons.items():
             pe, ve = [], []
             for e in episodes:
+                bar.set_postfix_str(f"{cname} {hname}", refresh=False)
                 r = pose_errors(predictor, windows[e], cond, h, stride)
                 pe.append(r["pose_error"])
                 ve.append(r["velocity_error"])
+                bar.update(1)
             pe_all, ve_all = np.concatenate(pe), np.concatenate(ve)
             out[cname][hname] = {
                 "pose_error": pe_all.tolist(),
                 "velocity_error_mean": float(ve_all.mean()) if ve_all.size else float("nan"),
                 **summarize(pe_all),
             }
+    bar.close()
     return out
 
 
@@ -159,7 +172,7 @@ def fold_trajectories(ds, site: str | None) -> tuple[str, list[str]]:
         site = max(frames, key=frames.get)
     trajs = sorted(e["trajectory"] for e in ds.episodes if e["site"] == site)
     if not trajs:
-        raise KeyError(f"{ds.root}: no trajectory at site {site!r} (sites: {ds.sites})")
+        raise UnknownNameError(f"{ds.root}: no trajectory at site {site!r} (sites: {ds.sites})")
     return site, trajs
 
 
@@ -186,7 +199,9 @@ def run_fold(
     ds = load_episodes(data_root)
     site, trajs = fold_trajectories(ds, site)
     if not 0 <= fold < len(trajs):
-        raise IndexError(f"fold {fold} out of range: site {site} has {len(trajs)} trajectories")
+        raise UnknownNameError(
+            f"fold {fold} out of range: site {site} has {len(trajs)} trajectories"
+        )
     held = trajs[fold]
     fold_dir = Path(out_dir) / "folds"
     fold_dir.mkdir(parents=True, exist_ok=True)
@@ -215,7 +230,9 @@ def run_fold(
                     progress=progress,
                 )
         predictor = get_predictor(name, folder)
-        res = evaluate_predictor(predictor, ds, episodes, conditions, horizons, stride)
+        res = evaluate_predictor(
+            predictor, ds, episodes, conditions, horizons, stride, progress=progress
+        )
         record["models"][name] = res
         if folder is not None and get_entry(name).kind == "rssm":
             from forestdata.models.train import write_model_card
@@ -245,24 +262,32 @@ def run_folds(
     **kwargs: Any,
 ) -> list[Path]:
     """``run_fold`` for each of ``folds``; with ``jobs > 1`` as that many parallel processes,
-    one torch thread each (``train.threads=1``; no progress bars). A fold that fails stops
-    the run with its error; finished folds keep their files (a rerun reuses them)."""
+    one torch thread each (``train.threads=1``; the workers show no bars, the parent one bar
+    of folds done). A fold that fails stops the run with its error; finished folds keep their
+    files (a rerun reuses them)."""
     base = dict(models=list(models), data_root=data_root, out_dir=out_dir, **kwargs)
     if jobs <= 1 or len(folds) <= 1:
         return [run_fold(fold=k, **base) for k in folds]
     from concurrent.futures import as_completed
+
+    from tqdm import tqdm
 
     from forestdata.workers import worker_pool
 
     overrides = {**(kwargs.get("overrides") or {}), "train.threads": 1}
     base.update(overrides=overrides, progress=False)
     paths: dict[int, Path] = {}
+    bar = tqdm(
+        total=len(folds), desc="folds", unit="fold", disable=not kwargs.get("progress", True)
+    )
     with worker_pool(min(jobs, len(folds)), threads=1) as pool:
         futures = {pool.submit(_run_fold_worker, {**base, "fold": k}): k for k in folds}
         for fut in as_completed(futures):
             k = futures[fut]
             paths[k] = Path(fut.result())
-            print(f"fold {k}: {paths[k]}", flush=True)
+            bar.write(f"fold {k}: {paths[k]}")
+            bar.update(1)
+    bar.close()
     return [paths[k] for k in folds]
 
 

@@ -1,7 +1,8 @@
 """Inference API: load a trained model, filter a sequence to a state, predict futures.
 
     from forestdata.models import load_model
-    model = load_model("runs/mrssm-newelbo")          # the folder ``forestdata train`` wrote
+    model = load_model("runs/mrssm-newelbo")          # the folder ``forestdata train`` wrote,
+    model = load_model("owner/name")                  # or a hub model repository
     state = model.filter(window, modalities=("camera",))  # window: loader layout, (T, ...)
     out = model.predict(state, actions)               # actions (N, H, 2): N candidate sequences
     out["linear_velocity"]   # (N, H, 3) m/s, base frame, frames t+1..t+H
@@ -10,13 +11,20 @@
 Time indices: ``filter`` ends at the last frame ``t`` of the window; ``actions[:, k]`` is
 ``a_{t+k}`` (applied over ``[t+k, t+k+1)``), so ``out[..][:, k]`` is the feature of frame
 ``t+k+1``.
+
+On disk and on the hub (huggingface_hub's ``ModelHubMixin``: ``DynamicsModel.from_pretrained``
+a folder or repo id, ``save_pretrained``, ``push_to_hub``), a model is ``model.safetensors``
+(the weights), ``config.json`` (``Config``), ``normalization.json``, ``meta.json`` and the
+model card ``README.md``.
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -25,13 +33,25 @@ from forestdata.models.config import Config
 from forestdata.models.data import ModelInputs, Normalizer, collate, prepare_inputs
 from forestdata.models.distributions import integrate_poses, quaternion_normalize
 from forestdata.models.rssm import MRSSM, Filtered
+from huggingface_hub import ModelHubMixin
 
+from forestdata import hub
+from forestdata.errors import InputError
 from forestdata.schema import DT
 
 CONFIG_FILE = "config.json"
 STATS_FILE = "normalization.json"
-WEIGHTS_FILE = "model.pt"
+WEIGHTS_FILE = "model.safetensors"
+#: The weights as a torch state dict, the folder format before safetensors: still written by
+#: ``forestdata train`` beside ``model.safetensors`` and read when that is missing; not published.
+LEGACY_WEIGHTS_FILE = "model.pt"
 META_FILE = "meta.json"
+CARD_FILE = "README.md"
+#: Files of a trained folder that ``save_pretrained`` / ``push_to_hub`` copy as they are.
+PUBLISHED_FILES = (META_FILE, CARD_FILE, "curves.csv", "curves.png")
+#: The hub metadata of every forestdata model: ``ModelHubMixin``'s and the model card's.
+LIBRARY_NAME, MODEL_LICENSE, PIPELINE_TAG = "forestdata", "apache-2.0", "robotics"
+HUB_TAGS = ("robotics", "dynamics-model", "rssm", "forestdata")
 
 
 def pick_device(name: str = "auto") -> torch.device:
@@ -49,8 +69,36 @@ class LatentState:
     state: torch.Tensor
 
 
-class DynamicsModel:
-    """A trained RSSM / MRSSM with its normalisation, ready for filtering and prediction."""
+def save_weights(model: MRSSM, folder: Path) -> None:
+    """Write ``folder/model.safetensors``."""
+    from safetensors.torch import save_model
+
+    save_model(model, str(Path(folder) / WEIGHTS_FILE))
+
+
+def load_weights(model: MRSSM, folder: Path, device: torch.device) -> None:
+    """Load ``folder/model.safetensors`` (``model.pt`` in folders older than safetensors)."""
+    folder = Path(folder)
+    if (folder / WEIGHTS_FILE).is_file():
+        from safetensors.torch import load_model as load_safetensors
+
+        load_safetensors(model, str(folder / WEIGHTS_FILE), strict=True, device=str(device))
+    else:
+        state = torch.load(folder / LEGACY_WEIGHTS_FILE, map_location=device, weights_only=True)
+        model.load_state_dict(state)
+
+
+class DynamicsModel(
+    ModelHubMixin,
+    library_name=LIBRARY_NAME,
+    license=MODEL_LICENSE,
+    pipeline_tag=PIPELINE_TAG,
+    tags=list(HUB_TAGS),
+):
+    """A trained RSSM / MRSSM with its normalisation, ready for filtering and prediction.
+
+    ``folder``: the trained folder it was loaded from, whose card, meta and curves
+    ``save_pretrained`` publishes with it."""
 
     def __init__(
         self,
@@ -59,8 +107,10 @@ class DynamicsModel:
         config: Config,
         name: str = "model",
         device: torch.device | str = "cpu",
+        folder: Path | None = None,
     ) -> None:
         self.device = torch.device(device)
+        self.folder = folder
         self.model = model.to(self.device).eval()
         self.normalizer = normalizer
         self.config = config
@@ -87,7 +137,7 @@ class DynamicsModel:
         if modalities is not None:
             missing = set(self.model.modalities) - set(modalities)
             if missing and self.config.model.fusion == "concat":
-                raise ValueError(
+                raise InputError(
                     f"{self.name}: concatenation fusion needs all of {self.model.modalities}; "
                     f"{sorted(missing)} removed"
                 )
@@ -187,28 +237,73 @@ class DynamicsModel:
             rots.append(out["angular_velocity"].cpu())
         return torch.cat(lins), torch.cat(rots)
 
-    # -- loading -----------------------------------------------------------------------------
+    # -- loading and saving ------------------------------------------------------------------
     @classmethod
     def load(cls, folder: str | Path, device: str = "auto") -> DynamicsModel:
         """Load the model that ``forestdata train`` wrote into ``folder``."""
         folder = Path(folder)
-        for f in (CONFIG_FILE, STATS_FILE, WEIGHTS_FILE):
-            if not (folder / f).is_file():
-                raise FileNotFoundError(f"{folder}: no {f}; is this a trained model folder?")
+        missing = [f for f in (CONFIG_FILE, STATS_FILE, WEIGHTS_FILE) if not (folder / f).is_file()]
+        if WEIGHTS_FILE in missing and (folder / LEGACY_WEIGHTS_FILE).is_file():
+            missing.remove(WEIGHTS_FILE)
+        if missing:
+            raise FileNotFoundError(f"{folder}: no {missing[0]}; is this a trained model folder?")
         config = Config.from_dict(json.loads((folder / CONFIG_FILE).read_text()))
         meta = (
             json.loads((folder / META_FILE).read_text()) if (folder / META_FILE).is_file() else {}
         )
         dev = pick_device(device)
         model = MRSSM(config.model)
-        model.load_state_dict(
-            torch.load(folder / WEIGHTS_FILE, map_location=dev, weights_only=True)
+        load_weights(model, folder, dev)
+        stats = Normalizer.load(folder / STATS_FILE)
+        return cls(model, stats, config, meta.get("model", "model"), dev, folder)
+
+    def _save_pretrained(self, save_directory: Path) -> None:
+        """``ModelHubMixin``: weights, config and statistics from this object; card, meta and
+        curves copied from the trained folder (without one, the mixin writes a default card)."""
+        save_weights(self.model, save_directory)
+        (save_directory / CONFIG_FILE).write_text(json.dumps(self.config.to_dict(), indent=1))
+        self.normalizer.save(save_directory / STATS_FILE)
+        for f in PUBLISHED_FILES if self.folder is not None else ():
+            if (self.folder / f).is_file():
+                shutil.copyfile(self.folder / f, save_directory / f)
+
+    @classmethod
+    def _from_pretrained(
+        cls,
+        *,
+        model_id: str,
+        revision: str | None,
+        cache_dir: str | Path | None,
+        force_download: bool,
+        proxies: dict | None,
+        resume_download: bool | None,
+        local_files_only: bool,
+        token: str | bool | None,
+        device: str = "auto",
+        **config_values: Any,
+    ) -> DynamicsModel:
+        """``ModelHubMixin``: a local folder, or the hub repository's files (through the hub
+        cache). ``config_values`` (what the mixin read from ``config.json``) are read again
+        by ``load``."""
+        if Path(model_id).is_dir():
+            return cls.load(model_id, device)
+        folder = hub.snapshot(
+            model_id,
+            "model",
+            revision=revision,
+            cache_dir=cache_dir,
+            force_download=force_download,
+            proxies=proxies,
+            local_files_only=local_files_only,
+            token=token,
+            allow_patterns=[CONFIG_FILE, STATS_FILE, WEIGHTS_FILE, *PUBLISHED_FILES],
         )
-        return cls(
-            model, Normalizer.load(folder / STATS_FILE), config, meta.get("model", "model"), dev
-        )
+        return cls.load(folder, device)
 
 
 def load_model(folder: str | Path, device: str = "auto") -> DynamicsModel:
-    """Load a trained model from its folder in one call (``DynamicsModel.load``)."""
-    return DynamicsModel.load(folder, device)
+    """Load a trained model in one call: a folder (``DynamicsModel.load``), or, when no such
+    folder exists, a hub repo id ``owner/name`` (``DynamicsModel.from_pretrained``)."""
+    if Path(folder).exists() or not hub.is_repo_id(folder):
+        return DynamicsModel.load(folder, device)
+    return DynamicsModel.from_pretrained(str(folder), device=device)

@@ -43,6 +43,7 @@ from forestdata.models.config import CONDITIONS, MODALITY_NAMES
 from forestdata.models.data import episode_window
 from forestdata.models.distributions import yaw_quaternion
 
+from forestdata.errors import InputError
 from forestdata.schema import DT
 
 HISTORY = 10  # frames of proprioceptive history (1 s)
@@ -246,7 +247,7 @@ class RidgeModel:
     ) -> RidgeModel:
         """Fit on every start ``t`` (every ``stride``-th) of the episodes with ``t+H`` inside."""
         if not episodes:
-            raise ValueError("ridge: fit needs at least one training episode")
+            raise InputError("ridge: fit needs at least one training episode")
         conditions = CONDITIONS if conditions is None else conditions
         seen = np.any([ds.arrays(e)["observation.available"].any(0) for e in episodes], 0)
         present = tuple(m for m, s in zip(MODALITY_NAMES, seen, strict=True) if s)
@@ -268,7 +269,7 @@ class RidgeModel:
         for h in horizons:
             rows[str(h)] = int(sum(g[0, 0] for g in grams[h]))
             if rows[str(h)] <= 1:
-                raise ValueError(f"ridge: no training rows with available targets for H={h}")
+                raise InputError(f"ridge: no training rows with available targets for H={h}")
             total = sum(grams[h])
             for sub in subsets:
                 keep = _columns(h, all_groups, groups_for(sub))
@@ -299,11 +300,11 @@ class RidgeModel:
         """Velocities ``(S, H, 3)`` and rotations ``(S, H, 4)`` of frames ``t+1..t+H`` from the
         regression of ``set(condition) & self.modalities`` for this horizon."""
         if horizon not in self.horizons:
-            raise ValueError(f"ridge: not fitted for horizon {horizon} (fitted: {self.horizons})")
+            raise InputError(f"ridge: not fitted for horizon {horizon} (fitted: {self.horizons})")
         sub = frozenset(set(condition) & set(self.modalities))
         key = _subset_key(horizon, sub)
         if key not in self.fits:
-            raise ValueError(
+            raise InputError(
                 f"ridge: no fit for modalities {sorted(sub)} (fitted: {list(self.fits)})"
             )
         f = self.fits[key]

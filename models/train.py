@@ -1,9 +1,11 @@
 """Training a zoo entry: ``forestdata train --model NAME --data ROOT --out DIR``.
 
-The output folder holds ``model.pt`` (weights), ``config.json`` (the full config),
+The output folder holds ``model.safetensors`` (weights), ``config.json`` (the full config),
 ``normalization.json`` (statistics of the training episodes only), ``meta.json`` (model name,
 data, trajectories, timing), ``checkpoint.pt`` (weights + optimiser + RNG state, for
-``--resume``), ``curves.csv`` / ``curves.png`` (every loss term) and ``model_card.md``.
+``--resume``), ``curves.csv`` / ``curves.png`` (every loss term) and the model card
+``README.md`` (YAML front matter for the hub: dataset, licence, library, tags, metrics once
+evaluated). ``forestdata push`` publishes all but the checkpoint.
 
 Determinism: batches are drawn with a numpy generator and the model's noise with torch's, both
 seeded by ``train.seed`` and saved in the checkpoint, so a resumed run continues the same
@@ -15,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import platform
+import re
 import time
 from datetime import UTC, datetime
 from pathlib import Path
@@ -32,22 +35,30 @@ from forestdata.models.data import (
 )
 from forestdata.models.objectives import compute_losses
 from forestdata.models.predictor import (
+    CARD_FILE,
     CONFIG_FILE,
+    HUB_TAGS,
+    LIBRARY_NAME,
     META_FILE,
+    MODEL_LICENSE,
+    PIPELINE_TAG,
     STATS_FILE,
     WEIGHTS_FILE,
     pick_device,
+    save_weights,
 )
 from forestdata.models.rssm import MRSSM
 from forestdata.models.zoo import get_entry
 
 from forestdata.card import template
+from forestdata.errors import InputError
+from forestdata.hub import is_local_id
 from forestdata.loader import ForestDataset, WindowDataset, load_episodes
 
 CHECKPOINT_FILE = "checkpoint.pt"
 CURVES_CSV = "curves.csv"
 CURVES_PNG = "curves.png"
-CARD_FILE = "model_card.md"
+#: The card under the folder's former name (same text as ``README.md``), for older readers.
 RESULTS_BEGIN, RESULTS_END = "<!-- results -->", "<!-- /results -->"
 
 
@@ -110,9 +121,52 @@ def plot_curves(out: Path, rows: list[dict]) -> None:
     plt.close(fig)
 
 
+def _card_metrics(results: str) -> list[tuple[str, str, float]]:
+    """``(condition, horizon, median m)`` of the rows of ``evaluate.summary_markdown`` tables
+    in a card's results section."""
+    rows = re.findall(r"^\| ([\w-]+) \| (\d+s) \| ([\d.]+|nan) \|", results, flags=re.M)
+    return [(c, h, float(v)) for c, h, v in rows if v != "nan"]
+
+
+def card_metadata(meta: dict, results: str | None) -> str:
+    """The YAML front matter of a model card (huggingface_hub's ``ModelCardData``): library,
+    licence, tags, the training dataset when it is a hub repository, and, once evaluated, the
+    median final translation errors as ``model-index`` results."""
+    from huggingface_hub import EvalResult, ModelCardData
+
+    dataset = meta.get("dataset")
+    hub_dataset = dataset if dataset and not is_local_id(dataset) else None
+    metrics = _card_metrics(results or "")
+    evals = [
+        EvalResult(
+            task_type=PIPELINE_TAG,
+            task_name="motion prediction (pose error after an open-loop roll-out)",
+            dataset_type=hub_dataset or "forestdata",
+            dataset_name=hub_dataset or dataset or "forestdata dataset",
+            metric_type=f"translation_error_{horizon}",
+            metric_name=f"median translation error at {horizon}, {condition} (m)",
+            metric_config=condition,
+            metric_value=value,
+        )
+        for condition, horizon, value in metrics
+    ]
+    data = ModelCardData(
+        model_name=meta["model"],
+        library_name=LIBRARY_NAME,
+        license=meta.get("license", MODEL_LICENSE),
+        pipeline_tag=PIPELINE_TAG,
+        tags=[*HUB_TAGS, meta["model"]],
+        datasets=[hub_dataset] if hub_dataset else None,
+        metrics=sorted({e.metric_type for e in evals}) or None,
+        eval_results=evals or None,
+    )
+    return data.to_yaml()
+
+
 def write_model_card(out: Path, results: str | None = None) -> Path:
-    """Render ``model_card.md`` from the folder's config and meta; ``results``: markdown for
-    the results section (kept from the existing card when ``None``)."""
+    """Render the model card ``README.md`` from the folder's
+    config and meta; ``results``: markdown for the results section (kept from the existing card
+    when ``None``), its tables also giving the card's metrics."""
     out = Path(out)
     cfg = json.loads((out / CONFIG_FILE).read_text())
     meta = json.loads((out / META_FILE).read_text())
@@ -120,11 +174,13 @@ def write_model_card(out: Path, results: str | None = None) -> Path:
     if results is None and RESULTS_BEGIN in old:
         results = old.split(RESULTS_BEGIN, 1)[1].split(RESULTS_END, 1)[0].strip()
     final = meta.get("final_losses", {})
-    text = template(CARD_FILE).substitute(
+    dataset = meta.get("dataset")
+    text = template("model_card.md").substitute(
+        front_matter=card_metadata(meta, results).strip(),
         model=meta["model"],
         description=meta["description"],
         date=meta["date"],
-        data_root=meta["data_root"],
+        dataset=dataset if dataset and not is_local_id(dataset) else meta["data_root"],
         sites=", ".join(meta["sites"]),
         train_trajectories=", ".join(meta["train_trajectories"]),
         excluded_trajectories=", ".join(meta["excluded_trajectories"]) or "none",
@@ -158,7 +214,7 @@ def split_windows(
     diagnostic windows (``DIAG_CONTEXT + DIAG_HORIZON`` frames, not overlapping) from the rest
     (``None`` when nothing is held out); images pooled to ``image_size`` once (``pool_arrays``)."""
     if not 0 <= holdout_fraction < 0.5:
-        raise ValueError(f"train.holdout_fraction must be in [0, 0.5): {holdout_fraction}")
+        raise InputError(f"train.holdout_fraction must be in [0, 0.5): {holdout_fraction}")
     pooled = {e: pool_arrays(ds.arrays(e), image_size) for e in episodes}
     if holdout_fraction == 0:
         return WindowDataset(pooled, length), None
@@ -227,6 +283,8 @@ def _data_meta(
         "description": get_entry(model_name).description,
         "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
         "data_root": str(Path(ds.root).resolve()),
+        "dataset": ds.repo_id,
+        "license": MODEL_LICENSE,
         "sites": sorted({ds.episodes[e]["site"] for e in episodes}),
         "site_filter": sites,
         "train_trajectories": [ds.episodes[e]["trajectory"] for e in episodes],
@@ -255,7 +313,7 @@ def fit_ridge(
     ds, out = _loaded(data_root), Path(out_dir)
     episodes = ds.select(sites=sites, exclude_trajectories=exclude_trajectories)
     if not episodes:
-        raise ValueError(f"{ds.root}: no training episodes left after the selection")
+        raise InputError(f"{ds.root}: no training episodes left after the selection")
     t0 = time.perf_counter()
     model = RidgeModel.fit(ds, episodes)
     out.mkdir(parents=True, exist_ok=True)
@@ -290,7 +348,7 @@ def train(
     dataset (``evaluate.run_fold``) read and decode it once."""
     entry = get_entry(model_name)
     if not entry.learned:
-        raise ValueError(
+        raise InputError(
             f"{model_name!r} is a baseline with nothing to train; evaluate it directly"
         )
     if entry.kind == "ridge":
@@ -312,11 +370,11 @@ def train(
     ds = _loaded(data_root)
     episodes = ds.select(sites=sites, exclude_trajectories=exclude_trajectories)
     if not episodes:
-        raise ValueError(f"{ds.root}: no training episodes left after the selection")
+        raise InputError(f"{ds.root}: no training episodes left after the selection")
     if old_meta is None:
         cfg.model.modalities = _present_modalities(ds, episodes, tuple(cfg.model.modalities))
         if not cfg.model.modalities:
-            raise ValueError(f"{ds.root}: the training episodes hold no available modality")
+            raise InputError(f"{ds.root}: the training episodes hold no available modality")
     tc = cfg.train
     if tc.threads:
         torch.set_num_threads(tc.threads)
@@ -325,7 +383,7 @@ def train(
         ds, episodes, tc.seq_len, tc.holdout_fraction, cfg.model.image_size
     )
     if len(windows) == 0:
-        raise ValueError(f"{ds.root}: no training episode has {tc.seq_len} frames (seq_len)")
+        raise InputError(f"{ds.root}: no training episode has {tc.seq_len} frames (seq_len)")
 
     out.mkdir(parents=True, exist_ok=True)
     iso = ISOTROPIC_NAMES if cfg.model.isotropic_vectors else ()
@@ -410,12 +468,12 @@ def train(
             bar.update(1)
         if step % tc.checkpoint_every == 0 or step == tc.steps:
             _save_checkpoint(ckpt_path, model, opt, step, rng, rows)
-            torch.save(model.state_dict(), out / WEIGHTS_FILE)
+            save_weights(model, out)
             _write_curves(out, rows)
     if bar is not None:
         bar.close()
     if not (out / WEIGHTS_FILE).is_file() or step == 0:
-        torch.save(model.state_dict(), out / WEIGHTS_FILE)
+        save_weights(model, out)
     meta["steps_done"] = step
     meta["wall_time_s"] = wall0 + time.perf_counter() - t_start
     meta["final_losses"] = last_terms or (rows[-1] if rows else {})

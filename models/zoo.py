@@ -7,6 +7,8 @@ from typing import Any
 
 from forestdata.models.baselines import ConstantVelocityBaseline, ControlBaseline
 
+from forestdata.errors import UnknownNameError
+
 
 @dataclass(frozen=True)
 class ZooEntry:
@@ -67,7 +69,7 @@ ZOO: dict[str, ZooEntry] = {
 
 def get_entry(name: str) -> ZooEntry:
     if name not in ZOO:
-        raise KeyError(f"unknown model {name!r}; the zoo has {sorted(ZOO)}")
+        raise UnknownNameError(f"unknown model {name!r}; the zoo has {sorted(ZOO)}")
     return ZOO[name]
 
 
@@ -77,7 +79,7 @@ def baseline(name: str) -> ControlBaseline | ConstantVelocityBaseline:
         return ControlBaseline()
     if name == "constant-velocity":
         return ConstantVelocityBaseline()
-    raise KeyError(f"{name!r} is not a baseline; baselines: control, constant-velocity")
+    raise UnknownNameError(f"{name!r} is not a baseline; baselines: control, constant-velocity")
 
 
 def describe() -> str:

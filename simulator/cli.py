@@ -38,6 +38,7 @@ def simulate(
     ),
     first_index: int = typer.Option(0, help="Index of the first trajectory."),
     jobs: int = typer.Option(1, help="Trajectories simulated in parallel processes."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
 ) -> None:
     """Simulate a forest robot (Husky + HDL-32E + camera + IMU) and write one bag per trajectory."""
     from forestdata.simulator.lidar import LidarSettings
@@ -55,19 +56,24 @@ def simulate(
         truncate=truncate,
         corrupt=corrupt,
     )
-    try:
-        settings = SimSettings(
-            fmt=format,
-            lidar_mode=lidar,
-            split_seconds=split_seconds,
-            lidar=LidarSettings(column_step=lidar_column_step),
-            faults=faults,
-        )
-        paths = simulate_site(
-            out_dir, site, trajectories, minutes, seed, settings, first_index=first_index, jobs=jobs
-        )
-    except (ValueError, FileExistsError) as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from err
+    # bad settings (InputError) end in forestdata.cli.run: one line, exit status 2
+    settings = SimSettings(
+        fmt=format,
+        lidar_mode=lidar,
+        split_seconds=split_seconds,
+        lidar=LidarSettings(column_step=lidar_column_step),
+        faults=faults,
+    )
+    paths = simulate_site(
+        out_dir,
+        site,
+        trajectories,
+        minutes,
+        seed,
+        settings,
+        first_index=first_index,
+        jobs=jobs,
+        progress=not quiet,
+    )
     for p in paths:
         typer.echo(str(p))

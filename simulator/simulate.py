@@ -36,6 +36,7 @@ from forestdata.simulator.robot import (
 )
 from forestdata.simulator.world import SiteConfig, World, build_world, load_site
 
+from forestdata.errors import InputError
 from forestdata.geometry import matrix_to_quat, quat_from_yaw
 
 IMU_RATE = 100.0
@@ -115,14 +116,14 @@ class SimSettings:
 
     def __post_init__(self) -> None:
         if self.fmt not in ("ros1", "ros2"):
-            raise ValueError(f"format must be 'ros1' or 'ros2', not {self.fmt!r}")
+            raise InputError(f"format must be 'ros1' or 'ros2', not {self.fmt!r}")
         if self.lidar_mode not in LIDAR_TOPICS:
-            raise ValueError(f"lidar must be one of {list(LIDAR_TOPICS)}, not {self.lidar_mode!r}")
+            raise InputError(f"lidar must be one of {list(LIDAR_TOPICS)}, not {self.lidar_mode!r}")
         if self.split_seconds is not None and (self.fmt != "ros1" or self.split_seconds <= 0):
-            raise ValueError("--split-seconds needs --format ros1 and a positive value")
+            raise InputError("--split-seconds needs --format ros1 and a positive value")
         for name in self.faults.dropouts:
             if name not in MODALITY_TOPICS:
-                raise ValueError(
+                raise InputError(
                     f"unknown dropout modality {name!r}; known: {list(MODALITY_TOPICS)}"
                 )
 
@@ -228,8 +229,13 @@ def simulate_trajectory(
     duration: float,
     seed: int,
     settings: SimSettings | None = None,
+    progress: bool = False,
+    label: str = "",
 ) -> TrajectoryResult:
-    """Simulate trajectory ``index`` of ``site`` for ``duration`` s and write its bag(s)."""
+    """Simulate trajectory ``index`` of ``site`` for ``duration`` s and write its bag(s).
+    ``progress``: a bar of the seconds simulated on stderr (``label`` after the name)."""
+    from tqdm import tqdm
+
     s = settings or SimSettings()
     world = build_world(site)
     rngs = trajectory_rngs(seed, site.name, index)
@@ -277,9 +283,19 @@ def simulate_trajectory(
     corrupt_frame = _first_kept(cam_t, "camera", faults) if faults.corrupt else -1
     counts: dict[str, int] = {}
     total = 0
+    bar = tqdm(  # counts tenths of a second, shown as seconds
+        total=round(duration * 10),
+        unit_scale=0.1,
+        desc=f"{stem}{label}",
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
+        "[{elapsed}<{remaining}]",
+        disable=not progress,
+    )
 
     for t, _, kind, i in events:
         stamp = t0 + t
+        if kind == "terrain":  # 10 Hz, always written
+            bar.update(min(round(t * 10), bar.total) - bar.n)
         if kind == "tf":
             total += writer.write(
                 "/tf_static", stamp, m.tf_static(stamp, EXTRINSICS, "/tf_static"), latched=True
@@ -346,6 +362,8 @@ def simulate_trajectory(
             name = T.TERRAIN_NAMES[int(traj.terrain[ter_idx[i]])]
             total += writer.write("/ground_truth/terrain", stamp, m.string(name))
         counts[kind] = counts.get(kind, 0) + 1
+    bar.update(bar.total - bar.n)
+    bar.close()
     paths = writer.close()
     if faults.truncate and paths:
         last = paths[-1]
@@ -373,16 +391,19 @@ def simulate_site(
     settings: SimSettings | None = None,
     first_index: int = 0,
     jobs: int = 1,
+    progress: bool = False,
 ) -> list[Path]:
     """Simulate ``n`` trajectories (default: the preset's) of ``minutes`` each (default: the
     preset's) and write their bags plus ``sites.yaml`` into ``out_dir``; returns the bag paths
     (files for ROS 1, folders for ROS 2). ``jobs`` > 1 simulates trajectories in parallel
-    processes (same output: every trajectory has its own random streams)."""
+    processes (same output: every trajectory has its own random streams). ``progress``: on
+    stderr, the seconds simulated of each trajectory (one process) or the trajectories done
+    (parallel processes)."""
     cfg = site if isinstance(site, SiteConfig) else load_site(site)
     n = cfg.trajectories if n is None else n
     minutes = cfg.minutes if minutes is None else minutes
     if n < 1 or minutes <= 0:
-        raise ValueError(
+        raise InputError(
             f"need at least one trajectory of positive length, got n={n}, minutes={minutes}"
         )
     out = Path(out_dir)
@@ -393,12 +414,26 @@ def simulate_site(
     indices = list(range(first_index, first_index + n))
     args = [(out, cfg, i, minutes * 60.0, seed, settings) for i in indices]
     if jobs > 1 and n > 1:
+        from concurrent.futures import as_completed
+
+        from tqdm import tqdm
+
         from forestdata.workers import worker_pool
 
+        bar = tqdm(total=n, desc=f"{cfg.name}: trajectories", unit="traj", disable=not progress)
         with worker_pool(min(jobs, n)) as pool:  # spawned: never a fork of a threaded process
-            results = list(pool.map(_simulate_one, args))
+            futures = {pool.submit(_simulate_one, a): k for k, a in enumerate(args)}
+            done: dict[int, TrajectoryResult] = {}
+            for fut in as_completed(futures):
+                done[futures[fut]] = fut.result()
+                bar.update(1)
+        bar.close()
+        results = [done[k] for k in range(n)]
     else:
-        results = [_simulate_one(a) for a in args]
+        results = [
+            simulate_trajectory(*a, progress=progress, label=f" ({k + 1}/{n})")
+            for k, a in enumerate(args)
+        ]
     paths: list[Path] = []
     for i, res in zip(indices, results, strict=True):
         paths += res.paths

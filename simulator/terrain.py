@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from forestdata.errors import InputError
+
 
 @dataclass(frozen=True)
 class TerrainClass:
@@ -73,7 +75,8 @@ CLASSES_FILE = Path(__file__).with_name("TERRAIN_CLASSES.txt")
 
 
 def terrain_index(name: str) -> int:
-    """Index of a terrain class by name; raises ``ValueError`` naming the known classes."""
+    """Index of a terrain class by name; raises ``InputError`` (a ``ValueError``) naming
+    the known classes."""
     if name not in TERRAIN_INDEX:
-        raise ValueError(f"unknown terrain class {name!r}; known: {', '.join(TERRAIN_NAMES)}")
+        raise InputError(f"unknown terrain class {name!r}; known: {', '.join(TERRAIN_NAMES)}")
     return TERRAIN_INDEX[name]

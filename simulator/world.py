@@ -19,6 +19,8 @@ import yaml
 from forestdata.simulator import terrain as T
 from scipy import ndimage
 
+from forestdata.errors import InputError
+
 SITES_PACKAGE = "forestdata.simulator"
 
 
@@ -71,9 +73,9 @@ class SiteConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ValueError(f"{source}: unknown site keys {unknown}; known: {sorted(known)}")
+            raise InputError(f"{source}: unknown site keys {unknown}; known: {sorted(known)}")
         if "name" not in data:
-            raise ValueError(f"{source}: a site needs a 'name'")
+            raise InputError(f"{source}: a site needs a 'name'")
         kwargs = dict(data)
         for key in ("trunk_radius_m", "rock_radius_m", "branch_length_m", "branch_radius_m"):
             if key in kwargs:
@@ -83,15 +85,15 @@ class SiteConfig:
         site = cls(**kwargs)
         for name in list(site.mix) + list(site.stripe_order):
             if name not in T.TERRAIN_INDEX:
-                raise ValueError(
+                raise InputError(
                     f"{source}: unknown terrain class {name!r}; known: {', '.join(T.TERRAIN_NAMES)}"
                 )
         if site.layout not in ("patches", "stripes"):
-            raise ValueError(
+            raise InputError(
                 f"{source}: layout must be 'patches' or 'stripes', not {site.layout!r}"
             )
         if site.layout == "stripes" and not site.stripe_order:
-            raise ValueError(f"{source}: layout 'stripes' needs a 'stripe_order' list")
+            raise InputError(f"{source}: layout 'stripes' needs a 'stripe_order' list")
         return site
 
 
@@ -109,11 +111,11 @@ def load_site(name_or_path: str | Path) -> SiteConfig:
     else:
         resource = resources.files(SITES_PACKAGE) / "sites" / f"{name_or_path}.yaml"
         if not resource.is_file():
-            raise ValueError(f"unknown site {name_or_path!r}; bundled sites: {site_names()}")
+            raise InputError(f"unknown site {name_or_path!r}; bundled sites: {site_names()}")
         text, source = resource.read_text(), str(resource)
     data = yaml.safe_load(text)
     if not isinstance(data, dict):
-        raise ValueError(f"{source}: a site file must hold a mapping")
+        raise InputError(f"{source}: a site file must hold a mapping")
     return SiteConfig.from_dict(data, source)
 
 

@@ -62,6 +62,8 @@ def summary(root: Path) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     for ep in range(len(fd.episodes)):
         for key, a in fd.arrays(ep).items():
+            if key == "observation.state":  # derived: the three pinned proprioceptive keys
+                continue
             if key == "observation.images.front":
                 out[f"{ep}/{key}.mean"] = a.reshape(len(a), -1).mean(axis=1)
             elif key.startswith("observation.lidar."):

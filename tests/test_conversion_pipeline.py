@@ -73,7 +73,8 @@ def test_dataset_loads_with_lerobot_and_features_are_valid(converted):
     ):
         assert k in keys
     item = ds[20]
-    assert tuple(item["observation.lidar.heightmap"].shape) == (3, 64, 64)
+    # lerobot holds a feature of several axes flat or shaped (forestdata.dataset's layout)
+    assert _shaped(item["observation.lidar.heightmap"].numpy(), (3, 64, 64)).shape == (3, 64, 64)
     assert tuple(item["observation.images.front"].shape) == (3, 64, 64)
     q = item["observation.velocity.angular"].numpy()
     assert abs(np.linalg.norm(q) - 1) < 1e-4 and q[0] >= 0
@@ -115,6 +116,14 @@ def test_labels_close_to_truth_and_quality_recorded(converted):
     assert faulty["imu"]["duplicate"] == 50
 
 
+def _shaped(value, shape: tuple[int, ...]) -> np.ndarray:
+    """A stored value of a feature (nested lists, or flat) as an array of its ``shape``."""
+    a = np.asarray(value)
+    if a.dtype == object:
+        a = np.stack([_shaped(v, shape[1:]) for v in value])
+    return a.reshape(shape)
+
+
 def test_imu_rotated_into_base_and_heightmap_levelled(converted):
     import pyarrow.parquet as pq
 
@@ -128,8 +137,8 @@ def test_imu_rotated_into_base_and_heightmap_levelled(converted):
     assert np.all(np.abs(still[:, :2]) < 1.5)
     hm = t.column("observation.lidar.heightmap").to_numpy(zero_copy_only=False)
     mask = t.column("observation.lidar.heightmap_mask").to_numpy(zero_copy_only=False)
-    z = np.stack([np.stack(h[0]) for h in hm[:40]])
-    m = np.stack([np.stack(x) for x in mask[:40]])
+    z = np.stack([_shaped(h, (3, 64, 64))[0] for h in hm[:40]])
+    m = np.stack([_shaped(x, (64, 64)) for x in mask[:40]])
     # the base sits on the ground: mean z of the cells near the robot is close to 0
     assert abs(np.median(z[:, 24:40, 24:40][m[:, 24:40, 24:40]])) < 0.06
 
@@ -197,7 +206,7 @@ def test_refinement_without_open3d_fails_clearly(tmp_path, monkeypatch):
     assert (folder / "episode.json").is_file()
 
 
-def test_cli_inspect_and_convert(tmp_path):
+def test_cli_inspect_and_convert(tmp_path, forestdata_cli):
     from typer.testing import CliRunner
 
     from forestdata.cli import app
@@ -259,8 +268,8 @@ def test_cli_inspect_and_convert(tmp_path):
     )
     assert r.exit_code == 0, r.output
     assert Path(tmp_path / "m.ply").stat().st_size > 1000
-    r = CliRunner().invoke(app, ["convert", str(tmp_path / "nothing"), str(tmp_path / "d2")])
-    assert r.exit_code == 2 and "no such bag" in r.output
+    code, _, err = forestdata_cli("convert", tmp_path / "nothing", tmp_path / "d2")
+    assert code == 2 and err.startswith("error: ") and "no such bag" in err, err
 
 
 def test_corrupt_scan_is_skipped_and_counted(tmp_path):

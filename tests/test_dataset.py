@@ -246,6 +246,19 @@ def test_nan_where_unavailable_is_filled(tmp_path):
     assert (fd.arrays(0)["observation.imu.linear_acceleration"][7] == 0).all()
 
 
+def test_state_is_written_from_its_components(tmp_path):
+    """observation.state is derived: left out, or given (any value), it is the concatenation of
+    the three proprioceptive features as written (fill values included)."""
+    ep = make_episode(SCHEMA, 12, seed=4, trajectory="t", available=_availability(12, "mixed"))
+    ep.frames["observation.state"] = np.full((12, 10), 99, np.float32)
+    fd = load_episodes(write_dataset(tmp_path / "s", [ep], SCHEMA))
+    keys = ("observation.velocity.linear", "observation.velocity.angular")
+    want = np.concatenate(
+        [_expected(ep, k) for k in (*keys, "observation.imu.linear_acceleration")], axis=1
+    )
+    np.testing.assert_array_equal(fd.arrays(0)["observation.state"], want)
+
+
 def test_existing_root_needs_overwrite(tmp_path):
     root = tmp_path / "ds"
     write_dataset(root, [make_episode(SCHEMA, 10, 0, "first")], SCHEMA)

@@ -20,6 +20,7 @@ from forestdata.models.evaluate import (
 from forestdata.models.synthetic import write_traction_dataset
 from forestdata.models.train import train
 from forestdata.models.zoo import ZOO, baseline
+from safetensors.torch import load_file
 from typer.testing import CliRunner
 
 from forestdata.cli import app
@@ -121,14 +122,14 @@ def test_learned_model_beats_control_and_uses_what_it_sees(learned, toy_root):
 
 def test_model_folder_contents(fast_model, toy_root):
     for f in (
-        "model.pt",
+        "model.safetensors",
         "config.json",
         "normalization.json",
         "meta.json",
         "checkpoint.pt",
         "curves.csv",
         "curves.png",
-        "model_card.md",
+        "README.md",
     ):
         assert (fast_model / f).is_file(), f
     ds = load_episodes(toy_root)
@@ -140,7 +141,7 @@ def test_model_folder_contents(fast_model, toy_root):
     cfg = json.loads((fast_model / "config.json").read_text())
     assert cfg["model"]["objective"] == "newelbo" and cfg["model"]["fusion"] == "poe"
     assert cfg["train"]["batch_size"] == 4
-    card = (fast_model / "model_card.md").read_text()
+    card = (fast_model / "README.md").read_text()
     assert "mrssm-newelbo" in card and "toy-0, toy-1, toy-2" in card and "toy-3" in card
     assert "## Intended use" in card and "Not evaluated yet" in card and "${" not in card
 
@@ -149,8 +150,8 @@ def test_resume_and_seed_are_deterministic(toy_root, tmp_path, fast_model):
     kw = dict(preset="tiny", exclude_trajectories=["toy-3"], overrides=FAST, progress=False)
     train("mrssm-newelbo", toy_root, tmp_path / "b", steps=3, **kw)
     train("mrssm-newelbo", toy_root, tmp_path / "b", steps=6, resume=True, **kw)
-    a = torch.load(fast_model / "model.pt", weights_only=True)
-    b = torch.load(tmp_path / "b" / "model.pt", weights_only=True)
+    a = load_file(fast_model / "model.safetensors")
+    b = load_file(tmp_path / "b" / "model.safetensors")
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
     rows = list(csv.DictReader(open(tmp_path / "b" / "curves.csv")))
@@ -173,8 +174,8 @@ def test_train_given_a_loaded_dataset_equals_train_given_its_root(
     monkeypatch.setattr(train_module, "load_episodes", no_reload)
     kw = dict(preset="tiny", exclude_trajectories=["toy-3"], overrides=FAST, progress=False)
     out = train("mrssm-newelbo", ds, tmp_path / "loaded", steps=6, **kw)
-    a = torch.load(fast_model / "model.pt", weights_only=True)
-    b = torch.load(out / "model.pt", weights_only=True)
+    a = load_file(fast_model / "model.safetensors")
+    b = load_file(out / "model.safetensors")
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
     meta_a, meta_b = (json.loads((f / "meta.json").read_text()) for f in (fast_model, out))
@@ -297,7 +298,7 @@ def test_cli_zoo_train_eval_loo(toy_root, tmp_path):
     assert "| vision | 1s |" in r.output
     assert (tmp_path / "ev" / "velocity_mrssm-mvae.png").is_file()
     assert (tmp_path / "ev" / "mrssm-mvae.json").is_file()
-    assert "| vision | 1s |" in (tmp_path / "mvae" / "model_card.md").read_text()
+    assert "| vision | 1s |" in (tmp_path / "mvae" / "README.md").read_text()
     loo = [
         "eval",
         "--model",
@@ -335,7 +336,7 @@ def test_cli_zoo_train_eval_loo(toy_root, tmp_path):
     assert set(res["models"]["control"]) == {"all"}
     assert (tmp_path / "loo" / "violin_1s.png").is_file()
     assert "mrssm-newelbo | vision" in (tmp_path / "loo" / "results.md").read_text()
-    fold_card = tmp_path / "loo" / "folds" / "0-toy-0" / "mrssm-newelbo" / "model_card.md"
+    fold_card = tmp_path / "loo" / "folds" / "0-toy-0" / "mrssm-newelbo" / "README.md"
     assert "held-out trajectory `toy-0`" in fold_card.read_text()
 
 

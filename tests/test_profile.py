@@ -160,3 +160,106 @@ def test_sites_and_null_sections(tmp_path):
     )
     assert p.odometry == OdometryConfig()
     assert p.sites["run_00"].site == "maple" and p.sites["run_00"].trajectory is None
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("odometry: {voxel_size: -1}", "odometry.voxel_size: must be > 0, got -1.0"),
+        ("odometry: {voxel_size: 0}", "odometry.voxel_size: must be > 0, got 0.0"),
+        ("heightmap: {cells: 0}", "heightmap.cells: must be >= 1, got 0"),
+        ("refinement: {max_iterations: 0}", "refinement.max_iterations: must be >= 1, got 0"),
+        ("command_timeout: 0", "command_timeout: must be > 0, got 0.0"),
+        ("lidar_timeout: -0.1", "lidar_timeout: must be > 0, got -0.1"),
+        ("labels: {sigma_lidar: 0}", "labels.sigma_lidar: must be > 0, got 0.0"),
+        ("lidar: {min_range: -1}", "lidar.min_range: must be >= 0, got -1.0"),
+        (
+            "lidar: {min_range: 10, max_range: 5}",
+            "lidar.max_range: must be > lidar.min_range = 10, got 5.0",
+        ),
+        (
+            "odometry: {min_range: 45}",  # beyond kiss-icp's max_range (40 m)
+            "odometry.max_range: must be > odometry.min_range = 45, got 40.0",
+        ),
+        (
+            "odometry: {min_range: 26}",
+            "refinement.max_range: must be > odometry.min_range = 26, got 25.0",
+        ),
+        (
+            "heightmap: {window_m: 4}",
+            "heightmap.window_m: must be > 2 * heightmap.map_radius_m = 5, got 4.0",
+        ),
+        (
+            "heightmap: {size_m: 6}",
+            "heightmap.map_radius_m: must be >= 0.5 * heightmap.size_m = 3, got 2.5",
+        ),
+        ("odometry: {max_gap_s: 0.1}", "odometry.max_gap_s: must be >= lidar_timeout = 0.25"),
+    ],
+)
+def test_a_value_out_of_range_names_the_file_key_path_and_bound(tmp_path, text, message):
+    f = _write(tmp_path, LIDAR + text + "\n")
+    with pytest.raises(ProfileError) as e:
+        load_profile(f)
+    assert str(e.value).startswith(f"{f}: {message}")
+
+
+def test_values_at_their_bounds_load(tmp_path):
+    p = load_profile(
+        _write(
+            tmp_path,
+            LIDAR + "lidar: {min_range: 0}\nrefinement: {keyframe_m: 0, keyframe_deg: 0}\n"
+            "labels: {smooth_scans: 0, sigma_bias: 0}\nheightmap: {map_radius_m: 1.0}\n"
+            "odometry: {max_gap_s: 0.25}\n",
+        )
+    )
+    assert p.lidar.min_range == 0.0 and p.refinement.keyframe_m == 0.0
+    assert p.heightmap.map_radius_m == 1.0 and p.odometry.max_gap_s == 0.25
+
+
+def test_every_bound_is_declared_on_a_field_and_resolves():
+    from dataclasses import fields
+
+    from forestdata.conversion.profile import _BOUND_OPS, _bound_value, bounded
+
+    default = Profile("x", {})
+    n = 0
+    for section in (default, *(getattr(default, f.name) for f in fields(Profile))):
+        if not hasattr(section, "__dataclass_fields__"):
+            continue
+        for f in fields(section):
+            for op, bound in f.metadata.get("bounds", {}).items():
+                assert op in _BOUND_OPS
+                _bound_value(default, bound)  # a key path that exists
+                n += 1
+    assert n > 30
+    with pytest.raises(TypeError, match="unknown bound"):
+        bounded(1.0, above=0)
+
+
+@pytest.mark.parametrize(
+    "pose, ok",
+    [
+        ("[0, 0, 1, 1, 0, 0, 0]", True),
+        ("[0, 0, 1, 0.7071068, 0, 0, 0.7071068]", True),
+        ("[0, 0, 1, 1.0005, 0, 0, 0]", True),  # within 1e-3
+        ("[0, 0, 1, 1.002, 0, 0, 0]", False),
+        ("[0, 0, 1, 0, 0, 0, 0]", False),
+        ("[0, 0, 1, 1, 1, 0, 0]", False),
+    ],
+)
+def test_extrinsic_quaternions_must_be_unit(tmp_path, pose, ok):
+    f = _write(tmp_path, LIDAR + f"extrinsics: {{camera: {pose}}}\n")
+    if ok:
+        assert len(load_profile(f).extrinsics["camera"]) == 7
+        return
+    with pytest.raises(ProfileError) as e:
+        load_profile(f)
+    msg = str(e.value)
+    assert msg.startswith(f"{f}: extrinsics.camera: the camera rotation [qw, qx, qy, qz]"), msg
+    assert "has norm" in msg and "within 0.001" in msg
+
+
+def test_extrinsics_must_be_finite(tmp_path):
+    f = _write(tmp_path, LIDAR + "extrinsics: {imu: [.inf, 0, 0, 1, 0, 0, 0]}\n")
+    with pytest.raises(ProfileError, match=r"extrinsics.imu: expected finite numbers"):
+        load_profile(f)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from forestdata.schema import MODALITIES, Schema
+from forestdata.schema import MODALITIES, STATE_KEYS, Schema
 
 DATASET_MD = Path(__file__).resolve().parents[2] / "shared" / "design" / "dataset.md"
 
@@ -98,3 +98,21 @@ def test_heightmap_geometry_is_the_schemas_and_the_card_reads_it(monkeypatch):
     card = dataset_card(_card_meta(s))
     assert "Heightmap: 64 x 64 cells of 5 cm over a 3.2 m square" in card
     assert " 2 m square" not in card
+
+
+def test_state_is_derived_and_multi_axis_features_are_stored_flat():
+    s = Schema(heightmap_cells=16, with_truth=True, terrain_names=("a",))
+    state = s.features["observation.state"]
+    assert state.components == STATE_KEYS and state.dtype == "float32" and state.shape == (10,)
+    assert len(set(state.names)) == 10 and state.names[3] == "velocity.angular.w"
+    assert "observation.state" not in s.keys and [f.key for f in s.derived] == [state.key]
+    assert s.modalities_of("observation.state") == ("velocity_linear", "velocity_angular", "imu")
+    assert s.modalities_of("observation.lidar.heightmap") == ("lidar",)
+    assert s.modalities_of("action") == ()
+    features = s.lerobot_features()
+    assert features["observation.lidar.heightmap"]["shape"] == (3 * 16 * 16,)
+    assert features["observation.lidar.heightmap"]["names"]["shape"] == [3, 16, 16]
+    assert features["observation.lidar.heightmap_mask"]["shape"] == (16 * 16,)
+    for key, f in features.items():  # lerobot's tools (pandas) take no Array2D-5D column
+        assert len(f["shape"]) == 1 or f["dtype"] == "image", key
+    assert Schema.from_lerobot_features(features) == s

@@ -34,13 +34,10 @@ def test_simulate_command_writes_bags_and_index(tmp_path):
         assert reader.topics["/velodyne_packets"].msgcount == 11
 
 
-def test_simulate_command_reports_bad_input(tmp_path):
-    runner = CliRunner()
-    result = runner.invoke(app, ["simulate", str(tmp_path), "--site", "atlantis"])
-    assert result.exit_code == 2 and "unknown site 'atlantis'" in result.output
-    result = runner.invoke(
-        app, ["simulate", str(tmp_path), "--dropout", "radar:1:2", "--minutes", "0.01"]
-    )
-    assert result.exit_code == 2 and "radar" in result.output
-    result = runner.invoke(app, ["simulate", str(tmp_path), "--night", "5:1"])
+def test_simulate_command_reports_bad_input(tmp_path, forestdata_cli):
+    code, _, err = forestdata_cli("simulate", tmp_path, "--site", "atlantis")
+    assert code == 2 and err.startswith("error: unknown site 'atlantis'"), err
+    code, _, err = forestdata_cli("simulate", tmp_path, "--dropout", "radar:1:2", "--minutes", 0.01)
+    assert code == 2 and "radar" in err and "Traceback" not in err, err
+    result = CliRunner().invoke(app, ["simulate", str(tmp_path), "--night", "5:1"])
     assert result.exit_code != 0 and "END must be after START" in result.output
