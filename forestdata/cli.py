@@ -93,9 +93,7 @@ from forestdata.models import cli as models_cli  # noqa: E402
 app.command("zoo")(models_cli.zoo)
 app.command("train")(models_cli.train)
 app.command("eval")(models_cli.eval)
-from forestdata import hub  # noqa: E402
-
-app.command("push")(hub.push)
+app.command("push")(models_cli.push)
 
 
 @app.command()

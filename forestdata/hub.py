@@ -1,4 +1,4 @@
-"""The Hugging Face hub: datasets and models by repo id, and ``forestdata push``.
+"""The Hugging Face hub: datasets by repo id, and publishing a dataset (``push_dataset``).
 
 Loading by id: wherever a dataset root is read (``forestdata.load_episodes``, ``forestdata
 train / eval --data``), a string that is not an existing local folder and looks like
@@ -12,9 +12,10 @@ Publishing: ``push_dataset`` stages the dataset for the repo id (hard links; the
 into ``meta/forestdata_episodes.json`` and the card) and uploads it with lerobot's own
 ``LeRobotDataset.push_to_hub``, which uploads the whole folder (``meta/forestdata_episodes.json``
 included) and writes lerobot's card; the forestdata card (a superset of lerobot's) then replaces
-that card, and the codebase version tag is set on the last commit. ``push_model`` uploads a
-trained model folder through huggingface_hub's ``ModelHubMixin.push_to_hub``. Nothing heavy is
-imported at import time (no torch, no huggingface_hub).
+that card, and the codebase version tag is set on the last commit. Models are published by
+``forestdata.models.predictor.push_model`` (huggingface_hub's ``ModelHubMixin.push_to_hub``);
+``forestdata push`` (``models/cli.py``) picks one or the other. This module imports nothing of
+the models (no import cycle) and nothing heavy at import time (no torch, no huggingface_hub).
 """
 
 from __future__ import annotations
@@ -27,8 +28,6 @@ import shutil
 import tempfile
 from pathlib import Path
 from typing import Any
-
-import typer
 
 from forestdata.errors import InputError, UserError
 from forestdata.schema import EPISODE_META_FILE
@@ -71,7 +70,7 @@ def snapshot(repo_id: str, repo_type: str, **kwargs: Any) -> Path:
         ) from e
 
 
-def _check_repo_id(repo_id: str) -> None:
+def check_repo_id(repo_id: str) -> None:
     if not is_repo_id(repo_id) or is_local_id(repo_id):
         raise InputError(f"{repo_id!r} is not a hub repository id (owner/name)")
 
@@ -128,7 +127,7 @@ def stage_dataset(root: str | os.PathLike, repo_id: str, stage: str | os.PathLik
     from forestdata.dataset import read_episode_meta
 
     root, stage = Path(root), Path(stage)
-    _check_repo_id(repo_id)
+    check_repo_id(repo_id)
     if not (root / "meta" / "info.json").is_file():
         raise FileNotFoundError(f"{root} is not a LeRobot dataset (no meta/info.json)")
     if not (root / "README.md").is_file():
@@ -173,8 +172,8 @@ def push_dataset(
         kwargs = stage_dataset(root, repo_id, stage)
         ds = LeRobotDataset(repo_id, root=stage)
         push = ds.push_to_hub
-        _hub_call(repo_id, push, branch=branch, private=private, tag_version=False, **kwargs)
-        _hub_call(repo_id, _publish_card, repo_id, stage / "README.md", branch)
+        hub_call(repo_id, push, branch=branch, private=private, tag_version=False, **kwargs)
+        hub_call(repo_id, _publish_card, repo_id, stage / "README.md", branch)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
     return f"https://huggingface.co/datasets/{repo_id}"
@@ -197,56 +196,10 @@ def _publish_card(repo_id: str, card: Path, branch: str | None) -> None:
     api.create_tag(repo_id, tag=CODEBASE_VERSION, revision=branch, repo_type="dataset")
 
 
-def _hub_call(repo_id: str, fn, *args, **kwargs):
+def hub_call(repo_id: str, fn, *args, **kwargs):
     """``fn(...)``, a hub or network failure (huggingface_hub's errors, requests' and offline
     mode's are all ``OSError``) raised as one line naming the repository."""
     try:
         return fn(*args, **kwargs)
     except OSError as e:
         raise PushError(f"{repo_id}: upload to the hub failed: {e}") from e
-
-
-# --- publishing models --------------------------------------------------------------------------
-
-
-def is_model_folder(folder: str | os.PathLike) -> bool:
-    """A folder that ``forestdata train`` wrote for a learned RSSM / MRSSM entry."""
-    from forestdata.models.predictor import CONFIG_FILE, LEGACY_WEIGHTS_FILE, WEIGHTS_FILE
-
-    folder = Path(folder)
-    weights = (folder / WEIGHTS_FILE).is_file() or (folder / LEGACY_WEIGHTS_FILE).is_file()
-    return (folder / CONFIG_FILE).is_file() and weights
-
-
-def push_model(folder: str | os.PathLike, repo_id: str, private: bool = False) -> str:
-    """Upload the trained model ``folder`` to the hub model repository ``repo_id`` through
-    ``ModelHubMixin.push_to_hub`` (the files of ``DynamicsModel.save_pretrained``)."""
-    from forestdata.models.predictor import DynamicsModel
-
-    _check_repo_id(repo_id)
-    if not is_model_folder(folder):
-        raise FileNotFoundError(
-            f"{folder}: not a trained model folder (config.json and model.safetensors); only "
-            "learned RSSM / MRSSM entries are published this way"
-        )
-    model = DynamicsModel.load(folder, device="cpu")
-    _hub_call(repo_id, model.push_to_hub, repo_id, private=private)
-    return f"https://huggingface.co/{repo_id}"
-
-
-def push(
-    path: Path = typer.Argument(..., help="Dataset root, or a trained model folder."),
-    repo_id: str = typer.Argument(..., help="Hub repository id: owner/name."),
-    private: bool = typer.Option(False, "--private", help="Create the repository private."),
-    model: bool = typer.Option(
-        False, "--model", help="PATH is a model folder (detected without this flag)."
-    ),
-) -> None:
-    """Publish a dataset (with lerobot's push_to_hub) or a trained model to the hub."""
-    if not path.is_dir():
-        raise FileNotFoundError(f"{path}: no such folder")
-    if model or (is_model_folder(path) and not (path / "meta" / "info.json").is_file()):
-        url = push_model(path, repo_id, private=private)
-    else:
-        url = push_dataset(path, repo_id, private=private)
-    typer.echo(f"pushed {path} -> {url}")

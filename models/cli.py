@@ -145,6 +145,28 @@ def eval(  # noqa: A001 - the command's name
     typer.echo(table)
 
 
+def push(
+    path: Path = typer.Argument(..., help="Dataset root, or a trained model folder."),
+    repo_id: str = typer.Argument(..., help="Hub repository id: owner/name."),
+    private: bool = typer.Option(False, "--private", help="Create the repository private."),
+    model: bool = typer.Option(
+        False, "--model", help="PATH is a model folder (detected without this flag)."
+    ),
+) -> None:
+    """Publish a dataset (with lerobot's push_to_hub) or a trained model to the hub."""
+    from forestdata.models.predictor import is_model_folder, push_model
+
+    from forestdata import hub
+
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: no such folder")
+    if model or (is_model_folder(path) and not (path / "meta" / "info.json").is_file()):
+        url = push_model(path, repo_id, private=private)
+    else:
+        url = hub.push_dataset(path, repo_id, private=private)
+    typer.echo(f"pushed {path} -> {url}")
+
+
 def _pick(table: dict, names: list[str] | None, what: str) -> dict:
     if not names:
         return dict(table)

@@ -307,3 +307,27 @@ def load_model(folder: str | Path, device: str = "auto") -> DynamicsModel:
     if Path(folder).exists() or not hub.is_repo_id(folder):
         return DynamicsModel.load(folder, device)
     return DynamicsModel.from_pretrained(str(folder), device=device)
+
+
+# --- publishing ----------------------------------------------------------------------------
+
+
+def is_model_folder(folder: str | Path) -> bool:
+    """A folder that ``forestdata train`` wrote for a learned RSSM / MRSSM entry."""
+    folder = Path(folder)
+    weights = (folder / WEIGHTS_FILE).is_file() or (folder / LEGACY_WEIGHTS_FILE).is_file()
+    return (folder / CONFIG_FILE).is_file() and weights
+
+
+def push_model(folder: str | Path, repo_id: str, private: bool = False) -> str:
+    """Upload the trained model ``folder`` to the hub model repository ``repo_id`` through
+    ``ModelHubMixin.push_to_hub`` (the files of ``DynamicsModel.save_pretrained``)."""
+    hub.check_repo_id(repo_id)
+    if not is_model_folder(folder):
+        raise FileNotFoundError(
+            f"{folder}: not a trained model folder (config.json and model.safetensors); only "
+            "learned RSSM / MRSSM entries are published this way"
+        )
+    model = DynamicsModel.load(folder, device="cpu")
+    hub.hub_call(repo_id, model.push_to_hub, repo_id, private=private)
+    return f"https://huggingface.co/{repo_id}"

@@ -61,6 +61,10 @@ def test_simulator_bags_convert_and_load(sim_dataset):
     w = fd.windows([0, 1], length=10)
     item = w[0]
     assert item["lidar"].shape[0] == 10 and item["camera"].shape[1:] == (3, 64, 64)
+    # the card and lerobot's info name the profile's robot and the licence convert was given
+    assert ds.meta.info["robot_type"] == "husky (simulated)"
+    card = (sim_dataset / "README.md").read_text()
+    assert "license: apache-2.0" in card and "husky (simulated)" in card
 
 
 def test_simulator_label_accuracy_loose(sim_dataset):

@@ -15,7 +15,7 @@ import pytest
 import torch
 from forestdata.models import load_model
 from forestdata.models.evaluate import summary_markdown
-from forestdata.models.predictor import DynamicsModel
+from forestdata.models.predictor import DynamicsModel, is_model_folder
 from forestdata.models.synthetic import write_traction_dataset
 from forestdata.models.train import write_model_card
 from huggingface_hub import DatasetCard, ModelCard
@@ -291,4 +291,4 @@ def test_push_command_wiring(dataset_root, tmp_path, monkeypatch):
     model_dir.mkdir()
     r = CliRunner().invoke(app, ["push", str(model_dir), "user/m", "--model"])
     assert r.exit_code != 0 and "not a trained model folder" in str(r.exception)
-    assert not hub.is_model_folder(dataset_root)
+    assert not is_model_folder(dataset_root)

@@ -126,3 +126,38 @@ def test_cli_version_and_info(tmp_path):
     assert "odometry_failures = 0" in r.stdout
     r = subprocess.run([BIN / "forestdata", "info", str(tmp_path)], capture_output=True, text=True)
     assert r.returncode != 0 and "not a finished forestdata dataset" in (r.stdout + r.stderr)
+
+
+def test_no_import_cycles():
+    """No module of the project imports itself back, at the top or inside a function."""
+    import ast
+
+    parts = {"conversion": "forestdata.conversion", "models": "forestdata.models"}
+    parts |= {"simulator": "forestdata.simulator", "forestdata": "forestdata"}
+    modules = {}
+    for folder, package in parts.items():
+        for f in (REPO / folder).glob("*.py"):
+            modules[package if f.stem == "__init__" else f"{package}.{f.stem}"] = f
+    graph = {m: set() for m in modules}
+    for m, f in modules.items():
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module] + [f"{node.module}.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            graph[m] |= {n for n in names if n in modules and n not in parts.values()}
+    state: dict[str, int] = {}  # 1: on the current path, 2: done
+
+    def visit(m: str, path: list[str]) -> None:
+        state[m] = 1
+        for n in graph[m]:
+            assert state.get(n) != 1, " -> ".join([*path[path.index(n) :], n])
+            if n not in state:
+                visit(n, [*path, n])
+        state[m] = 2
+
+    for m in modules:
+        if m not in state:
+            visit(m, [m])
