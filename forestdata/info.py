@@ -12,7 +12,11 @@ from forestdata.schema import EPISODE_META_FILE, FPS, availability_fraction, par
 
 
 def summarize(root: str | os.PathLike) -> str:
-    """Episodes, trajectories, sites, duration, frames, availability and label quality."""
+    """Episodes, trajectories, sites, duration, frames, availability and label quality of a
+    dataset folder or hub repo id (``forestdata.hub.resolve_dataset``)."""
+    from forestdata.hub import resolve_dataset
+
+    root = resolve_dataset(root)
     meta = read_metadata(root)
     eps = meta["episodes"]
     frames = sum(e["num_frames"] for e in eps)

@@ -149,6 +149,9 @@ def test_load_episodes_by_repo_id_from_the_hub_cache(dataset_root, staged, hub_c
         for key, value in local.arrays(e).items():
             np.testing.assert_array_equal(ds.arrays(e)[key], value, err_msg=key)
     assert ds.lerobot.num_frames == 21
+    from forestdata.info import summarize
+
+    assert f"dataset      {snap}" in summarize("user/forest")  # `forestdata info user/forest`
 
 
 def test_repo_id_from_lerobot_home_and_local_folders_first(
