@@ -358,6 +358,11 @@ def read_metadata(root: str | os.PathLike) -> dict:
     module notes). Raises ``InputError`` naming the side file and the mismatch when the side
     file does not match and lerobot's episode rows carry no trajectory identity."""
     root = Path(root)
+    if not (root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(
+            f"{root}/meta/info.json not found: {root} is not a finished forestdata dataset "
+            "(a LeRobot dataset written by forestdata.dataset.DatasetWriter)"
+        )
     rows = lerobot_episode_rows(root)
     identity = bool(rows) and all(c in rows[0] for c in EPISODE_COLUMNS)
     side = root / "meta" / EPISODE_META_FILE
