@@ -79,8 +79,7 @@ def _card_meta(schema: Schema) -> dict:
     }
 
 
-def test_heightmap_geometry_is_the_schemas_and_the_card_reads_it(monkeypatch):
-    import forestdata.schema as schema_module
+def test_heightmap_geometry_is_the_schemas_and_the_card_reads_it():
     from forestdata.card import dataset_card
     from forestdata.schema import HEIGHTMAP, HeightmapGeometry
 
@@ -91,9 +90,10 @@ def test_heightmap_geometry_is_the_schemas_and_the_card_reads_it(monkeypatch):
     card = dataset_card(_card_meta(Schema(heightmap_cells=16)))
     assert "Heightmap: 16 x 16 cells of 12.5 cm over a 2 m square" in card
     assert "per cell of a 2 m square centred on the robot" in card  # the feature's text
-    # one place: another side in the schema changes the feature text and the card with it
-    monkeypatch.setattr(schema_module, "HEIGHTMAP", HeightmapGeometry(cells=64, size_m=3.2))
-    s = Schema()
+    # a dataset's own side (the profile's heightmap.size_m) goes to the feature text and the card
+    s = Schema(heightmap_size_m=3.2)
+    assert s.heightmap == HeightmapGeometry(cells=64, size_m=3.2)
+    assert Schema.from_dict(s.to_dict()) == s
     assert "of a 3.2 m square" in s.features["observation.lidar.heightmap"].description
     card = dataset_card(_card_meta(s))
     assert "Heightmap: 64 x 64 cells of 5 cm over a 3.2 m square" in card
