@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 from forestdata.conversion.cache import feature_path, read_meta
 
+from forestdata.geometry import yaw_rate
 from forestdata.schema import DT, MODALITIES
 
 
@@ -68,14 +69,14 @@ def _velocity_panels(ax_v, ax_w, load, t: np.ndarray, avail: np.ndarray) -> None
     """Commands against the measured forward velocity and yaw rate (where available)."""
     action = load("action")
     vel, ang = load("observation.velocity.linear"), load("observation.velocity.angular")
-    yaw_rate = 2 * np.arctan2(ang[:, 3], ang[:, 0]) / DT
+    yaw = yaw_rate(ang, DT)
     ok = avail[:, 0]
     ax_v.plot(t, action[:, 0], label="command v (m/s)")
     ax_v.plot(t[ok], vel[ok, 0], ".", ms=2, label="measured forward v")
     ax_v.legend(fontsize=7)
     ax_v.set_title("commands vs measured velocity")
     ax_w.plot(t, action[:, 1], label="command w (rad/s)")
-    ax_w.plot(t[ok], yaw_rate[ok], ".", ms=2, label="measured yaw rate")
+    ax_w.plot(t[ok], yaw[ok], ".", ms=2, label="measured yaw rate")
     ax_w.legend(fontsize=7)
     ax_w.set_xlabel("t (s)")
 

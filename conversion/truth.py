@@ -16,6 +16,7 @@ from forestdata.geometry import (
     transform_from_quat,
     velocity_labels,
     yaw_of,
+    yaw_rate,
 )
 from forestdata.schema import DT, MODALITIES
 
@@ -64,9 +65,6 @@ def label_errors(frames: dict, available: np.ndarray) -> dict:
     v, vt = frames["observation.velocity.linear"], frames["truth.velocity.linear"]
     q, qt = frames["observation.velocity.angular"], frames["truth.velocity.angular"]
 
-    def yaw_rate(a):
-        return 2 * np.arctan2(a[:, 3], a[:, 0]) / DT
-
     def rmse(x):
         return float(np.sqrt(np.mean(x[ok] ** 2))) if ok.any() else float("nan")
 
@@ -78,7 +76,7 @@ def label_errors(frames: dict, available: np.ndarray) -> dict:
         "forward_velocity_bias": float(np.mean((v[:, 0] - vt[:, 0])[ok])) if ok.any() else None,
         "lateral_velocity_rmse": rmse(v[:, 1] - vt[:, 1]),
         "vertical_velocity_rmse": rmse(v[:, 2] - vt[:, 2]),
-        "yaw_rate_rmse": rmse(yaw_rate(q) - yaw_rate(qt)),
+        "yaw_rate_rmse": rmse(yaw_rate(q, DT) - yaw_rate(qt, DT)),
         "endpoint_drift_m": drift,
         "endpoint_drift_pct": 100.0 * drift / dist if dist > 0 else None,
         "true_distance_m": dist,

@@ -241,6 +241,13 @@ def interpolate_poses(times: np.ndarray, poses: np.ndarray, query: np.ndarray) -
     return poses[i] @ se3_exp(s[:, None] * rel[i])
 
 
+def yaw_rate(q: np.ndarray, dt: float) -> np.ndarray:
+    """Yaw rate (rad/s) of the angular velocity labels: quaternions ``(N, 4)`` ``(w, x, y, z)``
+    of the rotation over one step of ``dt`` s (``velocity_labels``), about the base z axis."""
+    q = np.asarray(q, dtype=np.float64)
+    return 2.0 * np.arctan2(q[:, 3], q[:, 0]) / dt
+
+
 def velocity_labels(poses: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """The dataset's velocity labels from base poses ``(N, 4, 4)`` on a uniform grid of step ``dt``.
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from forestdata.errors import InputError, UnknownNameError
+from forestdata.geometry import yaw_rate
 from forestdata.schema import DT, FPS, HEIGHTMAP_CHANNELS, MODALITIES, MODEL_MODALITIES
 
 #: Output pixels, width x height (multiples of 16, as H.264 wants), for MP4 and for GIF.
@@ -29,12 +30,6 @@ HEIGHTMAP_TITLES = {
     "mean_intensity": "intensity",
 }
 HEIGHTMAP_CMAPS = {"mean_z": "terrain", "std_z": "magma", "mean_intensity": "gray"}
-
-
-def yaw_rate(quaternions: np.ndarray) -> np.ndarray:
-    """Yaw rate (rad/s) of relative-rotation quaternions ``(w, x, y, z)`` over one frame."""
-    q = np.asarray(quaternions, dtype=float)
-    return 2.0 * np.arctan2(q[:, 3], q[:, 0]) / DT
 
 
 def _limits(values: np.ndarray, valid: np.ndarray, channel: str) -> tuple[float, float]:
@@ -53,7 +48,7 @@ def episode_series(arrays: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     (NaN where the measurement is missing)."""
     flags = arrays["observation.available"].astype(bool)
     lin = arrays[MODEL_MODALITIES["linear_velocity"][0]][:, 0].astype(float)
-    yaw = yaw_rate(arrays[MODEL_MODALITIES["angular_velocity"][0]])
+    yaw = yaw_rate(arrays[MODEL_MODALITIES["angular_velocity"][0]], DT)
     action = arrays["action"].astype(float)
     return {
         "t": np.arange(len(action)) * DT,

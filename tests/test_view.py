@@ -14,9 +14,9 @@ from typer.testing import CliRunner
 from forestdata.cli import app
 from forestdata.dataset import DatasetWriter
 from forestdata.errors import InputError, UnknownNameError
-from forestdata.geometry import quat_from_yaw
+from forestdata.geometry import quat_from_yaw, yaw_rate
 from forestdata.schema import DT, MODALITIES, Schema
-from forestdata.view import episode_series, render_episode, yaw_rate
+from forestdata.view import episode_series, render_episode
 
 BIN = Path(sys.executable).parent
 LENGTHS = (12, 9)
@@ -37,7 +37,7 @@ def root(tmp_path_factory) -> Path:
 
 def test_yaw_rate_of_a_relative_rotation():
     rates = np.array([0.0, 0.3, -1.2])
-    assert np.allclose(yaw_rate(quat_from_yaw(rates * DT)), rates)
+    assert np.allclose(yaw_rate(quat_from_yaw(rates * DT), DT), rates)
 
 
 def test_series_leave_out_missing_measurements(root):
