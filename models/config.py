@@ -96,6 +96,11 @@ class ModelConfig:
     openloop_steps: int = 30
     openloop_weight: float = 1.0
     openloop_stride: int = 4  # every k-th start frame of a window enters the term
+    # the velocity decoders also read the action that entered the step, p(v_t | h_t, s_t,
+    # a_{t-1}) (the command that drove the robot over (t-1, t]): h_t holds a_{t-1} already,
+    # through the GRU; the direct input makes slip (velocity as a function of command and
+    # state) a product the decoder can form
+    decoder_action: bool = False
 
     def validate(self) -> None:
         if self.fusion not in ("poe", "concat"):
@@ -129,6 +134,11 @@ class TrainConfig:
     batch_size: int = 50
     seq_len: int = 50
     lr: float = 1e-3
+    # learning rate over the run: "constant", or "cosine" (linear warm-up over warmup_steps,
+    # then a cosine decay to lr_final_fraction * lr at the last step)
+    lr_schedule: str = "constant"
+    warmup_steps: int = 0
+    lr_final_fraction: float = 0.05
     adam_eps: float = 1e-4
     grad_clip: float = 1000.0  # max global gradient norm (PlaNet)
     seed: int = 0
@@ -139,6 +149,14 @@ class TrainConfig:
     checkpoint_every: int = 1000
     device: str = "auto"  # "auto": CUDA when present, CPU otherwise
     threads: int = 0  # torch CPU threads; 0 leaves torch's default
+
+    def validate(self) -> None:
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise InputError(
+                f"train.lr_schedule must be 'constant' or 'cosine', not {self.lr_schedule!r}"
+            )
+        if self.warmup_steps < 0 or not 0 <= self.lr_final_fraction <= 1:
+            raise InputError("train.warmup_steps must be >= 0, train.lr_final_fraction in [0, 1]")
 
 
 @dataclass
@@ -158,6 +176,7 @@ class Config:
             model["modalities"] = tuple(model["modalities"])
         cfg = cls(ModelConfig(**model), TrainConfig(**d.get("train", {})))
         cfg.model.validate()
+        cfg.train.validate()
         return cfg
 
 
@@ -263,6 +282,7 @@ def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
             )
         _set_field(getattr(cfg, owners[0]), key, value)
     cfg.model.validate()
+    cfg.train.validate()
     return cfg
 
 

@@ -37,7 +37,7 @@ import torch
 from forestdata.models.config import IMAGE_MODALITIES, ModelConfig
 from forestdata.models.data import ModelInputs
 from forestdata.models.distributions import kendall_quaternion_loss, kl_gaussian
-from forestdata.models.rssm import MRSSM, Filtered
+from forestdata.models.rssm import MRSSM, VELOCITY_MODALITIES, Filtered, previous_actions
 
 
 def sample_subsets(
@@ -104,7 +104,9 @@ def reconstruction_nll(
 ) -> dict[str, torch.Tensor]:
     """Per-modality weighted NLL averaged over frames, counting only frames where ``mask``
     ``(B, T, M)`` is true. ``slc`` selects the rows of ``filtered`` matching ``inputs``."""
-    preds = model.decode(filtered.beliefs[slc], filtered.states[slc])
+    preds = model.decode(
+        filtered.beliefs[slc], filtered.states[slc], actions=previous_actions(inputs.action)
+    )
     nll = observation_nll(model, preds, inputs.targets, inputs.weights)
     out = {}
     for j, m in enumerate(model.modalities):
@@ -113,7 +115,7 @@ def reconstruction_nll(
     return out
 
 
-OPENLOOP_MODALITIES: tuple[str, ...] = ("linear_velocity", "angular_velocity")
+OPENLOOP_MODALITIES: tuple[str, ...] = VELOCITY_MODALITIES
 
 
 def openloop_nll(
@@ -144,7 +146,10 @@ def openloop_nll(
         states[:, starts].reshape(b * n, -1),
         actions.reshape(b * n, k_steps, 2),
     )
-    preds = model.decode(h.view(b, n * k_steps, -1), s.view(b, n * k_steps, -1), tuple(wanted))
+    rolled = actions.reshape(b, n * k_steps, 2)  # a_{t+k-1}, the action into step k
+    preds = model.decode(
+        h.view(b, n * k_steps, -1), s.view(b, n * k_steps, -1), tuple(wanted), rolled
+    )
     flat_idx = tgt_idx.reshape(-1)
     targets = {m: inputs.targets[m][:, flat_idx] for m in wanted}
     nll = observation_nll(model, preds, targets, {})

@@ -180,13 +180,14 @@ class DynamicsModel(
         h, s = state.belief.to(self.device), state.state.to(self.device)
         if h.shape[0] == 1 and n > 1:
             h, s = h.expand(n, -1), s.expand(n, -1)
-        beliefs, states = self.model.imagine(h, s, self.normalizer.normalize("action", actions))
+        actions = self.normalizer.normalize("action", actions)
+        beliefs, states = self.model.imagine(h, s, actions)
         wanted = [m for m in ("linear_velocity", "angular_velocity") if m in self.model.modalities]
         if images:
             wanted += [m for m in ("camera", "lidar") if m in self.model.modalities]
         if "linear_velocity" not in wanted or "angular_velocity" not in wanted:
             raise ValueError(f"{self.name}: the model does not decode both velocities")
-        dec = self.model.decode(beliefs, states, tuple(wanted))
+        dec = self.model.decode(beliefs, states, tuple(wanted), actions)
         out = {
             "linear_velocity": self.normalizer.denormalize(
                 "linear_velocity", dec["linear_velocity"]

@@ -19,6 +19,15 @@ from forestdata.models.data import ModelInputs
 from forestdata.models.networks import ConvDecoder, ConvEncoder, mlp
 from torch import nn
 
+#: The velocity features (the predicted quantities of the evaluation).
+VELOCITY_MODALITIES: tuple[str, ...] = ("linear_velocity", "angular_velocity")
+
+
+def previous_actions(action: torch.Tensor) -> torch.Tensor:
+    """``a_{t-1}`` for every frame ``t`` of a ``(B, T, 2)`` window (zero at its first frame, as
+    in ``MRSSM.filter``)."""
+    return F.pad(action[:, :-1], (0, 0, 1, 0))
+
 
 @dataclass
 class Filtered:
@@ -60,6 +69,8 @@ class MRSSM(nn.Module):
         cfg.validate()
         self.cfg = cfg
         self.modalities = tuple(cfg.modalities)
+        #: decoders that read ``a_{t-1}`` besides ``(h_t, s_t)`` (``model.decoder_action``)
+        self.action_decoders = VELOCITY_MODALITIES if cfg.decoder_action else ()
         b, s, hid, emb = cfg.belief_size, cfg.state_size, cfg.hidden_size, cfg.embedding_size
         self.state_action = nn.Sequential(nn.Linear(s + 2, hid), nn.ELU())  # f(s, a)
         self.gru = nn.GRUCell(hid, b)
@@ -75,7 +86,8 @@ class MRSSM(nn.Module):
                 embed_sizes[m] = emb
             else:
                 self.encoders[m] = nn.Sequential(mlp(VECTOR_SIZES[m], hid, hid, layers=1), nn.ELU())
-                self.decoders[m] = mlp(b + s, hid, VECTOR_SIZES[m], layers=2)
+                extra = 2 if m in self.action_decoders else 0
+                self.decoders[m] = mlp(b + s + extra, hid, VECTOR_SIZES[m], layers=2)
                 embed_sizes[m] = hid
         if cfg.fusion == "poe":
             self.experts = nn.ModuleDict(
@@ -225,16 +237,27 @@ class MRSSM(nn.Module):
         return torch.stack(hs, 1), torch.stack(ss, 1)
 
     def decode(
-        self, beliefs: torch.Tensor, states: torch.Tensor, modalities: tuple[str, ...] | None = None
+        self,
+        beliefs: torch.Tensor,
+        states: torch.Tensor,
+        modalities: tuple[str, ...] | None = None,
+        actions: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
         """Means of ``p(o^i_t | h_t, s_t)`` for ``(B, T, .)`` beliefs and states, in model space
         (normalised; ``angular_velocity`` is a quaternion ``mean + std * output``, not unit-norm:
-        normalise it to use it)."""
+        normalise it to use it). ``actions`` ``(B, T, 2)``: the normalised action that entered
+        each step, ``a_{t-1}`` for frame ``t`` (``previous_actions`` of a filtered window, the
+        rolled actions of ``imagine``); needed by the decoders in ``action_decoders``."""
         feat = torch.cat([beliefs, states], -1)
         b, t = feat.shape[:2]
         out = {}
         for m in modalities or self.modalities:
-            y = self.decoders[m](feat.reshape(b * t, -1))
+            x = feat
+            if m in self.action_decoders:
+                if actions is None:
+                    raise ValueError(f"the {m} decoder reads a_(t-1) (model.decoder_action)")
+                x = torch.cat([feat, actions], -1)
+            y = self.decoders[m](x.reshape(b * t, -1))
             if m == "angular_velocity":
                 y = self.quat_mean + self.quat_std * y
             out[m] = y.view(b, t, *y.shape[1:])

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import platform
 import re
 import time
@@ -25,7 +26,7 @@ from typing import Any
 
 import numpy as np
 import torch
-from forestdata.models.config import MODALITY_NAMES, Config, make_config
+from forestdata.models.config import MODALITY_NAMES, Config, TrainConfig, make_config
 from forestdata.models.data import (
     ISOTROPIC_NAMES,
     ModelInputs,
@@ -90,7 +91,7 @@ def _save_checkpoint(path: Path, model, opt, step: int, rng, rows: list[dict]) -
 def _write_curves(out: Path, rows: list[dict]) -> None:
     if not rows:
         return
-    keys = list(rows[0])
+    keys = list(dict.fromkeys(k for row in rows for k in row))  # rows resumed from older runs
     with open(out / CURVES_CSV, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=keys)
         w.writeheader()
@@ -253,7 +254,7 @@ def heldout_openloop_errors(
     out: dict[str, float] = {}
     j = model.modalities.index("linear_velocity")
     pred = normalizer.denormalize(
-        "linear_velocity", model.decode(h, s, ("linear_velocity",))["linear_velocity"]
+        "linear_velocity", model.decode(h, s, ("linear_velocity",), actions)["linear_velocity"]
     )
     frames = slice(t + 1, t + 1 + DIAG_HORIZON)
     true = normalizer.denormalize("linear_velocity", inputs.targets["linear_velocity"][:, frames])
@@ -325,6 +326,18 @@ def fit_ridge(
     }
     (out / META_FILE).write_text(json.dumps(meta, indent=1))
     return out
+
+
+def learning_rate(tc: TrainConfig, step: int) -> float:
+    """The learning rate of gradient step ``step`` (0-based) under ``tc.lr_schedule``."""
+    if tc.lr_schedule == "constant":
+        return tc.lr
+    if step < tc.warmup_steps:
+        return tc.lr * (step + 1) / tc.warmup_steps
+    span = max(tc.steps - tc.warmup_steps - 1, 1)
+    progress = min((step - tc.warmup_steps) / span, 1.0)
+    low = tc.lr * tc.lr_final_fraction
+    return low + 0.5 * (tc.lr - low) * (1.0 + math.cos(math.pi * progress))
 
 
 def train(
@@ -441,6 +454,9 @@ def train(
         batch = windows.batch([int(i) for i in idx])
         inputs = prepare_inputs(batch, normalizer, model.modalities, cfg.model.image_size, device)
         total, terms, metrics = compute_losses(model, inputs)
+        lr = learning_rate(tc, step)
+        for group in opt.param_groups:
+            group["lr"] = lr
         opt.zero_grad(set_to_none=True)
         total.backward()
         grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
@@ -454,6 +470,7 @@ def train(
                 **last_terms,
                 **{k: float(v) for k, v in metrics.items()},
                 "grad_norm": float(grad_norm),
+                "lr": lr,
             }
             if diag_inputs is not None:
                 row.update(heldout_openloop_errors(model, diag_inputs, normalizer))

@@ -49,6 +49,13 @@ CHANGED = 1e-4
 FUSIONS = {
     "poe": {"model.fusion": "poe", "model.objective": "newelbo"},
     "concat": {"model.fusion": "concat", "model.objective": "elbo"},
+    # velocity decoders reading a_{t-1} (model.decoder_action): the one path where an action
+    # reaches a decoded frame without passing through the belief
+    "poe-decoder-action": {
+        "model.fusion": "poe",
+        "model.objective": "newelbo",
+        "model.decoder_action": True,
+    },
 }
 
 
@@ -195,7 +202,7 @@ def _perturbed(window: dict, frames: slice, keys, g: torch.Generator) -> dict:
 OBS_KEYS = (*MODALITY_NAMES, "lidar_mask", "available", "pose_position", "pose_orientation")
 
 
-@pytest.mark.parametrize("fusion", ["poe", "concat"])
+@pytest.mark.parametrize("fusion", ["poe", "concat", "poe-decoder-action"])
 def test_predict_episode_reads_only_past_observations_and_its_actions(toy, fusion):
     """Catches in ``DynamicsModel.predict_episode`` / ``predict`` / ``imagine`` /
     ``baselines.action_windows``: action windows starting at ``t+1`` (off by one late) or
@@ -266,6 +273,32 @@ def test_predict_episode_respects_the_condition_and_continues_the_filter(toy):
         hs, ss = model.imagine(f.beliefs[:, t], f.states[:, t], inp.action[:, t : t + h])
     torch.testing.assert_close(hs, f.beliefs[:, frames], rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(ss, f.prior_mean[:, frames], rtol=1e-5, atol=1e-6)
+
+
+def test_reconstruction_with_decoder_action_reads_a_t_minus_1():
+    """Catches, with ``model.decoder_action``: the training reconstruction of frame ``t``
+    decoded with ``a_t`` (the action applied after the frame was measured) instead of
+    ``a_{t-1}``, or with no action at all."""
+    from forestdata.models.rssm import previous_actions
+
+    torch.manual_seed(0)
+    model = MRSSM(make_config("tiny", FUSIONS["poe-decoder-action"]).model).eval()
+    b, t_len, t = 2, 12, 6
+    beliefs = torch.randn(b, t_len, model.cfg.belief_size)
+    states = torch.randn(b, t_len, model.cfg.state_size)
+    action = torch.randn(b, t_len, 2)
+    wanted = ("linear_velocity", "angular_velocity")
+    with torch.no_grad():
+        ref = model.decode(beliefs, states, wanted, previous_actions(action))
+        moved = action.clone()
+        moved[:, t] += 1.0
+        out = model.decode(beliefs, states, wanted, previous_actions(moved))
+    for m in wanted:
+        torch.testing.assert_close(out[m][:, : t + 1], ref[m][:, : t + 1], rtol=0, atol=SAME)
+        assert _diff(out[m][:, t + 1], ref[m][:, t + 1]) > CHANGED, f"{m} ignores a_(t-1)"
+        torch.testing.assert_close(out[m][:, t + 2 :], ref[m][:, t + 2 :], rtol=0, atol=SAME)
+    with pytest.raises(ValueError, match="decoder_action"):
+        model.decode(beliefs, states, wanted)
 
 
 # -- 4. the prior expert is in the product -----------------------------------------------------

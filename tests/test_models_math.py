@@ -136,3 +136,26 @@ def test_config_presets_and_overrides():
         make_config("tiny", overrides={"nonsense": 1})
     with pytest.raises(ValueError, match="concat"):
         make_config("tiny", {"model.fusion": "concat", "model.objective": "newelbo"})
+
+
+def test_learning_rate_schedules():
+    from forestdata.models.train import learning_rate
+
+    cfg = make_config("tiny", overrides={"train.steps": 100, "train.lr": 1e-3})
+    assert all(learning_rate(cfg.train, s) == 1e-3 for s in (0, 50, 99))
+    cfg = make_config(
+        "tiny",
+        overrides={
+            "train.steps": 100,
+            "train.lr": 1e-3,
+            "train.lr_schedule": "cosine",
+            "train.warmup_steps": 10,
+            "train.lr_final_fraction": 0.1,
+        },
+    )
+    lrs = [learning_rate(cfg.train, s) for s in range(100)]
+    assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)  # linear warm-up
+    assert lrs[-1] == pytest.approx(1e-4)  # the final fraction at the last step
+    assert all(a >= b for a, b in zip(lrs[9:], lrs[10:], strict=False))  # then decays
+    with pytest.raises(ValueError, match="lr_schedule"):
+        make_config("tiny", overrides={"train.lr_schedule": "step"})
