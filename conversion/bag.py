@@ -6,6 +6,10 @@
 - ``BagSet.messages(roles, corrupt)`` streams ``(role, stamp_s, msg)`` in log-time order, never
   loading a bag whole; a message that fails to deserialise is skipped and counted per role in
   ``corrupt``, a counter the caller owns (each pass counts its own).
+- A damaged bag (cut short without its index or summary, or with damaged records that rosbags
+  stops at) is read from a repaired temporary copy (``repair.recover``: what is still
+  readable, up to the last complete record), with a warning naming the file;
+  ``BagSet.damage()`` says what was recovered. A bag with nothing recoverable is an error.
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 from forestdata.conversion.profile import Profile
+from forestdata.conversion.repair import Recovered, RecoveryError, recover
 
 from forestdata.errors import UserError
 
@@ -178,22 +183,43 @@ def _repaired_ros2(path: Path, fmt: str) -> Path:
     return tmp
 
 
+def _opens(path: Path) -> bool:
+    """Whether rosbags opens one bag (ROS 1 file or ROS 2 folder) as it is."""
+    from rosbags.rosbag1 import Reader as Reader1
+    from rosbags.rosbag2 import Reader as Reader2
+
+    try:
+        with (Reader2 if path.is_dir() else Reader1)(path):
+            return True
+    except Exception:  # noqa: BLE001 - rosbags raises several types for broken bags
+        return False
+
+
+class DamagedBagWarning(UserWarning):
+    """A bag was damaged; the episode is written from what could be recovered."""
+
+
 class BagSet:
     """One trajectory's bags, opened with rosbags' ``AnyReader``. Use as a context manager.
 
     ``assume_serialization``: for ROS 2 bags whose metadata leaves the serialization format empty
     (rosbags refuses them), read them as this format (``cdr``, the ROS 2 default) from a patched
     temporary copy of the metadata. Without it such a bag raises ``BagError`` saying so.
+
+    A bag that rosbags cannot open, or whose reading stops at a damaged record, is replaced by
+    a repaired temporary copy (``repair.recover``) and a ``DamagedBagWarning`` names it;
+    ``recovered`` lists those copies.
     """
 
     def __init__(self, paths: list[Path], assume_serialization: str | None = None) -> None:
         self.paths = [Path(p) for p in paths]
         self.assume_serialization = assume_serialization
         self._tmp: Path | None = None
+        self._repair_dir: Path | None = None
+        self.recovered: list[Recovered] = []
+        self._read_paths: list[Path] = []
 
     def __enter__(self) -> BagSet:
-        from rosbags.highlevel import AnyReader
-
         for p in self.paths:
             if not p.exists():
                 raise BagError(f"{p}: no such bag")
@@ -202,23 +228,85 @@ class BagSet:
             self._tmp = _repaired_ros2(paths[0], self.assume_serialization)
             paths = [self._tmp]
         try:
-            self.reader = AnyReader(paths, default_typestore=typestore())
-            self.reader.open()
+            self._open(paths)
         except Exception as e:  # rosbags raises several types for broken bags
-            names = ", ".join(str(p) for p in self.paths)
             hint = ""
             if "Serialization format" in str(e):
                 hint = (
                     " (the bag's metadata leaves the serialization format empty; "
                     "pass --assume-serialization cdr to read it as CDR)"
                 )
-            raise BagError(f"{names}: cannot open bag: {e}{hint}") from e
+                raise BagError(f"{self._names()}: cannot open bag: {e}{hint}") from e
+            repaired = self._repair(paths, only_unreadable=True, cause=e)
+            if repaired == paths:  # each bag opens alone: not a damaged bag
+                raise BagError(f"{self._names()}: cannot open bag: {e}") from e
+            try:
+                self._open(repaired)
+            except Exception as e2:  # noqa: BLE001 - the repaired copies cannot be read either
+                raise BagError(f"{self._names()}: cannot open bag: {e2}") from e2
         return self
+
+    def _open(self, paths: list[Path]) -> None:
+        from rosbags.highlevel import AnyReader
+
+        self.reader = AnyReader(paths, default_typestore=typestore())
+        self.reader.open()
+        self._read_paths = paths
+
+    def _repair(self, paths: list[Path], only_unreadable: bool, cause: Exception) -> list[Path]:
+        """``paths`` with each damaged bag replaced by its repaired copy (every bag not yet
+        repaired, unless ``only_unreadable``: those rosbags cannot open). Raises ``BagError``
+        naming the file when a bag has nothing recoverable."""
+        import warnings
+
+        if self._repair_dir is None:
+            self._repair_dir = Path(tempfile.mkdtemp(prefix="forestdata-recovered-"))
+        done = {r.path for r in self.recovered}
+        out = []
+        for i, p in enumerate(paths):
+            if p in done or (only_unreadable and _opens(p)):
+                out.append(p)
+                continue
+            folder = self._repair_dir / str(i)
+            shutil.rmtree(folder, ignore_errors=True)
+            folder.mkdir()
+            try:
+                rec = recover(p, folder)
+            except RecoveryError as e:
+                raise BagError(
+                    f"{self.paths[i]}: cannot open bag: {cause}; nothing to recover ({e})"
+                ) from cause
+            rec.source = self.paths[i]
+            warnings.warn(rec.describe(), DamagedBagWarning, stacklevel=3)
+            self.recovered.append(rec)
+            out.append(rec.path)
+        return out
+
+    def damage(self) -> dict:
+        """What ``quality.input`` records of the bags' state: ``truncated`` (a bag was cut
+        short), ``recovered_s`` (s of log time the bags hold, as read) and one entry per
+        damaged bag (file, truncated, recovered seconds and messages, damaged records)."""
+        return {
+            "truncated": any(r.truncated for r in self.recovered),
+            "recovered_s": round(self.end_time - self.start_time, 3),
+            "damaged_files": [
+                {
+                    "file": r.source.name,
+                    "truncated": r.truncated,
+                    "recovered_s": round(r.seconds, 3),
+                    "messages": r.messages,
+                    "damaged_records": r.damaged,
+                }
+                for r in self.recovered
+            ],
+        }
 
     def __exit__(self, *exc) -> None:
         self.reader.close()
         if self._tmp is not None:
             shutil.rmtree(self._tmp.parent, ignore_errors=True)
+        if self._repair_dir is not None:
+            shutil.rmtree(self._repair_dir, ignore_errors=True)
 
     @property
     def start_time(self) -> float:
@@ -325,27 +413,40 @@ class BagSet:
         """Stream ``(role, log_time_s, message)`` for the given role -> topic map, in log time.
 
         A message that cannot be deserialised is skipped and counted in ``corrupt[role]`` (when
-        given); a bag whose data ends early (truncated) raises ``BagError`` naming the file.
+        given). When rosbags stops at a damaged record, the bags are repaired (``_repair``) and
+        the stream goes on after the last message it gave, from the repaired copies (which
+        every later call reads); a bag that cannot be repaired raises ``BagError``.
         """
         by_topic = {t: r for r, t in roles.items()}
-        conns = [c for c in self.reader.connections if c.topic in by_topic]
-        if not conns:  # rosbags reads every connection when given none
-            return
-        try:
-            for conn, t, raw in self.reader.messages(connections=conns):
-                try:
-                    msg = self.reader.deserialize(raw, conn.msgtype)
-                except Exception:
-                    if corrupt is not None:
-                        corrupt[by_topic[conn.topic]] += 1
-                    continue
-                yield by_topic[conn.topic], t * 1e-9, msg
-        except BagError:
-            raise
-        except Exception as e:
-            raise BagError(
-                f"{self._names()}: reading failed (truncated or corrupt bag?): {e}"
-            ) from e
+        last_t, n_last = -1, 0  # ns: the last message read, and how many were read at that time
+        while True:
+            conns = [c for c in self.reader.connections if c.topic in by_topic]
+            if not conns:  # rosbags reads every connection when given none
+                return
+            skip_t, skip_n = last_t, n_last  # read before a repair: not given again
+            try:
+                for conn, t, raw in self.reader.messages(connections=conns):
+                    if t < skip_t or (t == skip_t and skip_n > 0):
+                        skip_n -= t == skip_t
+                        continue
+                    last_t, n_last = t, (n_last + 1 if t == last_t else 1)
+                    try:
+                        msg = self.reader.deserialize(raw, conn.msgtype)
+                    except Exception:
+                        if corrupt is not None:
+                            corrupt[by_topic[conn.topic]] += 1
+                        continue
+                    yield by_topic[conn.topic], t * 1e-9, msg
+                return
+            except BagError:
+                raise
+            except Exception as e:
+                if all(p in {r.path for r in self.recovered} for p in self._read_paths):
+                    raise BagError(
+                        f"{self._names()}: reading failed (truncated or corrupt bag?): {e}"
+                    ) from e
+                self.reader.close()
+                self._open(self._repair(self._read_paths, only_unreadable=False, cause=e))
 
 
 def stamp_of(msg: object, log_time: float) -> float:

@@ -17,17 +17,25 @@ from pathlib import Path
 
 import numpy as np
 from forestdata.conversion.bag import BagSet, stamp_of
-from forestdata.conversion.resample import grid_index
+from forestdata.conversion.resample import drop_isolated_stamps, grid_index
 
 from forestdata.errors import InputError
 
 
 def camera_pass(
-    bag: BagSet, topic: str | None, out: Path, grid: np.ndarray, size: int, t_end: float | None
+    bag: BagSet,
+    topic: str | None,
+    out: Path,
+    grid: np.ndarray,
+    size: int,
+    t_end: float | None,
+    max_jump: float | None = None,
 ) -> tuple[np.ndarray, dict]:
     """The latest image in ``(t - dt, t]`` of each grid time ``t`` of ``grid`` (N,) s, from
     messages up to log time ``t_end``, written to ``out``; returns ``(available (N,) bool,
-    counts)``. No topic: all black."""
+    counts)``. No topic: all black. An image whose stamp jumps more than ``max_jump`` s (when
+    given) while the next ones stay on the clock is corrupt (``resample.drop_isolated_stamps``:
+    dropped, counted)."""
     grid0, n = float(grid[0]), len(grid)
     images = np.lib.format.open_memmap(out, mode="w+", dtype=np.uint8, shape=(n, 3, size, size))
     ok = np.zeros(n, dtype=bool)
@@ -36,10 +44,15 @@ def camera_pass(
         import cv2
 
         undecodable = Counter()  # messages of this pass that fail to deserialise
-        for _, log_time, msg in bag.messages({"camera": topic}, undecodable):
+        messages = bag.messages({"camera": topic}, undecodable)
+        stamped = ((log_time, stamp_of(msg, log_time), msg) for _, log_time, msg in messages)
+        bad_stamps = []
+        if max_jump is not None:
+            stamped = drop_isolated_stamps(stamped, _stamp, max_jump, bad_stamps.append)
+        for log_time, stamp, msg in stamped:
             if t_end is not None and log_time > t_end:
                 break
-            k = grid_index(stamp_of(msg, log_time), grid0)
+            k = grid_index(stamp, grid0)
             if k < 0 or k >= n:
                 continue
             img = _decode_image(msg, cv2)
@@ -50,10 +63,14 @@ def camera_pass(
             images[k] = resized.transpose(2, 0, 1)
             ok[k] = True
             counts["images"] += 1
-        counts["corrupt"] += undecodable["camera"]
+        counts["corrupt"] += undecodable["camera"] + len(bad_stamps)
     images.flush()
     del images
     return ok, counts
+
+
+def _stamp(item: tuple) -> float:
+    return item[1]
 
 
 def _decode_image(msg, cv2) -> np.ndarray | None:

@@ -152,6 +152,22 @@ def _write_dataset(out_root, schema, caches: list[Path], desc, options, writer_o
             writer.add_episode(load_cache(folder, schema))
 
 
+def _keep_or_remove_work(work: Path, err: Exception) -> None:
+    """After a failed conversion: a work dir holding finished caches is kept for
+    ``--resume``, which the error's one line then says (``errors.message`` shows its notes);
+    one holding none is removed."""
+    from forestdata.errors import is_user_error
+
+    finished = sorted(p.name for p in work.iterdir() if (p / FINGERPRINT_FILE).is_file())
+    if not finished:
+        shutil.rmtree(work, ignore_errors=True)
+    elif is_user_error(err):
+        err.add_note(
+            f"the conversion cache {work} is kept ({len(finished)} finished "
+            "trajectory cache(s)): run again with --resume to reuse them"
+        )
+
+
 def convert(
     bag_dir: Path,
     out_root: Path,
@@ -189,42 +205,47 @@ def convert(
     trajs = find_trajectories(Path(bag_dir), sites_file)
     names = resolve_sites(trajs, profile, sites_file, site)
     work = _prepare_work_dir(out_root, resume)
-    todo, done = _plan(trajs, names, profile, options, work, resume, jobs)
+    try:
+        todo, done = _plan(trajs, names, profile, options, work, resume, jobs)
+        t_start = time.perf_counter()
+        bar = tqdm(
+            total=len(trajs),
+            initial=len(done),
+            desc="bags",
+            unit="bag",
+            position=0,
+            disable=not options.progress,
+        )
+        done.update(_process(todo, jobs, bar))
+        bar.close()
+        t_processed = time.perf_counter()
+        caches = [(names[t.name][1], done[names[t.name][1]]) for t in trajs]  # trajectory order
+        schema = _schema([folder for _, folder in caches], profile, with_truth)
+        report_dir = work / "reports"
+        if report:
+            from forestdata.conversion.report import episode_figure
 
-    t_start = time.perf_counter()
-    bar = tqdm(
-        total=len(trajs),
-        initial=len(done),
-        desc="bags",
-        unit="bag",
-        position=0,
-        disable=not options.progress,
-    )
-    done.update(_process(todo, jobs, bar))
-    bar.close()
-    t_processed = time.perf_counter()
-    caches = [(names[t.name][1], done[names[t.name][1]]) for t in trajs]  # trajectory order
-    schema = _schema([folder for _, folder in caches], profile, with_truth)
-    report_dir = work / "reports"
-    if report:
-        from forestdata.conversion.report import episode_figure
-
-        for name, folder in caches:
-            episode_figure(folder, report_dir / f"{name}.png")
-    writer_options = {
-        "repo_id": repo_id,
-        "overwrite": overwrite,
-        "use_videos": use_videos,
-        "max_episode_frames": max_episode_frames,
-        "robot_type": profile.robot,  # the card's and lerobot's robot_type
-        "license": license,  # a hub licence id, in the card
-    }
-    desc = f"Converted from {len(trajs)} bag(s) with profile '{profile.name}'."
-    _write_dataset(out_root, schema, [f for _, f in caches], desc, options, writer_options)
-    if timings is not None:
-        timings.update(process_s=t_processed - t_start, write_s=time.perf_counter() - t_processed)
-    if report:
-        shutil.move(str(report_dir), str(out_root / "reports"))
-    if not keep_work:
-        shutil.rmtree(work, ignore_errors=True)
-    return out_root
+            for name, folder in caches:
+                episode_figure(folder, report_dir / f"{name}.png")
+        writer_options = {
+            "repo_id": repo_id,
+            "overwrite": overwrite,
+            "use_videos": use_videos,
+            "max_episode_frames": max_episode_frames,
+            "robot_type": profile.robot,  # the card's and lerobot's robot_type
+            "license": license,  # a hub licence id, in the card
+        }
+        desc = f"Converted from {len(trajs)} bag(s) with profile '{profile.name}'."
+        _write_dataset(out_root, schema, [f for _, f in caches], desc, options, writer_options)
+        if timings is not None:
+            timings.update(
+                process_s=t_processed - t_start, write_s=time.perf_counter() - t_processed
+            )
+        if report:
+            shutil.move(str(report_dir), str(out_root / "reports"))
+        if not keep_work:
+            shutil.rmtree(work, ignore_errors=True)
+        return out_root
+    except Exception as err:
+        _keep_or_remove_work(work, err)
+        raise

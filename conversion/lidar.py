@@ -87,7 +87,10 @@ class PacketDecoder:
                 for p in msg.packets
             ]
         )
-        stamp, pts = self.decoder.decode(pv, as_pcl_structs=False)
+        try:
+            stamp, pts = self.decoder.decode(pv, as_pcl_structs=False)
+        except RuntimeError as e:  # damaged packet bytes (wrong model id, bad block flags, ...)
+            raise LidarError(f"undecodable Velodyne packets: {e}") from e
         if pts is None or len(pts) == 0:
             return None
         # columns: x y z intensity time(relative to stamp.host) column ring return_type

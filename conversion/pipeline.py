@@ -17,9 +17,13 @@ relies on. ``convert`` then writes the dataset from the caches with the foundati
 ``DatasetWriter``.
 
 Handling of bad input (each is counted in the episode's ``quality.input``):
-out-of-order samples are sorted, duplicate stamps dropped, non-finite stamps dropped;
+a damaged bag (cut short, damaged records) is read from a repaired copy of what it still
+holds (``bag``, ``repair``: ``input.truncated``, ``input.recovered_s``,
+``input.damaged_files``); out-of-order samples are sorted, duplicate stamps dropped,
+non-finite stamps dropped; a message whose stamp jumps beyond ``odometry.max_gap_s`` while
+the stream's next stamps stay on the clock is corrupt (``resample.drop_isolated_stamps``);
 lidar scans stamped at or before their predecessor are dropped (more than 10 % of them: an
-error, the clock went backward); a forward jump of the lidar stamps beyond
+error, the clock went backward); a persistent forward jump of the lidar stamps beyond
 ``odometry.max_gap_s`` is an error (shorter gaps leave the frames inside unavailable); gaps in
 the other streams leave their frames unavailable (staleness); corrupt messages are skipped
 and counted per stream; empty / all-NaN scans are missing lidar frames; scans with all-equal
@@ -46,7 +50,7 @@ from forestdata.conversion.labels import label_frames
 from forestdata.conversion.lidar import LidarError, Scan, make_decoder
 from forestdata.conversion.odometry import LidarOdometry, OdometryError, gravity_rotation
 from forestdata.conversion.profile import SENSORS, Profile
-from forestdata.conversion.resample import grid_index, grid_length
+from forestdata.conversion.resample import drop_isolated_stamps, grid_index, grid_length
 from forestdata.conversion.streams import Imu, read_small_streams
 from forestdata.conversion.truth import label_errors, truth_frames
 
@@ -126,7 +130,8 @@ def _read_extrinsics_and_streams(bag: BagSet, roles: dict, profile: Profile, t_e
     corrupt = Counter()  # undecodable messages of this pass, per role
     tf = static_transforms(bag, roles["tf_static"], corrupt) if "tf_static" in roles else {}
     extrinsics, how = _extrinsics(profile, tf)
-    streams = read_small_streams(bag, roles, t_end, extrinsics["imu"], corrupt)
+    max_jump = profile.odometry.max_gap_s  # s: a corrupt stamp jumps further than this
+    streams = read_small_streams(bag, roles, t_end, extrinsics["imu"], corrupt, max_jump)
     if "tf_static" in roles:
         streams.counts["tf_static"] = {"transforms": len(tf), "corrupt": corrupt["tf_static"]}
     return extrinsics, how, streams
@@ -190,15 +195,14 @@ class LidarPass:
         self.counts = {"scans": 0, "empty": 0, "corrupt": 0, "out_of_order": 0, "failed": 0}
 
     def run(self, bag: BagSet, topic: str, t_end: float | None, bar) -> LidarResult:
-        """Every scan of ``topic`` up to log time ``t_end`` (s); ``bar`` counts messages."""
+        """Every scan of ``topic`` up to log time ``t_end`` (s); ``bar`` counts messages.
+        A scan whose stamp jumps more than ``odometry.max_gap_s`` while the scans after it
+        stay on the clock is corrupt (``resample.drop_isolated_stamps``): dropped, counted."""
         decoder = make_decoder(bag.reader.topics[topic].msgtype, self.lidar_settings)
         corrupt = Counter()  # undecodable messages of this pass
-        for _, log_time, msg in bag.messages({"lidar": topic}, corrupt):
-            bar.update(1)
-            if t_end is not None and log_time > t_end:
-                break
-            scan = self._decode(decoder, msg)
-            if scan is None or not self._in_order(scan):
+        scans = self._scans(bag.messages({"lidar": topic}, corrupt), decoder, t_end, bar)
+        for scan in drop_isolated_stamps(scans, _scan_stamp, self.max_gap, self._corrupt_scan):
+            if not self._in_order(scan):
                 continue
             T_lidar0_lidar = self._register(scan)
             if T_lidar0_lidar is not None:
@@ -206,6 +210,19 @@ class LidarPass:
         bar.close()
         self.counts["corrupt"] += corrupt["lidar"]
         return self._finish(topic)
+
+    def _scans(self, messages, decoder, t_end: float | None, bar) -> Iterator[Scan]:
+        """The decoded scans of the lidar messages up to log time ``t_end`` (s)."""
+        for _, log_time, msg in messages:
+            bar.update(1)
+            if t_end is not None and log_time > t_end:
+                break
+            scan = self._decode(decoder, msg)
+            if scan is not None:
+                yield scan
+
+    def _corrupt_scan(self, scan: Scan) -> None:
+        self.counts["corrupt"] += 1
 
     def _decode(self, decoder, msg) -> Scan | None:
         """The scan of a message (lidar frame); ``None`` (counted) if corrupt or empty."""
@@ -345,6 +362,10 @@ class LidarPass:
         )
 
 
+def _scan_stamp(scan: Scan) -> float:
+    return scan.stamp
+
+
 # --- one trajectory ------------------------------------------------------------------------------
 
 
@@ -378,15 +399,27 @@ def process_trajectory(
         lidar = lidar_pass.run(bag, roles["lidar"], t_end, bar)
         with timer("camera"):  # pass 3: images on the grid
             camera_ok, camera_counts = camera_pass(
-                bag, roles.get("camera"), cache.path(IMAGES), lidar.grid, image_size, t_end
+                bag,
+                roles.get("camera"),
+                cache.path(IMAGES),
+                lidar.grid,
+                image_size,
+                t_end,
+                profile.odometry.max_gap_s,
             )
         start_time = bag.start_time
+        damage = bag.damage()  # truncated, recovered seconds, damaged files
     with timer("labels"):  # labels, IMU, command, availability on the grid
         frames, available, quality = label_frames(
             lidar.stamps, lidar.poses, lidar.grid, streams, lidar.heightmap_ok, camera_ok, profile
         )
     quality["gravity_method"] = lidar.gravity_method
-    quality["input"] = {"lidar": lidar.counts, "camera": camera_counts, **streams.counts}
+    quality["input"] = {
+        "lidar": lidar.counts,
+        "camera": camera_counts,
+        **streams.counts,
+        **damage,
+    }
     if streams.has_truth:  # simulator bags: truth.* and the labels' error
         classes = profile.terrain_classes
         frames.update(truth_frames(streams.ground_truth, streams.terrain, lidar.grid, classes))

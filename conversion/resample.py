@@ -9,6 +9,10 @@ other functions take sorted sample times (s) and grid times ``grid`` (N,) and ar
 from __future__ import annotations
 
 import math
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from itertools import islice
+from typing import TypeVar
 
 import numpy as np
 
@@ -16,6 +20,10 @@ from forestdata.schema import DT
 
 #: s: grid times are sums of floats; a time this close to a grid time is on it
 _ON_GRID = 1e-9
+#: messages after a stamp that jumps, read to decide whether the jump is corrupt or persistent
+LOOKAHEAD = 3
+
+T = TypeVar("T")
 
 
 def grid_index(t: float, grid0: float) -> int:
@@ -77,3 +85,43 @@ def hold_command(t: np.ndarray, cmd: np.ndarray, grid: np.ndarray, timeout: floa
     ok = (i >= 0) & (grid - t[np.maximum(i, 0)] <= timeout)
     out[ok] = cmd[i[ok]]
     return out
+
+
+def drop_isolated_stamps(
+    items: Iterable[T], stamp: Callable[[T], float], tol: float, dropped: Callable[[T], None]
+) -> Iterator[T]:
+    """The items of a stream in their order, less the corrupt stamps: an item whose stamp
+    lies more than ``tol`` s from the last kept stamp is corrupt (``dropped(item)`` is called
+    and it is not given) when the stream comes back to that clock within the next
+    ``LOOKAHEAD`` items, or when none of them confirms its stamp (within ``tol`` of it). A
+    confirmed jump is a persistent offset, a clock jump: given, for the caller's own checks.
+    The first item is corrupt when the items after it agree with each other and not with it.
+    Streams whose stamps stay on one clock come out unchanged."""
+    stream = iter(items)
+    window = deque(islice(stream, LOOKAHEAD))
+    last: float | None = None  # the last kept stamp
+    while window:
+        for item in islice(stream, 1):  # keep LOOKAHEAD items after the head while there are
+            window.append(item)
+        head = window.popleft()
+        if _on_clock(stamp(head), [stamp(x) for x in window], last, tol):
+            last = stamp(head)
+            yield head
+        else:
+            dropped(head)
+
+
+def _on_clock(s: float, after: list[float], last: float | None, tol: float) -> bool:
+    """Whether stamp ``s`` (s) is kept, given the last kept stamp and the stamps after it."""
+    if last is None:  # the first item: kept unless those after it agree among themselves only
+        if not after or any(abs(a - s) <= tol for a in after):
+            return True
+        return not all(abs(a - after[0]) <= tol for a in after)
+    if abs(s - last) <= tol:
+        return True
+    for a in after:
+        if abs(a - last) <= tol:
+            return False  # back on the clock: an isolated corrupt stamp
+        if abs(a - s) <= tol:
+            return True  # the stream goes on from it: a persistent offset
+    return False  # not confirmed

@@ -1,7 +1,8 @@
 """The small streams (first pass): IMU, command, wheel odometry, ground truth, terrain.
 
-``read_small_streams`` reads them in one streaming pass as time-sorted arrays (out-of-order
-samples sorted, duplicate and non-finite stamps dropped, all counted) and rotates the IMU
+``read_small_streams`` reads them in one streaming pass as time-sorted arrays (isolated
+corrupt stamps, out-of-order samples sorted, duplicate and non-finite stamps dropped, all
+counted) and rotates the IMU
 into the base frame once, right after reading: every later stage (gravity, failures, the
 label trajectory, the IMU feature) uses the base-frame ``Streams.imu``.
 """
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from forestdata.conversion.bag import BagSet, stamp_of
-from forestdata.conversion.resample import clean_stamps
+from forestdata.conversion.resample import clean_stamps, drop_isolated_stamps
 
 SMALL_ROLES = ("imu", "command", "wheel_odometry", "ground_truth", "terrain")
 
@@ -83,6 +84,10 @@ def _truth_row(msg, t: float) -> list[float]:
     return [t, p.x, p.y, p.z, q.w, q.x, q.y, q.z]
 
 
+def _row_stamp(row) -> float:
+    return row[0]
+
+
 #: numeric stream -> (row of a message at its stamp, row width)
 _ROWS = {
     "imu": (_imu_row, 11),
@@ -98,9 +103,12 @@ def read_small_streams(
     t_end: float | None,
     T_base_imu: np.ndarray,
     corrupt: Counter | None = None,
+    max_jump: float | None = None,
 ) -> Streams:
     """One pass over the small streams' topics (up to log time ``t_end`` s); undecodable
-    messages are counted in ``corrupt`` (per role) as well as in ``Streams.counts``."""
+    messages are counted in ``corrupt`` (per role) as well as in ``Streams.counts``, and so
+    are messages whose stamp jumps more than ``max_jump`` s (when given) while the stream's
+    next stamps stay on its clock (``resample.drop_isolated_stamps``: dropped)."""
     corrupt = Counter() if corrupt is None else corrupt
     rows: dict[str, list] = {r: [] for r in SMALL_ROLES}
     topics = {r: roles[r] for r in SMALL_ROLES if r in roles}
@@ -109,6 +117,12 @@ def read_small_streams(
             break
         t = stamp_of(msg, log_time)
         rows[role].append((t, str(msg.data)) if role == "terrain" else _ROWS[role][0](msg, t))
+    if max_jump is not None:
+        for role in SMALL_ROLES:
+            dropped = []
+            kept = drop_isolated_stamps(rows[role], _row_stamp, max_jump, dropped.append)
+            rows[role] = list(kept)
+            corrupt[role] += len(dropped)
     out, counts = {}, {}
     for role, (_, width) in _ROWS.items():
         a = np.asarray(rows[role], dtype=np.float64).reshape(-1, width)

@@ -84,7 +84,7 @@ def dataset_card(
         episode_rows="\n".join(
             f"| {e['episode_index']} | {e['trajectory']} | {part_label(e)} | {e['site']} "
             f"| {e['duration_s']:.1f} "
-            f"| {e['quality']['heightmap_coverage']:.3f} |"
+            f"| {e['quality']['heightmap_coverage']:.3f} | {_source_state(e)} |"
             for e in episodes
         ),
         feature_rows="\n".join(
@@ -92,6 +92,17 @@ def dataset_card(
             for f in schema.features.values()
         ),
     )
+
+
+def _source_state(episode: dict) -> str:
+    """The state of an episode's bags as read by the converter (``quality.input``): intact,
+    or cut short / damaged with the seconds recovered."""
+    q = episode["quality"].get("input", {})
+    damaged = q.get("damaged_files", [])
+    if not damaged:
+        return "intact"
+    what = "cut short" if q.get("truncated") else "damaged"
+    return f"{what}, {q.get('recovered_s', 0.0):.1f} s recovered"
 
 
 def _shape(f: Feature) -> str:

@@ -42,9 +42,11 @@ def is_user_error(err: BaseException) -> bool:
 
 
 def message(err: BaseException) -> str:
-    """The one line shown for a user error."""
+    """The one line shown for a user error, its notes (``add_note``: what was kept, what to
+    do next) after it."""
     text = err.args[0] if isinstance(err, KeyError) and err.args else err
-    return f"error: {text}"
+    notes = "".join(f"; {n}" for n in getattr(err, "__notes__", ()))
+    return f"error: {text}{notes}"
 
 
 def report(err: BaseException, debug: bool = False) -> int:

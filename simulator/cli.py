@@ -31,8 +31,16 @@ def simulate(
     ),
     night: list[str] = typer.Option([], help="Camera night window START:END (s)."),
     blackout: list[str] = typer.Option([], help="Camera blackout window START:END (s)."),
-    truncate: bool = typer.Option(False, help="Fault: cut the last bag file mid-record."),
+    truncate: bool = typer.Option(
+        False, help="Fault: cut the last bag file short (mid-chunk, its index lost)."
+    ),
     corrupt: bool = typer.Option(False, help="Fault: one corrupted lidar and camera message."),
+    corrupt_blocks: int = typer.Option(
+        0, help="Fault: overwrite N 4 KiB blocks of the bag file with random bytes."
+    ),
+    absurd_stamp: bool = typer.Option(
+        False, help="Fault: one lidar scan and one IMU message stamped far in the future."
+    ),
     lidar_column_step: int = typer.Option(
         1, help="Cast every k-th lidar firing column only (fast, low-resolution tests)."
     ),
@@ -55,6 +63,8 @@ def simulate(
         blackout=[Window(*_window(t, "--blackout")) for t in blackout],
         truncate=truncate,
         corrupt=corrupt,
+        corrupt_blocks=corrupt_blocks,
+        absurd_stamp=absurd_stamp,
     )
     # bad settings (InputError) end in forestdata.cli.run: one line, exit status 2
     settings = SimSettings(

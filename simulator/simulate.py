@@ -44,6 +44,8 @@ ODOM_RATE = 50.0
 TRUTH_RATE = 100.0
 TERRAIN_RATE = 10.0
 START_TIME = 1_700_000_000.0  # unix s of trajectory 0 (a fixed date keeps runs deterministic)
+ABSURD_OFFSET = 3e8  # s: the ``absurd_stamp`` fault (about 9.5 years ahead; fits int32 seconds)
+CORRUPT_BLOCK = 4096  # bytes of one ``corrupt_blocks`` block
 
 TOPICS_COMMON = {
     "/camera/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
@@ -86,9 +88,14 @@ class Faults:
     ``dropouts``: modality name (a key of ``MODALITY_TOPICS``) -> windows without messages.
     ``night``: windows where the camera sees a dark, noisy scene; ``blackout``: windows of black
     frames (lens covered; the messages are still sent). ``truncate``: cut the last
-    bag file mid-record (as a crashed recorder leaves it). ``corrupt``: one lidar message with
-    truncated serialized bytes and one camera message whose JPEG bytes are garbage, both near
-    the middle of the trajectory.
+    bag file short, as a power loss leaves it: a ROS 1 bag in the middle of the data of the
+    chunk at 80 % of the file (the index at its end lost), a ROS 2 MCAP file at 80 % (its
+    summary and footer lost). ``corrupt``: one lidar message with truncated serialized bytes
+    and one camera message whose JPEG bytes are garbage, both near the middle of the
+    trajectory. ``corrupt_blocks``: that many 4 KiB blocks of the first bag file overwritten by
+    random bytes, spread over its middle (35 % to 65 % of the file; a disk fault).
+    ``absurd_stamp``: one lidar scan (header and packet stamps) and one IMU message stamped
+    ``ABSURD_OFFSET`` s ahead, the messages before and after them on the clock.
     """
 
     dropouts: dict[str, list[Window]] = field(default_factory=dict)
@@ -96,6 +103,8 @@ class Faults:
     blackout: list[Window] = field(default_factory=list)
     truncate: bool = False
     corrupt: bool = False
+    corrupt_blocks: int = 0
+    absurd_stamp: bool = False
 
     def dropped(self, modality: str, t: float) -> bool:
         return any(t in w for w in self.dropouts.get(modality, ()))
@@ -281,6 +290,9 @@ def simulate_trajectory(
     scan_starts = np.arange(n_scans) * lid.SCAN_PERIOD
     corrupt_scan = _first_kept(scan_starts, "lidar", faults) if faults.corrupt else -1
     corrupt_frame = _first_kept(cam_t, "camera", faults) if faults.corrupt else -1
+    # the absurd stamps: a few messages later (not the corrupted ones)
+    absurd_scan = _first_kept(scan_starts[3:], "lidar", faults) + 3 if faults.absurd_stamp else -1
+    absurd_imu = _first_kept(imu_t[7:], "imu", faults) + 7 if faults.absurd_stamp else -1
     counts: dict[str, int] = {}
     total = 0
     bar = tqdm(  # counts tenths of a second, shown as seconds
@@ -305,10 +317,12 @@ def simulate_trajectory(
             scan = lid.cast_scan(world, traj, i, rngs["lidar"], s.lidar)
             if faults.dropped("lidar", t_start):
                 continue
+            t_clock = t0 + (ABSURD_OFFSET if i == absurd_scan else 0.0)  # the stamps' clock
             if s.lidar_mode == "packets":
-                msg = m.velodyne_scan(t0 + scan.stamp, lid.encode_packets(scan, t0), lidar_topic)
+                packets = lid.encode_packets(scan, t_clock)
+                msg = m.velodyne_scan(t_clock + scan.stamp, packets, lidar_topic)
             else:
-                msg = m.pointcloud2(t0 + scan.stamp, scan.points(), lidar_topic)
+                msg = m.pointcloud2(t_clock + scan.stamp, scan.points(), lidar_topic)
             raw = None
             if i == corrupt_scan:
                 raw = writer._serialize(msg, lidar_type)
@@ -329,8 +343,9 @@ def simulate_trajectory(
         elif kind == "imu":
             if faults.dropped("imu", t):
                 continue
+            imu_stamp = stamp + (ABSURD_OFFSET if i == absurd_imu else 0.0)
             total += writer.write(
-                "/imu/data", stamp, m.imu(stamp, imu_q[i], imu_w[i], imu_f[i], "/imu/data")
+                "/imu/data", stamp, m.imu(imu_stamp, imu_q[i], imu_w[i], imu_f[i], "/imu/data")
             )
         elif kind == "cmd":
             if faults.dropped("cmd", t):
@@ -365,12 +380,10 @@ def simulate_trajectory(
     bar.update(bar.total - bar.n)
     bar.close()
     paths = writer.close()
+    if faults.corrupt_blocks and paths:
+        _overwrite_blocks(_data_file(paths[0]), faults.corrupt_blocks, rngs["lidar"])
     if faults.truncate and paths:
-        last = paths[-1]
-        target = last if last.is_file() else sorted(last.glob("*.mcap"))[-1]
-        size = target.stat().st_size
-        with open(target, "r+b") as fh:
-            fh.truncate(int(size * 0.8))
+        _truncate(_data_file(paths[-1]))
     return TrajectoryResult(
         name=f"{site.name}-{index:02d}",
         site=site.name,
@@ -380,6 +393,38 @@ def simulate_trajectory(
         bytes_written=total,
         counts=counts,
     )
+
+
+def _data_file(path: Path) -> Path:
+    """The file holding a bag's messages: the ROS 1 bag, or a ROS 2 folder's last MCAP file."""
+    return path if path.is_file() else sorted(path.glob("*.mcap"))[-1]
+
+
+def _truncate(path: Path) -> None:
+    """Cut a bag file short as a power loss leaves it: a ROS 1 bag in the middle of the data
+    of the chunk at 80 % of the file (so its last chunk is incomplete and its index lost), any
+    other file at 80 %."""
+    size = path.stat().st_size
+    cut = int(size * 0.8)
+    if path.suffix == ".bag":
+        from rosbags.rosbag1 import Reader
+
+        with Reader(path) as reader:
+            chunks = sorted(reader.chunks.values(), key=lambda c: c.datapos)
+        before = [c for c in chunks if c.datapos <= cut] or chunks[:1]
+        cut = before[-1].datapos + before[-1].datasize // 2
+    with open(path, "r+b") as fh:
+        fh.truncate(cut)
+
+
+def _overwrite_blocks(path: Path, n: int, rng: np.random.Generator) -> None:
+    """Overwrite ``n`` blocks of ``CORRUPT_BLOCK`` bytes of ``path`` with random bytes, at
+    positions spread evenly over 35 % to 65 % of the file."""
+    size = path.stat().st_size
+    with open(path, "r+b") as fh:
+        for f in np.linspace(0.35, 0.65, n):
+            fh.seek(int(f * size))
+            fh.write(rng.integers(0, 256, CORRUPT_BLOCK, dtype=np.uint8).tobytes())
 
 
 def simulate_site(

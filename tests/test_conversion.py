@@ -7,6 +7,7 @@ import pytest
 from forestdata.conversion.bag import (
     BagError,
     BagSet,
+    DamagedBagWarning,
     MissingTopicError,
     Trajectory,
     find_trajectories,
@@ -106,11 +107,15 @@ def test_inspect_reports_topics_rates_and_roles(small_bag):
 def test_truncated_and_missing_bags_give_clear_errors(tmp_path, small_bag):
     cut = tmp_path / "cut.bag"
     data = small_bag.read_bytes()
-    cut.write_bytes(data[: len(data) // 2])
-    with pytest.raises(BagError, match="cut.bag"):
+    cut.write_bytes(data[: len(data) // 2])  # read up to its last complete record, with a warning
+    with pytest.warns(DamagedBagWarning, match="cut.bag: damaged bag, cut short"):
         with BagSet([cut]) as b:
-            for _ in b.messages({"imu": "/imu/data"}):
-                pass
+            assert 0 < sum(1 for _ in b.messages({"imu": "/imu/data"})) < 200
+    stub = tmp_path / "stub.bag"  # cut before its first message: nothing to recover
+    stub.write_bytes(data[:4200])
+    with pytest.raises(BagError, match="stub.bag: cannot open bag: .*nothing to recover"):
+        with BagSet([stub]):
+            pass
     with pytest.raises(BagError, match="no such bag"):
         with BagSet([tmp_path / "nothing.bag"]):
             pass
