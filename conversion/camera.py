@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 from forestdata.conversion.bag import BagSet, stamp_of
+from forestdata.conversion.clocks import StreamClock
 from forestdata.conversion.resample import drop_isolated_stamps, grid_index
 
 from forestdata.errors import InputError
@@ -30,12 +31,14 @@ def camera_pass(
     size: int,
     t_end: float | None,
     max_jump: float | None = None,
+    clock: StreamClock | None = None,
 ) -> tuple[np.ndarray, dict]:
     """The latest image in ``(t - dt, t]`` of each grid time ``t`` of ``grid`` (N,) s, from
     messages up to log time ``t_end``, written to ``out``; returns ``(available (N,) bool,
     counts)``. No topic: all black. An image whose stamp jumps more than ``max_jump`` s (when
     given) while the next ones stay on the clock is corrupt (``resample.drop_isolated_stamps``:
-    dropped, counted)."""
+    dropped, counted). With ``clock``, the stamps are put on the reference clock before they
+    are placed (``clocks.StreamClock.align``; a drifting clock is a ``ClockError``)."""
     grid0, n = float(grid[0]), len(grid)
     images = np.lib.format.open_memmap(out, mode="w+", dtype=np.uint8, shape=(n, 3, size, size))
     ok = np.zeros(n, dtype=bool)
@@ -49,6 +52,8 @@ def camera_pass(
         bad_stamps = []
         if max_jump is not None:
             stamped = drop_isolated_stamps(stamped, _stamp, max_jump, bad_stamps.append)
+        if clock is not None:
+            stamped = clock.align(stamped, _log_time, _stamp, _shifted)
         for log_time, stamp, msg in stamped:
             if t_end is not None and log_time > t_end:
                 break
@@ -64,13 +69,25 @@ def camera_pass(
             ok[k] = True
             counts["images"] += 1
         counts["corrupt"] += undecodable["camera"] + len(bad_stamps)
+        if clock is not None:
+            clock.check()
     images.flush()
     del images
     return ok, counts
 
 
+def _log_time(item: tuple) -> float:
+    return item[0]
+
+
 def _stamp(item: tuple) -> float:
     return item[1]
+
+
+def _shifted(item: tuple, shift: float) -> tuple:
+    """``(log time, stamp, message)`` with the stamp moved by ``shift`` s."""
+    log_time, stamp, msg = item
+    return log_time, stamp + shift, msg
 
 
 def _decode_image(msg, cv2) -> np.ndarray | None:

@@ -147,6 +147,10 @@ def _write_dataset(out_root, schema, caches: list[Path], desc, options, writer_o
 
     from forestdata.dataset import DatasetWriter
 
+    if not options.progress:  # lerobot's save_episode runs datasets' map, with its own bars
+        import datasets
+
+        datasets.disable_progress_bars()
     with DatasetWriter(out_root, schema, description=desc, **writer_options) as writer:
         for folder in tqdm(caches, desc="writing", unit="episode", disable=not options.progress):
             writer.add_episode(load_cache(folder, schema))

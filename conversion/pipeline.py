@@ -23,7 +23,10 @@ holds (``bag``, ``repair``: ``input.truncated``, ``input.recovered_s``,
 non-finite stamps dropped; a message whose stamp jumps beyond ``odometry.max_gap_s`` while
 the stream's next stamps stay on the clock is corrupt (``resample.drop_isolated_stamps``);
 lidar scans stamped at or before their predecessor are dropped (more than 10 % of them: an
-error, the clock went backward); a persistent forward jump of the lidar stamps beyond
+error, the clock went backward); a stream whose offset header stamp - log time differs
+from the reference stream's by more than ``clock.max_offset_s`` (a sensor on its own clock)
+is shifted onto the reference clock with a warning, one whose offset drifts or jumps is an
+error (``clocks``: ``input.clock``); a persistent forward jump of the lidar stamps beyond
 ``odometry.max_gap_s`` is an error (shorter gaps leave the frames inside unavailable); gaps in
 the other streams leave their frames unavailable (staleness); corrupt messages are skipped
 and counted per stream; empty / all-NaN scans are missing lidar frames; scans with all-equal
@@ -38,13 +41,14 @@ import time
 from collections import Counter
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from forestdata.conversion.bag import BagSet, Trajectory, sha256, static_transforms
 from forestdata.conversion.cache import CacheWriter
 from forestdata.conversion.camera import camera_pass
+from forestdata.conversion.clocks import StreamClock
 from forestdata.conversion.heightmap import RollingMap
 from forestdata.conversion.labels import label_frames
 from forestdata.conversion.lidar import LidarError, Scan, make_decoder
@@ -124,14 +128,17 @@ def _extrinsics(profile: Profile, tf: dict) -> tuple[dict[str, np.ndarray], dict
     return out, how
 
 
-def _read_extrinsics_and_streams(bag: BagSet, roles: dict, profile: Profile, t_end):
+def _read_extrinsics_and_streams(bag: BagSet, roles: dict, profile: Profile, t_end, source):
     """Pass 1: ``(T_base_sensor per sensor, how each was found, Streams)``; the IMU is rotated
-    into base with its extrinsics right after reading."""
+    into base with its extrinsics right after reading, and the streams put on the reference
+    clock (``clocks``; ``source`` names the bag in messages)."""
     corrupt = Counter()  # undecodable messages of this pass, per role
     tf = static_transforms(bag, roles["tf_static"], corrupt) if "tf_static" in roles else {}
     extrinsics, how = _extrinsics(profile, tf)
     max_jump = profile.odometry.max_gap_s  # s: a corrupt stamp jumps further than this
-    streams = read_small_streams(bag, roles, t_end, extrinsics["imu"], corrupt, max_jump)
+    streams = read_small_streams(
+        bag, roles, t_end, extrinsics["imu"], corrupt, max_jump, profile.clock, source
+    )
     if "tf_static" in roles:
         streams.counts["tf_static"] = {"transforms": len(tf), "corrupt": corrupt["tf_static"]}
     return extrinsics, how, streams
@@ -150,6 +157,7 @@ class LidarResult:
     heightmap_ok: np.ndarray  # (N,) bool, the lidar availability flag
     gravity_method: str
     counts: dict  # scans used, empty, corrupt, out of order, failed, equal-time
+    clock: StreamClock  # the scans' clock (their stamps already shifted by its ``shift``)
 
 
 class LidarPass:
@@ -158,7 +166,8 @@ class LidarPass:
 
     Frames: ``lidar0`` is the lidar at the first scan; the map frame is the base at the first
     scan, levelled by gravity (``odometry.gravity_rotation``). The grid starts at the first
-    scan's stamp ``grid0``: frame ``k`` is at ``grid0 + k * DT`` (s).
+    scan's stamp ``grid0``: frame ``k`` is at ``grid0 + k * DT`` (s). Scan stamps are put on
+    the reference clock (``reference_offset`` s, ``clocks.StreamClock``) before they are used.
     """
 
     def __init__(
@@ -170,6 +179,7 @@ class LidarPass:
         cache: CacheWriter,
         timer: StageTimer,
         source: Path,
+        reference_offset: float = 0.0,
     ) -> None:
         hm = profile.heightmap
         self.cells, self.size_m = hm.cells, hm.size_m
@@ -181,6 +191,8 @@ class LidarPass:
         self.lidar_timeout = profile.lidar_timeout  # s: longer scan gaps are stale
         self.max_gap = profile.odometry.max_gap_s  # s: longer ones are an error
         self.gravity = profile.gravity
+        self.max_clock_offset = profile.clock.max_offset_s  # s
+        self.reference_offset = reference_offset  # s, the reference clock's stamp - log time
         self.imu, self.timer, self.source = imu, timer, source
         self.T_base_lidar = T_base_lidar
         self.T_lidar_base = invert_transform(T_base_lidar)
@@ -197,31 +209,37 @@ class LidarPass:
     def run(self, bag: BagSet, topic: str, t_end: float | None, bar) -> LidarResult:
         """Every scan of ``topic`` up to log time ``t_end`` (s); ``bar`` counts messages.
         A scan whose stamp jumps more than ``odometry.max_gap_s`` while the scans after it
-        stay on the clock is corrupt (``resample.drop_isolated_stamps``): dropped, counted."""
+        stay on the clock is corrupt (``resample.drop_isolated_stamps``): dropped, counted.
+        Then the scans are put on the reference clock (``clocks.StreamClock.align``)."""
         decoder = make_decoder(bag.reader.topics[topic].msgtype, self.lidar_settings)
         corrupt = Counter()  # undecodable messages of this pass
+        clock = StreamClock(
+            self.source, topic, "lidar", self.reference_offset, self.max_clock_offset
+        )
         scans = self._scans(bag.messages({"lidar": topic}, corrupt), decoder, t_end, bar)
-        for scan in drop_isolated_stamps(scans, _scan_stamp, self.max_gap, self._corrupt_scan):
+        scans = drop_isolated_stamps(scans, _scan_stamp, self.max_gap, self._corrupt_scan)
+        for _, scan in clock.align(scans, _log_time, _scan_stamp, _shifted_scan):
             if not self._in_order(scan):
                 continue
             T_lidar0_lidar = self._register(scan)
             if T_lidar0_lidar is not None:
                 self._add(scan, T_lidar0_lidar)
         bar.close()
+        clock.check()
         self.counts["corrupt"] += corrupt["lidar"]
-        return self._finish(topic)
+        return self._finish(topic, clock)
 
-    def _scans(self, messages, decoder, t_end: float | None, bar) -> Iterator[Scan]:
-        """The decoded scans of the lidar messages up to log time ``t_end`` (s)."""
+    def _scans(self, messages, decoder, t_end: float | None, bar) -> Iterator[tuple]:
+        """``(log time s, scan)`` of the lidar messages up to log time ``t_end`` (s)."""
         for _, log_time, msg in messages:
             bar.update(1)
             if t_end is not None and log_time > t_end:
                 break
             scan = self._decode(decoder, msg)
             if scan is not None:
-                yield scan
+                yield log_time, scan
 
-    def _corrupt_scan(self, scan: Scan) -> None:
+    def _corrupt_scan(self, item: tuple) -> None:
         self.counts["corrupt"] += 1
 
     def _decode(self, decoder, msg) -> Scan | None:
@@ -335,7 +353,7 @@ class LidarPass:
         points_map = points @ T_map_lidar[:3, :3].T + T_map_lidar[:3, 3]
         self.rolling_map.add(points_map, scan.intensity[near], T_map_base[:3, 3])
 
-    def _finish(self, topic: str) -> LidarResult:
+    def _finish(self, topic: str, clock: StreamClock) -> LidarResult:
         """Checks on the whole pass, and the heightmaps of the grid times up to the last scan."""
         total = sum(self.counts.values())
         if self.counts["out_of_order"] > 0.1 * max(total, 1):
@@ -359,11 +377,22 @@ class LidarPass:
             np.asarray(self.heightmap_ok[:n], dtype=bool),
             self.gravity_method,
             self.counts,
+            clock,
         )
 
 
-def _scan_stamp(scan: Scan) -> float:
-    return scan.stamp
+def _log_time(item: tuple) -> float:
+    return item[0]
+
+
+def _scan_stamp(item: tuple) -> float:
+    return item[1].stamp
+
+
+def _shifted_scan(item: tuple, shift: float) -> tuple:
+    """``(log time, scan)`` with the scan's stamp and point times moved by ``shift`` s."""
+    log_time, scan = item
+    return log_time, replace(scan, times=scan.times + shift, stamp=scan.stamp + shift)
 
 
 # --- one trajectory ------------------------------------------------------------------------------
@@ -387,16 +416,32 @@ def process_trajectory(
         t_end = bag.start_time + options.max_seconds if options.max_seconds else None
         with timer("read_small"):  # pass 1: small streams, the IMU in base
             extrinsics, extrinsics_how, streams = _read_extrinsics_and_streams(
-                bag, roles, profile, t_end
+                bag, roles, profile, t_end, traj.paths[0]
             )
         # pass 2: lidar odometry, the grid, heightmaps (timed per step inside)
         bar = _progress(
             bag.count(roles["lidar"]), f"{trajectory} lidar", progress_position, options
         )
         lidar_pass = LidarPass(
-            profile, options.refine, streams.imu, extrinsics["lidar"], cache, timer, traj.paths[0]
+            profile,
+            options.refine,
+            streams.imu,
+            extrinsics["lidar"],
+            cache,
+            timer,
+            traj.paths[0],
+            streams.reference_offset,
         )
         lidar = lidar_pass.run(bag, roles["lidar"], t_end, bar)
+        camera_clock = None
+        if "camera" in roles:
+            camera_clock = StreamClock(
+                traj.paths[0],
+                roles["camera"],
+                "camera",
+                streams.reference_offset,
+                profile.clock.max_offset_s,
+            )
         with timer("camera"):  # pass 3: images on the grid
             camera_ok, camera_counts = camera_pass(
                 bag,
@@ -406,6 +451,7 @@ def process_trajectory(
                 image_size,
                 t_end,
                 profile.odometry.max_gap_s,
+                camera_clock,
             )
         start_time = bag.start_time
         damage = bag.damage()  # truncated, recovered seconds, damaged files
@@ -419,6 +465,9 @@ def process_trajectory(
         "camera": camera_counts,
         **streams.counts,
         **damage,
+        "clock": _clock_quality(
+            profile, roles, [*streams.clocks.values(), lidar.clock, camera_clock]
+        ),
     }
     if streams.has_truth:  # simulator bags: truth.* and the labels' error
         classes = profile.terrain_classes
@@ -444,6 +493,17 @@ def process_trajectory(
         "terrain_classes": list(profile.terrain_classes),
     }
     return cache.commit(frames, len(lidar.grid), meta, lidar.stamps, lidar.poses)
+
+
+def _clock_quality(profile: Profile, roles: dict, clocks: list) -> dict:
+    """``quality.input.clock``: the reference clock (a role, or ``log`` for the bag's log
+    time), the threshold (s), and per topic its role, offset, spread and shift (s)."""
+    reference = profile.clock.reference
+    return {
+        "reference": reference if reference in roles else "log",
+        "max_offset_s": profile.clock.max_offset_s,
+        "topics": {c.topic: c.summary() for c in clocks if c is not None},
+    }
 
 
 def _progress(total: int, desc: str, position: int, options: Options):

@@ -14,7 +14,8 @@ field with its default, unit and meaning. Sections and their keys (a YAML key is
   static transforms.
 - ``lidar`` (``LidarConfig``), ``odometry`` (``OdometryConfig``), ``refinement``
   (``RefinementConfig``), ``heightmap`` (``HeightmapConfig``), ``camera`` (``CameraConfig``),
-  ``labels`` (``LabelsConfig``), ``gravity`` (``GravityConfig``): the stages' settings.
+  ``labels`` (``LabelsConfig``), ``gravity`` (``GravityConfig``), ``clock``
+  (``ClockConfig``): the stages' settings.
 - ``command_timeout``, ``imu_timeout``, ``lidar_timeout`` (s): see ``Profile``.
 - ``sites``: bag stem -> ``{site, trajectory}`` (``SiteEntry``); ``terrain_classes``: names in
   index order.
@@ -220,6 +221,19 @@ class GravityConfig:
 
 
 @dataclass(frozen=True)
+class ClockConfig:
+    """Header clocks (``conversion.clocks``): each stream's offset, header stamp - log time,
+    against the reference stream's."""
+
+    # the stream whose clock every stream is put on; log: the bag's log time (also when the
+    # bag has no topic for the role)
+    reference: Literal["imu", "wheel_odometry", "ground_truth", "log"] = "imu"
+    # s: a stream whose offset differs from the reference's by more is shifted onto it (with
+    # a warning); one whose offsets spread over more (a drifting clock) is an error
+    max_offset_s: float = bounded(1.0, gt=0)
+
+
+@dataclass(frozen=True)
 class SiteEntry:
     """Where a bag was recorded (``sites``; a ``sites.yaml`` beside the bags comes first)."""
 
@@ -248,6 +262,7 @@ class Profile:
     lidar_timeout: float = bounded(0.25, gt=0)
     labels: LabelsConfig = field(default_factory=LabelsConfig)
     gravity: GravityConfig = field(default_factory=GravityConfig)
+    clock: ClockConfig = field(default_factory=ClockConfig)
     sites: dict[str, SiteEntry] = field(default_factory=dict)
     terrain_classes: list[str] = field(default_factory=list)
 

@@ -4,16 +4,21 @@
 corrupt stamps, out-of-order samples sorted, duplicate and non-finite stamps dropped, all
 counted) and rotates the IMU
 into the base frame once, right after reading: every later stage (gravity, failures, the
-label trajectory, the IMU feature) uses the base-frame ``Streams.imu``.
+label trajectory, the IMU feature) uses the base-frame ``Streams.imu``. Given the profile's
+``clock`` settings, it also estimates each stream's header clock (``clocks.StreamClock``),
+takes the reference clock from them, and shifts the streams on another clock onto it.
 """
 
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from forestdata.conversion.bag import BagSet, stamp_of
+from forestdata.conversion.clocks import StreamClock
+from forestdata.conversion.profile import ClockConfig
 from forestdata.conversion.resample import clean_stamps, drop_isolated_stamps
 
 SMALL_ROLES = ("imu", "command", "wheel_odometry", "ground_truth", "terrain")
@@ -55,6 +60,9 @@ class Streams:
     ground_truth: np.ndarray  # (K, 8): t, world position (m), orientation (w, x, y, z) of base
     terrain: tuple[np.ndarray, list[str]]  # stamps (K,), class names
     counts: dict  # per stream: sorting / dropping counts (``clean_stamps``) and corrupt messages
+    # per role read: its header clock (stamps already shifted by ``StreamClock.shift``)
+    clocks: dict[str, StreamClock] = field(default_factory=dict)
+    reference_offset: float = 0.0  # s, stamp - log time of the reference clock (0: log time)
 
     @property
     def has_truth(self) -> bool:
@@ -84,10 +92,6 @@ def _truth_row(msg, t: float) -> list[float]:
     return [t, p.x, p.y, p.z, q.w, q.x, q.y, q.z]
 
 
-def _row_stamp(row) -> float:
-    return row[0]
-
-
 #: numeric stream -> (row of a message at its stamp, row width)
 _ROWS = {
     "imu": (_imu_row, 11),
@@ -104,25 +108,37 @@ def read_small_streams(
     T_base_imu: np.ndarray,
     corrupt: Counter | None = None,
     max_jump: float | None = None,
+    clock: ClockConfig | None = None,
+    source: Path | None = None,
 ) -> Streams:
     """One pass over the small streams' topics (up to log time ``t_end`` s); undecodable
     messages are counted in ``corrupt`` (per role) as well as in ``Streams.counts``, and so
     are messages whose stamp jumps more than ``max_jump`` s (when given) while the stream's
-    next stamps stay on its clock (``resample.drop_isolated_stamps``: dropped)."""
+    next stamps stay on its clock (``resample.drop_isolated_stamps``: dropped).
+
+    With ``clock`` (the profile's settings; ``source`` names the bag in messages), each
+    stream's header clock is estimated (``Streams.clocks``), the reference offset taken from
+    ``clock.reference`` (0 without it: the log time), and a stream on another clock shifted
+    onto it; a drifting clock is a ``clocks.ClockError``."""
     corrupt = Counter() if corrupt is None else corrupt
-    rows: dict[str, list] = {r: [] for r in SMALL_ROLES}
+    read: dict[str, list] = {r: [] for r in SMALL_ROLES}  # (log time s, row) per role
     topics = {r: roles[r] for r in SMALL_ROLES if r in roles}
     for role, log_time, msg in bag.messages(topics, corrupt):
         if t_end is not None and log_time > t_end:
             break
         t = stamp_of(msg, log_time)
-        rows[role].append((t, str(msg.data)) if role == "terrain" else _ROWS[role][0](msg, t))
+        row = (t, str(msg.data)) if role == "terrain" else _ROWS[role][0](msg, t)
+        read[role].append((log_time, row))
     if max_jump is not None:
         for role in SMALL_ROLES:
             dropped = []
-            kept = drop_isolated_stamps(rows[role], _row_stamp, max_jump, dropped.append)
-            rows[role] = list(kept)
+            kept = drop_isolated_stamps(read[role], _read_stamp, max_jump, dropped.append)
+            read[role] = list(kept)
             corrupt[role] += len(dropped)
+    clocks, reference_offset = {}, 0.0
+    if clock is not None:
+        clocks, reference_offset = _align_clocks(read, topics, clock, source or bag.paths[0])
+    rows = {role: [row for _, row in read[role]] for role in SMALL_ROLES}
     out, counts = {}, {}
     for role, (_, width) in _ROWS.items():
         a = np.asarray(rows[role], dtype=np.float64).reshape(-1, width)
@@ -141,4 +157,31 @@ def read_small_streams(
         out["ground_truth"],
         terrain,
         counts,
+        clocks,
+        reference_offset,
     )
+
+
+def _read_stamp(item: tuple) -> float:
+    return item[1][0]
+
+
+def _align_clocks(
+    read: dict[str, list], topics: dict[str, str], clock: ClockConfig, source: Path
+) -> tuple[dict[str, StreamClock], float]:
+    """Each read stream's clock, the reference offset (s), and the rows of the streams on
+    another clock shifted onto it (in place); ``ClockError`` for a drifting clock."""
+    clocks = {}
+    for role, topic in topics.items():
+        clocks[role] = StreamClock(source, topic, role, 0.0, clock.max_offset_s)
+        for log_time, row in read[role]:
+            clocks[role].record(log_time, row[0])
+    reference = clocks.get(clock.reference)
+    reference_offset = reference.estimate if reference is not None else 0.0
+    for role, stream_clock in clocks.items():
+        stream_clock.reference_offset = reference_offset
+        stream_clock.check()
+        shift = stream_clock.decide()
+        if shift:
+            read[role] = [(log_time, (row[0] + shift, *row[1:])) for log_time, row in read[role]]
+    return clocks, reference_offset

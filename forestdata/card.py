@@ -96,13 +96,19 @@ def dataset_card(
 
 def _source_state(episode: dict) -> str:
     """The state of an episode's bags as read by the converter (``quality.input``): intact,
-    or cut short / damaged with the seconds recovered."""
+    or cut short / damaged with the seconds recovered; then the streams whose header clock was
+    shifted onto the reference clock, with the shift (``quality.input.clock``)."""
     q = episode["quality"].get("input", {})
     damaged = q.get("damaged_files", [])
-    if not damaged:
-        return "intact"
-    what = "cut short" if q.get("truncated") else "damaged"
-    return f"{what}, {q.get('recovered_s', 0.0):.1f} s recovered"
+    state = "intact"
+    if damaged:
+        what = "cut short" if q.get("truncated") else "damaged"
+        state = f"{what}, {q.get('recovered_s', 0.0):.1f} s recovered"
+    topics = q.get("clock", {}).get("topics", {}).values()
+    shifted = [f"{t['role']} {t['shift_s']:+.2f} s" for t in topics if t.get("shift_s")]
+    if shifted:
+        state += f"; clock shifted: {', '.join(shifted)}"
+    return state
 
 
 def _shape(f: Feature) -> str:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
@@ -15,6 +16,20 @@ def _window(text: str, option: str) -> tuple[float, float]:
     if b <= a:
         raise typer.BadParameter(f"{option}: END must be after START in {text!r}")
     return a, b
+
+
+def _sensor_values(texts: list[str], option: str) -> dict[str, float]:
+    """``SENSOR=VALUE`` options (finite numbers) as ``{sensor: value}``."""
+    out = {}
+    for text in texts:
+        name, _, value = text.partition("=")
+        try:
+            out[name] = float(value)
+        except ValueError:
+            out[name] = math.nan
+        if not math.isfinite(out[name]):
+            raise typer.BadParameter(f"{option} wants SENSOR=NUMBER, got {text!r}")
+    return out
 
 
 def simulate(
@@ -41,6 +56,14 @@ def simulate(
     absurd_stamp: bool = typer.Option(
         False, help="Fault: one lidar scan and one IMU message stamped far in the future."
     ),
+    clock_offset: list[str] = typer.Option(
+        [],
+        help="Fault: SENSOR=S, seconds added to a sensor's header stamps (its own clock); "
+        "sensor lidar|camera|imu|odom.",
+    ),
+    clock_drift: list[str] = typer.Option(
+        [], help="Fault: SENSOR=RATE, a sensor's header clock drifting by RATE s per s."
+    ),
     lidar_column_step: int = typer.Option(
         1, help="Cast every k-th lidar firing column only (fast, low-resolution tests)."
     ),
@@ -65,6 +88,8 @@ def simulate(
         corrupt=corrupt,
         corrupt_blocks=corrupt_blocks,
         absurd_stamp=absurd_stamp,
+        clock_offset=_sensor_values(clock_offset, "--clock-offset"),
+        clock_drift=_sensor_values(clock_drift, "--clock-drift"),
     )
     # bad settings (InputError) end in forestdata.cli.run: one line, exit status 2
     settings = SimSettings(

@@ -60,6 +60,8 @@ LIDAR_TOPICS = {
     "packets": ("/velodyne_packets", "velodyne_msgs/msg/VelodyneScan"),
     "pointcloud2": ("/velodyne_points", "sensor_msgs/msg/PointCloud2"),
 }
+#: Sensors whose header stamps a ``clock_offset`` / ``clock_drift`` fault moves.
+CLOCK_SENSORS = ("lidar", "camera", "imu", "odom")
 #: Sensor names usable in dropout windows, and the topics they silence.
 MODALITY_TOPICS = {
     "lidar": ("/velodyne_packets", "/velodyne_points"),
@@ -96,6 +98,10 @@ class Faults:
     random bytes, spread over its middle (35 % to 65 % of the file; a disk fault).
     ``absurd_stamp``: one lidar scan (header and packet stamps) and one IMU message stamped
     ``ABSURD_OFFSET`` s ahead, the messages before and after them on the clock.
+    ``clock_offset``: sensor (a name of ``CLOCK_SENSORS``) -> s added to its header stamps (a
+    sensor on its own clock; the log times stay); ``clock_drift``: sensor -> s per s of
+    trajectory time added likewise (a drifting clock, 0 at the start). A lidar scan's shift
+    is the one at its start, for all its stamps (header, packets, points).
     """
 
     dropouts: dict[str, list[Window]] = field(default_factory=dict)
@@ -105,9 +111,15 @@ class Faults:
     corrupt: bool = False
     corrupt_blocks: int = 0
     absurd_stamp: bool = False
+    clock_offset: dict[str, float] = field(default_factory=dict)
+    clock_drift: dict[str, float] = field(default_factory=dict)
 
     def dropped(self, modality: str, t: float) -> bool:
         return any(t in w for w in self.dropouts.get(modality, ()))
+
+    def clock(self, sensor: str, t: float) -> float:
+        """s added to the header stamps of ``sensor`` at trajectory time ``t`` (s)."""
+        return self.clock_offset.get(sensor, 0.0) + self.clock_drift.get(sensor, 0.0) * t
 
 
 @dataclass
@@ -135,6 +147,9 @@ class SimSettings:
                 raise InputError(
                     f"unknown dropout modality {name!r}; known: {list(MODALITY_TOPICS)}"
                 )
+        for name in (*self.faults.clock_offset, *self.faults.clock_drift):
+            if name not in CLOCK_SENSORS:
+                raise InputError(f"unknown clock fault sensor {name!r}; known: {CLOCK_SENSORS}")
 
 
 @dataclass
@@ -318,6 +333,7 @@ def simulate_trajectory(
             if faults.dropped("lidar", t_start):
                 continue
             t_clock = t0 + (ABSURD_OFFSET if i == absurd_scan else 0.0)  # the stamps' clock
+            t_clock += faults.clock("lidar", t_start)
             if s.lidar_mode == "packets":
                 packets = lid.encode_packets(scan, t_clock)
                 msg = m.velodyne_scan(t_clock + scan.stamp, packets, lidar_topic)
@@ -339,11 +355,13 @@ def simulate_trajectory(
             if i == corrupt_frame:
                 jpeg = bytes(rngs["camera"].integers(0, 256, len(jpeg), dtype=np.uint8))
             topic = "/camera/image_raw/compressed"
-            total += writer.write(topic, stamp, m.compressed_image(stamp, jpeg, topic))
+            header = stamp + faults.clock("camera", t)
+            total += writer.write(topic, stamp, m.compressed_image(header, jpeg, topic))
         elif kind == "imu":
             if faults.dropped("imu", t):
                 continue
             imu_stamp = stamp + (ABSURD_OFFSET if i == absurd_imu else 0.0)
+            imu_stamp += faults.clock("imu", t)
             total += writer.write(
                 "/imu/data", stamp, m.imu(imu_stamp, imu_q[i], imu_w[i], imu_f[i], "/imu/data")
             )
@@ -356,7 +374,7 @@ def simulate_trajectory(
                 continue
             topic = "/husky_velocity_controller/odom"
             msg = m.odometry(
-                stamp,
+                stamp + faults.clock("odom", t),
                 "odom",
                 "base_link",
                 od_p[i],

@@ -296,20 +296,24 @@ def test_corrupt_scan_is_skipped_and_counted(tmp_path):
 
 
 def test_clock_jump_is_a_clear_error(tmp_path):
+    """The sensors' header clocks jump 3600 s ahead after 1.2 s (the log times do not): the
+    IMU's clock check refuses it first, naming the topic and where; with that check wide
+    open, the lidar pass's gap check still does."""
+    from forestdata.conversion.clocks import ClockError
     from forestdata.conversion.pipeline import ConversionError
+    from forestdata.conversion.profile import ClockConfig
 
     bag = write_bag(
         tmp_path / "jump.bag", Motion(duration=2.5), with_camera=False, clock_jump=(1.2, 3600.0)
     )
+    traj = Trajectory("jump", [bag])
+    options = Options(progress=False)
+    match = r"jump.bag: topic /imu/data \(imu\): .* \+3600.000 s at 1.2 s into the topic"
+    with pytest.raises(ClockError, match=match):
+        process_trajectory(traj, _profile(), tmp_path / "w", "s", "jump", options)
+    profile = replace(_profile(), clock=ClockConfig(max_offset_s=1e4))
     with pytest.raises(ConversionError, match="jump forward by 3600"):
-        process_trajectory(
-            Trajectory("jump", [bag]),
-            _profile(),
-            tmp_path / "w",
-            "s",
-            "jump",
-            Options(progress=False),
-        )
+        process_trajectory(traj, profile, tmp_path / "w", "s", "jump", options)
 
 
 @pytest.mark.parametrize("seed", ["constant_velocity", "kiss_icp"])

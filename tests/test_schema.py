@@ -116,3 +116,15 @@ def test_state_is_derived_and_multi_axis_features_are_stored_flat():
     for key, f in features.items():  # lerobot's tools (pandas) take no Array2D-5D column
         assert len(f["shape"]) == 1 or f["dtype"] == "image", key
     assert Schema.from_lerobot_features(features) == s
+
+
+def test_card_names_a_stream_shifted_onto_the_reference_clock():
+    from forestdata.card import dataset_card
+
+    meta = _card_meta(Schema())
+    clock = {"reference": "imu", "max_offset_s": 1.0, "topics": {}}
+    clock["topics"]["/imu/data"] = {"role": "imu", "offset_s": 0.0, "shift_s": 0.0}
+    meta["episodes"][0]["quality"]["input"] = {"clock": clock}
+    assert "| intact |" in dataset_card(meta)
+    clock["topics"]["/camera"] = {"role": "camera", "offset_s": 3.5, "shift_s": -3.5}
+    assert "| intact; clock shifted: camera -3.50 s |" in dataset_card(meta)
