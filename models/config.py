@@ -227,7 +227,13 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "batch_size": 16,
             "seq_len": 50,
             "steps": 800,
-            "lr": 2e-3,  # fold 0, 800 steps: 3 s error 0.120 m at 1e-3, 0.107 m at 2e-3
+            # fold 0, 800 steps, constant rates: 3 s error 0.120 m at 1e-3, 0.107 m at 2e-3; a
+            # cosine decay from 3e-3 (50 warm-up steps): 0.106 m, proprioception only 0.113 m
+            # instead of 0.138 m, held-out 3 s velocity error 0.051 m/s instead of 0.063
+            # (BENCHMARKS.md "What makes the MRSSM learn")
+            "lr": 3e-3,
+            "lr_schedule": "cosine",
+            "warmup_steps": 50,
             "log_every": 25,
             "checkpoint_every": 250,
             "holdout_fraction": 0.1,
