@@ -152,6 +152,13 @@ def load_cache(folder: Path, schema: Schema):
 
     meta = read_meta(folder)
     frames = {k: NpyFile(feature_path(folder, k)) for k in schema.keys}
+    # a cache written before a feature with a default (``pose.valid``, ``pose.segment``): the
+    # writer fills in the default
+    frames = {
+        k: v
+        for k, v in frames.items()
+        if feature_path(folder, k).is_file() or schema.features[k].default is None
+    }
     if not schema.with_truth:
         frames = {k: v for k, v in frames.items() if not k.startswith("truth.")}
     return Episode(frames=frames, meta={k: meta[k] for k in EPISODE_META_KEYS})

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 from forestdata.conversion.fusion import fuse_attitude, interp_rows, smooth_positions_imu
+from forestdata.conversion.gaps import pose_validity
 from forestdata.conversion.odometry import scan_failures
 from forestdata.conversion.profile import LabelsConfig, Profile
 from forestdata.conversion.resample import hold_command, window_mean
@@ -29,6 +30,7 @@ from forestdata.schema import DT, MODALITIES
 def label_frames(
     scan_stamps: np.ndarray,
     scan_poses: np.ndarray,
+    scan_segments: np.ndarray,
     grid: np.ndarray,
     streams: Streams,
     lidar_ok: np.ndarray,
@@ -38,13 +40,17 @@ def label_frames(
     """The grid's label, pose, IMU and command features, the availability flags (N, 5) and
     the label-quality figures.
 
-    ``scan_stamps`` (K,) s and ``scan_poses`` (K, 4, 4) ``T_map_base`` from the lidar pass;
-    ``grid`` (N,) s; ``lidar_ok`` / ``camera_ok`` (N,) the flags of those passes."""
+    ``scan_stamps`` (K,) s, ``scan_poses`` (K, 4, 4) ``T_map_base`` and ``scan_segments``
+    (K,) the odometry's map segment of each scan, from the lidar pass; ``grid`` (N,) s;
+    ``lidar_ok`` / ``camera_ok`` (N,) the flags of those passes."""
     imu = streams.imu
     label_poses, bad_scan, quality = _label_trajectory_checked(
-        scan_stamps, scan_poses, imu, streams.wheel_odometry, profile
+        scan_stamps, scan_poses, scan_segments, imu, streams.wheel_odometry, profile
     )
     P = interpolate_poses(scan_stamps, label_poses, grid)  # T_map_base at the grid times
+    pose_valid, pose_segment = pose_validity(
+        scan_stamps, scan_segments, grid, profile.lidar_timeout
+    )
     linear, angular = velocity_labels(P, DT)
     velocity_ok = velocity_available(scan_stamps, bad_scan, grid, profile.lidar_timeout)
     imu_mean, imu_ok = window_mean(imu.t, imu.acc, grid, DT)
@@ -67,23 +73,43 @@ def label_frames(
         "observation.available": available,
         "pose.position": P[:, :3, 3].astype(np.float32),
         "pose.orientation": matrix_to_quat(P[:, :3, :3]).astype(np.float32),
+        "pose.valid": pose_valid,
+        "pose.segment": pose_segment,
     }
+    quality["pose_valid_fraction"] = float(pose_valid.mean())
+    quality["pose_segments"] = int(pose_segment[-1, 0]) + 1
     quality["odometry_failed_frames"] = int((~velocity_ok[1:]).sum())
     quality["duration_s"] = float(grid[-1] - grid[0])
     quality["distance_m"] = float(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1).sum())
     return frames, available, quality
 
 
-def _label_trajectory_checked(stamps, poses, imu: Imu, wheel: np.ndarray, profile: Profile):
+def _label_trajectory_checked(
+    stamps, poses, segments, imu: Imu, wheel: np.ndarray, profile: Profile
+):
     """The label poses at the scan stamps, the failed scans (``bad[k]``: the interval
-    ``(stamps[k-1], stamps[k]]``, by ``scan_failures`` or the smoother's gate) and quality."""
+    ``(stamps[k-1], stamps[k]]``, by ``scan_failures`` or the smoother's gate) and quality.
+
+    The label trajectory is smoothed over each pose segment (``segments``: the odometry's map
+    segment per scan) on its own: poses of two segments are in frames that do not line up,
+    and smoothing across would bend both."""
     bad_scan, failure_counts = scan_failures(
         stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry
     )
-    label_poses, fusion_quality, rejected = label_trajectory(
-        stamps, poses, imu.t, imu.gyro, imu.acc, profile.labels
-    )
-    quality = {"label_trajectory": fusion_quality, "odometry_failures": failure_counts}
+    label_poses = poses.copy()
+    rejected = np.zeros(len(stamps), dtype=bool)
+    fusion_quality = []
+    for run in np.split(np.arange(len(stamps)), np.flatnonzero(np.diff(segments)) + 1):
+        if len(run) < 2:  # a segment of one scan: its pose as registered
+            continue
+        out, q, rej = label_trajectory(
+            stamps[run], poses[run], imu.t, imu.gyro, imu.acc, profile.labels
+        )
+        label_poses[run], rejected[run] = out, rej
+        fusion_quality.append(q)
+    quality = {"label_trajectory": fusion_quality[0], "odometry_failures": failure_counts}
+    if len(fusion_quality) > 1:  # the first segment's above; every segment's here
+        quality["label_trajectory_per_segment"] = fusion_quality
     return label_poses, bad_scan | rejected, quality
 
 

@@ -28,6 +28,7 @@ Without refinement (``--no-refine``) the poses are kiss-icp's.
 from __future__ import annotations
 
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 from forestdata.conversion.lidar import Scan
@@ -72,6 +73,29 @@ def _open3d():
     return o3d
 
 
+@dataclass
+class GapPrediction:
+    """The lidar's motion across a lidar gap, predicted from the other streams
+    (``gaps.predict_motion``), in the lidar frame."""
+
+    motion: np.ndarray  # (4, 4) T_lidar(last scan)_lidar(this scan)
+    scan_motion: np.ndarray  # (4, 4) the lidar's motion over the last 0.1 s (deskews the scan)
+    seconds: float  # s, the gap
+
+
+@dataclass
+class Fit:
+    """How well a registered scan matches the local map."""
+
+    fitness: float  # fraction of the scan's points within the correspondence distance
+    rmse: float  # m, RMS distance of those points
+
+
+#: m, the correspondence distance of the fit check in kiss-icp mode (its map keeps points on a
+#: 0.5 m voxel grid: ``odometry.voxel_size`` x 0.5)
+KISS_FIT_DISTANCE = 0.5
+
+
 class LidarOdometry:
     """Point-to-plane refinement seeded by constant velocity or kiss-icp, or kiss-icp alone;
     one scan at a time."""
@@ -81,6 +105,7 @@ class LidarOdometry:
         self.max_range = odometry.max_range
         self.deskew = odometry.deskew
         self.subsample = max(1, odometry.subsample)
+        self.settings = odometry
         self.refinement = refinement if refinement and refinement.enabled else None
         seed = self.refinement.seed if self.refinement else "kiss_icp"
         if seed not in ("constant_velocity", "kiss_icp"):
@@ -101,14 +126,22 @@ class LidarOdometry:
         self._skewed = False
         self._t_range = (0.0, 0.0)
         self.equal_time_scans = 0
+        self.segment = 0  # the map segment: +1 each time the map restarts after a gap
+        self.reacquisitions = {"registered": 0, "relocalized": 0, "new_segment": 0}
+        self.last_fit: Fit | None = None  # of the last scan registered after a gap
 
-    def register(self, scan: Scan) -> np.ndarray:
+    def register(self, scan: Scan, gap: GapPrediction | None = None) -> np.ndarray:
         """Register one scan; returns its pose ``T_lidar0_lidar`` at ``scan.stamp``.
 
         The odometry gets every ``subsample``-th point in range (the registration voxelizes
         anyway): up to ``refinement.max_range`` when seeded by constant velocity, up to
         ``odometry.max_range`` for kiss-icp. ``deskew_points`` deskews any subset of the scan
         with the final motion.
+
+        ``gap``: the first scan after a lidar gap, with the motion predicted across it. The
+        scan is deskewed by the predicted motion of its sweep and registered from the
+        predicted pose; if that fails the checks (``_reacquire``), the map restarts from the
+        predicted pose and ``segment`` goes up by one.
         """
         hi = self.max_range if self.kiss else self.refinement.max_range
         r2 = np.einsum("ij,ij->i", scan.points, scan.points)
@@ -123,30 +156,116 @@ class LidarOdometry:
         if self.deskew and not self._skewed:
             self.equal_time_scans += 1
         t_range = (float(scan.times.min()), float(scan.times.max()))
+        # constant velocity: the last interval's motion deskews the scan and predicts it;
+        # after a gap, the motion predicted across it does
+        motion = np.linalg.inv(self._prev_pose) @ self.pose
+        sweep_motion = motion if gap is None else gap.scan_motion
+        predicted = self.pose @ (motion if gap is None else gap.motion)
+        fit = None
         if self.kiss is None:
-            # constant velocity: the last interval's motion deskews the scan and predicts it
-            motion = np.linalg.inv(self._prev_pose) @ self.pose
-            frame = self._deskew(pts, t, t_range, motion) if self._skewed else pts
-            pose = self._refine(frame, self.pose @ motion)
+            frame = self._deskew(pts, t, t_range, sweep_motion) if self._skewed else pts
+            pose, fit = self._refine(frame, predicted, wide=gap is not None)
         else:
-            stamps = np.ascontiguousarray(t - t.min()) if self._skewed else np.array([])
-            frame, _ = self.kiss.register_frame(pts, stamps)
-            frame = np.asarray(frame)
+            kiss_map = self._kiss_map_points() if gap is not None and not self.refinement else None
+            frame, kiss_pose = self._kiss_register(pts, t, t_range, gap)
             if self.refinement:
                 r2 = np.einsum("ij,ij->i", frame, frame)
                 frame = frame[r2 <= self.refinement.max_range**2]
-            kiss_pose = np.array(self.kiss.last_pose, copy=True)
             if self._kiss_prev is None:
                 pose = kiss_pose
             else:
                 guess = self.pose @ np.linalg.inv(self._kiss_prev) @ kiss_pose
-                pose = self._refine(frame, guess) if self.refinement else guess
+                if self.refinement:
+                    pose, fit = self._refine(frame, guess, wide=gap is not None)
+                else:
+                    pose = guess
+                    if kiss_map is not None:
+                        fit = _fit(frame @ pose[:3, :3].T + pose[:3, 3], kiss_map)
             self._kiss_prev = kiss_pose
-        self._prev_pose, self.pose = self.pose, pose
+        if gap is not None:
+            pose = self._reacquire(frame, predicted, pose, fit, gap)
+            # the next scan's constant-velocity motion: the predicted motion of this sweep
+            self._prev_pose, self.pose = pose @ np.linalg.inv(gap.scan_motion), pose
+        else:
+            self._prev_pose, self.pose = self.pose, pose
         self._t_range = t_range
         if self.refinement:
             self._add_to_map(frame, pose)
         return pose
+
+    def _kiss_register(self, pts, t, t_range, gap: GapPrediction | None):
+        """kiss-icp's deskewed frame and pose for a scan. After a gap its own prediction (the
+        last scan interval's motion) is replaced by the predicted one: the scan deskewed here
+        by the predicted sweep motion, registered from the predicted pose, and the motion it
+        carries on with set to the predicted motion of one sweep."""
+        if gap is None:
+            stamps = np.ascontiguousarray(t - t.min()) if self._skewed else np.array([])
+            frame, _ = self.kiss.register_frame(pts, stamps)
+            return np.asarray(frame), np.array(self.kiss.last_pose, copy=True)
+        if self._skewed:
+            pts = np.ascontiguousarray(self._deskew(pts, t, t_range, gap.scan_motion))
+        self.kiss.last_delta = gap.motion
+        frame, _ = self.kiss.register_frame(pts, np.array([]))
+        self.kiss.last_delta = gap.scan_motion
+        return np.asarray(frame), np.array(self.kiss.last_pose, copy=True)
+
+    def _kiss_map_points(self) -> np.ndarray:
+        """kiss-icp's local map (its own frame, the lidar at the first scan)."""
+        return np.asarray(self.kiss.local_map.point_cloud())
+
+    def _reacquire(self, frame, predicted, pose, fit: Fit | None, gap: GapPrediction):
+        """The pose of the first scan after a lidar gap: the registration from the predicted
+        pose where it passes the checks (``odometry.reacquire_*``: fitness, RMSE, correction of
+        the prediction), else a global registration against the local map (``relocalize``),
+        else the predicted pose in a restarted map (a new segment)."""
+        s = self.settings
+        self.last_fit = fit if gap.seconds <= s.reacquire_max_gap_s else None  # None: not tried
+        if gap.seconds <= s.reacquire_max_gap_s:
+            if self._accepted(fit) and self._small_correction(predicted, pose):
+                self.reacquisitions["registered"] += 1
+                return pose
+            if s.relocalize and self.refinement and self._target is not None:
+                pose, fit = self._relocalize(frame, predicted)
+                self.last_fit = fit
+                if self._accepted(fit):
+                    self.reacquisitions["relocalized"] += 1
+                    return pose
+        self._restart(frame, predicted)
+        self.reacquisitions["new_segment"] += 1
+        return predicted
+
+    def _accepted(self, fit: Fit | None) -> bool:
+        s = self.settings
+        return (
+            fit is not None
+            and fit.fitness >= s.reacquire_min_fitness
+            and fit.rmse <= s.reacquire_max_rmse
+        )
+
+    def _small_correction(self, predicted: np.ndarray, pose: np.ndarray) -> bool:
+        """The registration moved the predicted pose by at most the allowed correction."""
+        s = self.settings
+        rel = np.linalg.inv(predicted) @ pose
+        turned = np.degrees(np.arccos(np.clip((np.trace(rel[:3, :3]) - 1) / 2, -1, 1)))
+        return bool(
+            np.linalg.norm(rel[:3, 3]) <= s.reacquire_max_correction_m
+            and turned <= s.reacquire_max_correction_deg
+        )
+
+    def _restart(self, frame: np.ndarray, predicted: np.ndarray) -> None:
+        """A new map from the scan at its predicted pose (``T_lidar0_lidar``): the old map's
+        frame and the new one's differ by the prediction's error, hence a new segment."""
+        self.segment += 1
+        self._map.clear()
+        self._target = None
+        self._since_target = 0
+        if self.kiss is not None:
+            motion = np.array(self.kiss.last_delta, copy=True)
+            self.kiss = _kiss_icp(self.settings, self.min_range, self.max_range)
+            self.kiss.last_pose = predicted.copy()
+            self.kiss.register_frame(np.ascontiguousarray(frame), np.array([]))  # the first scan
+            self.kiss.last_delta = motion
+            self._kiss_prev = np.array(self.kiss.last_pose, copy=True)
 
     def deskew_points(self, points: np.ndarray, times: np.ndarray) -> np.ndarray:
         """Points of the last registered scan (lidar frame at their own times) moved into the
@@ -218,25 +337,87 @@ class LidarOdometry:
             self._target = target
             self._since_target = 0
 
-    def _refine(self, frame: np.ndarray, guess: np.ndarray) -> np.ndarray:
+    def _refine(
+        self, frame: np.ndarray, guess: np.ndarray, wide: bool = False
+    ) -> tuple[np.ndarray, Fit | None]:
         """The pose of the scan (lidar frame, within ``max_range``) registered to the local
-        map from ``guess``."""
-        o3d, s = self.o3d, self.refinement
+        map from ``guess``, and its fit (``None`` without a map). ``wide``: a first pass at
+        twice the correspondence distance (a guess predicted across a lidar gap)."""
+        s = self.refinement
         if self._target is None:
-            return guess
+            return guess, None
         src = self._cloud(frame).voxel_down_sample(s.voxel_size)
-        reg = o3d.pipelines.registration
-        result = reg.registration_icp(
+        if wide:
+            guess = self._icp(src, guess, 2.0 * s.max_correspondence).transformation
+        result = self._icp(src, guess, s.max_correspondence)
+        fit = Fit(float(result.fitness), float(result.inlier_rmse))
+        if result.fitness < 0.2:  # too few matches: keep the seed's motion
+            return np.array(guess), fit
+        return np.array(result.transformation), fit
+
+    def _icp(self, src, guess: np.ndarray, distance: float):
+        """Open3D point-to-plane ICP of ``src`` to the local map from ``guess`` (Tukey
+        kernel as wide as the correspondence ``distance``, m)."""
+        reg = self.o3d.pipelines.registration
+        return reg.registration_icp(
             src,
             self._target,
-            s.max_correspondence,
+            distance,
             guess,
-            reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=s.max_correspondence)),
-            reg.ICPConvergenceCriteria(max_iteration=s.max_iterations),
+            reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=distance)),
+            reg.ICPConvergenceCriteria(max_iteration=self.refinement.max_iterations),
         )
-        if result.fitness < 0.2:  # too few matches: keep the seed's motion
-            return guess
-        return np.array(result.transformation)
+
+    def _relocalize(self, frame: np.ndarray, predicted: np.ndarray) -> tuple[np.ndarray, Fit]:
+        """A global registration of the scan to the local map, for a scan whose predicted
+        registration failed: RANSAC on FPFH feature matches (Open3D), then the ICP of
+        ``_refine`` from its result. The scan's points are moved to the predicted pose first,
+        so the features are matched in one frame."""
+        o3d, s = self.o3d, self.refinement
+        reg = o3d.pipelines.registration
+        voxel = 2.0 * s.voxel_size  # m: features on a coarser grid
+        src = self._cloud(frame).voxel_down_sample(voxel)
+        src.transform(predicted)
+        tgt = self._target.voxel_down_sample(voxel)
+        feats = []
+        for pc in (src, tgt):
+            pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+            feats.append(
+                reg.compute_fpfh_feature(
+                    pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+                )
+            )
+        dist = 1.5 * voxel
+        result = reg.registration_ransac_based_on_feature_matching(
+            src,
+            tgt,
+            feats[0],
+            feats[1],
+            True,  # mutual filter
+            dist,
+            reg.TransformationEstimationPointToPoint(False),
+            3,
+            [
+                reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+                reg.CorrespondenceCheckerBasedOnDistance(dist),
+            ],
+            reg.RANSACConvergenceCriteria(100000, 0.999),
+        )
+        guess = np.array(result.transformation) @ predicted
+        return self._refine(frame, guess, wide=True)
+
+
+def _fit(points: np.ndarray, target: np.ndarray, distance: float = KISS_FIT_DISTANCE) -> Fit:
+    """Fitness and RMSE (m) of ``points`` against the points ``target`` (one frame): the
+    fraction of points with a target point within ``distance`` m, and their RMS distance."""
+    from scipy.spatial import cKDTree
+
+    if len(target) == 0 or len(points) == 0:
+        return Fit(0.0, float("inf"))
+    d, _ = cKDTree(target).query(points, distance_upper_bound=distance)
+    inside = np.isfinite(d)
+    rmse = float(np.sqrt(np.mean(d[inside] ** 2))) if inside.any() else float("inf")
+    return Fit(float(inside.mean()), rmse)
 
 
 # --- gravity -------------------------------------------------------------------------------------

@@ -27,7 +27,10 @@ error, the clock went backward); a stream whose offset header stamp - log time d
 from the reference stream's by more than ``clock.max_offset_s`` (a sensor on its own clock)
 is shifted onto the reference clock with a warning, one whose offset drifts or jumps is an
 error (``clocks``: ``input.clock``); a persistent forward jump of the lidar stamps beyond
-``odometry.max_gap_s`` is an error (shorter gaps leave the frames inside unavailable); gaps in
+``odometry.max_gap_s`` while the IMU stops too is an error; a lidar gap (longer than
+``lidar_timeout``) with the IMU going on is a dropout: the motion across it is predicted
+(``gaps``), the first scan after it re-registered against the map or, failing that, the map
+restarted (a new ``pose.segment``), its frames unavailable and ``pose.valid`` false; gaps in
 the other streams leave their frames unavailable (staleness); corrupt messages are skipped
 and counted per stream; empty / all-NaN scans are missing lidar frames; scans with all-equal
 point times are registered without deskewing (kiss-icp would abort the process); odometry
@@ -49,10 +52,16 @@ from forestdata.conversion.bag import BagSet, Trajectory, sha256, static_transfo
 from forestdata.conversion.cache import CacheWriter
 from forestdata.conversion.camera import camera_pass
 from forestdata.conversion.clocks import StreamClock
+from forestdata.conversion.gaps import MotionSources, predict_motion
 from forestdata.conversion.heightmap import RollingMap
 from forestdata.conversion.labels import label_frames
 from forestdata.conversion.lidar import LidarError, Scan, make_decoder
-from forestdata.conversion.odometry import LidarOdometry, OdometryError, gravity_rotation
+from forestdata.conversion.odometry import (
+    GapPrediction,
+    LidarOdometry,
+    OdometryError,
+    gravity_rotation,
+)
 from forestdata.conversion.profile import SENSORS, Profile
 from forestdata.conversion.resample import drop_isolated_stamps, grid_index, grid_length
 from forestdata.conversion.streams import Imu, read_small_streams
@@ -153,11 +162,15 @@ class LidarResult:
 
     stamps: np.ndarray  # (K,) s, scan stamps (a scan's latest point time)
     poses: np.ndarray  # (K, 4, 4) T_map_base at the stamps; map: gravity-aligned, base at scan 0
+    segments: np.ndarray  # (K,) int64, the odometry's map segment of each scan (+1: restarted)
     grid: np.ndarray  # (N,) s, grid times from the first scan's stamp to the last scan
     heightmap_ok: np.ndarray  # (N,) bool, the lidar availability flag
     gravity_method: str
     counts: dict  # scans used, empty, corrupt, out of order, failed, equal-time
     clock: StreamClock  # the scans' clock (their stamps already shifted by its ``shift``)
+    # per lidar gap: start (s after the first scan), seconds, prediction sources, outcome
+    # (``bridged``: re-registered in the same map; ``new_segment``: the map restarted)
+    gaps: list[dict]
 
 
 class LidarPass:
@@ -180,6 +193,7 @@ class LidarPass:
         timer: StageTimer,
         source: Path,
         reference_offset: float = 0.0,
+        motion: MotionSources | None = None,
     ) -> None:
         hm = profile.heightmap
         self.cells, self.size_m = hm.cells, hm.size_m
@@ -194,6 +208,10 @@ class LidarPass:
         self.max_clock_offset = profile.clock.max_offset_s  # s
         self.reference_offset = reference_offset  # s, the reference clock's stamp - log time
         self.imu, self.timer, self.source = imu, timer, source
+        # what predicts the motion across lidar gaps (``gaps.predict_motion``)
+        empty = np.zeros((0, 3))
+        self.motion = motion or MotionSources(imu.t, imu.gyro, imu.acc, empty, empty, 0.5)
+        self.heightmap_settings = hm
         self.T_base_lidar = T_base_lidar
         self.T_lidar_base = invert_transform(T_base_lidar)
         self.heightmaps = cache.appender(HEIGHTMAP, (3, self.cells, self.cells), np.float32)
@@ -201,6 +219,8 @@ class LidarPass:
         self.heightmap_ok: list[bool] = []  # per grid frame written so far
         self.stamps: list[float] = []  # s, per registered scan
         self.poses: list[np.ndarray] = []  # T_map_base per registered scan
+        self.segments: list[int] = []  # the odometry's map segment per registered scan
+        self.gaps: list[dict] = []  # per lidar gap: start (s into the bag), seconds, outcome
         self.T_map_lidar0: np.ndarray | None = None  # set at the first scan
         self.grid0 = 0.0
         self.gravity_method = ""
@@ -255,14 +275,17 @@ class LidarPass:
         return scan
 
     def _in_order(self, scan: Scan) -> bool:
-        """False (counted) for a scan at or before the last one; a clock jump is an error."""
+        """False (counted) for a scan at or before the last one; a clock jump (a gap over
+        ``odometry.max_gap_s`` that the IMU's messages do not go on through) is an error."""
         if not self.stamps:
             return True
         last = self.stamps[-1]
         if scan.stamp <= last:
             self.counts["out_of_order"] += 1
             return False
-        if scan.stamp - last > self.max_gap:
+        if scan.stamp - last > self.max_gap and not self.motion.covered(
+            self.imu.t, last, scan.stamp
+        ):  # the IMU stops too: no lidar dropout, the recording or the clock jumped
             raise ConversionError(
                 f"{self.source}: the lidar stamps jump forward by {scan.stamp - last:.1f} s "
                 f"after {last - self.stamps[0]:.1f} s (more than odometry.max_gap_s = "
@@ -272,15 +295,60 @@ class LidarPass:
         return True
 
     def _register(self, scan: Scan) -> np.ndarray | None:
-        """``T_lidar0_lidar`` at ``scan.stamp``; ``None`` (counted) if it cannot register."""
+        """``T_lidar0_lidar`` at ``scan.stamp``; ``None`` (counted) if it cannot register.
+        The first scan after a lidar gap (longer than ``lidar_timeout``) is registered from
+        the motion predicted across the gap (``_gap_prediction``)."""
+        gap = None
+        if self.stamps and scan.stamp - self.stamps[-1] > self.lidar_timeout:
+            gap = self._gap_prediction(scan.stamp)
+        segment = self.odometry.segment
         try:
             with self.timer("odometry"):
-                T_lidar0_lidar = self.odometry.register(scan)
+                T_lidar0_lidar = self.odometry.register(scan, gap)
         except OdometryError:  # too few points in range to register
             self.counts["failed"] += 1
             return None
         self.counts["scans"] += 1
+        if gap is not None:
+            new_segment = self.odometry.segment != segment
+            if new_segment:  # the rolling map's scans are in the old segment's frame
+                hm = self.heightmap_settings
+                self.rolling_map = RollingMap(hm.max_scans, hm.map_radius_m, hm.fine_m, hm.window_m)
+            fit = self.odometry.last_fit
+            self.gaps[-1].update(
+                outcome="new_segment" if new_segment else "bridged",
+                fitness=None if fit is None else round(fit.fitness, 3),
+                rmse_m=None if fit is None or not np.isfinite(fit.rmse) else round(fit.rmse, 3),
+            )
         return T_lidar0_lidar
+
+    def _gap_prediction(self, stamp: float) -> GapPrediction:
+        """The lidar's motion from the last registered scan to ``stamp`` (s), predicted from
+        the IMU, wheel odometry or command (``gaps.predict_motion``), in the lidar frame."""
+        last, T_map_base = self.stamps[-1], self.poses[-1]
+        v0 = np.zeros(3)  # m/s, base frame: the velocity over the last scan interval
+        if len(self.stamps) > 1:
+            rel = invert_transform(self.poses[-2]) @ T_map_base
+            v0 = rel[:3, :3].T @ rel[:3, 3] / (last - self.stamps[-2])
+        R0 = T_map_base[:3, :3]
+        across, how = predict_motion(self.motion, last, stamp, R0, v0)
+        # the sweep before the stamp, from the base's pose and velocity at its start
+        T_start = T_map_base @ predict_motion(self.motion, last, stamp - DT, R0, v0)[0]
+        sweep, _ = predict_motion(self.motion, stamp - DT, stamp, T_start[:3, :3], v0)
+        to_lidar = self.T_lidar_base, self.T_base_lidar
+        self.gaps.append(
+            {
+                "start_s": last - self.stamps[0],
+                "seconds": stamp - last,
+                "prediction": how,
+                "outcome": "unregistered",  # until a scan after it registers
+            }
+        )
+        return GapPrediction(
+            motion=to_lidar[0] @ across @ to_lidar[1],
+            scan_motion=to_lidar[0] @ sweep @ to_lidar[1],
+            seconds=stamp - last,
+        )
 
     def _level(self, stamp: float) -> None:
         """At the first scan: the map frame (base levelled by gravity) and the grid start."""
@@ -310,6 +378,7 @@ class LidarPass:
             self._add_to_map(scan, T_map_lidar, T_map_base)
         self.stamps.append(scan.stamp)
         self.poses.append(T_map_base)
+        self.segments.append(self.odometry.segment)
 
     def _heightmaps_between(self, s_prev, T_prev, s, T_map_base) -> None:
         """Heightmaps at the grid times in ``[s_prev, s)`` (s): the map holds the scans up to
@@ -362,6 +431,7 @@ class LidarPass:
                 "stamps at or before their predecessor's (a clock that jumped backward?)"
             )
         self.counts["equal_time_scans"] = self.odometry.equal_time_scans
+        self.counts["gaps"] = len(self.gaps)
         if len(self.stamps) < 2:
             raise ConversionError(
                 f"{self.source}: fewer than 2 usable lidar scans on {topic} ({self.counts})"
@@ -373,11 +443,13 @@ class LidarPass:
         return LidarResult(
             np.asarray(self.stamps),
             np.stack(self.poses),
+            np.asarray(self.segments, dtype=np.int64),
             self.grid0 + DT * np.arange(n),
             np.asarray(self.heightmap_ok[:n], dtype=bool),
             self.gravity_method,
             self.counts,
             clock,
+            self.gaps,
         )
 
 
@@ -431,6 +503,14 @@ def process_trajectory(
             timer,
             traj.paths[0],
             streams.reference_offset,
+            MotionSources(
+                streams.imu.t,
+                streams.imu.gyro,
+                streams.imu.acc,
+                streams.wheel_odometry,
+                streams.command,
+                profile.command_timeout,
+            ),
         )
         lidar = lidar_pass.run(bag, roles["lidar"], t_end, bar)
         camera_clock = None
@@ -457,9 +537,17 @@ def process_trajectory(
         damage = bag.damage()  # truncated, recovered seconds, damaged files
     with timer("labels"):  # labels, IMU, command, availability on the grid
         frames, available, quality = label_frames(
-            lidar.stamps, lidar.poses, lidar.grid, streams, lidar.heightmap_ok, camera_ok, profile
+            lidar.stamps,
+            lidar.poses,
+            lidar.segments,
+            lidar.grid,
+            streams,
+            lidar.heightmap_ok,
+            camera_ok,
+            profile,
         )
     quality["gravity_method"] = lidar.gravity_method
+    quality["lidar_gaps"] = lidar.gaps
     quality["input"] = {
         "lidar": lidar.counts,
         "camera": camera_counts,

@@ -141,8 +141,22 @@ class OdometryConfig:
     max_points_per_voxel: int = bounded(20, ge=1)  # kiss-icp
     # the registration gets every k-th point in range (it voxelizes anyway)
     subsample: int = bounded(3, ge=1)
-    # s, a larger forward jump of the lidar stamps is an error
+    # s, a larger forward jump of the lidar stamps is an error, unless the IMU's messages go on
+    # through it (a lidar dropout: ``conversion/gaps.py``)
     max_gap_s: float = bounded(5.0, ge="lidar_timeout")
+    # re-acquisition after a lidar gap (over ``lidar_timeout``; ``conversion/gaps.py``): the
+    # first scan after it registered against the local map from the motion predicted across it
+    # (gyro, wheel odometry or command), accepted when its registration passes these checks;
+    # else, or after a longer gap, the map restarts: a new pose segment
+    reacquire_max_gap_s: float = bounded(10.0, ge=0)  # s
+    reacquire_min_fitness: float = bounded(0.6, gt=0, le=1)  # fraction of points matched
+    reacquire_max_rmse: float = bounded(0.25, gt=0)  # m, of the matched points
+    # the registration may move the predicted pose by at most this much (m, degrees)
+    reacquire_max_correction_m: float = bounded(1.0, gt=0)
+    reacquire_max_correction_deg: float = bounded(10.0, gt=0)
+    # where the predicted registration fails: a global one against the local map (Open3D
+    # RANSAC on FPFH features; refinement only), held to the same fitness and RMSE checks
+    relocalize: bool = True
     # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed
     max_speed: float = bounded(3.0, gt=0)  # m/s: faster motion between scans is a jump
     max_rate: float = bounded(3.0, gt=0)  # rad/s: so is faster rotation

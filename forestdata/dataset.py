@@ -109,6 +109,10 @@ def _check_structure(episode: Episode, schema: Schema, name: str) -> int:
     """Keys, meta, shapes and dtypes of an episode (read from the arrays' headers, so that
     memory-mapped arrays are not read); returns the number of frames."""
     frames = episode.frames
+    n = len(frames["action"]) if "action" in frames else 0
+    for key in schema.keys:  # features added to the format later: their default when absent
+        if key not in frames and schema.features[key].default is not None:
+            frames[key] = schema.features[key].default_frames(n)
     expected, got = set(schema.keys), set(frames) - {f.key for f in schema.derived}
     if expected - got:
         raise DatasetValidationError(f"{name}: missing key(s) {sorted(expected - got)}")

@@ -161,6 +161,11 @@ class ForestDataset:
             for key, f in self.schema.features.items():
                 if f.components and key not in table.column_names:
                     continue  # a dataset written before the derived feature: computed below
+                if f.default is not None and key not in table.column_names:
+                    # a dataset written before the feature (pose.valid: all valid, pose.segment:
+                    # one segment)
+                    columns[key] = f.default_frames(table.num_rows)
+                    continue
                 col = table.column(key)
                 columns[key] = (
                     _decode_images(col) if f.dtype == "image" else _column_numpy(col, f.shape)
@@ -227,9 +232,17 @@ class ForestDataset:
             v["mean"] = v["mean"].astype(np.float32)
         return out
 
-    def windows(self, episode_indices: list[int], length: int, stride: int = 1) -> WindowDataset:
-        """Fixed-length windows ``(T=length, ...)`` cut from the given episodes."""
-        return WindowDataset({i: self.arrays(i) for i in episode_indices}, length, stride)
+    def windows(
+        self,
+        episode_indices: list[int],
+        length: int,
+        stride: int = 1,
+        across_breaks: bool = False,
+    ) -> WindowDataset:
+        """Fixed-length windows ``(T=length, ...)`` cut from the given episodes, each inside one
+        pose segment (``pose.segment``; ``across_breaks``: anywhere, e.g. a whole episode)."""
+        arrays = {i: self.arrays(i) for i in episode_indices}
+        return WindowDataset(arrays, length, stride, across_breaks)
 
     def memory_bytes(self) -> int:
         """Bytes held by the preloaded arrays."""
@@ -242,19 +255,29 @@ class WindowDataset:
     Keys: ``action`` (T, 2); the model modalities ``linear_velocity`` (T, 3),
     ``angular_velocity`` (T, 4), ``accelerometer`` (T, 3), ``lidar`` (T, 3, n, n) float32,
     ``camera`` (T, 3, H, W) float32 in [0, 1]; ``lidar_mask`` (T, n, n) bool; ``available``
-    (T, 5) bool in ``MODALITIES`` order; ``pose_position`` (T, 3), ``pose_orientation`` (T, 4);
-    ``episode`` and ``start`` (ints).
+    (T, 5) bool in ``MODALITIES`` order; ``pose_position`` (T, 3), ``pose_orientation`` (T, 4),
+    ``pose_valid`` (T,) bool, ``pose_segment`` (T,) int64; ``episode`` and ``start`` (ints).
+
+    Windows start every ``stride`` frames and never span a break of the pose's continuity
+    (all ``T`` frames in one ``pose.segment``) unless ``across_breaks``.
     """
 
-    def __init__(self, arrays: dict[int, dict[str, np.ndarray]], length: int, stride: int = 1):
+    def __init__(
+        self,
+        arrays: dict[int, dict[str, np.ndarray]],
+        length: int,
+        stride: int = 1,
+        across_breaks: bool = False,
+    ):
         if length < 1 or stride < 1:
             raise ValueError(f"window length and stride must be >= 1, got {length}, {stride}")
         self.arrays, self.length = arrays, length
-        self.index = [
-            (ep, s)
-            for ep, a in arrays.items()
-            for s in range(0, len(a["action"]) - length + 1, stride)
-        ]
+        self.index = []
+        for ep, a in arrays.items():
+            starts = np.arange(0, len(a["action"]) - length + 1, stride)
+            if not across_breaks:
+                starts = starts[one_segment(a["pose.segment"][:, 0], starts, length)]
+            self.index += [(ep, int(s)) for s in starts]
 
     def __len__(self) -> int:
         return len(self.index)
@@ -278,10 +301,14 @@ class WindowDataset:
             available="observation.available",
             pose_position="pose.position",
             pose_orientation="pose.orientation",
+            pose_valid="pose.valid",
+            pose_segment="pose.segment",
         )
         item = {}
         for name, key in keys.items():
             x = np.stack([self.arrays[ep][key][s : s + self.length] for ep, s in picks])
+            if key in ("pose.valid", "pose.segment"):
+                x = x[..., 0]  # (B, T): one value per frame
             item[name] = torch.from_numpy(x[0] if squeeze else x)
         item["camera"] = item["camera"].float().div_(255.0)
         episodes = [ep for ep, _ in picks]
@@ -289,6 +316,13 @@ class WindowDataset:
         item["episode"] = episodes[0] if squeeze else torch.tensor(episodes)
         item["start"] = starts[0] if squeeze else torch.tensor(starts)
         return item
+
+
+def one_segment(segment: np.ndarray, starts: np.ndarray, length: int) -> np.ndarray:
+    """Per start frame ``s`` of ``starts``, whether frames ``[s, s + length)`` lie in one pose
+    segment. ``segment`` (N,): ``pose.segment`` per frame, which never decreases."""
+    starts = np.asarray(starts, dtype=np.int64)
+    return segment[starts] == segment[starts + length - 1]
 
 
 def load_episodes(root: str | os.PathLike) -> ForestDataset:

@@ -30,6 +30,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 FPS: int = 10
 DT: float = 1.0 / FPS
 
@@ -97,11 +99,20 @@ class Feature:
     #: A derived feature: the concatenation of these features along the last axis, computed by
     #: the writer (not part of an input ``Episode``).
     components: tuple[str, ...] = ()
+    #: A feature added to the format later: an input ``Episode`` may leave it out and a dataset
+    #: written before it loads without it; both then hold this value in every frame.
+    default: float | None = None
 
     @property
     def stored_shape(self) -> tuple[int, ...]:
         """The shape in LeRobot's ``features`` (and in ``LeRobotDataset`` items)."""
         return (math.prod(self.shape),) if self.flat else tuple(self.shape)
+
+    def default_frames(self, n: int) -> np.ndarray:
+        """``n`` frames holding ``default`` (a feature the input or an older dataset lacks)."""
+        if self.default is None:
+            raise ValueError(f"'{self.key}' has no default: every episode holds it")
+        return np.full((n, *self.shape), self.default, dtype=self.dtype)
 
     def lerobot(self) -> dict:
         """The entry of LeRobot's ``features`` dict."""
@@ -311,6 +322,29 @@ def _features(s: Schema) -> list[Feature]:
             "unit quaternion",
             "base orientation in the map frame at t",
             quaternion=True,
+        ),
+        Feature(
+            "pose.valid",
+            "bool",
+            (1,),
+            ["valid"],
+            "",
+            "true where pose.* at t is measured by the lidar odometry: t lies between two "
+            "registered scans of one pose segment no further apart than the lidar timeout; "
+            "false inside a lidar gap (pose.* there is interpolated across the gap)",
+            default=True,
+        ),
+        Feature(
+            "pose.segment",
+            "int64",
+            (1,),
+            ["segment"],
+            "index",
+            "pose segment: 0 at the first frame, +1 at each break of the pose's continuity "
+            "(a lidar gap the odometry did not bridge, a failed re-registration that restarted "
+            "the map, a registration jump); pose.* of two segments are in frames that do not "
+            "line up",
+            default=0,
         ),
     ]
     by_key = {f.key: f for f in feats}

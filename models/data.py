@@ -4,7 +4,7 @@ A window (``forestdata.loader``'s ``windows`` item, batched) is a dict of tensor
 ``action`` (2), ``linear_velocity`` (3), ``angular_velocity`` (4, quaternion w,x,y,z),
 ``accelerometer`` (3), ``lidar`` (3, n, n), ``lidar_mask`` (n, n) bool, ``camera`` (3, H, W)
 in [0, 1], ``available`` (5) bool in ``MODALITY_NAMES`` order, ``pose_position`` (3),
-``pose_orientation`` (4).
+``pose_orientation`` (4), ``pose_valid`` () bool, ``pose_segment`` () int64.
 """
 
 from __future__ import annotations
@@ -143,9 +143,10 @@ def pool_arrays(
 
 
 def episode_window(ds, episode: int) -> dict:
-    """The whole episode as one window (the loader's layout, ``(N, ...)`` tensors)."""
+    """The whole episode as one window (the loader's layout, ``(N, ...)`` tensors), across
+    its pose breaks (``pose_valid``, ``pose_segment`` say where the poses hold)."""
     n = len(ds.arrays(episode)["action"])
-    return ds.windows([episode], length=n, stride=n).batch([0], squeeze=True)
+    return ds.windows([episode], length=n, stride=n, across_breaks=True).batch([0], squeeze=True)
 
 
 def prepare_inputs(

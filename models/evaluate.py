@@ -28,7 +28,7 @@ from forestdata.models.data import episode_window
 from forestdata.models.distributions import integrate_poses
 
 from forestdata.errors import InputError, UnknownNameError
-from forestdata.loader import load_episodes
+from forestdata.loader import load_episodes, one_segment
 from forestdata.schema import DT
 
 HORIZONS: dict[str, int] = {"1s": 10, "3s": 30}
@@ -41,16 +41,36 @@ def start_frames(n_frames: int, horizon: int, stride: int = 1, min_context: int 
     return np.arange(min(min_context, max(n_frames - horizon - 1, 0)), n_frames - horizon, stride)
 
 
+def scorable(window: dict, starts: np.ndarray, horizon: int) -> np.ndarray:
+    """Per start ``t``, whether its horizon can be scored: every pose in ``[t, t + horizon]``
+    valid (``pose_valid``) and in one pose segment (``pose_segment``): an error measured across
+    a lidar gap or a restarted map would compare poses in frames that do not line up.
+    ``window``: the episode's window (``episode_window``), ``(N, ...)`` tensors."""
+    n = len(window["action"])
+    # a window dict without them (built by hand): every pose valid, one segment
+    valid = np.asarray(window.get("pose_valid", np.ones(n, dtype=bool)), dtype=bool)
+    segment = np.asarray(window.get("pose_segment", np.zeros(n, dtype=np.int64)))
+    invalid_before = np.concatenate([[0], np.cumsum(~valid)])  # invalid poses in [0, k)
+    stops = starts + horizon + 1
+    no_invalid = invalid_before[stops] == invalid_before[starts]
+    return no_invalid & one_segment(segment, starts, horizon + 1)
+
+
 def pose_errors(
     predictor, window: dict, condition: tuple[str, ...], horizon: int, stride: int = 1
 ) -> dict[str, np.ndarray]:
     """Translation error (m) of the predicted pose at ``t+H`` for every start ``t``, and the
-    mean linear-velocity error (m/s) over the horizon. Returns ``{"starts", "pose_error",
-    "velocity_error"}``."""
+    mean linear-velocity error (m/s) over the horizon, for the starts whose horizon stays on
+    valid poses of one segment (``scorable``; ``skipped``: how many others). Returns
+    ``{"starts", "pose_error", "velocity_error", "skipped"}``."""
     n = len(window["action"])
     starts = start_frames(n, horizon, stride)
+    keep = scorable(window, starts, horizon)
+    skipped = int((~keep).sum())
+    starts = starts[keep]
     if len(starts) == 0:
-        return {k: np.zeros(0) for k in ("starts", "pose_error", "velocity_error")}
+        out = {k: np.zeros(0) for k in ("starts", "pose_error", "velocity_error")}
+        return {**out, "skipped": skipped}
     lin, rot = predictor.predict_episode(window, condition, starts, horizon)
     pos = window["pose_position"].double()
     ori = window["pose_orientation"].double()
@@ -61,7 +81,12 @@ def pose_errors(
     vel_true = window["linear_velocity"].double()[future]
     vel_ok = window["available"][future][..., MODALITY_NAMES.index("linear_velocity")]
     verr = ((lin.double() - vel_true).norm(dim=-1) * vel_ok).sum(1) / vel_ok.sum(1).clamp_min(1)
-    return {"starts": starts, "pose_error": err.numpy(), "velocity_error": verr.numpy()}
+    return {
+        "starts": starts,
+        "pose_error": err.numpy(),
+        "velocity_error": verr.numpy(),
+        "skipped": skipped,
+    }
 
 
 def summarize(errors: np.ndarray) -> dict[str, float]:
@@ -146,17 +171,20 @@ def evaluate_predictor(
     for cname, cond in kept.items():
         out[cname] = {}
         for hname, h in horizons.items():
-            pe, ve = [], []
+            pe, ve, skipped = [], [], 0
             for e in episodes:
                 bar.set_postfix_str(f"{cname} {hname}", refresh=False)
                 r = pose_errors(predictor, windows[e], cond, h, stride)
                 pe.append(r["pose_error"])
                 ve.append(r["velocity_error"])
+                skipped += r["skipped"]
                 bar.update(1)
             pe_all, ve_all = np.concatenate(pe), np.concatenate(ve)
             out[cname][hname] = {
                 "pose_error": pe_all.tolist(),
                 "velocity_error_mean": float(ve_all.mean()) if ve_all.size else float("nan"),
+                # starts not scored: their horizon crosses a pose break or an invalid pose
+                "skipped_starts": skipped,
                 **summarize(pe_all),
             }
     bar.close()
@@ -310,14 +338,16 @@ def collect(out_dir: str | Path) -> dict[str, Any]:
                     key = (model, cname, hname)
                     pooled.setdefault(key, []).extend(r["pose_error"])
                     stats = {k: r[k] for k in ("n", "median", "q1", "q3", "mean", "rmse")}
+                    stats["skipped_starts"] = r.get("skipped_starts", 0)  # older fold files: 0
                     per_fold.setdefault(key, []).append(
                         {"fold": f["fold"], "trajectory": f["trajectory"], **stats}
                     )
     for (model, cname, hname), errs in pooled.items():
         folds_stats = per_fold[(model, cname, hname)]
         medians = [s["median"] for s in folds_stats if s["n"]]
+        skipped = sum(s["skipped_starts"] for s in folds_stats)
         entry = {
-            "pooled": summarize(np.asarray(errs)),
+            "pooled": {**summarize(np.asarray(errs)), "skipped_starts": skipped},
             "per_fold": folds_stats,
             "headline_median": float(np.mean(medians)) if medians else float("nan"),
         }
@@ -339,8 +369,8 @@ def results_markdown(results: dict[str, Any]) -> str:
             f"## Horizon {h}: final translation error (m)",
             "",
             "| model | condition | headline (mean of fold medians) | pooled median | q1 "
-            "| q3 | mean | RMSE | n |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| q3 | mean | RMSE | n | skipped (pose break) |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for model, conds in results["models"].items():
             for cname, hs in conds.items():
@@ -350,7 +380,7 @@ def results_markdown(results: dict[str, Any]) -> str:
                 lines.append(
                     f"| {model} | {cname} | {r['headline_median']:.3f} | {p['median']:.3f} | "
                     f"{p['q1']:.3f} | {p['q3']:.3f} | {p['mean']:.3f} | {p['rmse']:.3f} | "
-                    f"{p['n']} |"
+                    f"{p['n']} | {p['skipped_starts']} |"
                 )
         lines += ["", f"### Per fold, horizon {h} (median m)", ""]
         fold_names = [f"{f['fold']}:{f['trajectory']}" for f in results["folds"]]

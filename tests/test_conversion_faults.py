@@ -270,3 +270,87 @@ def test_clock_offset_under_the_threshold_changes_nothing(tmp_path, clean):
     for key in ("observation.lidar.heightmap", "observation.imu.linear_acceleration", *LABELS):
         a, b = np.load(feature_path(folder, key)), np.load(feature_path(clean[1], key))
         np.testing.assert_allclose(a, b, atol=1e-6, err_msg=key)  # runs differ by ~1e-8
+
+
+# --- lidar gaps: re-acquisition, pose validity and segments ------------------------------------
+
+GAP = (6.5, 9.5)  # s into the trajectory: the lidar silent while the robot turns and stops
+
+
+@pytest.fixture(scope="module")
+def gap_bag(tmp_path_factory) -> Path:
+    """13 s of seed 5 with a 3 s lidar dropout over a turn (0.3 rad/s) into a turn in place
+    while reversing (0.5 rad/s) and a stop."""
+    tmp = tmp_path_factory.mktemp("gap")
+    cmd = [sys.executable, "-m", "forestdata", "simulate", str(tmp), "--quiet", "--seed", "5"]
+    cmd += ["--trajectories", "1", "--minutes", str(13 / 60), "--lidar-column-step", "8"]
+    cmd += ["--dropout", f"lidar:{GAP[0]}:{GAP[1]}"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return Path(r.stdout.split()[0])
+
+
+def _convert_gap(bag: Path, work: Path, refine: bool, **odometry) -> Path:
+    from dataclasses import replace
+
+    (traj,) = find_trajectories(bag)
+    profile = load_profile("simulator")
+    profile = replace(profile, odometry=replace(profile.odometry, **odometry))
+    options = Options(refine=refine, progress=False)
+    return process_trajectory(traj, profile, work, "maple-grove", "t", options)
+
+
+def _check_gap_episode(folder: Path, segments: int) -> None:
+    """One lidar gap over ``GAP``: the poses invalid exactly over it, the segment index
+    ``segments - 1`` after it, and the labels from the second scan after it as accurate as
+    the label targets (forward velocity 0.03 m/s, yaw rate 0.02 rad/s RMSE against truth)."""
+    from forestdata.geometry import yaw_rate
+
+    meta = read_meta(folder)
+    (gap,) = meta["quality"]["lidar_gaps"]
+    assert abs(gap["seconds"] - (GAP[1] - GAP[0])) < 0.25, gap
+    assert gap["outcome"] == ("bridged" if segments == 1 else "new_segment"), gap
+    assert gap["prediction"] == "rotation: imu, translation: wheel"
+
+    def load(key):
+        return np.load(feature_path(folder, key))
+
+    stamps = np.load(folder / "scan_stamps.npy")
+    grid = meta["grid_start"] + 0.1 * np.arange(meta["num_frames"])
+    k = int(np.argmax(np.diff(stamps)))  # the gap: (stamps[k], stamps[k + 1])
+    inside = (grid > stamps[k] + 1e-6) & (grid < stamps[k + 1] - 1e-6)
+    valid, segment = load("pose.valid")[:, 0], load("pose.segment")[:, 0]
+    np.testing.assert_array_equal(valid, ~inside)
+    np.testing.assert_array_equal(segment, np.where(grid >= stamps[k + 1] - 1e-6, segments - 1, 0))
+    assert meta["quality"]["pose_segments"] == segments
+    # labels: none inside the gap; from the second scan after it, back and accurate
+    ok = load("observation.available")[:, 0]
+    assert not ok[inside].any()
+    after = grid > stamps[k + 2] + 1e-6
+    assert ok[after].mean() > 0.9, ok[after].mean()
+    v, vt = load("observation.velocity.linear"), load("truth.velocity.linear")
+    w = yaw_rate(load("observation.velocity.angular"), 0.1)
+    wt = yaw_rate(load("truth.velocity.angular"), 0.1)
+    sel = after & ok
+    forward = np.sqrt(np.mean((v[sel, 0] - vt[sel, 0]) ** 2))
+    yaw = np.sqrt(np.mean((w[sel] - wt[sel]) ** 2))
+    assert forward <= 0.03 and yaw <= 0.02, (forward, yaw)
+    # the map-frame positions after the gap follow the truth (dead reckoning across it)
+    p, pt = load("pose.position"), load("truth.pose.position")
+    assert np.linalg.norm(p[after] - pt[after], axis=1).max() < 0.3
+
+
+def test_lidar_gap_while_turning_is_bridged(tmp_path, gap_bag):
+    """The default conversion (point-to-plane refinement): the first scan after the 3 s gap
+    is registered against the local map from the gyro and wheel odometry's prediction; the
+    poses stay in one segment, invalid only inside the gap."""
+    folder = _convert_gap(gap_bag, tmp_path / "work", refine=True)
+    _check_gap_episode(folder, segments=1)
+    assert read_meta(folder)["quality"]["lidar_gaps"][0]["fitness"] >= 0.6
+
+
+def test_lidar_gap_that_cannot_be_bridged_starts_a_new_segment(tmp_path, gap_bag):
+    """A gap longer than ``odometry.reacquire_max_gap_s`` (here 1 s): the
+    map restarts from the predicted pose, segment 1 after the gap, poses invalid in it."""
+    folder = _convert_gap(gap_bag, tmp_path / "work", refine=True, reacquire_max_gap_s=1.0)
+    _check_gap_episode(folder, segments=2)

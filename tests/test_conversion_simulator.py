@@ -19,9 +19,22 @@ def sim_dataset(tmp_path_factory):
 def test_conversion_output_matches_the_reference(sim_dataset):
     """The converted dataset of the fixed simulated bags equals the stored reference (labels,
     poses, flags, IMU, commands, truth exactly up to float tolerance; heightmaps of every 3rd
-    frame; image means). A change here is a change of what the converter produces."""
+    frame; image means). A change here is a change of what the converter produces.
+
+    The features added after the reference was made (``pose.valid``, ``pose.segment``) are
+    checked on their own: the clean bags have no lidar gap, so every pose is valid and in
+    segment 0."""
     ref = np.load(REFERENCE)
     got = summary(sim_dataset)
+    added = {"pose.valid", "pose.segment"}
+    newer = sorted(k for k in got if k not in ref.files)
+    assert newer == sorted(f"{ep}/{k}" for ep in range(2) for k in added), newer
+    for key in newer:
+        if key.endswith("pose.valid"):
+            assert got[key].all(), key
+        else:
+            assert (got[key] == 0).all(), key
+    got = {k: v for k, v in got.items() if k not in newer}
     assert sorted(got) == sorted(ref.files)
     for key in ref.files:
         a, b = got[key], ref[key]

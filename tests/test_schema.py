@@ -50,7 +50,8 @@ def test_schema_roundtrip_and_flags():
     for f in s.features.values():
         assert f.modality is None or f.modality in MODALITIES
         assert "image" not in f.key or f.dtype == "image"  # lerobot pitfall: see dataset.md
-        assert f.shape != (1,) or f.dtype == "int64"
+        # a float (1,) feature breaks lerobot's save_episode (dataset.md); int64, bool do not
+        assert f.shape != (1,) or f.dtype in ("int64", "bool")
 
 
 def test_model_modalities_follow_the_availability_order():
