@@ -271,7 +271,7 @@ class BagSet:
             shutil.rmtree(folder, ignore_errors=True)
             folder.mkdir()
             try:
-                rec = recover(p, folder)
+                rec = recover(p, folder, typestore())
             except RecoveryError as e:
                 raise BagError(
                     f"{self.paths[i]}: cannot open bag: {cause}; nothing to recover ({e})"

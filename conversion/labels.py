@@ -93,9 +93,11 @@ def _label_trajectory_checked(
     The label trajectory is smoothed over each pose segment (``segments``: the odometry's map
     segment per scan) on its own: poses of two segments are in frames that do not line up,
     and smoothing across would bend both."""
-    bad_scan, failure_counts = scan_failures(
+    reasons = scan_failures(
         stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry
     )
+    bad_scan = np.logical_or.reduce(list(reasons.values()))
+    failure_counts = {name: int(mask.sum()) for name, mask in reasons.items()}
     label_poses = poses.copy()
     rejected = np.zeros(len(stamps), dtype=bool)
     fusion_quality = []

@@ -479,39 +479,39 @@ def scan_failures(
     wheel_t: np.ndarray,
     wheel_v: np.ndarray,
     settings: OdometryConfig,
-) -> tuple[np.ndarray, dict]:
-    """Flag scan intervals ``(stamps[k-1], stamps[k]]`` where the odometry is implausible.
+) -> dict[str, np.ndarray]:
+    """The failed scan intervals ``(stamps[k-1], stamps[k]]`` per reason, each a bool array
+    (K,) (entry 0 False).
 
-    Checks: speed above ``max_speed`` or rotation rate above ``max_rate`` (jumps); mean
-    disagreement between the odometry rotation rate and the gyro (base frame) above
-    ``max_gyro_disagreement`` rad/s; odometry forward speed above the wheel odometry's by more
-    than ``max_wheel_disagreement`` m/s (when wheel odometry exists; one-sided, since wheels
-    that slip read high, which is no odometry failure). Returns a bool array (K,)
-    (entry 0 False) and counts per reason.
+    ``jump``: speed above ``max_speed`` or rotation rate above ``max_rate``; ``gyro``: mean
+    disagreement between the odometry yaw rate (about base z) and the gyro's above
+    ``max_gyro_disagreement`` rad/s; ``wheel``: odometry forward speed above the wheel
+    odometry's by more than ``max_wheel_disagreement`` m/s (when wheel odometry exists;
+    one-sided, since wheels that slip read high, which is no odometry failure).
     """
     from forestdata.geometry import invert_transform, so3_log
 
     k = len(stamps)
-    bad = np.zeros(k, dtype=bool)
-    counts = {"jump": 0, "gyro": 0, "wheel": 0}
+    reasons = {name: np.zeros(k, dtype=bool) for name in ("jump", "gyro", "wheel")}
     if k < 2:
-        return bad, counts
+        return reasons
     dt = np.diff(stamps)
     rel = invert_transform(base_poses[:-1]) @ base_poses[1:]
     speed = np.linalg.norm(rel[:, :3, 3], axis=1) / dt
     rotvec = so3_log(rel[:, :3, :3])
     rate = np.linalg.norm(rotvec, axis=1) / dt
-    jump = (speed > settings.max_speed) | (rate > settings.max_rate)
-    gyro_bad = np.zeros(k - 1, dtype=bool)
+    reasons["jump"][1:] = (speed > settings.max_speed) | (rate > settings.max_rate)
     if len(gyro_t) > 1:
         inc = 0.5 * (gyro_base[1:] + gyro_base[:-1]) * np.diff(gyro_t)[:, None]
         c = np.concatenate([np.zeros((1, 3)), np.cumsum(inc, axis=0)])
         lo = np.stack([np.interp(stamps[:-1], gyro_t, c[:, i]) for i in range(3)], 1)
         hi = np.stack([np.interp(stamps[1:], gyro_t, c[:, i]) for i in range(3)], 1)
         covered = (stamps[:-1] >= gyro_t[0]) & (stamps[1:] <= gyro_t[-1])
-        diff = np.linalg.norm(rotvec - (hi - lo), axis=1) / dt
-        gyro_bad = covered & (diff > settings.max_gyro_disagreement)
-    wheel_bad = np.zeros(k - 1, dtype=bool)
+        # about base z only: on rough ground the registration's roll and pitch disagree with
+        # the gyro by up to 1.3 rad/s while the labels stay within target (the label attitude
+        # comes from the gyro; BENCHMARKS.md, "Failure detector")
+        diff = np.abs(rotvec[:, 2] - (hi - lo)[:, 2]) / dt
+        reasons["gyro"][1:] = covered & (diff > settings.max_gyro_disagreement)
     if len(wheel_t) > 1:
         mid = 0.5 * (stamps[:-1] + stamps[1:])
         vw = np.interp(mid, wheel_t, wheel_v)
@@ -519,7 +519,5 @@ def scan_failures(
         # one-sided: wheels that slip turn faster than the robot moves, which is no lidar
         # failure; lidar motion well beyond the wheels' is
         v_lidar = np.abs(rel[:, 0, 3] / dt)
-        wheel_bad = covered & (v_lidar - np.abs(vw) > settings.max_wheel_disagreement)
-    bad[1:] = jump | gyro_bad | wheel_bad
-    counts = {"jump": int(jump.sum()), "gyro": int(gyro_bad.sum()), "wheel": int(wheel_bad.sum())}
-    return bad, counts
+        reasons["wheel"][1:] = covered & (v_lidar - np.abs(vw) > settings.max_wheel_disagreement)
+    return reasons

@@ -160,8 +160,11 @@ class OdometryConfig:
     # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed
     max_speed: float = bounded(3.0, gt=0)  # m/s: faster motion between scans is a jump
     max_rate: float = bounded(3.0, gt=0)  # rad/s: so is faster rotation
-    # rad/s between scan rotation and integrated gyro
-    max_gyro_disagreement: float = bounded(0.35, gt=0)
+    # rad/s between the scan's yaw rate (about base z) and the integrated gyro's. Measured on
+    # clean simulated bags (benchmarks/bench_failure_detector.py, BENCHMARKS.md "Failure
+    # detector"): the 3-D disagreement > 0.35 flagged 45 frames of 1852, 1 of them a wrong label;
+    # the yaw disagreement reaches 0.39 there (6 s bag, every 4th column), 0.15 over 3 min
+    max_gyro_disagreement: float = bounded(0.6, gt=0)
     max_wheel_disagreement: float = bounded(1.5, gt=0)  # m/s of scan speed above the wheel odometry
 
 

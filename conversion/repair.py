@@ -75,12 +75,16 @@ class Recovered:
         )
 
 
-def recover(path: Path, out_dir: Path) -> Recovered:
+def recover(path: Path, out_dir: Path, store: object = None) -> Recovered:
     """A repaired copy of the damaged bag ``path`` (a ROS 1 ``.bag`` file or a ROS 2 folder)
-    in ``out_dir``, under the same name. Raises ``RecoveryError`` when nothing is recoverable."""
+    in ``out_dir``, under the same name. ``store``: the rosbags typestore that defines the
+    messages of a ROS 2 bag (``bag.typestore()``; ROS 1 bags carry their definitions). Raises
+    ``RecoveryError`` when nothing is recoverable."""
     path, out_dir = Path(path), Path(out_dir)
     if path.is_dir():
-        return _recover_ros2(path, out_dir / path.name)
+        if store is None:
+            raise ValueError("recovering a ROS 2 bag needs the typestore of its messages")
+        return _recover_ros2(path, out_dir / path.name, store)
     return _recover_ros1(path, out_dir / path.name)
 
 
@@ -337,8 +341,7 @@ def _ros2_name(ros1_type: str) -> str:
 # --- ROS 2 ---------------------------------------------------------------------------------------
 
 
-def _recover_ros2(folder: Path, out: Path) -> Recovered:
-    from forestdata.conversion.bag import typestore
+def _recover_ros2(folder: Path, out: Path, store: object) -> Recovered:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     mcaps, dbs = sorted(folder.glob("*.mcap")), sorted(folder.glob("*.db3"))
@@ -348,7 +351,6 @@ def _recover_ros2(folder: Path, out: Path) -> Recovered:
     writer = Writer(out, version=9, storage_plugin=plugin)
     writer.open()
     state = {"truncated": False, "damaged": 0}
-    store = typestore()  # the message definitions of the repaired bag's connections
     conns: dict[str, object] = {}
     count, t_min, t_max = 0, None, None
     files = mcaps or dbs

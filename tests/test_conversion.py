@@ -425,14 +425,16 @@ def test_scan_failures_flag_jumps_gyro_and_wheel_disagreement():
     poses = make_transform(rot_z(yaw), np.stack([x, 0 * x, 0 * x], 1))
     gyro_t = 99.0 + 0.01 * np.arange(400)
     wheel_t = gyro_t.copy()
-    bad, counts = scan_failures(
+    reasons = scan_failures(
         stamps, poses, gyro_t, np.zeros((400, 3)), wheel_t, np.full(400, 0.5), OdometryConfig()
     )
+    bad = reasons["jump"] | reasons["gyro"] | reasons["wheel"]
     assert bad[8] and bad[14]
-    assert counts["jump"] >= 1 and counts["gyro"] == 1 and counts["wheel"] >= 1
+    assert reasons["jump"][8] and reasons["wheel"][8]
+    assert reasons["gyro"].sum() == 1 and reasons["gyro"][14]
     assert bad.sum() == 2
     # slipping wheels (reading high) are no odometry failure
-    bad2, _ = scan_failures(
+    reasons2 = scan_failures(
         stamps[:8],
         poses[:8],
         gyro_t,
@@ -441,7 +443,29 @@ def test_scan_failures_flag_jumps_gyro_and_wheel_disagreement():
         np.full(400, 3.0),
         OdometryConfig(),
     )
-    assert not bad2.any()
+    assert not any(mask.any() for mask in reasons2.values())
+
+
+def test_scan_failures_ignore_roll_and_pitch_the_gyro_does_not_see():
+    """On rough ground the registration's pitch and roll disagree with the gyro while the
+    labels (attitude from the gyro) stay good: only the yaw disagreement is a failure."""
+    from forestdata.conversion.odometry import scan_failures
+    from forestdata.conversion.profile import OdometryConfig
+
+    from forestdata.geometry import make_transform, so3_exp
+
+    k = 20
+    stamps = 100.0 + 0.1 * np.arange(k)
+    tilt = np.zeros((k, 3))
+    tilt[8:, 1] = 0.1  # a 0.1 rad pitch in one scan that the gyro does not see: 1 rad/s
+    tilt[14:, 0] = 0.1  # and a roll
+    x = 0.05 * np.arange(k)
+    poses = make_transform(so3_exp(tilt), np.stack([x, 0 * x, 0 * x], 1))
+    gyro_t = 99.0 + 0.01 * np.arange(400)
+    reasons = scan_failures(
+        stamps, poses, gyro_t, np.zeros((400, 3)), gyro_t, np.full(400, 0.5), OdometryConfig()
+    )
+    assert not any(mask.any() for mask in reasons.values())
 
 
 def test_lidar_imu_smoother_recovers_velocity_and_gyro_bias():

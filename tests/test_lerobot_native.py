@@ -307,6 +307,7 @@ def test_stats_without_real_data_stay_finite_and_neutral():
     """An episode with no real frame of a feature adds nothing to the dataset's statistics; a
     feature never available gets its fill value, never NaN."""
     from forestdata.dataset import (
+        _check_structure,
         _validated_frames,
         accumulate_stats,
         episode_stats,
@@ -314,6 +315,8 @@ def test_stats_without_real_data_stay_finite_and_neutral():
     )
 
     eps = _episodes()
+    for i, ep in enumerate(eps):  # what the writer does first (defaults of newer features)
+        _check_structure(ep, SCHEMA, f"episode {i}")
     whole = eps[0]
     stats = [episode_stats(_validated_frames(whole, SCHEMA, "w", 0, 14), SCHEMA)]
     stats.append(episode_stats(_validated_frames(eps[2], SCHEMA, "b", 0, 12), SCHEMA))  # blind

@@ -1,0 +1,191 @@
+"""How often the converter's failure detector is right, measured on clean simulated bags.
+
+    python benchmarks/bench_failure_detector.py [--seeds 3 4 5] [--minutes 1] [--column-step 2]
+        [--bags DIR] [--work DIR]
+
+Per seed: simulates one clean trajectory (``forestdata simulate``; or reuses ``--bags
+DIR/seed<S>``), converts it to a cache (``process_trajectory``; or reuses ``--work
+DIR/seed<S>``), reads its small streams again and asks, per failure reason, which frames
+it takes the velocity label from, and what error those labels would have had if kept:
+
+- ``jump``, ``gyro``, ``wheel`` (``odometry.scan_failures``) only mask labels: the label
+  trajectory is smoothed from every scan either way, so a flagged frame's label if kept is the
+  value the converter computed there (and wrote, marked unavailable);
+- ``gate`` (the smoother's innovation gate) leaves the rejected scans out of the smoother, so
+  its labels if kept are those of the smoother run with the gate off.
+
+A frame's label is "wrong" when its forward velocity error exceeds 3x the forward target
+(0.03 m/s) or its yaw-rate error 3x the yaw target (0.02 rad/s). Precision: the fraction of a
+reason's flagged frames that are wrong; misses: kept frames that are wrong. Frames flagged by
+several reasons count under each. The kept mask is recomputed here and checked against the
+converter's ``label_frames`` run on the cached lidar pass (stamps, poses, lidar and camera
+flags): the failure rules do not change the lidar pass, so a cache made before a change of the
+rules is still the right input (delete ``--work`` after a change of the lidar pass).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import platform
+import subprocess
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from forestdata.conversion.profile import Profile
+
+FORWARD_TARGET = 0.03  # m/s, forward velocity RMSE target
+YAW_TARGET = 0.02  # rad/s, yaw-rate RMSE target
+WRONG = 3.0  # a frame is wrong beyond this many times the target
+
+
+def _simulate(bags: Path, seed: int, minutes: float, column_step: int) -> None:
+    cmd = [sys.executable, "-m", "forestdata", "simulate", str(bags), "--site", "maple-grove"]
+    cmd += ["--trajectories", "1", "--minutes", str(minutes), "--seed", str(seed)]
+    cmd += ["--lidar-column-step", str(column_step), "--jobs", "1", "--quiet"]
+    subprocess.run(cmd, check=True, capture_output=True)
+
+
+def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
+    """Per-reason flagged frames, their precision, and the kept frames' error, for the one
+    trajectory in ``bags`` converted into ``work`` (converted first if it is not there)."""
+    from forestdata.conversion.bag import BagSet, find_trajectories
+    from forestdata.conversion.labels import (
+        label_frames,
+        label_trajectory,
+        velocity_available,
+    )
+    from forestdata.conversion.odometry import scan_failures
+    from forestdata.conversion.pipeline import (
+        Options,
+        _read_extrinsics_and_streams,
+        process_trajectory,
+    )
+
+    from forestdata.geometry import interpolate_poses, velocity_labels, yaw_rate
+    from forestdata.schema import DT, MODALITIES
+
+    (traj,) = find_trajectories(bags)
+    folder = work / traj.name
+    if not (folder / "episode.json").exists():
+        process_trajectory(traj, profile, work, "sim", traj.name, Options(progress=False))
+    meta = json.loads((folder / "episode.json").read_text())
+    if meta["quality"]["pose_segments"] != 1:
+        raise SystemExit(f"{folder}: more than one pose segment; this benchmark wants clean bags")
+    with BagSet(traj.paths) as bag:
+        roles, _ = bag.resolve_roles(profile)
+        _, _, streams = _read_extrinsics_and_streams(bag, roles, profile, None, traj.paths[0])
+    stamps = np.load(folder / "scan_stamps.npy")
+    poses = np.load(folder / "scan_poses.npy")
+    grid = meta["grid_start"] + DT * np.arange(meta["num_frames"])
+    imu, wheel = streams.imu, streams.wheel_odometry
+    true_forward = np.load(folder / "truth.velocity.linear.npy")[:, 0]
+    true_yaw = yaw_rate(np.load(folder / "truth.velocity.angular.npy"), DT)
+
+    def label_error(label_poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-frame forward (m/s) and yaw-rate (rad/s) error of labels from these poses."""
+        linear, angular = velocity_labels(interpolate_poses(stamps, label_poses, grid), DT)
+        return linear[:, 0] - true_forward, yaw_rate(angular, DT) - true_yaw
+
+    gated, _, rejected = label_trajectory(stamps, poses, imu.t, imu.gyro, imu.acc, profile.labels)
+    no_gate = dataclasses.replace(profile.labels, gate=1e9)
+    ungated, _, _ = label_trajectory(stamps, poses, imu.t, imu.gyro, imu.acc, no_gate)
+    errors = label_error(gated)
+    errors_ungated = label_error(ungated)
+
+    def wrong(err: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        return (np.abs(err[0]) > WRONG * FORWARD_TARGET) | (np.abs(err[1]) > WRONG * YAW_TARGET)
+
+    timeout = profile.lidar_timeout
+    none = np.zeros(len(stamps), dtype=bool)
+    labellable = velocity_available(stamps, none, grid, timeout)  # with no failure flagged
+    masks = scan_failures(
+        stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry
+    )
+    masks["gate"] = rejected
+    out = {"frames": int(labellable.sum()), "reasons": {}}
+    kept = labellable.copy()
+    for name, mask in masks.items():
+        flagged = labellable & ~velocity_available(stamps, mask, grid, timeout)
+        kept &= ~flagged
+        bad = wrong(errors_ungated if name == "gate" else errors)[flagged]
+        out["reasons"][name] = {"flagged": int(flagged.sum()), "wrong": int(bad.sum())}
+    # the converter's own labelling of the cached lidar pass, with the current code and profile
+    cached = np.load(folder / "observation.available.npy")
+    lidar_ok = cached[:, MODALITIES.index("lidar")]
+    camera_ok = cached[:, MODALITIES.index("camera")]
+    segments = np.zeros(len(stamps), dtype=np.int64)
+    _, available, _ = label_frames(
+        stamps, poses, segments, grid, streams, lidar_ok, camera_ok, profile
+    )
+    if not np.array_equal(kept, available[:, MODALITIES.index("velocity_linear")]):
+        raise SystemExit(f"{folder}: the kept frames differ from label_frames'")
+    out["kept"] = int(kept.sum())
+    by_gate = labellable & ~velocity_available(stamps, rejected, grid, timeout)
+    wrong_if_kept = np.where(by_gate, wrong(errors_ungated), wrong(errors))
+    out["any"] = {"flagged": int((~kept & labellable).sum())}
+    out["any"]["wrong"] = int((wrong_if_kept & ~kept & labellable).sum())
+    out["misses"] = int((wrong(errors) & kept).sum())
+    out["forward_sq"] = float((errors[0][kept] ** 2).sum())
+    out["yaw_sq"] = float((errors[1][kept] ** 2).sum())
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[3, 4, 5])
+    ap.add_argument("--minutes", type=float, default=1.0)
+    ap.add_argument("--column-step", type=int, default=2)
+    ap.add_argument("--bags", type=Path, default=Path("/tmp/bench_failure_detector/bags"))
+    ap.add_argument("--work", type=Path, default=Path("/tmp/bench_failure_detector/work"))
+    a = ap.parse_args()
+    from forestdata.conversion.profile import load_profile
+
+    print(f"command: {' '.join(sys.argv)}")
+    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''}".strip())
+    profile = load_profile("simulator")
+    o = profile.odometry
+    print(
+        f"rules: max_speed {o.max_speed} m/s, max_rate {o.max_rate} rad/s, "
+        f"max_gyro_disagreement {o.max_gyro_disagreement} rad/s, "
+        f"max_wheel_disagreement {o.max_wheel_disagreement} m/s, gate {profile.labels.gate} sigma"
+    )
+    print(
+        f"wrong label: |forward error| > {WRONG * FORWARD_TARGET:.2f} m/s "
+        f"or |yaw-rate error| > {WRONG * YAW_TARGET:.2f} rad/s"
+    )
+    results = []
+    for seed in a.seeds:
+        bags, work = a.bags / f"seed{seed}", a.work / f"seed{seed}"
+        if not any(bags.glob("*.bag")):
+            _simulate(bags, seed, a.minutes, a.column_step)
+        r = evaluate(bags, work, profile)
+        results.append(r)
+        print(
+            f"seed {seed}: {r['frames']} frames, kept {r['kept']}, misses {r['misses']}, "
+            + ", ".join(f"{k} {v['flagged']} ({v['wrong']} wrong)" for k, v in r["reasons"].items())
+        )
+    frames = sum(r["frames"] for r in results)
+    kept = sum(r["kept"] for r in results)
+    print(f"\nall seeds: {frames} frames that could be labelled")
+    print(f"{'reason':<8} {'flagged':>8} {'wrong':>6} {'precision':>10}")
+    for name in [*results[0]["reasons"], "any"]:
+        f = sum((r["any"] if name == "any" else r["reasons"][name])["flagged"] for r in results)
+        w = sum((r["any"] if name == "any" else r["reasons"][name])["wrong"] for r in results)
+        precision = f"{100 * w / f:.0f} %" if f else "-"
+        print(f"{name:<8} {f:>8} {w:>6} {precision:>10}")
+    misses = sum(r["misses"] for r in results)
+    forward = np.sqrt(sum(r["forward_sq"] for r in results) / kept)
+    yaw = np.sqrt(sum(r["yaw_sq"] for r in results) / kept)
+    print(f"labelled: {kept} / {frames} = {100 * kept / frames:.1f} %")
+    print(f"misses (kept frames that are wrong): {misses} = {100 * misses / kept:.2f} % of kept")
+    print(f"kept labels: forward RMSE {forward:.4f} m/s, yaw-rate RMSE {yaw:.4f} rad/s")
+
+
+if __name__ == "__main__":
+    main()
