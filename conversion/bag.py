@@ -223,6 +223,14 @@ class BagSet:
         for p in self.paths:
             if not p.exists():
                 raise BagError(f"{p}: no such bag")
+        try:
+            self._open_or_repair()
+        except BaseException:  # __exit__ is not called when __enter__ raises
+            self._remove_temporary()
+            raise
+        return self
+
+    def _open_or_repair(self) -> None:
         paths = self.paths
         if self.assume_serialization and len(paths) == 1 and (paths[0] / "metadata.yaml").exists():
             self._tmp = _repaired_ros2(paths[0], self.assume_serialization)
@@ -244,7 +252,6 @@ class BagSet:
                 self._open(repaired)
             except Exception as e2:  # noqa: BLE001 - the repaired copies cannot be read either
                 raise BagError(f"{self._names()}: cannot open bag: {e2}") from e2
-        return self
 
     def _open(self, paths: list[Path]) -> None:
         from rosbags.highlevel import AnyReader
@@ -303,10 +310,16 @@ class BagSet:
 
     def __exit__(self, *exc) -> None:
         self.reader.close()
+        self._remove_temporary()
+
+    def _remove_temporary(self) -> None:
+        """Remove the patched metadata copy and the repaired bags, if any."""
         if self._tmp is not None:
             shutil.rmtree(self._tmp.parent, ignore_errors=True)
+            self._tmp = None
         if self._repair_dir is not None:
             shutil.rmtree(self._repair_dir, ignore_errors=True)
+            self._repair_dir = None
 
     @property
     def start_time(self) -> float:

@@ -1,5 +1,6 @@
 """Conversion units: profiles, bag reading, inspect, lidar decoding, heightmaps, resampling."""
 
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -104,7 +105,10 @@ def test_inspect_reports_topics_rates_and_roles(small_bag):
     assert "set topics.lidar.topic: /velodyne_points" in text
 
 
-def test_truncated_and_missing_bags_give_clear_errors(tmp_path, small_bag):
+def test_truncated_and_missing_bags_give_clear_errors(tmp_path, small_bag, monkeypatch):
+    scratch = tmp_path / "scratch"  # where the repaired copies go: empty again after each bag
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     cut = tmp_path / "cut.bag"
     data = small_bag.read_bytes()
     cut.write_bytes(data[: len(data) // 2])  # read up to its last complete record, with a warning
@@ -116,6 +120,7 @@ def test_truncated_and_missing_bags_give_clear_errors(tmp_path, small_bag):
     with pytest.raises(BagError, match="stub.bag: cannot open bag: .*nothing to recover"):
         with BagSet([stub]):
             pass
+    assert list(scratch.iterdir()) == []  # a failed open leaves no temporary copy behind
     with pytest.raises(BagError, match="no such bag"):
         with BagSet([tmp_path / "nothing.bag"]):
             pass
