@@ -10,6 +10,9 @@
   stops at) is read from a repaired temporary copy (``repair.recover``: what is still
   readable, up to the last complete record), with a warning naming the file;
   ``BagSet.damage()`` says what was recovered. A bag with nothing recoverable is an error.
+- A ROS 2 folder without ``metadata.yaml`` (a recording stopped before ``ros2 bag`` wrote it)
+  is read from a copy with the metadata rebuilt from its storage files
+  (``repair.rebuild_metadata``), with a warning naming the folder.
 """
 
 from __future__ import annotations
@@ -25,7 +28,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 from forestdata.conversion.profile import Profile
-from forestdata.conversion.repair import Recovered, RecoveryError, recover
+from forestdata.conversion.repair import (
+    Recovered,
+    RecoveryError,
+    rebuild_metadata,
+    recover,
+    storage_files,
+)
 
 from forestdata.errors import UserError
 
@@ -64,6 +73,18 @@ def typestore():
 _SPLIT = re.compile(r"^(?P<stem>.+)_(?P<k>\d+)$")
 
 
+def is_ros2_folder(path: Path) -> bool:
+    """Whether ``path`` is a ROS 2 bag folder: one with ``metadata.yaml``, or one holding
+    ``.mcap`` / ``.db3`` files and no ROS 1 bag (its recording stopped before the metadata
+    was written)."""
+    path = Path(path)
+    if not path.is_dir():
+        return False
+    if (path / "metadata.yaml").is_file():
+        return True
+    return bool(storage_files(path)) and not any(path.glob("*.bag"))
+
+
 @dataclass
 class Trajectory:
     name: str  # the bag stem without split suffix: the key into sites.yaml
@@ -78,7 +99,7 @@ def _bag_span(path: Path) -> tuple[float, float]:
 
 
 def find_trajectories(bag_dir: Path, sites: dict | None = None) -> list[Trajectory]:
-    """The trajectories in ``bag_dir``: ROS 2 folders (with ``metadata.yaml``), single ROS 1
+    """The trajectories in ``bag_dir``: ROS 2 folders (``is_ros2_folder``), single ROS 1
     bags, and split ROS 1 bags ``<stem>_0.bag, <stem>_1.bag, ...`` of one trajectory.
 
     Split bags are grouped when ``sites`` names ``<stem>`` (and not the file stems), or, without
@@ -89,12 +110,12 @@ def find_trajectories(bag_dir: Path, sites: dict | None = None) -> list[Trajecto
     sites = sites or {}
     if bag_dir.is_file() and bag_dir.suffix == ".bag":
         return [Trajectory(bag_dir.stem, [bag_dir])]
-    if (bag_dir / "metadata.yaml").is_file():
+    if is_ros2_folder(bag_dir):
         return [Trajectory(bag_dir.name, [bag_dir])]
     if not bag_dir.is_dir():
         raise BagError(f"{bag_dir}: no such bag file or folder")
     out: list[Trajectory] = []
-    for d in sorted(p for p in bag_dir.iterdir() if (p / "metadata.yaml").is_file()):
+    for d in sorted(p for p in bag_dir.iterdir() if is_ros2_folder(p)):
         out.append(Trajectory(d.name, [d]))
     bags = sorted(bag_dir.glob("*.bag"))
     groups: dict[str, list[tuple[int, Path]]] = {}
@@ -208,7 +229,9 @@ class BagSet:
 
     A bag that rosbags cannot open, or whose reading stops at a damaged record, is replaced by
     a repaired temporary copy (``repair.recover``) and a ``DamagedBagWarning`` names it;
-    ``recovered`` lists those copies.
+    ``recovered`` lists those copies. A ROS 2 folder without ``metadata.yaml`` is read from a
+    copy with its metadata rebuilt (``repair.rebuild_metadata``; its storage files linked),
+    or, when its storage files cannot be read as they are, from a repaired copy.
     """
 
     def __init__(self, paths: list[Path], assume_serialization: str | None = None) -> None:
@@ -235,6 +258,7 @@ class BagSet:
         if self.assume_serialization and len(paths) == 1 and (paths[0] / "metadata.yaml").exists():
             self._tmp = _repaired_ros2(paths[0], self.assume_serialization)
             paths = [self._tmp]
+        paths = [self._with_metadata(i, p) for i, p in enumerate(paths)]
         try:
             self._open(paths)
         except Exception as e:  # rosbags raises several types for broken bags
@@ -260,30 +284,58 @@ class BagSet:
         self.reader.open()
         self._read_paths = paths
 
+    def _temporary_folder(self, name: str) -> Path:
+        """An empty folder ``name`` in this bag set's folder of repaired copies."""
+        if self._repair_dir is None:
+            self._repair_dir = Path(tempfile.mkdtemp(prefix="forestdata-recovered-"))
+        folder = self._repair_dir / name
+        shutil.rmtree(folder, ignore_errors=True)
+        folder.mkdir()
+        return folder
+
+    def _with_metadata(self, i: int, path: Path) -> Path:
+        """``path``, or for a ROS 2 folder without ``metadata.yaml`` (``is_ros2_folder``) a
+        copy with its metadata rebuilt, warned about. When its storage files cannot be read
+        as they are, ``path`` as it is: opening it fails and ``_repair`` recovers it."""
+        import warnings
+
+        if not path.is_dir() or (path / "metadata.yaml").exists():
+            return path
+        try:
+            rec = rebuild_metadata(path, self._temporary_folder(f"{i}-metadata"))
+        except RecoveryError:
+            return path
+        rec.source = self.paths[i]
+        warnings.warn(rec.describe(), DamagedBagWarning, stacklevel=4)
+        self.recovered.append(rec)
+        return rec.path
+
+    def _rewritten(self) -> set[Path]:
+        """The repaired copies whose messages were rewritten (not to be repaired again)."""
+        return {r.path for r in self.recovered if r.rewritten}
+
     def _repair(self, paths: list[Path], only_unreadable: bool, cause: Exception) -> list[Path]:
         """``paths`` with each damaged bag replaced by its repaired copy (every bag not yet
         repaired, unless ``only_unreadable``: those rosbags cannot open). Raises ``BagError``
         naming the file when a bag has nothing recoverable."""
         import warnings
 
-        if self._repair_dir is None:
-            self._repair_dir = Path(tempfile.mkdtemp(prefix="forestdata-recovered-"))
-        done = {r.path for r in self.recovered}
+        done = self._rewritten()
         out = []
         for i, p in enumerate(paths):
             if p in done or (only_unreadable and _opens(p)):
                 out.append(p)
                 continue
-            folder = self._repair_dir / str(i)
-            shutil.rmtree(folder, ignore_errors=True)
-            folder.mkdir()
             try:
-                rec = recover(p, folder, typestore())
+                rec = recover(p, self._temporary_folder(str(i)), typestore())
             except RecoveryError as e:
                 raise BagError(
                     f"{self.paths[i]}: cannot open bag: {cause}; nothing to recover ({e})"
                 ) from cause
             rec.source = self.paths[i]
+            rebuilt = [r for r in self.recovered if r.path == p]  # its metadata rebuilt
+            rec.metadata_rebuilt = rec.metadata_rebuilt or bool(rebuilt)
+            self.recovered = [r for r in self.recovered if r.path != p]
             warnings.warn(rec.describe(), DamagedBagWarning, stacklevel=3)
             self.recovered.append(rec)
             out.append(rec.path)
@@ -292,7 +344,8 @@ class BagSet:
     def damage(self) -> dict:
         """What ``quality.input`` records of the bags' state: ``truncated`` (a bag was cut
         short), ``recovered_s`` (s of log time the bags hold, as read) and one entry per
-        damaged bag (file, truncated, recovered seconds and messages, damaged records)."""
+        damaged bag (file, truncated, recovered seconds and messages, damaged records, whether
+        its ``metadata.yaml`` was missing and rebuilt)."""
         return {
             "truncated": any(r.truncated for r in self.recovered),
             "recovered_s": round(self.end_time - self.start_time, 3),
@@ -303,6 +356,7 @@ class BagSet:
                     "recovered_s": round(r.seconds, 3),
                     "messages": r.messages,
                     "damaged_records": r.damaged,
+                    "metadata_rebuilt": r.metadata_rebuilt,
                 }
                 for r in self.recovered
             ],
@@ -454,7 +508,7 @@ class BagSet:
             except BagError:
                 raise
             except Exception as e:
-                if all(p in {r.path for r in self.recovered} for p in self._read_paths):
+                if all(p in self._rewritten() for p in self._read_paths):
                     raise BagError(
                         f"{self._names()}: reading failed (truncated or corrupt bag?): {e}"
                     ) from e

@@ -18,13 +18,17 @@ in ``out_dir`` with rosbags' own writers, so the rest of the pipeline reads it a
 - ROS 2 MCAP: the records are streamed with the ``mcap`` library (no summary needed) up to the
   last complete one; a chunk that does not decompress is skipped.
 - ROS 2 sqlite3 (``.db3``): the rows of the ``messages`` table are read in storage order until
-  the first damaged page.
+  the first damaged page (a file cut short reads up to its last complete page).
+- A ROS 2 folder without ``metadata.yaml`` (a recording stopped before ``ros2 bag`` wrote it):
+  ``rebuild_metadata`` links its storage files into a copy with a ``metadata.yaml`` rebuilt
+  from what they hold; when they cannot be read as they are, ``recover`` rewrites them.
 """
 
 from __future__ import annotations
 
 import bz2
 import mmap
+import re
 import statistics
 import struct
 from collections.abc import Iterator
@@ -56,6 +60,8 @@ class Recovered:
     damaged: int  # damaged records or chunks skipped inside the data
     start: float  # s, log time of the first message recovered
     end: float  # s, log time of the last one
+    metadata_rebuilt: bool = False  # a ROS 2 folder whose metadata.yaml was missing
+    rewritten: bool = True  # the messages were rewritten (else the storage files are linked)
 
     @property
     def seconds(self) -> float:
@@ -64,6 +70,8 @@ class Recovered:
     def describe(self) -> str:
         """One line for the warning: what was wrong and what was recovered."""
         what = []
+        if self.metadata_rebuilt:
+            what.append("metadata.yaml missing (rebuilt from its storage files)")
         if self.truncated:
             what.append("cut short (its index is missing)")
         if self.damaged:
@@ -84,7 +92,9 @@ def recover(path: Path, out_dir: Path, store: object = None) -> Recovered:
     if path.is_dir():
         if store is None:
             raise ValueError("recovering a ROS 2 bag needs the typestore of its messages")
-        return _recover_ros2(path, out_dir / path.name, store)
+        rec = _recover_ros2(path, out_dir / path.name, store)
+        rec.metadata_rebuilt = not (path / "metadata.yaml").exists()
+        return rec
     return _recover_ros1(path, out_dir / path.name)
 
 
@@ -341,19 +351,132 @@ def _ros2_name(ros1_type: str) -> str:
 # --- ROS 2 ---------------------------------------------------------------------------------------
 
 
+def storage_files(folder: Path) -> list[Path]:
+    """The storage files of a ROS 2 bag folder: its ``.mcap`` files, else its ``.db3`` files,
+    in split order (``bag_0``, ``bag_1``, ..., ``bag_10``)."""
+
+    def split_order(f: Path) -> tuple[str, int]:
+        m = re.match(r"^(.*?)(\d+)$", f.stem)
+        return (m[1], int(m[2])) if m else (f.stem, -1)
+
+    folder = Path(folder)
+    return sorted(folder.glob("*.mcap"), key=split_order) or sorted(
+        folder.glob("*.db3"), key=split_order
+    )
+
+
+def _no_storage_files(folder: Path) -> RecoveryError:
+    if (folder / "metadata.yaml").exists():
+        return RecoveryError("a ROS 2 bag folder without .mcap or .db3 file")
+    return RecoveryError(
+        "a folder without metadata.yaml and without a .mcap or .db3 file to rebuild it from"
+    )
+
+
+def rebuild_metadata(folder: Path, out_dir: Path) -> Recovered:
+    """A copy of the ROS 2 bag folder ``folder`` whose ``metadata.yaml`` is missing, in
+    ``out_dir`` under the same name: its storage files linked (not copied) and a
+    ``metadata.yaml`` (version 9) rebuilt from what they hold: topics, types, serialization
+    formats, QoS, message counts and times, from an MCAP file's summary or a ``.db3`` file's
+    tables (rosbags' storage readers). Raises ``RecoveryError`` when the folder holds no
+    storage file, or one that cannot be read as it is (cut short or damaged: ``recover``
+    reads what it holds)."""
+    import yaml
+    from rosbags.rosbag2.metadata import dump_qos_v9
+    from rosbags.rosbag2.storage_mcap import McapReader
+    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+
+    folder = Path(folder)
+    files = storage_files(folder)
+    if not files:
+        raise _no_storage_files(folder)
+    topics: dict[tuple[str, str], dict] = {}  # (topic, type) -> topic_with_message_count
+    entries = []  # the metadata's "files"
+    for f in files:
+        reader = McapReader(f) if f.suffix == ".mcap" else Sqlite3Reader(f)
+        try:
+            reader.open()
+        except Exception as e:  # noqa: BLE001 - rosbags' errors for a file cut short
+            raise RecoveryError(f"{f.name} cannot be read as it is: {e}") from e
+        try:
+            meta = reader.metadata
+            for c in reader.connections:
+                entry = topics.setdefault(
+                    (c.topic, c.msgtype),
+                    {
+                        "topic_metadata": {
+                            "name": c.topic,
+                            "type": c.msgtype,
+                            "serialization_format": c.ext.serialization_format,
+                            "offered_qos_profiles": dump_qos_v9(c.ext.offered_qos_profiles),
+                            "type_description_hash": c.digest,
+                        },
+                        "message_count": 0,
+                    },
+                )
+                entry["message_count"] += c.msgcount
+        finally:
+            reader.close()
+        if meta.message_count:  # end_time is one past the last message
+            entries.append((f.name, meta.start_time, meta.end_time - 1, meta.message_count))
+    if not entries:
+        raise RecoveryError("no message in its storage files")
+    start = min(e[1] for e in entries)
+    end = max(e[2] for e in entries)
+    count = sum(e[3] for e in entries)
+    info = {
+        "version": 9,
+        "storage_identifier": "mcap" if files[0].suffix == ".mcap" else "sqlite3",
+        "relative_file_paths": [f.name for f in files],
+        "duration": {"nanoseconds": end - start},
+        "starting_time": {"nanoseconds_since_epoch": start},
+        "message_count": count,
+        "topics_with_message_count": list(topics.values()),
+        "compression_format": "",
+        "compression_mode": "",
+        "files": [
+            {
+                "path": name,
+                "starting_time": {"nanoseconds_since_epoch": t0},
+                "duration": {"nanoseconds": t1 - t0},
+                "message_count": n,
+            }
+            for name, t0, t1, n in entries
+        ],
+        "custom_data": None,
+        "ros_distro": None,
+    }
+    out = Path(out_dir) / folder.name
+    out.mkdir(parents=True)
+    for f in files:
+        (out / f.name).symlink_to(f.absolute())
+    text = yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
+    (out / "metadata.yaml").write_text(text)
+    return Recovered(
+        folder,
+        out,
+        count,
+        False,
+        0,
+        start * 1e-9,
+        end * 1e-9,
+        metadata_rebuilt=True,
+        rewritten=False,
+    )
+
+
 def _recover_ros2(folder: Path, out: Path, store: object) -> Recovered:
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    mcaps, dbs = sorted(folder.glob("*.mcap")), sorted(folder.glob("*.db3"))
-    if not mcaps and not dbs:
-        raise RecoveryError("a ROS 2 bag folder without .mcap or .db3 file")
-    plugin = StoragePlugin.MCAP if mcaps else StoragePlugin.SQLITE3
+    files = storage_files(folder)
+    if not files:
+        raise _no_storage_files(folder)
+    plugin = StoragePlugin.MCAP if files[0].suffix == ".mcap" else StoragePlugin.SQLITE3
     writer = Writer(out, version=9, storage_plugin=plugin)
     writer.open()
     state = {"truncated": False, "damaged": 0}
     conns: dict[str, object] = {}
     count, t_min, t_max = 0, None, None
-    files = mcaps or dbs
     for f in files:
         messages = _mcap_messages(f, state) if f.suffix == ".mcap" else _db3_messages(f, state)
         for topic, msgtype, encoding, t, data in messages:
@@ -412,11 +535,29 @@ def _mcap_messages(path: Path, state: dict) -> Iterator[tuple[str, str, str, int
 
 def _db3_messages(path: Path, state: dict) -> Iterator[tuple[str, str, str, int, bytes]]:
     """``(topic, msgtype, encoding, log time ns, data)`` of a ROS 2 sqlite3 file, in storage
-    order, until the first damaged page."""
-    import sqlite3
+    order, until the first damaged page: a file cut short is read up to its last whole page
+    (``_Db3WholePages``)."""
+    import apsw
 
-    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    with open(path, "rb") as fh:
+        header = fh.read(100)
+        size = fh.seek(0, 2)
+    page_size, pages = _db3_page_size(header), 0
+    if len(header) == 100:
+        (pages,) = struct.unpack_from(">I", header, 28)
+    if size < pages * page_size:  # the header counts more pages than the file holds
+        state["truncated"] = True
+    vfs = _Db3WholePages(page_size)
+    con = None
     try:
+        con = apsw.Connection(
+            f"file:{path}?mode=ro",
+            flags=apsw.SQLITE_OPEN_READONLY | apsw.SQLITE_OPEN_URI,
+            vfs=vfs.vfsname,
+        )
+        # a file shorter than its header's page count is refused whole ("malformed") unless
+        # the schema is writable: then SQLite reads the pages the file holds (read-only here)
+        con.execute("PRAGMA writable_schema = ON")
         topics = {
             tid: (name, msgtype, fmt)
             for tid, name, msgtype, fmt in con.execute(
@@ -424,9 +565,45 @@ def _db3_messages(path: Path, state: dict) -> Iterator[tuple[str, str, str, int,
             )
         }
         for tid, t, data in con.execute("SELECT topic_id, timestamp, data FROM messages"):
-            if tid in topics:
+            if tid in topics and t is not None and data is not None:
                 yield (*topics[tid], int(t), bytes(data))
-    except sqlite3.DatabaseError:  # "database disk image is malformed": the damaged tail
+    except apsw.Error:  # CorruptError "database disk image is malformed": the damaged tail
         state["truncated"] = True
     finally:
-        con.close()
+        if con is not None:
+            con.close()
+        vfs.unregister()
+
+
+def _db3_page_size(header: bytes) -> int:
+    """The page size (bytes) in a sqlite3 file's header (4096, SQLite's default, when the
+    header is cut)."""
+    if len(header) < 18:
+        return 4096
+    (size,) = struct.unpack_from(">H", header, 16)
+    return 65536 if size == 1 else size or 4096
+
+
+class _Db3WholePages:
+    """A SQLite VFS (apsw) that shows a file up to its last whole page. SQLite reads the page
+    a cut went through with zeros past the cut, which can end a message's data unnoticed;
+    the pages past the file's end it finds missing and reports damaged. Registered under
+    ``vfsname`` until ``unregister``."""
+
+    def __init__(self, page_size: int) -> None:
+        import apsw
+
+        class File(apsw.VFSFile):
+            def xFileSize(self) -> int:
+                size = super().xFileSize()
+                return size - size % page_size
+
+        class Vfs(apsw.VFS):
+            def xOpen(self, name, flags):
+                return File("", name, flags)
+
+        self.vfsname = f"forestdata-whole-pages-{id(self)}"
+        self._vfs = Vfs(self.vfsname, "")
+
+    def unregister(self) -> None:
+        self._vfs.unregister()

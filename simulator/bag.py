@@ -1,4 +1,5 @@
-"""Writing simulated messages to ROS 1 bags (optionally split) or a ROS 2 MCAP bag with rosbags.
+"""Writing simulated messages to ROS 1 bags (optionally split) or a ROS 2 bag with rosbags (MCAP,
+or sqlite3 ``.db3`` for ``ros2-sqlite3``).
 
 The writer takes messages in time order and builds the rosbags message objects for either
 typestore (ROS 1 headers carry a ``seq``; ROS 2 headers do not). ``velodyne_msgs`` is not in
@@ -175,11 +176,15 @@ class Messages:
         return g["tf2_msgs/msg/TFMessage"](transforms=transforms)
 
 
+#: the bag formats ``BagWriter`` writes: ROS 1, ROS 2 MCAP, ROS 2 sqlite3
+FORMATS = ("ros1", "ros2", "ros2-sqlite3")
+
+
 class BagWriter:
-    """Writes messages in time order to ``<out_dir>/<stem>.bag`` (ROS 1), split into
-    ``<stem>_<k>.bag`` every ``split_seconds`` s of log time if set, or to the ROS 2 MCAP
-    folder ``<out_dir>/<stem>/``. ``latched`` messages (``/tf_static``) are repeated at the
-    start of every split file."""
+    """Writes messages in time order to ``<out_dir>/<stem>.bag`` (``fmt`` ros1), split into
+    ``<stem>_<k>.bag`` every ``split_seconds`` s of log time if set, or to the ROS 2 folder
+    ``<out_dir>/<stem>/`` (``ros2``: MCAP, ``ros2-sqlite3``: sqlite3 ``.db3``). ``latched``
+    messages (``/tf_static``) are repeated at the start of every split file."""
 
     def __init__(
         self,
@@ -189,11 +194,14 @@ class BagWriter:
         topics: dict[str, str],
         split_seconds: float | None,
     ) -> None:
+        if fmt not in FORMATS:
+            raise ValueError(f"format must be one of {FORMATS}, not {fmt!r}")
         self.out_dir = Path(out_dir)
         self.stem = stem
-        self.fmt = fmt
-        self.ts = make_typestore(fmt)
-        self.msgs = Messages(self.ts, fmt)
+        self.fmt = "ros1" if fmt == "ros1" else "ros2"  # the messages' typestore
+        self.storage = "sqlite3" if fmt == "ros2-sqlite3" else "mcap"  # of a ROS 2 bag
+        self.ts = make_typestore(self.fmt)
+        self.msgs = Messages(self.ts, self.fmt)
         self.topics = topics  # topic -> msgtype
         self.split = split_seconds if fmt == "ros1" else None
         self.paths: list[Path] = []
@@ -227,7 +235,8 @@ class BagWriter:
 
             path = self.out_dir / self.stem
             self._refuse_existing(path)
-            writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+            plugin = StoragePlugin.SQLITE3 if self.storage == "sqlite3" else StoragePlugin.MCAP
+            writer = Writer(path, version=9, storage_plugin=plugin)
         writer.open()
         self._conns = {}
         for topic, msgtype in self.topics.items():

@@ -38,7 +38,9 @@ def simulate(
     trajectories: int = typer.Option(None, help="Number of trajectories (default: the preset's)."),
     minutes: float = typer.Option(None, help="Minutes per trajectory (default: the preset's)."),
     seed: int = typer.Option(0, help="Random seed; the output is deterministic for a seed."),
-    format: str = typer.Option("ros1", "--format", help="ros1 (.bag) or ros2 (MCAP folder)."),
+    format: str = typer.Option(
+        "ros1", "--format", help="ros1 (.bag), ros2 (MCAP folder) or ros2-sqlite3 (.db3 folder)."
+    ),
     lidar: str = typer.Option("packets", help="packets (VelodyneScan) or pointcloud2."),
     split_seconds: float = typer.Option(None, help="Split ROS 1 bags every S seconds."),
     dropout: list[str] = typer.Option(

@@ -23,7 +23,7 @@ import yaml
 from forestdata.simulator import camera as cam
 from forestdata.simulator import lidar as lid
 from forestdata.simulator import terrain as T
-from forestdata.simulator.bag import BagWriter
+from forestdata.simulator.bag import FORMATS, BagWriter
 from forestdata.simulator.driver import TeleopDriver
 from forestdata.simulator.rig import EXTRINSICS, IMU
 from forestdata.simulator.robot import (
@@ -126,7 +126,7 @@ class Faults:
 class SimSettings:
     """Output format and sensor settings of a run."""
 
-    fmt: str = "ros1"  # "ros1" or "ros2"
+    fmt: str = "ros1"  # "ros1", "ros2" (MCAP) or "ros2-sqlite3" (.db3)
     lidar_mode: str = "packets"  # "packets" or "pointcloud2"
     split_seconds: float | None = None
     lidar: lid.LidarSettings = field(default_factory=lid.LidarSettings)
@@ -136,8 +136,8 @@ class SimSettings:
     write_lidar: bool = True
 
     def __post_init__(self) -> None:
-        if self.fmt not in ("ros1", "ros2"):
-            raise InputError(f"format must be 'ros1' or 'ros2', not {self.fmt!r}")
+        if self.fmt not in FORMATS:
+            raise InputError(f"format must be one of {list(FORMATS)}, not {self.fmt!r}")
         if self.lidar_mode not in LIDAR_TOPICS:
             raise InputError(f"lidar must be one of {list(LIDAR_TOPICS)}, not {self.lidar_mode!r}")
         if self.split_seconds is not None and (self.fmt != "ros1" or self.split_seconds <= 0):
@@ -414,8 +414,9 @@ def simulate_trajectory(
 
 
 def _data_file(path: Path) -> Path:
-    """The file holding a bag's messages: the ROS 1 bag, or a ROS 2 folder's last MCAP file."""
-    return path if path.is_file() else sorted(path.glob("*.mcap"))[-1]
+    """The file holding a bag's messages: the ROS 1 bag, or a ROS 2 folder's last MCAP or
+    sqlite3 file."""
+    return path if path.is_file() else sorted([*path.glob("*.mcap"), *path.glob("*.db3")])[-1]
 
 
 def _truncate(path: Path) -> None:
