@@ -13,6 +13,11 @@ name), trains on every other trajectory of the dataset, evaluates on the held-ou
 (``run_fold``); ``collect`` merges the fold files into per-fold and pooled statistics
 (median, quartiles, mean, RMSE; headline = average over folds of the median), markdown
 tables, ``results.json`` and violin plots.
+
+Terrain transitions: when the dataset has ``truth.terrain`` (the simulator's terrain class under
+the robot), every scored start is also marked ``transition`` (the class changes somewhere in
+frames ``t..t+H``) or ``steady``, and the statistics are also given for each of the two splits
+(the paper's first experiment compares the models at transitions).
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ from forestdata.loader import load_episodes, one_segment
 from forestdata.schema import DT
 
 HORIZONS: dict[str, int] = {"1s": 10, "3s": 30}
+#: The window splits by terrain change inside the horizon (datasets with ``truth.terrain``).
+SPLITS = ("transition", "steady")
 #: Frames of context before the first evaluated start (the filter's warm-up), 1 s.
 MIN_CONTEXT = 10
 
@@ -54,6 +61,15 @@ def scorable(window: dict, starts: np.ndarray, horizon: int) -> np.ndarray:
     stops = starts + horizon + 1
     no_invalid = invalid_before[stops] == invalid_before[starts]
     return no_invalid & one_segment(segment, starts, horizon + 1)
+
+
+def terrain_transitions(terrain: np.ndarray, starts: np.ndarray, horizon: int) -> np.ndarray:
+    """Per start ``t``, whether the terrain class changes in frames ``[t, t + horizon]``.
+    ``terrain`` (N,): the class index per frame (``truth.terrain``)."""
+    terrain = np.asarray(terrain).reshape(-1)
+    changes = np.concatenate([[0], np.cumsum(terrain[1:] != terrain[:-1])])  # changes in [0, k]
+    starts = np.asarray(starts, dtype=np.int64)
+    return changes[starts + horizon] != changes[starts]
 
 
 def pose_errors(
@@ -161,6 +177,8 @@ def evaluate_predictor(
     horizons = horizons or HORIZONS
     out: dict[str, dict[str, Any]] = {}
     windows = {e: episode_window(ds, e) for e in episodes}
+    terrain = {e: ds.arrays(e).get("truth.terrain") for e in episodes}
+    split = all(t is not None for t in terrain.values())
     kept = {c: cond for c, cond in conditions.items() if applicable(predictor, cond)}
     bar = tqdm(
         total=len(kept) * len(horizons) * len(episodes),
@@ -171,22 +189,32 @@ def evaluate_predictor(
     for cname, cond in kept.items():
         out[cname] = {}
         for hname, h in horizons.items():
-            pe, ve, skipped = [], [], 0
+            pe, ve, tr, skipped = [], [], [], 0
             for e in episodes:
                 bar.set_postfix_str(f"{cname} {hname}", refresh=False)
                 r = pose_errors(predictor, windows[e], cond, h, stride)
                 pe.append(r["pose_error"])
                 ve.append(r["velocity_error"])
+                if split:
+                    tr.append(terrain_transitions(terrain[e], r["starts"], h))
                 skipped += r["skipped"]
                 bar.update(1)
             pe_all, ve_all = np.concatenate(pe), np.concatenate(ve)
-            out[cname][hname] = {
+            res = {
                 "pose_error": pe_all.tolist(),
                 "velocity_error_mean": float(ve_all.mean()) if ve_all.size else float("nan"),
                 # starts not scored: their horizon crosses a pose break or an invalid pose
                 "skipped_starts": skipped,
                 **summarize(pe_all),
             }
+            if split:  # per scored start: does the terrain class change inside its horizon
+                transition = np.concatenate(tr).astype(bool)
+                res["transition"] = transition.tolist()
+                res["splits"] = {
+                    "transition": summarize(pe_all[transition]),
+                    "steady": summarize(pe_all[~transition]),
+                }
+            out[cname][hname] = res
     bar.close()
     return out
 
@@ -266,7 +294,10 @@ def run_fold(
             from forestdata.models.train import write_model_card
 
             summary = {
-                c: {h: {k: v for k, v in r.items() if k != "pose_error"} for h, r in hs.items()}
+                c: {
+                    h: {k: v for k, v in r.items() if k not in ("pose_error", "transition")}
+                    for h, r in hs.items()
+                }
                 for c, hs in res.items()
             }
             note = f"Leave-one-trajectory-out fold {fold}: held-out trajectory `{held}`.\n\n"
@@ -330,8 +361,12 @@ def collect(out_dir: str | Path) -> dict[str, Any]:
     results: dict[str, Any] = {"site": folds[0]["site"], "folds": [], "models": {}}
     pooled: dict[tuple[str, str, str], list[float]] = {}
     per_fold: dict[tuple[str, str, str], list[dict]] = {}
+    # the same, per terrain split, for fold files that have one (key + (split,))
+    split_pooled: dict[tuple[str, str, str, str], list[float]] = {}
+    split_folds: dict[tuple[str, str, str, str], list[dict]] = {}
     for f in folds:
         results["folds"].append({"fold": f["fold"], "trajectory": f["trajectory"]})
+        fold = {"fold": f["fold"], "trajectory": f["trajectory"]}
         for model, conds in f["models"].items():
             for cname, hs in conds.items():
                 for hname, r in hs.items():
@@ -339,23 +374,49 @@ def collect(out_dir: str | Path) -> dict[str, Any]:
                     pooled.setdefault(key, []).extend(r["pose_error"])
                     stats = {k: r[k] for k in ("n", "median", "q1", "q3", "mean", "rmse")}
                     stats["skipped_starts"] = r.get("skipped_starts", 0)  # older fold files: 0
-                    per_fold.setdefault(key, []).append(
-                        {"fold": f["fold"], "trajectory": f["trajectory"], **stats}
-                    )
+                    per_fold.setdefault(key, []).append({**fold, **stats})
+                    if "transition" not in r:
+                        continue
+                    transition = np.asarray(r["transition"], dtype=bool)
+                    errors = np.asarray(r["pose_error"])
+                    for name, sel in (("transition", transition), ("steady", ~transition)):
+                        split_pooled.setdefault(key + (name,), []).extend(errors[sel].tolist())
+                        split_folds.setdefault(key + (name,), []).append(
+                            {**fold, **summarize(errors[sel])}
+                        )
     for (model, cname, hname), errs in pooled.items():
         folds_stats = per_fold[(model, cname, hname)]
-        medians = [s["median"] for s in folds_stats if s["n"]]
         skipped = sum(s["skipped_starts"] for s in folds_stats)
         entry = {
             "pooled": {**summarize(np.asarray(errs)), "skipped_starts": skipped},
             "per_fold": folds_stats,
-            "headline_median": float(np.mean(medians)) if medians else float("nan"),
+            "headline_median": _headline(folds_stats),
         }
+        splits = {
+            name: {
+                "pooled": summarize(np.asarray(split_pooled[(model, cname, hname, name)])),
+                "per_fold": split_folds[(model, cname, hname, name)],
+                "headline_median": _headline(split_folds[(model, cname, hname, name)]),
+            }
+            for name in SPLITS
+            if (model, cname, hname, name) in split_pooled
+        }
+        if splits:
+            entry["splits"] = splits
         results["models"].setdefault(model, {}).setdefault(cname, {})[hname] = entry
     (out / "results.json").write_text(json.dumps(results, indent=1))
     (out / "results.md").write_text(results_markdown(results))
     plot_violins(out, pooled)
+    for name in SPLITS:
+        part = {k[:3]: v for k, v in split_pooled.items() if k[3] == name}
+        plot_violins(out, part, suffix=f"_{name}", title=f"windows: {name}")
     return results
+
+
+def _headline(folds_stats: list[dict]) -> float:
+    """The average over folds of the median (folds with no scored start left out)."""
+    medians = [s["median"] for s in folds_stats if s["n"]]
+    return float(np.mean(medians)) if medians else float("nan")
 
 
 def results_markdown(results: dict[str, Any]) -> str:
@@ -382,6 +443,29 @@ def results_markdown(results: dict[str, Any]) -> str:
                     f"{p['q1']:.3f} | {p['q3']:.3f} | {p['mean']:.3f} | {p['rmse']:.3f} | "
                     f"{p['n']} | {p['skipped_starts']} |"
                 )
+        split_rows = [
+            (model, cname, hs[h]["splits"])
+            for model, conds in results["models"].items()
+            for cname, hs in conds.items()
+            if h in hs and "splits" in hs[h]
+        ]
+        if split_rows:
+            lines += [
+                "",
+                f"### Horizon {h} by terrain transition (the class under the robot changes "
+                "inside the horizon, `truth.terrain`)",
+                "",
+                "| model | condition | transition: headline | pooled median | n "
+                "| steady: headline | pooled median | n |",
+                "|---|---|---|---|---|---|---|---|",
+            ]
+            for model, cname, sp in split_rows:
+                cells = []
+                for name in SPLITS:
+                    r = sp.get(name, {"headline_median": float("nan"), "pooled": summarize([])})
+                    p = r["pooled"]
+                    cells.append(f"{r['headline_median']:.3f} | {p['median']:.3f} | {p['n']}")
+                lines.append(f"| {model} | {cname} | " + " | ".join(cells) + " |")
         lines += ["", f"### Per fold, horizon {h} (median m)", ""]
         fold_names = [f"{f['fold']}:{f['trajectory']}" for f in results["folds"]]
         lines += [
@@ -401,9 +485,14 @@ def results_markdown(results: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def plot_violins(out: Path, pooled: dict[tuple[str, str, str], list[float]]) -> list[Path]:
-    """One violin plot per horizon (``violin_<h>.png``): error distribution per model and
-    condition, quartiles dotted, the median written on top."""
+def plot_violins(
+    out: Path,
+    pooled: dict[tuple[str, str, str], list[float]],
+    suffix: str = "",
+    title: str | None = None,
+) -> list[Path]:
+    """One violin plot per horizon (``violin_<h><suffix>.png``): error distribution per model
+    and condition, quartiles dotted, the median written on top."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -427,8 +516,10 @@ def plot_violins(out: Path, pooled: dict[tuple[str, str, str], list[float]]) -> 
         ax.set_xticks(range(1, len(keys) + 1))
         ax.set_xticklabels([f"{m}\n{c}" for m, c, _ in keys], fontsize=7, rotation=30)
         ax.set_ylabel(f"final translation error at {h} (m)")
+        if title:
+            ax.set_title(title, fontsize=9)
         fig.tight_layout()
-        path = out / f"violin_{h}.png"
+        path = out / f"violin_{h}{suffix}.png"
         fig.savefig(path, dpi=90)
         plt.close(fig)
         paths.append(path)

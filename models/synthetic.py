@@ -39,7 +39,9 @@ def _segments(rng: np.random.Generator, n: int, low: int, high: int) -> np.ndarr
 def make_traction_episode(
     schema: Schema, n: int, seed: int, trajectory: str, site: str = "toy-site"
 ) -> Episode:
-    """One episode of ``n`` frames (see the module docstring)."""
+    """One episode of ``n`` frames (see the module docstring). With ``schema.with_truth``
+    it also holds the ground truth: the noiseless velocities, the poses and the terrain class
+    (``schema.terrain_names`` must be ``("grip", "ice")``)."""
     rng = np.random.default_rng(seed)
     seg_cmd = _segments(rng, n, 15, 40)
     cmd_lin = rng.uniform(0.2, 1.5, seg_cmd.max() + 1)[seg_cmd]
@@ -90,6 +92,18 @@ def make_traction_episode(
         "pose.position": pos.astype(np.float32),
         "pose.orientation": ori.astype(np.float32),
     }
+    if schema.with_truth:
+        if tuple(schema.terrain_names) != tuple(TRACTION):
+            raise ValueError(f"terrain_names must be {tuple(TRACTION)}, not {schema.terrain_names}")
+        frames.update(
+            {
+                "truth.velocity.linear": np.stack([v, 0 * v, 0 * v], 1).astype(np.float32),
+                "truth.velocity.angular": rot.astype(np.float32),
+                "truth.pose.position": pos.astype(np.float32),
+                "truth.pose.orientation": ori.astype(np.float32),
+                "truth.terrain": (names == "ice").astype(np.int64)[:, None],
+            }
+        )
     meta = {
         "trajectory": trajectory,
         "site": site,
@@ -107,9 +121,16 @@ def write_traction_dataset(
     heightmap_cells: int = 16,
     seed: int = 0,
     site: str = "toy-site",
+    with_truth: bool = False,
 ) -> Path:
-    """Write ``episodes`` traction episodes (trajectories ``toy-0``, ``toy-1``, ...) to ``root``."""
-    schema = Schema(image_size=image_size, heightmap_cells=heightmap_cells)
+    """Write ``episodes`` traction episodes (trajectories ``toy-0``, ``toy-1``, ...) to ``root``;
+    ``with_truth``: with the ``truth.*`` features (terrain classes ``grip``, ``ice``)."""
+    schema = Schema(
+        image_size=image_size,
+        heightmap_cells=heightmap_cells,
+        with_truth=with_truth,
+        terrain_names=tuple(TRACTION) if with_truth else (),
+    )
     eps = [
         make_traction_episode(schema, frames, seed + i, f"toy-{i}", site) for i in range(episodes)
     ]

@@ -77,3 +77,13 @@ def test_applicability():
     assert applicable(ControlBaseline(), CONDITIONS["all"])
     assert not applicable(ControlBaseline(), CONDITIONS["vision"])
     assert not applicable(ConstantVelocityBaseline(), CONDITIONS["vision"])
+
+
+def test_terrain_transitions():
+    """A start is a transition when the terrain class changes in ``[t, t+H]``."""
+    from forestdata.models.evaluate import terrain_transitions
+
+    np.testing.assert_array_equal(
+        terrain_transitions(np.array([0, 0, 0, 1, 1, 1, 1, 0]), np.array([0, 1, 2, 3, 5]), 2),
+        [False, True, True, False, True],
+    )
