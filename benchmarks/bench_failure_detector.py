@@ -1,12 +1,13 @@
 """How often the converter's failure detector is right, measured on clean simulated bags.
 
-    python benchmarks/bench_failure_detector.py [--seeds 3 4 5] [--minutes 1] [--column-step 2]
-        [--bags DIR] [--work DIR]
+    python benchmarks/bench_failure_detector.py [--site maple-grove] [--seeds 3 4 5]
+        [--minutes 1] [--column-step 2] [--bags DIR] [--work DIR]
 
-Per seed: simulates one clean trajectory (``forestdata simulate``; or reuses ``--bags
-DIR/seed<S>``), converts it to a cache (``process_trajectory``; or reuses ``--work
-DIR/seed<S>``), reads its small streams again and asks, per failure reason, which frames
-it takes the velocity label from, and what error those labels would have had if kept:
+Per seed: simulates one clean trajectory of ``--site`` (``forestdata simulate``; or reuses
+``--bags DIR/seed<S>``, ``DIR/<site>-seed<S>`` for a site other than maple-grove), converts it
+to a cache (``process_trajectory``; or reuses ``--work DIR/...``, named alike), reads its small
+streams again and asks, per failure reason, which frames it takes the velocity label from, and
+what error those labels would have had if kept:
 
 - ``jump``, ``gyro``, ``wheel`` (``odometry.scan_failures``) only mask labels: the label
   trajectory is smoothed from every scan either way, so a flagged frame's label if kept is the
@@ -27,7 +28,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import datetime
 import json
+import os
 import platform
 import subprocess
 import sys
@@ -44,8 +47,8 @@ YAW_TARGET = 0.02  # rad/s, yaw-rate RMSE target
 WRONG = 3.0  # a frame is wrong beyond this many times the target
 
 
-def _simulate(bags: Path, seed: int, minutes: float, column_step: int) -> None:
-    cmd = [sys.executable, "-m", "forestdata", "simulate", str(bags), "--site", "maple-grove"]
+def _simulate(bags: Path, site: str, seed: int, minutes: float, column_step: int) -> None:
+    cmd = [sys.executable, "-m", "forestdata", "simulate", str(bags), "--site", site]
     cmd += ["--trajectories", "1", "--minutes", str(minutes), "--seed", str(seed)]
     cmd += ["--lidar-column-step", str(column_step), "--jobs", "1", "--quiet"]
     subprocess.run(cmd, check=True, capture_output=True)
@@ -138,6 +141,7 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--site", default="maple-grove", help="simulator site preset")
     ap.add_argument("--seeds", type=int, nargs="+", default=[3, 4, 5])
     ap.add_argument("--minutes", type=float, default=1.0)
     ap.add_argument("--column-step", type=int, default=2)
@@ -147,7 +151,12 @@ def main() -> None:
     from forestdata.conversion.profile import load_profile
 
     print(f"command: {' '.join(sys.argv)}")
-    print(f"machine: {platform.node()} {platform.machine()} {platform.processor() or ''}".strip())
+    print(f"site: {a.site}, {a.minutes:g} min per seed, every {a.column_step}th firing column")
+    print(
+        f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}; "
+        f"{datetime.datetime.now().isoformat(timespec='seconds')}"
+    )
     profile = load_profile("simulator")
     o = profile.odometry
     print(
@@ -161,9 +170,10 @@ def main() -> None:
     )
     results = []
     for seed in a.seeds:
-        bags, work = a.bags / f"seed{seed}", a.work / f"seed{seed}"
+        name = f"seed{seed}" if a.site == "maple-grove" else f"{a.site}-seed{seed}"
+        bags, work = a.bags / name, a.work / name
         if not any(bags.glob("*.bag")):
-            _simulate(bags, seed, a.minutes, a.column_step)
+            _simulate(bags, a.site, seed, a.minutes, a.column_step)
         r = evaluate(bags, work, profile)
         results.append(r)
         print(

@@ -37,6 +37,12 @@ def interp_rows(tq: np.ndarray, t: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.stack([np.interp(tq, t, y[:, i]) for i in range(y.shape[1])], axis=1)
 
 
+def integrated_gyro(times: np.ndarray, imu_t: np.ndarray, gyro: np.ndarray) -> np.ndarray:
+    """The gyro ``(M, 3)`` (rad/s) integrated from ``imu_t[0]`` to each of ``times`` (s):
+    ``(N, 3)`` rad, trapezoid, linear between samples, constant outside them."""
+    return interp_rows(times, imu_t, _cumulative(imu_t, gyro))
+
+
 def interval_gyro(stamps: np.ndarray, imu_t: np.ndarray, gyro: np.ndarray) -> np.ndarray:
     """Integrated gyro (rotation vector, rad) over each scan interval ``(K-1, 3)``."""
     G = interp_rows(stamps, imu_t, _cumulative(imu_t, gyro))
@@ -78,6 +84,8 @@ def smooth_positions_imu(
     sigma_acc: float = 0.3,
     sigma_bias: float = 0.02,
     gate: float = 6.0,
+    still: np.ndarray | None = None,
+    sigma_still: float = 0.005,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """RTS-smoothed positions (K, 3) and velocities (K, 3) at the scan stamps, and the mask of
     scans whose lidar position the innovation gate rejected.
@@ -86,6 +94,12 @@ def smooth_positions_imu(
     the base attitude at the stamps (``fuse_attitude``), interpolated per IMU sample on
     the rotation vector between scans. Noise: ``sigma_lidar`` m per scan, ``sigma_acc``
     m/s^2 white acceleration (per sqrt(Hz) over the interval), ``sigma_bias`` bias walk.
+    ``still`` (K,) bool, optional: zero-velocity updates, ``still[k]`` marks the interval
+    ``(stamps[k-1], stamps[k]]`` as a standstill (``labels.stationary_scans``), over which
+    the model has no acceleration noise and after whose lidar update comes a measurement
+    "velocity 0 on each map axis" of std ``sigma_still`` m/s: a feature-poor scan match that
+    wanders while the robot stands does not become motion (its positions are averaged).
+    ``None``: no such update (the output is what it was without the argument).
     """
     k = len(stamps)
     # IMU samples inside the span, plus the stamps themselves
@@ -122,6 +136,8 @@ def smooth_positions_imu(
                 [0.0, 0.0, sigma_bias**2 * dt],
             ]
         )
+        if still is not None and still[i]:  # standing still: no acceleration over the interval
+            Q[:2, :2] = 0.0
         Fs[i] = F
         xp[i] = x[i - 1] @ F.T + np.stack([dp[i - 1], dv[i - 1], np.zeros(3)], axis=1)
         Pp[i] = F @ P[i - 1] @ F.T + Q
@@ -130,10 +146,15 @@ def smooth_positions_imu(
         if not np.isfinite(innov).all() or np.any(np.abs(innov) > gate * np.sqrt(S)):
             rejected[i] = True
             x[i], P[i] = xp[i], Pp[i]
-            continue
-        K = Pp[i][:, :, 0] / S[:, None]  # (axis, state)
-        x[i] = xp[i] + K * innov[:, None]
-        P[i] = Pp[i] - K[:, :, None] * Pp[i][:, None, 0, :]
+        else:
+            K = Pp[i][:, :, 0] / S[:, None]  # (axis, state)
+            x[i] = xp[i] + K * innov[:, None]
+            P[i] = Pp[i] - K[:, :, None] * Pp[i][:, None, 0, :]
+        if still is not None and still[i]:  # zero-velocity update: v = 0 m/s, std sigma_still
+            S_v = P[i][:, 1, 1] + sigma_still**2
+            K_v = P[i][:, :, 1] / S_v[:, None]  # (axis, state)
+            x[i] = x[i] - K_v * x[i][:, 1:2]
+            P[i] = P[i] - K_v[:, :, None] * P[i][:, None, 1, :]
     xs = x.copy()
     Ps = P.copy()
     for i in range(k - 2, -1, -1):

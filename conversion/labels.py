@@ -6,9 +6,13 @@
    disagreement);
 2. the label trajectory: ``label_trajectory`` smooths the scan poses (lidar-IMU smoother of
    ``fusion``, else ``smooth_positions``); scans its innovation gate rejects count as failed;
-3. velocity labels: the label poses interpolated on SE(3) at the grid times, base-frame
-   velocity over ``(t - dt, t]`` (``forestdata.geometry.velocity_labels``), valid where
-   ``velocity_available``;
+   with ``labels.zero_velocity``, standstills (``stationary_scans``: wheels and gyro at rest)
+   are zero-velocity updates of the smoother; with ``labels.imu_lever_arm``, the smoother runs
+   on the IMU's mounting point (whose acceleration the accelerometer measures);
+3. velocity labels: the label poses interpolated on SE(3) at the grid times (with
+   ``labels.gyro_grid_attitude`` the attitude carried by the gyro from the last scan stamp
+   instead, ``gyro_grid_attitude``), base-frame velocity over ``(t - dt, t]``
+   (``forestdata.geometry.velocity_labels``), valid where ``velocity_available``;
 4. the IMU mean over ``(t - dt, t]`` (base frame) and the command held over ``[t, t + dt)``;
 5. the availability flags, one column per ``schema.MODALITIES``.
 """
@@ -16,14 +20,26 @@
 from __future__ import annotations
 
 import numpy as np
-from forestdata.conversion.fusion import fuse_attitude, interp_rows, smooth_positions_imu
+from forestdata.conversion.fusion import (
+    fuse_attitude,
+    integrated_gyro,
+    interp_rows,
+    interval_gyro,
+    smooth_positions_imu,
+)
 from forestdata.conversion.gaps import pose_validity
 from forestdata.conversion.odometry import scan_failures
 from forestdata.conversion.profile import LabelsConfig, Profile
 from forestdata.conversion.resample import hold_command, window_mean
 from forestdata.conversion.streams import Imu, Streams
 
-from forestdata.geometry import interpolate_poses, make_transform, matrix_to_quat, velocity_labels
+from forestdata.geometry import (
+    interpolate_poses,
+    make_transform,
+    matrix_to_quat,
+    so3_exp,
+    velocity_labels,
+)
 from forestdata.schema import DT, MODALITIES
 
 
@@ -44,10 +60,15 @@ def label_frames(
     (K,) the odometry's map segment of each scan, from the lidar pass; ``grid`` (N,) s;
     ``lidar_ok`` / ``camera_ok`` (N,) the flags of those passes."""
     imu = streams.imu
-    label_poses, bad_scan, quality = _label_trajectory_checked(
+    label_poses, bad_scan, quality, gyro_bias = _label_trajectory_checked(
         scan_stamps, scan_poses, scan_segments, imu, streams.wheel_odometry, profile
     )
     P = interpolate_poses(scan_stamps, label_poses, grid)  # T_map_base at the grid times
+    if profile.labels.gyro_grid_attitude:
+        R_grid, carried = gyro_grid_attitude(
+            grid, scan_stamps, label_poses[:, :3, :3], gyro_bias, imu.t, imu.gyro, profile
+        )
+        P[carried, :3, :3] = R_grid[carried]
     pose_valid, pose_segment = pose_validity(
         scan_stamps, scan_segments, grid, profile.lidar_timeout
     )
@@ -88,11 +109,17 @@ def _label_trajectory_checked(
     stamps, poses, segments, imu: Imu, wheel: np.ndarray, profile: Profile
 ):
     """The label poses at the scan stamps, the failed scans (``bad[k]``: the interval
-    ``(stamps[k-1], stamps[k]]``, by ``scan_failures`` or the smoother's gate) and quality.
+    ``(stamps[k-1], stamps[k]]``, by ``scan_failures`` or the smoother's gate), quality, and
+    the gyro bias (rad/s, base) the lidar-IMU smoother found for each scan's run ``(K, 3)``
+    (NaN where no smoother ran).
 
-    The label trajectory is smoothed over each pose segment (``segments``: the odometry's map
-    segment per scan) on its own: poses of two segments are in frames that do not line up,
-    and smoothing across would bend both."""
+    The label trajectory is smoothed over each run of scans on its own. A run ends at each new
+    pose segment (``segments``: the odometry's map segment per scan), whose poses are in a
+    frame that does not line up with the last one, and at each lidar gap bridged in the same
+    segment (an interval over ``lidar_timeout``): across it the smoother would integrate the
+    accelerometer over seconds with the attitude interpolated between the gap's ends, not
+    along the gyro's path (a 9.6 s gap: tens of metres off, its gate then rejected the next
+    ~100 scans; BENCHMARKS.md "Lidar gaps")."""
     reasons = scan_failures(
         stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry
     )
@@ -100,19 +127,71 @@ def _label_trajectory_checked(
     failure_counts = {name: int(mask.sum()) for name, mask in reasons.items()}
     label_poses = poses.copy()
     rejected = np.zeros(len(stamps), dtype=bool)
+    still = None
+    if profile.labels.zero_velocity:
+        still = stationary_scans(
+            stamps, poses[:, :3, 3], imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.labels
+        )
     fusion_quality = []
-    for run in np.split(np.arange(len(stamps)), np.flatnonzero(np.diff(segments)) + 1):
+    gyro_bias = np.full((len(stamps), 3), np.nan)
+    breaks = (np.diff(segments) != 0) | (np.diff(stamps) > profile.lidar_timeout)
+    for run in np.split(np.arange(len(stamps)), np.flatnonzero(breaks) + 1):
         if len(run) < 2:  # a segment of one scan: its pose as registered
             continue
+        run_still = None
+        if still is not None:
+            run_still = still[run].copy()
+            run_still[0] = False  # the interval before a segment's first scan is not in it
+        lever_arm = imu.p_base_imu if profile.labels.imu_lever_arm else None
         out, q, rej = label_trajectory(
-            stamps[run], poses[run], imu.t, imu.gyro, imu.acc, profile.labels
+            stamps[run], poses[run], imu.t, imu.gyro, imu.acc, profile.labels, run_still, lever_arm
         )
         label_poses[run], rejected[run] = out, rej
+        if "gyro_bias" in q:
+            gyro_bias[run] = q["gyro_bias"]
         fusion_quality.append(q)
-    quality = {"label_trajectory": fusion_quality[0], "odometry_failures": failure_counts}
-    if len(fusion_quality) > 1:  # the first segment's above; every segment's here
-        quality["label_trajectory_per_segment"] = fusion_quality
-    return label_poses, bad_scan | rejected, quality
+    quality = {
+        "label_trajectory": fusion_quality[0] if fusion_quality else {},
+        "odometry_failures": failure_counts,
+    }
+    if still is not None:
+        quality["zero_velocity_scans"] = int(still.sum())
+    if len(fusion_quality) > 1:  # the first run's above; every run's here
+        quality["label_trajectory_per_run"] = fusion_quality
+    return label_poses, bad_scan | rejected, quality, gyro_bias
+
+
+def gyro_grid_attitude(
+    grid: np.ndarray,
+    stamps: np.ndarray,
+    R_scans: np.ndarray,
+    gyro_bias: np.ndarray,
+    imu_t: np.ndarray,
+    gyro_base: np.ndarray,
+    profile: Profile,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Base attitudes at the grid times ``(N, 3, 3)`` (map frame) and where they apply
+    ``(N,)`` bool.
+
+    Each is the label attitude ``R_scans`` at the last scan stamp at or before the grid time,
+    times the gyro (rad/s, base frame) integrated from that stamp to the grid time less the
+    scan's ``gyro_bias`` (rad/s). The label attitude between scans is the gyro's
+    (``fusion.fuse_attitude``); interpolating it from the scan stamps instead loses the
+    rotation between them. Applies inside the scan span, where the next scan is no further
+    than ``lidar_timeout`` and the smoother found a bias, and the IMU covers the stretch."""
+    last = len(stamps) - 1
+    k = np.clip(np.searchsorted(stamps, grid, side="right") - 1, 0, last)
+    nxt = np.minimum(k + 1, last)
+    carried = (grid >= stamps[0]) & (grid <= stamps[-1])
+    carried &= (stamps[nxt] - stamps[k]) <= profile.lidar_timeout
+    carried &= np.isfinite(gyro_bias[k]).all(axis=1)
+    carried &= (stamps[k] >= imu_t[0]) & (grid <= imu_t[-1])
+    bias = np.nan_to_num(gyro_bias[k])
+    rotation = integrated_gyro(grid, imu_t, gyro_base) - integrated_gyro(
+        stamps[k], imu_t, gyro_base
+    )
+    rotation -= bias * (grid - stamps[k])[:, None]  # rad, base frame at the scan
+    return R_scans[k] @ so3_exp(rotation), carried
 
 
 def velocity_available(stamps, bad_scan, grid, lidar_timeout: float) -> np.ndarray:
@@ -132,20 +211,87 @@ def velocity_available(stamps, bad_scan, grid, lidar_timeout: float) -> np.ndarr
     return ok
 
 
-def label_trajectory(stamps, poses, imu_t, gyro_base, acc_base, settings: LabelsConfig):
+def stationary_scans(
+    stamps: np.ndarray,
+    positions: np.ndarray,
+    imu_t: np.ndarray,
+    gyro_base: np.ndarray,
+    wheel_t: np.ndarray,
+    wheel_v: np.ndarray,
+    settings: LabelsConfig,
+) -> np.ndarray:
+    """The scan intervals where the robot stands still, (K,) bool: entry ``k`` for the
+    interval ``(stamps[k-1], stamps[k]]`` (entry 0 False), the smoother's zero-velocity updates.
+
+    Still: every wheel odometry sample (``wheel_t`` s, forward speed ``wheel_v`` m/s) from
+    0.1 s before to 0.1 s after the interval reads ``|v| < still_wheel_speed`` (and there is
+    one), the gyro's mean over the interval (rad/s, base frame, bias included) has norm
+    ``< still_gyro``, such intervals run on for at least ``still_seconds``, and over the run
+    the scans' horizontal positions (``positions`` (K, 3) m, map frame) fit a velocity under
+    ``still_lidar_speed`` (least squares: the scan match may wander about a standstill, but
+    it sees a robot that slides on with its wheels stopped, as on mud after a stop: 0.09 m/s
+    in the 20-minute maple-grove drive). Without wheel odometry nothing is still: the gyro
+    alone cannot tell a standstill from a straight drive."""
+    k = len(stamps)
+    still = np.zeros(k, dtype=bool)
+    if k < 2 or len(wheel_t) < 2 or len(imu_t) < 2:
+        return still
+    margin = 0.1  # s, wheel samples just outside the interval count too
+    moving = np.concatenate([[0], np.cumsum(np.abs(wheel_v) >= settings.still_wheel_speed)])
+    lo = np.searchsorted(wheel_t, stamps[:-1] - margin, side="left")
+    hi = np.searchsorted(wheel_t, stamps[1:] + margin, side="right")
+    wheels_still = (hi > lo) & (moving[hi] - moving[lo] == 0)
+    gyro_mean = interval_gyro(stamps, imu_t, gyro_base) / np.diff(stamps)[:, None]  # rad/s
+    covered = (stamps[:-1] >= imu_t[0]) & (stamps[1:] <= imu_t[-1])
+    gyro_still = covered & (np.linalg.norm(gyro_mean, axis=1) < settings.still_gyro)
+    still[1:] = wheels_still & gyro_still
+    # runs of still intervals: (stamps[first - 1], stamps[end - 1]] must last still_seconds and
+    # the scans from first - 1 to end - 1 must fit a horizontal velocity under still_lidar_speed
+    edges = np.diff(np.concatenate([[0], still.astype(np.int8), [0]]))
+    for first, end in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
+        scans = np.arange(first - 1, end)
+        t = stamps[scans] - stamps[scans].mean()  # s
+        if t[-1] - t[0] < settings.still_seconds:
+            still[first:end] = False
+            continue
+        velocity = t @ (positions[scans, :2] - positions[scans, :2].mean(0)) / (t @ t)  # m/s
+        if np.linalg.norm(velocity) >= settings.still_lidar_speed:
+            still[first:end] = False
+    return still
+
+
+def label_trajectory(
+    stamps,
+    poses,
+    imu_t,
+    gyro_base,
+    acc_base,
+    settings: LabelsConfig,
+    still: np.ndarray | None = None,
+    lever_arm: np.ndarray | None = None,
+):
     """The base poses at the scan stamps that the labels are computed from.
 
     With an IMU (and ``settings.fusion``): lidar-inertial smoothing (``fusion``): fused
     attitude, RTS-smoothed positions; scans the innovation gate rejects are returned as a mask.
-    Without: positions smoothed by ``smooth_positions`` over ``smooth_scans`` scans.
+    ``still`` (K,) bool: the standstill intervals (``stationary_scans``), zero-velocity updates
+    of the smoother (None: none). ``lever_arm`` (3,) m: the IMU's position in base; given,
+    the smoother runs on the positions of that point (the lidar's base positions plus the
+    lever arm turned by the fused attitude), whose acceleration the accelerometer measures,
+    and the result is moved back to the base origin (None: the base origin's positions,
+    as if the IMU sat there). Without an IMU: positions smoothed by ``smooth_positions``
+    over ``smooth_scans`` scans (``still``, ``lever_arm`` unused).
     Returns ``(poses (K, 4, 4), quality dict, rejected (K,) bool)``.
     """
     k = len(stamps)
     if settings.fusion and len(imu_t) > 10 and k > 5:
         R, bias = fuse_attitude(stamps, poses, imu_t, gyro_base, settings.tau)
+        lever_map = np.zeros((k, 3))  # m, map frame: base origin -> IMU
+        if lever_arm is not None:
+            lever_map = np.einsum("nij,j->ni", R, np.asarray(lever_arm, dtype=np.float64))
         p, _, rejected = smooth_positions_imu(
             stamps,
-            poses[:, :3, 3],
+            poses[:, :3, 3] + lever_map,
             imu_t,
             acc_base,
             R,
@@ -153,6 +299,8 @@ def label_trajectory(stamps, poses, imu_t, gyro_base, acc_base, settings: Labels
             sigma_acc=settings.sigma_acc,
             sigma_bias=settings.sigma_bias,
             gate=settings.gate,
+            still=still,
+            sigma_still=settings.sigma_still,
         )
         # mean specific force in the map frame: +g up when the map is level (check)
         f_map = np.einsum("nij,nj->ni", R, interp_rows(stamps, imu_t, acc_base))
@@ -165,7 +313,7 @@ def label_trajectory(stamps, poses, imu_t, gyro_base, acc_base, settings: Labels
             "rejected_scans": int(rejected.sum()),
             "gravity_tilt_check_deg": tilt,
         }
-        return make_transform(R, p), q, rejected
+        return make_transform(R, p - lever_map), q, rejected
     out = smooth_positions(stamps, poses, settings.smooth_scans)
     return (
         out,

@@ -129,6 +129,7 @@ class LidarOdometry:
         self.segment = 0  # the map segment: +1 each time the map restarts after a gap
         self.reacquisitions = {"registered": 0, "relocalized": 0, "new_segment": 0}
         self.last_fit: Fit | None = None  # of the last scan registered after a gap
+        self.last_reacquisition: str | None = None  # how it was placed: a reacquisitions key
 
     def register(self, scan: Scan, gap: GapPrediction | None = None) -> np.ndarray:
         """Register one scan; returns its pose ``T_lidar0_lidar`` at ``scan.stamp``.
@@ -222,17 +223,22 @@ class LidarOdometry:
         self.last_fit = fit if gap.seconds <= s.reacquire_max_gap_s else None  # None: not tried
         if gap.seconds <= s.reacquire_max_gap_s:
             if self._accepted(fit) and self._small_correction(predicted, pose):
-                self.reacquisitions["registered"] += 1
+                self._reacquired("registered")
                 return pose
             if s.relocalize and self.refinement and self._target is not None:
                 pose, fit = self._relocalize(frame, predicted)
                 self.last_fit = fit
                 if self._accepted(fit):
-                    self.reacquisitions["relocalized"] += 1
+                    self._reacquired("relocalized")
                     return pose
         self._restart(frame, predicted)
-        self.reacquisitions["new_segment"] += 1
+        self._reacquired("new_segment")
         return predicted
+
+    def _reacquired(self, how: str) -> None:
+        """Count how the first scan after a gap was placed (a key of ``reacquisitions``)."""
+        self.reacquisitions[how] += 1
+        self.last_reacquisition = how
 
     def _accepted(self, fit: Fit | None) -> bool:
         s = self.settings

@@ -169,7 +169,9 @@ class LidarResult:
     counts: dict  # scans used, empty, corrupt, out of order, failed, equal-time
     clock: StreamClock  # the scans' clock (their stamps already shifted by its ``shift``)
     # per lidar gap: start (s after the first scan), seconds, prediction sources, outcome
-    # (``bridged``: re-registered in the same map; ``new_segment``: the map restarted)
+    # (``bridged``: re-registered in the same map; ``new_segment``: the map restarted) and how
+    # the first scan after it was placed (``reacquisition``: ``registered`` from the
+    # prediction, ``relocalized`` by the global registration, or ``new_segment``)
     gaps: list[dict]
 
 
@@ -317,6 +319,7 @@ class LidarPass:
             fit = self.odometry.last_fit
             self.gaps[-1].update(
                 outcome="new_segment" if new_segment else "bridged",
+                reacquisition=self.odometry.last_reacquisition,
                 fitness=None if fit is None else round(fit.fitness, 3),
                 rmse_m=None if fit is None or not np.isfinite(fit.rmse) else round(fit.rmse, 3),
             )

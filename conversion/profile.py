@@ -227,6 +227,29 @@ class LabelsConfig:
     sigma_bias: float = bounded(0.02, ge=0)  # m/s^2 / sqrt(s)
     gate: float = bounded(6.0, gt=0)  # sigmas: scans with a larger innovation are rejected
     smooth_scans: int = bounded(7, ge=0)  # Savitzky-Golay (quadratic) window, scans
+    # Zero-velocity updates (``labels.stationary_scans``): where the wheel odometry and the gyro
+    # say the robot stands still (and the scans do not see it slide on), the smoother is told
+    # its velocity is 0. For scenes where the scan match wanders while the robot stands (a
+    # feature-poor clearing: p95 |forward| at standstills 0.035 -> 0.002 m/s; BENCHMARKS.md
+    # "Field classes"). Needs wheel odometry (without it nothing is still).
+    zero_velocity: bool = True
+    still_wheel_speed: float = bounded(0.02, gt=0)  # m/s, |wheel forward speed| below it
+    still_gyro: float = bounded(0.02, gt=0)  # rad/s, |mean gyro| (bias included) below it
+    still_seconds: float = bounded(0.5, ge=0)  # s, shorter standstills get no update
+    still_lidar_speed: float = bounded(0.02, gt=0)  # m/s, the scans' fitted speed below it
+    sigma_still: float = bounded(0.005, gt=0)  # m/s, std of the zero-velocity measurement
+    # The IMU's lever arm (``labels.label_trajectory``): smooth the positions of the IMU's
+    # mounting point, whose acceleration the accelerometer measures, and move them back to the
+    # base origin; off, the smoother takes that acceleration for the base origin's, wrong by
+    # ``omega x r`` (0.05 m/s forward over rocks for an IMU 0.1 m above base; BENCHMARKS.md
+    # "Field classes"). The lever arm is the IMU's translation in /tf_static.
+    imu_lever_arm: bool = True
+    # The attitude at the grid times (``labels.gyro_grid_attitude``): the label attitude at the
+    # last scan stamp carried on by the bias-corrected gyro to the grid time, instead of
+    # interpolated between the scan stamps, which loses the rotation between them that the gyro
+    # saw (over rocks, 0.017 rad/s of yaw-rate error with the true poses; BENCHMARKS.md "Field
+    # classes"; on a flat clearing 0.0004 rad/s worse).
+    gyro_grid_attitude: bool = True
 
 
 @dataclass(frozen=True)

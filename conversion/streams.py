@@ -31,8 +31,9 @@ class Imu:
     ``t`` (K,) s; ``acc`` (K, 3) specific force (m/s^2) and ``gyro`` (K, 3) rate (rad/s),
     both rotated into base; ``orientation`` (K, 4) the messages' own estimate of the IMU's
     attitude (w, x, y, z, IMU frame in a gravity-aligned frame, as recorded); ``R_base_imu``
-    (3, 3) the mounting rotation, for that estimate. Samples with non-finite values are kept
-    (the IMU feature marks their frames unavailable).
+    (3, 3) the mounting rotation, for that estimate; ``p_base_imu`` (3,) m the IMU's position
+    in base (its lever arm: ``acc`` is the force at that point, not at the base origin).
+    Samples with non-finite values are kept (the IMU feature marks their frames unavailable).
     """
 
     t: np.ndarray
@@ -40,6 +41,7 @@ class Imu:
     gyro: np.ndarray
     orientation: np.ndarray
     R_base_imu: np.ndarray
+    p_base_imu: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     @classmethod
     def in_base(cls, rows: np.ndarray, T_base_imu: np.ndarray) -> Imu:
@@ -47,7 +49,8 @@ class Imu:
         R_base_imu = T_base_imu[:3, :3]
         acc_base = rows[:, 1:4] @ R_base_imu.T
         gyro_base = rows[:, 4:7] @ R_base_imu.T
-        return cls(rows[:, 0], acc_base, gyro_base, rows[:, 7:11], R_base_imu)
+        p_base_imu = np.array(T_base_imu[:3, 3], dtype=np.float64)
+        return cls(rows[:, 0], acc_base, gyro_base, rows[:, 7:11], R_base_imu, p_base_imu)
 
 
 @dataclass

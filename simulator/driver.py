@@ -1,8 +1,10 @@
 """A teleoperation-like driver: what a human with a joystick would command the robot.
 
 Behaviours (each held for a few seconds, then another is drawn): cruise, curve, turn in place,
-stop, short reverse. The stick is rate-limited (ramps), noisy and has a dead band. Two overrides
-act on the true state: steer around trunks ahead, and steer back when near the site border.
+stop, short reverse; a site may change how often each is drawn (``behaviour_weights``) and how
+long a stop lasts (``stop_seconds``). The stick is rate-limited (ramps), noisy and has a dead
+band. Two overrides act on the true state: steer around trunks ahead, and steer back when near
+the site border.
 Commands are produced at ``CMD_RATE`` Hz (the ``/cmd_vel`` rate).
 """
 
@@ -20,7 +22,20 @@ LINEAR_RAMP = 0.8  # m/s^2, how fast the operator moves the stick
 ANGULAR_RAMP = 2.0  # rad/s^2
 
 BEHAVIOURS = ("cruise", "curve", "turn_in_place", "stop", "reverse")
-BEHAVIOUR_P = (0.45, 0.25, 0.12, 0.12, 0.06)
+BEHAVIOUR_P = (0.45, 0.25, 0.12, 0.12, 0.06)  # default probabilities of drawing each
+
+
+def behaviour_probabilities(weights: dict[str, float]) -> tuple[float, ...]:
+    """Probabilities of drawing each of ``BEHAVIOURS``: ``BEHAVIOUR_P`` with the weights a
+    site names (its ``behaviour_weights``) in place of the defaults, normalised to sum 1.
+    No weights: ``BEHAVIOUR_P`` itself (so a site without them drives exactly as before)."""
+    if not weights:
+        return BEHAVIOUR_P
+    raw = [float(weights.get(b, p)) for b, p in zip(BEHAVIOURS, BEHAVIOUR_P, strict=True)]
+    total = sum(raw)
+    if total <= 0:
+        raise ValueError(f"behaviour weights sum to {total}, need > 0")
+    return tuple(w / total for w in raw)
 
 
 class TeleopDriver:
@@ -32,6 +47,8 @@ class TeleopDriver:
         site = world.site
         self.cruise = site.cruise_speed
         self.turn = site.turn_rate
+        self.behaviour_p = behaviour_probabilities(site.behaviour_weights)
+        self.stop_seconds = site.stop_seconds  # (min, max) s a stop is held
         self.v = 0.0
         self.w = 0.0
         self.goal = (0.0, 0.0)
@@ -52,7 +69,7 @@ class TeleopDriver:
 
     def _draw(self, t: float) -> None:
         rng = self.rng
-        b = BEHAVIOURS[rng.choice(len(BEHAVIOURS), p=BEHAVIOUR_P)]
+        b = BEHAVIOURS[rng.choice(len(BEHAVIOURS), p=self.behaviour_p)]
         sign = 1.0 if rng.random() < 0.5 else -1.0
         if b == "cruise":
             goal, dur = (rng.uniform(*self.cruise), rng.normal(0.0, 0.12 * self.turn)), (3, 10)
@@ -62,7 +79,7 @@ class TeleopDriver:
         elif b == "turn_in_place":
             goal, dur = (0.0, sign * rng.uniform(0.5, 1.0) * self.turn), (1.5, 4)
         elif b == "stop":
-            goal, dur = (0.0, 0.0), (0.5, 2.5)
+            goal, dur = (0.0, 0.0), self.stop_seconds
         else:
             goal, dur = (-rng.uniform(0.2, 0.4), 0.0), (1.0, 2.0)
         self.behaviour, self.goal = b, goal

@@ -65,6 +65,11 @@ class SiteConfig:
     # Driver: cruise speed range (m/s), turn rate scale (rad/s).
     cruise_speed: tuple[float, float] = (0.5, 1.0)
     turn_rate: float = 0.8
+    # Driver behaviours (``driver.BEHAVIOURS``): relative weights of those named, the others
+    # keeping their default weight (``driver.BEHAVIOUR_P``); empty: the defaults. And how long
+    # a stop is held (s, drawn uniformly). The defaults leave existing sites' drives unchanged.
+    behaviour_weights: dict[str, float] = field(default_factory=dict)
+    stop_seconds: tuple[float, float] = (0.5, 2.5)
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "<dict>") -> SiteConfig:
@@ -77,7 +82,13 @@ class SiteConfig:
         if "name" not in data:
             raise InputError(f"{source}: a site needs a 'name'")
         kwargs = dict(data)
-        for key in ("trunk_radius_m", "rock_radius_m", "branch_length_m", "branch_radius_m"):
+        for key in (
+            "trunk_radius_m",
+            "rock_radius_m",
+            "branch_length_m",
+            "branch_radius_m",
+            "stop_seconds",
+        ):
             if key in kwargs:
                 kwargs[key] = tuple(float(v) for v in kwargs[key])
         if "stripe_order" in kwargs:
@@ -88,6 +99,23 @@ class SiteConfig:
                 raise InputError(
                     f"{source}: unknown terrain class {name!r}; known: {', '.join(T.TERRAIN_NAMES)}"
                 )
+        # the driver imports this module
+        from forestdata.simulator.driver import BEHAVIOURS, behaviour_probabilities
+
+        for name, weight in site.behaviour_weights.items():
+            if name not in BEHAVIOURS:
+                raise InputError(
+                    f"{source}: unknown driver behaviour {name!r}; known: {', '.join(BEHAVIOURS)}"
+                )
+            if not weight >= 0:
+                raise InputError(f"{source}: behaviour weight of {name!r} must be >= 0")
+        try:
+            behaviour_probabilities(site.behaviour_weights)
+        except ValueError as err:
+            raise InputError(f"{source}: {err}") from err
+        lo, hi = site.stop_seconds
+        if not 0 < lo <= hi:
+            raise InputError(f"{source}: stop_seconds must be [min, max] with 0 < min <= max")
         if site.layout not in ("patches", "stripes"):
             raise InputError(
                 f"{source}: layout must be 'patches' or 'stripes', not {site.layout!r}"

@@ -300,17 +300,27 @@ def _convert_gap(bag: Path, work: Path, refine: bool, **odometry) -> Path:
     return process_trajectory(traj, profile, work, "maple-grove", "t", options)
 
 
-def _check_gap_episode(folder: Path, segments: int) -> None:
+def _check_gap_episode(
+    folder: Path,
+    segments: int,
+    prediction: str = "rotation: imu, translation: wheel",
+    reacquisition: str | None = None,
+) -> None:
     """One lidar gap over ``GAP``: the poses invalid exactly over it, the segment index
     ``segments - 1`` after it, and the labels from the second scan after it as accurate as
-    the label targets (forward velocity 0.03 m/s, yaw rate 0.02 rad/s RMSE against truth)."""
+    the label targets (forward velocity 0.03 m/s, yaw rate 0.02 rad/s RMSE against truth).
+    ``prediction``: what predicted the motion across the gap; ``reacquisition``: how the first
+    scan after it was placed (default: ``registered`` when bridged, else ``new_segment``)."""
     from forestdata.geometry import yaw_rate
 
     meta = read_meta(folder)
     (gap,) = meta["quality"]["lidar_gaps"]
     assert abs(gap["seconds"] - (GAP[1] - GAP[0])) < 0.25, gap
     assert gap["outcome"] == ("bridged" if segments == 1 else "new_segment"), gap
-    assert gap["prediction"] == "rotation: imu, translation: wheel"
+    assert gap["prediction"] == prediction, gap
+    if reacquisition is None:
+        reacquisition = "registered" if segments == 1 else "new_segment"
+    assert gap["reacquisition"] == reacquisition, gap
 
     def load(key):
         return np.load(feature_path(folder, key))
