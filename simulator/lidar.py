@@ -20,6 +20,7 @@ hour of the packet's first firing), then the factory bytes 0x37 (strongest retur
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -131,12 +132,18 @@ def firing_directions(azimuth_centideg: np.ndarray) -> np.ndarray:
 
     Laser ``j`` is fired ``j * SINGLE_FIRING`` after the block azimuth was read; the sensor has
     turned ``DEG_PER_S * j * SINGLE_FIRING`` degrees by then (as the decoder interpolates)."""
-    az = np.radians(
-        azimuth_centideg[:, None] / 100.0 + DEG_PER_S * SINGLE_FIRING * np.arange(N_LASERS)[None, :]
-    )
+    # cos / sin of (block azimuth + laser delay) by the angle-addition formulas: F + 32 angles
+    # instead of F x 32
+    col = np.radians(np.asarray(azimuth_centideg, dtype=np.float64) / 100.0)[:, None]
+    lag = np.radians(DEG_PER_S * SINGLE_FIRING * np.arange(N_LASERS))[None, :]
+    cos_col, sin_col, cos_lag, sin_lag = np.cos(col), np.sin(col), np.cos(lag), np.sin(lag)
     el = np.radians(ELEVATION_DEG)[None, :]
     ce = np.cos(el)
-    return np.stack([ce * np.cos(az), -ce * np.sin(az), np.broadcast_to(np.sin(el), az.shape)], -1)
+    out = np.empty((len(col), N_LASERS, 3))
+    out[..., 0] = ce * (cos_col * cos_lag - sin_col * sin_lag)  # ce cos(az)
+    out[..., 1] = -ce * (sin_col * cos_lag + cos_col * sin_lag)  # -ce sin(az)
+    out[..., 2] = np.sin(el)
+    return out
 
 
 def firing_offsets(azimuth_centideg: np.ndarray) -> np.ndarray:
@@ -144,6 +151,28 @@ def firing_offsets(azimuth_centideg: np.ndarray) -> np.ndarray:
     off = np.zeros((len(azimuth_centideg), N_LASERS, 3))
     off[..., 2] = VERT_OFFSET[None, :]
     return off
+
+
+_GROUND_LOOKS: dict[int, tuple[weakref.ref, np.ndarray, np.ndarray]] = {}
+
+
+def ground_looks(world: World) -> tuple[np.ndarray, np.ndarray]:
+    """Per grid cell (flat, ``World.cell_index``): the material a return from the ground there
+    reports (int16: terrain class, or 10 + obstacle) and its reflectivity before the incidence
+    term (float32: the class's or the obstacle's, times ``1 + 0.3 texture``). Built once per
+    world and cached per process while the world lives."""
+    key = id(world)
+    cached = _GROUND_LOOKS.get(key)
+    if cached is not None and cached[0]() is world:
+        return cached[1], cached[2]
+    cls, ob = world.terrain.ravel(), world.obstacle.ravel()
+    material = np.where(ob > 0, 10 + ob.astype(np.int16), cls).astype(np.int16)
+    reflectivity = np.where(ob > 0, T.OBSTACLE_REFLECTIVITY[ob], T.REFLECTIVITY[cls]) * (
+        1.0 + 0.3 * world.texture.ravel()
+    )
+    ref = weakref.ref(world, lambda _, key=key: _GROUND_LOOKS.pop(key, None))
+    _GROUND_LOOKS[key] = (ref, material, reflectivity)
+    return material, reflectivity
 
 
 def cast_scan(
@@ -171,11 +200,14 @@ def cast_scan(
     cols = np.arange(0, FIRINGS_PER_SCAN, max(1, settings.column_step))
     dirs_s = firing_directions(azimuth[cols])  # (C, 32, 3) sensor frame
     base_p, base_r = traj.interp(t_firing[cols])
-    sp, sr = sensor_pose(base_p, base_r, VELODYNE)
-    srt = np.ascontiguousarray(sr.transpose(0, 2, 1))
-    dirs_w = np.matmul(dirs_s, srt).reshape(-1, 3)
-    offs = np.matmul(firing_offsets(azimuth[cols]), srt)
-    orig_w = (sp[:, None, :] + offs).reshape(-1, 3)
+    sp, sr = sensor_pose(base_p, base_r, VELODYNE)  # (C, 3), (C, 3, 3) sensor -> world
+    # row vectors times (sr^T; sp): world directions, and laser origins (0, 0, VERT_OFFSET, 1)
+    # in homogeneous sensor coordinates (batched matmuls: far cheaper than broadcasting)
+    to_world = np.concatenate([sr.transpose(0, 2, 1), sp[:, None, :]], axis=1)  # (C, 4, 3)
+    dirs_w = np.matmul(dirs_s, to_world[:, :3]).reshape(-1, 3)
+    offsets = np.zeros((N_LASERS, 4))
+    offsets[:, 2], offsets[:, 3] = VERT_OFFSET, 1.0
+    orig_w = np.matmul(offsets, to_world).reshape(-1, 3)
     hits = raycast.cast(world, orig_w, dirs_w, settings.min_range, settings.max_range)
 
     dist = hits.distance.copy()
@@ -184,26 +216,25 @@ def cast_scan(
     mat = np.full(len(dist), -1, dtype=np.int16)
     refl = np.zeros(len(dist), dtype=np.float32)
     cos_inc = np.ones(len(dist), dtype=np.float32)
-    g = ok & (hits.kind == raycast.GROUND)
-    if g.any():
+    g = np.flatnonzero(ok & (hits.kind == raycast.GROUND))
+    if len(g):
         px, py = hits.points[g, 0], hits.points[g, 1]
-        cls = world.terrain_at(px, py)
-        ob = world.obstacle_at(px, py)
-        mat[g] = np.where(ob > 0, 10 + ob, cls)
-        tex = world.texture.ravel()[world.cell_index(px, py)]
-        refl[g] = np.where(ob > 0, T.OBSTACLE_REFLECTIVITY[ob], T.REFLECTIVITY[cls]) * (
-            1.0 + 0.3 * tex
-        )
-        nrm = world.normal_at(px, py)
-        cos_inc[g] = np.abs((nrm * dirs_w[g]).sum(axis=1))
-    tk = ok & (hits.kind == raycast.TRUNK)
-    if tk.any():
+        cell = world.cell_index(px, py)
+        cell_material, cell_reflectivity = ground_looks(world)
+        mat[g] = cell_material[cell]
+        refl[g] = cell_reflectivity[cell]
+        # |normal . direction| with the normal (-dh/dx, -dh/dy, 1) / norm of World.normal_at
+        gx, gy = world.grad_x.ravel()[cell], world.grad_y.ravel()[cell]
+        dx, dy, dz = dirs_w[g, 0], dirs_w[g, 1], dirs_w[g, 2]
+        cos_inc[g] = np.abs(dz - gx * dx - gy * dy) / np.sqrt(gx * gx + gy * gy + 1.0)
+    tk = np.flatnonzero(ok & (hits.kind == raycast.TRUNK))
+    if len(tk):
         mat[tk] = 20
         refl[tk] = T.TRUNK_REFLECTIVITY
-        c = world.trunks[hits.trunk[tk], :2]
-        radial = hits.points[tk, :2] - c
-        radial /= np.linalg.norm(radial, axis=1, keepdims=True)
-        cos_inc[tk] = np.abs((radial * dirs_w[tk, :2]).sum(axis=1))
+        # |radial . direction| in the horizontal plane (radial: unit, from the trunk's axis)
+        rx = hits.points[tk, 0] - world.trunks[hits.trunk[tk], 0]
+        ry = hits.points[tk, 1] - world.trunks[hits.trunk[tk], 1]
+        cos_inc[tk] = np.abs(rx * dirs_w[tk, 0] + ry * dirs_w[tk, 1]) / np.hypot(rx, ry)
     noisy = (
         dist + rng.normal(0.0, settings.range_noise, len(dist)) if settings.range_noise else dist
     )

@@ -357,3 +357,140 @@ def test_raycast_against_a_trunk_closed_form(maple):
         assert hits.distance[0] == pytest.approx(5.0 - tr, abs=1e-6)
     else:  # something else stands in between
         assert hits.distance[0] < 5.0 - tr
+
+
+def _clear_spot(world) -> tuple[float, float]:
+    """A point of the site at least 3 m from every trunk."""
+    for x in np.arange(20.0, 40.0, 0.5):
+        for y in np.arange(20.0, 40.0, 0.5):
+            gap = np.hypot(world.trunks[:, 0] - x, world.trunks[:, 1] - y) - world.trunks[:, 2]
+            if gap.min() > 3.0:
+                return float(x), float(y)
+    raise AssertionError("no clear spot")
+
+
+def _lone_trunk(world) -> int:
+    """A trunk inside the site with no other trunk within 5 m."""
+    xy = world.trunks[:, :2]
+    for j in range(len(xy)):
+        others = np.delete(np.hypot(*(xy - xy[j]).T), j)
+        if others.min() > 5.0 and (10.0 < xy[j]).all() and (xy[j] < world.size - 10.0).all():
+            return j
+    raise AssertionError("no lone trunk")
+
+
+def _scan_rays(world, traj, k):
+    """World origins and unit directions (N, 3) of every firing of lidar turn ``k``, as
+    ``lidar.cast_scan`` casts them (full resolution)."""
+    f = np.arange(k * L.FIRINGS_PER_SCAN, (k + 1) * L.FIRINGS_PER_SCAN)
+    t = f * L.FIRING_CYCLE
+    az = (np.round((L.DEG_PER_S * t % 360.0) * 100.0).astype(np.int64) % 36000).astype(np.uint16)
+    bp, br = traj.interp(t)
+    sp, sr = sensor_pose(bp, br, VELODYNE)
+    srt = np.ascontiguousarray(sr.transpose(0, 2, 1))
+    dirs = np.matmul(L.firing_directions(az), srt).reshape(-1, 3)
+    origins = (sp[:, None, :] + np.matmul(L.firing_offsets(az), srt)).reshape(-1, 3)
+    return origins, dirs
+
+
+def test_mesh_cast_agrees_with_the_analytic_cast(maple):
+    """The Embree caster against the former one on real lidar turns: the same surface for all
+    but a few grazing rays, ground ranges within millimetres for most rays, trunks exact."""
+    _, world = maple
+    traj = simulate_drive(world, 3.0, seed=0, index=0)
+    new, old = [], []
+    for k in (2, 12, 22):
+        o, d = _scan_rays(world, traj, k)
+        new.append(raycast.cast(world, o, d, 1.0, 70.0))
+        old.append(raycast.cast_analytic(world, o, d, 1.0, 70.0))
+    kind_new = np.concatenate([h.kind for h in new])
+    kind_old = np.concatenate([h.kind for h in old])
+    dist_new = np.concatenate([h.distance for h in new])
+    dist_old = np.concatenate([h.distance for h in old])
+    assert (kind_new == kind_old).mean() > 0.99
+    ground = (kind_new == raycast.GROUND) & (kind_old == raycast.GROUND)
+    diff = np.abs(dist_new[ground] - dist_old[ground])
+    # the former caster misses the first crossing of some grazing rays (the tail)
+    assert np.median(diff) < 0.001 and np.quantile(diff, 0.9) < 0.01
+    trunk = (kind_new == raycast.TRUNK) & (kind_old == raycast.TRUNK)
+    assert trunk.sum() > 1000
+    trunk_new = np.concatenate([h.trunk for h in new])[trunk]
+    trunk_old = np.concatenate([h.trunk for h in old])[trunk]
+    np.testing.assert_array_equal(trunk_new, trunk_old)
+    np.testing.assert_allclose(dist_new[trunk], dist_old[trunk], rtol=0, atol=1e-9)
+
+
+def test_mesh_cast_ground_points_lie_on_the_heightfield(maple):
+    """Ground hits of a lidar turn against ``World.height_at`` (what the robot drives on)."""
+    _, world = maple
+    err = raycast.mesh_height_error(world)
+    # the mesh leaves the bilinear patches only inside cells, by millimetres except at rims
+    assert np.quantile(err, 0.99) < 0.003 and err.max() < 0.1
+    traj = simulate_drive(world, 2.0, seed=1, index=1)
+    o, d = _scan_rays(world, traj, 5)
+    hits = raycast.cast(world, o, d, 1.0, 70.0)
+    g = hits.kind == raycast.GROUND
+    assert g.sum() > 30_000
+    p = hits.points[g]
+    dz = np.abs(p[:, 2] - world.height_at(p[:, 0], p[:, 1]))
+    assert np.median(dz) < 0.001 and np.quantile(dz, 0.99) < 0.01
+    # the points are the rays' origins plus distance along them
+    np.testing.assert_allclose(hits.distance[g], np.linalg.norm(p - o[g], axis=1), atol=1e-9)
+
+
+def test_mesh_cast_no_hits_ranges_and_edges(maple):
+    """Sky, ``t_min`` / ``t_max``, a ray from under the ground, and the skirt outside the grid."""
+    _, world = maple
+    x, y = _clear_spot(world)
+    h = float(world.height_at(x, y))
+    o = np.array(
+        [
+            [x, y, h + 1.0],  # straight up: sky
+            [x, y, h + 1.0],  # straight down: ground 1 m below
+            [x, y, h + 1.0],  # down, but the ground is before t_min
+            [x, y, h + 30.0],  # down, the ground beyond t_max
+            [x, y, h - 0.5],  # from below the ground (crossed it before t_min): no hit
+            [-5.0, -5.0, 50.0],  # outside the grid: the skirt continues the corner height
+        ]
+    )
+    d = np.array([[0, 0, 1.0], [0, 0, -1.0], [0, 0, -1.0], [0, 0, -1.0], [0, 0, 1.0], [0, 0, -1]])
+    t_min = np.array([0.1, 0.1, 1.5, 0.1, 0.1, 0.1])
+    t_max = np.array([20.0, 20.0, 20.0, 20.0, 20.0, 60.0])
+    hits = [raycast.cast(world, o[i : i + 1], d[i : i + 1], t_min[i], t_max[i]) for i in range(6)]
+    kinds = [int(hh.kind[0]) for hh in hits]
+    N, G = raycast.NO_HIT, raycast.GROUND
+    assert kinds == [N, G, N, N, N, G]
+    # the mesh stands at most mesh_height_error above / below the bilinear heights
+    bound = float(raycast.mesh_height_error(world).max()) + 1e-4
+    assert hits[1].distance[0] == pytest.approx(1.0, abs=bound)
+    assert hits[5].distance[0] == pytest.approx(50.0 - float(world.height[0, 0]), abs=1e-4)
+    for hh in (hits[0], hits[2], hits[3], hits[4]):
+        assert np.isinf(hh.distance[0]) and hh.trunk[0] == -1 and np.isnan(hh.points[0]).all()
+
+
+def test_mesh_cast_trunks_from_every_side_and_past_the_prism_corners(maple):
+    """Horizontal rays at a lone trunk from 64 sides hit its cylinder exactly; rays through
+    the corners of its prism (outside the cylinder) go on past it."""
+    _, world = maple
+    j = _lone_trunk(world)
+    tx, ty, tr = world.trunks[j]
+    h = float(world.height_at(tx, ty))
+    ang = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+    o = np.stack([tx - 4 * np.cos(ang), ty - 4 * np.sin(ang), np.full(64, h + 1.2)], axis=1)
+    d = np.stack([np.cos(ang), np.sin(ang), np.zeros(64)], axis=1)
+    hits = raycast.cast(world, o, d, 0.1, 30.0)
+    on_j = (hits.kind == raycast.TRUNK) & (hits.trunk == j)
+    assert on_j.all()
+    np.testing.assert_allclose(hits.distance[on_j], 4.0 - tr, atol=1e-9)
+    # rays through the prism's corners, between it and the cylinder: they miss the trunk
+    corner = 2 * np.pi * np.arange(raycast.TRUNK_SIDES) / raycast.TRUNK_SIDES
+    r_corner = tr / np.cos(np.pi / raycast.TRUNK_SIDES)
+    pass_at = 0.5 * (tr + r_corner)  # closest approach to the axis
+    side = np.stack([-np.sin(corner), np.cos(corner)], axis=1)  # unit, across the corner
+    centre = np.array([tx, ty])
+    through = centre + pass_at * np.stack([np.cos(corner), np.sin(corner)], axis=1)
+    o = np.concatenate([through - 3 * side, np.full((len(corner), 1), h + 1.2)], axis=1)
+    d = np.concatenate([side, np.zeros((len(corner), 1))], axis=1)
+    hits = raycast.cast(world, o, d, 0.1, 30.0)
+    assert not ((hits.kind == raycast.TRUNK) & (hits.trunk == j)).any()
+    assert raycast.scene(world) is raycast.scene(world)  # built once per world
