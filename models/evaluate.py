@@ -143,17 +143,15 @@ def applicable(predictor, condition: tuple[str, ...]) -> bool:
 
 def get_predictor(name: str, folder: Path | None = None, device: str = "auto"):
     """A baseline by name, or the trained model in ``folder``."""
-    from forestdata.models.zoo import baseline, get_entry
+    from forestdata.models.zoo import REGRESSION_KINDS, baseline, get_entry, regression_class
 
     entry = get_entry(name)
     if not entry.learned:
         return baseline(name)
     if folder is None:
         raise InputError(f"{name} is a learned model: give its trained folder")
-    if entry.kind == "ridge":
-        from forestdata.models.ridge import RidgeModel
-
-        return RidgeModel.load(folder)
+    if entry.kind in REGRESSION_KINDS:
+        return regression_class(entry.kind).load(folder)
     from forestdata.models.predictor import load_model
 
     return load_model(folder, device)
@@ -176,7 +174,9 @@ def evaluate_predictor(
     conditions = conditions or CONDITIONS
     horizons = horizons or HORIZONS
     out: dict[str, dict[str, Any]] = {}
-    windows = {e: episode_window(ds, e) for e in episodes}
+    # a predictor that reads more than the loader's window (the gbm-truth oracle: truth.*)
+    extras = getattr(predictor, "window_extras", None)
+    windows = {e: {**episode_window(ds, e), **(extras(ds, e) if extras else {})} for e in episodes}
     terrain = {e: ds.arrays(e).get("truth.terrain") for e in episodes}
     split = all(t is not None for t in terrain.values())
     kept = {c: cond for c, cond in conditions.items() if applicable(predictor, cond)}

@@ -29,6 +29,9 @@ per-episode sums (``[1, X, Y]^T [1, X, Y]``) so the training set never has to be
 Rows with any unavailable target frame (linear or angular velocity) are dropped. ``lam`` is
 picked per regression by leave-one-episode-out validation (mean squared residual) over
 ``n_rows * {1e-5 .. 1}``, or ``n_rows / 1000`` with a single training episode, unless given.
+
+The rows (``training_starts``, ``design_matrix``, ``targets``) and the prediction from a
+residual (``command_plus_residual``) are shared with the nonlinear ``gbm`` (``models/gbm.py``).
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ LAM_GRID = 10.0 ** np.arange(-5, 1)  # times the number of rows
 _REGIONS = ("all", "front", "back", "left", "right", "centre")
 
 
-def _rates(q: np.ndarray) -> np.ndarray:
+def rates(q: np.ndarray) -> np.ndarray:
     """Roll, pitch, yaw rates (rad/s) of relative-rotation quaternions ``(..., 4)`` over DT."""
     q = q * np.where(q[..., :1] < 0, -1.0, 1.0)
     return 2.0 * np.arctan2(q[..., 1:], q[..., :1]) / DT
@@ -131,7 +134,7 @@ def features(window: dict, starts: np.ndarray, horizon: int, groups: tuple[str, 
             out[g] = x.reshape(len(t), 2 * HISTORY)
         elif g in PROPRIO:
             x = window[g].double().numpy()
-            x = _rates(x) if g == "angular_velocity" else x
+            x = rates(x) if g == "angular_velocity" else x
             x, valid = _history(x, avail[:, MODALITY_NAMES.index(g)], hist)
             out[g] = np.concatenate([x.reshape(len(t), 3 * HISTORY), valid.mean(1)[:, None]], 1)
         elif g in ("lidar", "camera"):
@@ -145,13 +148,20 @@ def features(window: dict, starts: np.ndarray, horizon: int, groups: tuple[str, 
     return out
 
 
+def design_matrix(
+    window: dict, starts: np.ndarray, horizon: int, groups: tuple[str, ...]
+) -> np.ndarray:
+    """The ``features`` groups side by side, ``(S, d)`` float64, in ``feature_names`` order."""
+    return np.concatenate(list(features(window, starts, horizon, groups).values()), 1)
+
+
 def targets(window: dict, starts: np.ndarray, horizon: int) -> tuple[np.ndarray, np.ndarray]:
     """Residuals ``(S, H*3)`` of frames ``t+1..t+H`` against the commands, and the rows whose
     target frames all have both velocity features available ``(S,)``."""
     t = np.asarray(starts, dtype=np.int64)[:, None] + np.arange(horizon)
     act = window["action"].double().numpy()[t]
     lin = window["linear_velocity"].double().numpy()[t + 1]
-    yaw = _rates(window["angular_velocity"].double().numpy()[t + 1])[..., 2]
+    yaw = rates(window["angular_velocity"].double().numpy()[t + 1])[..., 2]
     res = np.stack([lin[..., 0] - act[..., 0], lin[..., 1], yaw - act[..., 1]], -1)
     avail = window["available"].bool().numpy()[t + 1]
     ok = avail[..., MODALITY_NAMES.index("linear_velocity")]
@@ -187,13 +197,34 @@ def _sse(gram: np.ndarray, nx: int, fit: dict[str, np.ndarray]) -> float:
     return float(np.trace(w.T @ gram @ w))
 
 
+def training_starts(n_frames: int, horizon: int, stride: int = 1) -> np.ndarray:
+    """The training start frames of an episode of ``n_frames``: every ``stride``-th ``t`` with
+    ``t+H`` inside the episode (``targets`` says which of them have all their target frames)."""
+    return np.arange(0, n_frames - horizon, stride)
+
+
 def _rows(window: dict, horizon: int, stride: int, groups: tuple[str, ...]) -> np.ndarray:
-    """``Z = [1, X, Y]`` of one episode's training rows (every ``stride``-th start with ``t+H``
-    inside the episode and all its target frames available), X all ``groups`` + commands."""
-    starts = np.arange(0, len(window["action"]) - horizon, stride)
+    """``Z = [1, X, Y]`` of one episode's training rows (``training_starts`` with all their
+    target frames available), X all ``groups`` + commands."""
+    starts = training_starts(len(window["action"]), horizon, stride)
     feats = features(window, starts, horizon, groups)
     y, ok = targets(window, starts, horizon)
     return np.concatenate([np.ones((len(y), 1)), *feats.values(), y], 1)[ok]
+
+
+def command_plus_residual(
+    window: dict, starts: np.ndarray, horizon: int, residual: np.ndarray
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The prediction of a residual model: velocities ``(S, H, 3)`` (m/s, base frame) and
+    rotations ``(S, H, 4)`` of frames ``t+1..t+H`` from the commands ``a_t..a_{t+H-1}`` plus
+    ``residual`` ``(S, H*3)`` in the layout of ``targets`` (forward, lateral, yaw rate)."""
+    res = np.asarray(residual, dtype=np.float64).reshape(-1, horizon, 3)
+    act = window["action"].double().numpy()[np.asarray(starts)[:, None] + np.arange(horizon)]
+    lin = np.zeros((len(res), horizon, 3))
+    lin[..., 0] = act[..., 0] + res[..., 0]
+    lin[..., 1] = res[..., 1]
+    yaw_rate = torch.as_tensor(act[..., 1] + res[..., 2], dtype=torch.float32)
+    return torch.as_tensor(lin, dtype=torch.float32), yaw_quaternion(yaw_rate * DT)
 
 
 def _columns(horizon: int, all_groups: tuple[str, ...], groups: tuple[str, ...]) -> np.ndarray:
@@ -299,6 +330,13 @@ class RidgeModel:
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Velocities ``(S, H, 3)`` and rotations ``(S, H, 4)`` of frames ``t+1..t+H`` from the
         regression of ``set(condition) & self.modalities`` for this horizon."""
+        res = self.residual(window, condition, starts, horizon)
+        return command_plus_residual(window, starts, horizon, res)
+
+    def residual(
+        self, window: dict, condition: tuple[str, ...], starts: np.ndarray, horizon: int
+    ) -> np.ndarray:
+        """The predicted residual ``(S, H*3)`` (the layout of ``targets``) at the starts."""
         if horizon not in self.horizons:
             raise InputError(f"ridge: not fitted for horizon {horizon} (fitted: {self.horizons})")
         sub = frozenset(set(condition) & set(self.modalities))
@@ -308,14 +346,8 @@ class RidgeModel:
                 f"ridge: no fit for modalities {sorted(sub)} (fitted: {list(self.fits)})"
             )
         f = self.fits[key]
-        x = np.concatenate(list(features(window, starts, horizon, groups_for(sub)).values()), 1)
-        res = (f["bias"] + ((x - f["mean"]) / f["std"]) @ f["weight"]).reshape(-1, horizon, 3)
-        act = window["action"].double().numpy()[np.asarray(starts)[:, None] + np.arange(horizon)]
-        lin = np.zeros((len(res), horizon, 3))
-        lin[..., 0] = act[..., 0] + res[..., 0]
-        lin[..., 1] = res[..., 1]
-        yaw_rate = torch.as_tensor(act[..., 1] + res[..., 2], dtype=torch.float32)
-        return torch.as_tensor(lin, dtype=torch.float32), yaw_quaternion(yaw_rate * DT)
+        x = design_matrix(window, starts, horizon, groups_for(sub))
+        return f["bias"] + ((x - f["mean"]) / f["std"]) @ f["weight"]
 
     def save(self, folder: Path) -> Path:
         """Write ``folder/ridge.npz`` (the fits) and ``folder/ridge.json``, each atomically."""

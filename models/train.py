@@ -49,7 +49,7 @@ from forestdata.models.predictor import (
     save_weights,
 )
 from forestdata.models.rssm import MRSSM
-from forestdata.models.zoo import get_entry
+from forestdata.models.zoo import REGRESSION_KINDS, get_entry, regression_class
 
 from forestdata.card import template
 from forestdata.errors import InputError
@@ -306,17 +306,16 @@ def fit_ridge(
     exclude_trajectories: list[str] | None = None,
     sites: list[str] | None = None,
 ) -> Path:
-    """Fit the closed-form ``ridge`` entry on the selected episodes of ``data_root`` (a dataset
-    root, or a loaded ``ForestDataset``); write ``out_dir`` with its coefficients and
-    ``meta.json`` (written last: its presence marks a finished fit)."""
-    from forestdata.models.ridge import RidgeModel
-
+    """Fit a regression entry (``ridge``, ``gbm``: ``REGRESSION_KINDS``) on the selected
+    episodes of ``data_root`` (a dataset root, or a loaded ``ForestDataset``); write ``out_dir``
+    with its fit and ``meta.json`` (written last: its presence marks a finished fit)."""
+    entry = get_entry(model_name)
     ds, out = _loaded(data_root), Path(out_dir)
     episodes = ds.select(sites=sites, exclude_trajectories=exclude_trajectories)
     if not episodes:
         raise InputError(f"{ds.root}: no training episodes left after the selection")
     t0 = time.perf_counter()
-    model = RidgeModel.fit(ds, episodes)
+    model = regression_class(entry.kind).fit(ds, episodes, **entry.settings)
     out.mkdir(parents=True, exist_ok=True)
     model.save(out)
     meta = {
@@ -364,7 +363,7 @@ def train(
         raise InputError(
             f"{model_name!r} is a baseline with nothing to train; evaluate it directly"
         )
-    if entry.kind == "ridge":
+    if entry.kind in REGRESSION_KINDS:
         return fit_ridge(model_name, data_root, out_dir, exclude_trajectories, sites)
     out = Path(out_dir)
     ckpt_path = out / CHECKPOINT_FILE

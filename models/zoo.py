@@ -14,13 +14,20 @@ from forestdata.errors import UnknownNameError
 class ZooEntry:
     """``learned``: fitted on training trajectories (per LOO fold). ``kind``: ``rssm`` (the one
     ``MRSSM`` class, configured by ``settings``), ``ridge`` (closed-form residual regression,
-    ``models/ridge.py``) or ``baseline`` (nothing to fit)."""
+    ``models/ridge.py``), ``gbm`` (gradient-boosted residual regression, ``models/gbm.py``,
+    configured by ``settings``) or ``baseline`` (nothing to fit)."""
 
     name: str
     description: str
     learned: bool
-    settings: dict[str, Any] = field(default_factory=dict)  # ModelConfig overrides
+    # rssm: ModelConfig / TrainConfig overrides; gbm: GBMSettings fields
+    settings: dict[str, Any] = field(default_factory=dict)
     kind: str = "rssm"
+
+
+#: Kinds fitted by ``regression_class(kind).fit(ds, episodes, **settings)`` (no training loop)
+#: and read back by its ``load(folder)``.
+REGRESSION_KINDS = ("ridge", "gbm")
 
 
 ZOO: dict[str, ZooEntry] = {
@@ -44,6 +51,21 @@ ZOO: dict[str, ZooEntry] = {
             "proprioception, heightmap and camera summaries (closed form, one fit per condition)",
             True,
             kind="ridge",
+        ),
+        ZooEntry(
+            "gbm",
+            "ceiling probe: ridge + gradient-boosted trees on what it leaves of the command's "
+            "residual, same features (one fit, all modalities)",
+            True,
+            kind="gbm",
+        ),
+        ZooEntry(
+            "gbm-truth",
+            "ORACLE for the ceiling only: gbm also fed the simulator's truth (terrain class, "
+            "slope, true velocity; future terrain and slope included); needs truth.*",
+            True,
+            {"truth": True},
+            kind="gbm",
         ),
         ZooEntry(
             "rssm-concat",
@@ -80,6 +102,19 @@ def baseline(name: str) -> ControlBaseline | ConstantVelocityBaseline:
     if name == "constant-velocity":
         return ConstantVelocityBaseline()
     raise UnknownNameError(f"{name!r} is not a baseline; baselines: control, constant-velocity")
+
+
+def regression_class(kind: str):
+    """The model class of a ``REGRESSION_KINDS`` entry (``RidgeModel``, ``GBMModel``)."""
+    if kind == "ridge":
+        from forestdata.models.ridge import RidgeModel
+
+        return RidgeModel
+    if kind == "gbm":
+        from forestdata.models.gbm import GBMModel
+
+        return GBMModel
+    raise UnknownNameError(f"{kind!r} is not a regression kind; those are {REGRESSION_KINDS}")
 
 
 def describe() -> str:

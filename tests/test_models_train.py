@@ -243,6 +243,8 @@ def test_baseline_and_concat_entries(toy_root, tmp_path):
         "control",
         "constant-velocity",
         "ridge",
+        "gbm",
+        "gbm-truth",
         "rssm-concat",
         "mrssm-mvae",
         "mrssm-newelbo",
