@@ -229,9 +229,15 @@ def test_lidar_on_its_own_clock_is_shifted_onto_the_imu_clock(tmp_path, clean):
     assert meta["num_frames"] == ref_meta["num_frames"]
     assert abs(meta["grid_start"] - ref_meta["grid_start"]) < 0.002
     assert_same_labels(folder, clean[1], np.arange(meta["num_frames"]))
-    for key in ("observation.lidar.heightmap", "observation.imu.linear_acceleration"):
-        a, b = np.load(feature_path(folder, key)), np.load(feature_path(clean[1], key))
-        np.testing.assert_allclose(a, b, atol=1e-4, err_msg=key)
+    a, b = (
+        np.load(feature_path(f, "observation.imu.linear_acceleration")) for f in (folder, clean[1])
+    )
+    np.testing.assert_allclose(a, b, atol=1e-4)
+    # the shift is estimated to about 0.1 ms, which moves the deskewed points by about 0.1 mm:
+    # the odd point crosses a cell border (the packets themselves are byte-identical), so a
+    # few heightmap cells differ (42 of 356352 values with the Embree caster)
+    a, b = (np.load(feature_path(f, "observation.lidar.heightmap")) for f in (folder, clean[1]))
+    assert np.mean(~np.isclose(a, b, rtol=0, atol=1e-4)) < 1e-3
     ok = np.load(feature_path(folder, "observation.available"))
     assert (
         ok.mean() > 0.9 and (ok == np.load(feature_path(clean[1], "observation.available"))).all()
