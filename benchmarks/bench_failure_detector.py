@@ -59,8 +59,8 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
     trajectory in ``bags`` converted into ``work`` (converted first if it is not there)."""
     from forestdata.conversion.bag import BagSet, find_trajectories
     from forestdata.conversion.labels import (
+        _label_trajectory_checked,
         label_frames,
-        label_trajectory,
         velocity_available,
     )
     from forestdata.conversion.odometry import scan_failures
@@ -70,7 +70,7 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
         process_trajectory,
     )
 
-    from forestdata.geometry import interpolate_poses, velocity_labels, yaw_rate
+    from forestdata.geometry import yaw_rate
     from forestdata.schema import DT, MODALITIES
 
     (traj,) = find_trajectories(bags)
@@ -90,16 +90,27 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
     true_forward = np.load(folder / "truth.velocity.linear.npy")[:, 0]
     true_yaw = yaw_rate(np.load(folder / "truth.velocity.angular.npy"), DT)
 
-    def label_error(label_poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-frame forward (m/s) and yaw-rate (rad/s) error of labels from these poses."""
-        linear, angular = velocity_labels(interpolate_poses(stamps, label_poses, grid), DT)
-        return linear[:, 0] - true_forward, yaw_rate(angular, DT) - true_yaw
+    cached = np.load(folder / "observation.available.npy")
+    lidar_ok = cached[:, MODALITIES.index("lidar")]
+    camera_ok = cached[:, MODALITIES.index("camera")]
+    segments = np.zeros(len(stamps), dtype=np.int64)
 
-    gated, _, rejected = label_trajectory(stamps, poses, imu.t, imu.gyro, imu.acc, profile.labels)
-    no_gate = dataclasses.replace(profile.labels, gate=1e9)
-    ungated, _, _ = label_trajectory(stamps, poses, imu.t, imu.gyro, imu.acc, no_gate)
-    errors = label_error(gated)
-    errors_ungated = label_error(ungated)
+    def labels(prof: Profile) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+        """The converter's labels of the cached lidar pass under ``prof`` (``label_frames``):
+        per-frame forward (m/s) and yaw-rate (rad/s) error, and the velocity flags."""
+        frames, available, _ = label_frames(
+            stamps, poses, segments, grid, streams, lidar_ok, camera_ok, prof
+        )
+        linear = frames["observation.velocity.linear"]
+        angular = frames["observation.velocity.angular"]
+        errors = (linear[:, 0] - true_forward, yaw_rate(angular, DT) - true_yaw)
+        return errors, available[:, MODALITIES.index("velocity_linear")]
+
+    errors, converter_kept = labels(profile)
+    no_gate = dataclasses.replace(profile, labels=dataclasses.replace(profile.labels, gate=1e9))
+    errors_ungated, _ = labels(no_gate)
+    # the scans the smoother's gate rejected: failed in the label trajectory, not by a rule
+    _, failed, _, _ = _label_trajectory_checked(stamps, poses, segments, imu, wheel, profile)
 
     def wrong(err: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         return (np.abs(err[0]) > WRONG * FORWARD_TARGET) | (np.abs(err[1]) > WRONG * YAW_TARGET)
@@ -110,7 +121,8 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
     masks = scan_failures(
         stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry
     )
-    masks["gate"] = rejected
+    masks["gate"] = failed & ~np.logical_or.reduce(list(masks.values()))
+    rejected = masks["gate"]
     out = {"frames": int(labellable.sum()), "reasons": {}}
     kept = labellable.copy()
     for name, mask in masks.items():
@@ -119,14 +131,7 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
         bad = wrong(errors_ungated if name == "gate" else errors)[flagged]
         out["reasons"][name] = {"flagged": int(flagged.sum()), "wrong": int(bad.sum())}
     # the converter's own labelling of the cached lidar pass, with the current code and profile
-    cached = np.load(folder / "observation.available.npy")
-    lidar_ok = cached[:, MODALITIES.index("lidar")]
-    camera_ok = cached[:, MODALITIES.index("camera")]
-    segments = np.zeros(len(stamps), dtype=np.int64)
-    _, available, _ = label_frames(
-        stamps, poses, segments, grid, streams, lidar_ok, camera_ok, profile
-    )
-    if not np.array_equal(kept, available[:, MODALITIES.index("velocity_linear")]):
+    if not np.array_equal(kept, converter_kept):
         raise SystemExit(f"{folder}: the kept frames differ from label_frames'")
     out["kept"] = int(kept.sum())
     by_gate = labellable & ~velocity_available(stamps, rejected, grid, timeout)

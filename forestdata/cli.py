@@ -100,7 +100,15 @@ app.command("push")(models_cli.push)
 def demo(
     out: Path = typer.Option(Path("demo-output"), "--out", help="Output folder (resumable)."),
     site: str = typer.Option("maple-grove", "--site", help="Simulated site preset."),
-    trajectories: int = typer.Option(4, "--trajectories", help="Trajectories (= LOO folds)."),
+    trajectories: int = typer.Option(4, "--trajectories", help="Trajectories simulated."),
+    folds: int = typer.Option(
+        2, "--folds", help="LOO folds evaluated: the first N trajectories held out in turn."
+    ),
+    models: str = typer.Option(
+        "control,constant-velocity,ridge,mrssm-newelbo",
+        "--models",
+        help="Zoo entries, comma-separated (forestdata eval --help lists them).",
+    ),
     minutes: float = typer.Option(1.0, "--minutes", help="Minutes per trajectory."),
     preset: str = typer.Option("study", "--preset", help="Model preset (tiny, study, paper)."),
     steps: int = typer.Option(400, "--steps", help="Training steps per model and fold."),
@@ -113,5 +121,14 @@ def demo(
     from forestdata.demo import run_demo
 
     run_demo(
-        out, site, trajectories, minutes, preset=preset, steps=steps, jobs=jobs, progress=not quiet
+        out,
+        site,
+        trajectories,
+        minutes,
+        preset=preset,
+        steps=steps,
+        jobs=jobs,
+        models=tuple(m.strip() for m in models.split(",") if m.strip()),
+        folds=folds,
+        progress=not quiet,
     )

@@ -11,7 +11,12 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-DEMO_MODELS = ("control", "constant-velocity", "ridge", "mrssm-mvae", "mrssm-newelbo")
+# The demo's budget is 15 minutes on a 2-core CPU machine: one learned model (the paper's), on
+# the first two of the four leave-one-trajectory-out folds, one fold per core. Each model
+# trains 400 steps in about 7 minutes there; all five models on all four folds take about
+# 45 minutes (README "Results"). ``forestdata eval`` runs the whole zoo.
+DEMO_MODELS = ("control", "constant-velocity", "ridge", "mrssm-newelbo")
+DEMO_FOLDS = 2
 
 
 def _stage(name: str) -> float:
@@ -29,12 +34,15 @@ def run_demo(
     steps: int = 400,
     jobs: int = 2,
     models: tuple[str, ...] = DEMO_MODELS,
+    folds: int = DEMO_FOLDS,
     stride: int = 5,
     progress: bool = True,
 ) -> Path:
     """Run the demo into ``out``; returns the path of the results table (markdown).
-    ``progress``: progress bars on stderr (simulation, conversion, training and scoring; with
-    ``jobs`` > 1 the folds report when they finish)."""
+    ``folds``: the first ``folds`` trajectories are held out in turn (leave-one-trajectory-out
+    over all ``trajectories``, each fold trained on the others). ``progress``: progress bars on
+    stderr (simulation, conversion, training and scoring; with ``jobs`` > 1 the folds report
+    when they finish)."""
     from forestdata.conversion.convert import convert
     from forestdata.conversion.pipeline import Options
     from forestdata.info import summarize
@@ -71,11 +79,13 @@ def run_demo(
         print(f"   converted in {time.perf_counter() - t:.0f} s")
     print(summarize(dataset))
 
+    folds = min(folds, trajectories)
     t = _stage(
-        f"evaluate leave-one-trajectory-out: {', '.join(models)} (preset {preset}, {steps} steps)"
+        f"evaluate leave-one-trajectory-out, folds 0-{folds - 1} of {trajectories}: "
+        f"{', '.join(models)} (preset {preset}, {steps} steps)"
     )
     todo = []
-    for fold in range(trajectories):
+    for fold in range(folds):
         if list((results / "folds").glob(f"{fold}-*.json")):
             print(f"   fold {fold} done before: kept")
         else:
