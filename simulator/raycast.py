@@ -177,8 +177,9 @@ def _cylinder(
     world: World, o: np.ndarray, d: np.ndarray, j: np.ndarray, t_min: float, t_max: float
 ) -> np.ndarray:
     """Closed-form distance from ``o`` along ``d`` to where each ray enters the side of trunk
-    ``j`` (its cylinder of radius r about (x, y), from ``TRUNK_DEPTH`` below to
-    ``trunk_height`` above the ground at its centre), inside ``(t_min, t_max)``; inf if not."""
+    ``j`` (an index, or one per ray; its cylinder of radius r about (x, y), from
+    ``TRUNK_DEPTH`` below to ``trunk_height`` above the ground at its centre), inside
+    ``(t_min, t_max)``; inf if not."""
     tx, ty, tr = world.trunks[j, 0], world.trunks[j, 1], world.trunks[j, 2]
     ox, oy = o[:, 0] - tx, o[:, 1] - ty
     dx, dy = d[:, 0], d[:, 1]
@@ -390,20 +391,8 @@ def _trunks(
         return dist, which
     ri = np.concatenate(idx_list)
     tj = np.concatenate(trunk_list)
-    tx, ty, tr = world.trunks[tj, 0], world.trunks[tj, 1], world.trunks[tj, 2]
-    ox, oy = o[ri, 0] - tx, o[ri, 1] - ty
-    dx, dy = d[ri, 0], d[ri, 1]
-    a = dx * dx + dy * dy
-    b = 2 * (ox * dx + oy * dy)
-    c = ox * ox + oy * oy - tr * tr
-    disc = b * b - 4 * a * c
-    ok = (disc > 0) & (a > 1e-12)
-    sq = np.sqrt(np.where(ok, disc, 0.0))
-    t = (-b - sq) / np.where(a > 1e-12, 2 * a, 1.0)
-    ok &= (t > t_min) & (t < t_max)
-    z = o[ri, 2] + t * d[ri, 2]
-    base = world.height_at(tx, ty)
-    ok &= (z > base - TRUNK_DEPTH) & (z < base + world.trunk_height[tj])
+    t = _cylinder(world, o[ri], d[ri], tj, t_min, t_max)  # each candidate ray vs its trunk
+    ok = np.isfinite(t)
     ri, tj, t = ri[ok], tj[ok], t[ok]
     if len(ri):
         # first hit per ray: sort by (ray, t) and keep the first of each ray
