@@ -178,7 +178,10 @@ def gyro_grid_attitude(
     scan's ``gyro_bias`` (rad/s). The label attitude between scans is the gyro's
     (``fusion.fuse_attitude``); interpolating it from the scan stamps instead loses the
     rotation between them. Applies inside the scan span, where the next scan is no further
-    than ``lidar_timeout`` and the smoother found a bias, and the IMU covers the stretch."""
+    than ``lidar_timeout`` and the smoother found a bias, and the IMU covers the stretch
+    (nowhere without an IMU)."""
+    if len(stamps) < 2 or len(imu_t) < 2:  # no IMU (or one scan): nothing to carry
+        return np.repeat(np.eye(3)[None], len(grid), axis=0), np.zeros(len(grid), dtype=bool)
     last = len(stamps) - 1
     k = np.clip(np.searchsorted(stamps, grid, side="right") - 1, 0, last)
     nxt = np.minimum(k + 1, last)

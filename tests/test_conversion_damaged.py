@@ -283,10 +283,11 @@ def test_pointcloud2_lidar_and_camera_on_their_own_clocks_are_shifted(tmp_path, 
     a, b = np.load(feature_path(folder, imu)), np.load(feature_path(clean, imu))
     np.testing.assert_allclose(a, b, atol=1e-4)
     # the heightmaps: the clean bag's but for a few cells of points that the grid's 0.15 ms
-    # shift (the lidar's latency) moves across a cell boundary (12 of 725k values here)
+    # shift (the lidar's latency) moves across a cell boundary (12 of 725k values with the
+    # analytic caster, 92 with the Embree caster: a different scan, other points near borders)
     hm = "observation.lidar.heightmap"
     a, b = np.load(feature_path(folder, hm)), np.load(feature_path(clean, hm))
-    assert (np.abs(a - b) > 1e-4).mean() < 1e-4
+    assert (np.abs(a - b) > 1e-4).mean() < 1e-3
     images = "observation.images.front"
     a, b = np.load(feature_path(folder, images)), np.load(feature_path(clean, images))
     np.testing.assert_array_equal(a, b)
