@@ -13,29 +13,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from forestdata.simulator.world import World
+from forestdata.simulator.world import BEHAVIOURS, World, behaviour_probabilities
 
 CMD_RATE = 20.0  # Hz
 MAX_LINEAR = 1.0  # m/s, Husky top speed
 MAX_ANGULAR = 1.2  # rad/s
 LINEAR_RAMP = 0.8  # m/s^2, how fast the operator moves the stick
 ANGULAR_RAMP = 2.0  # rad/s^2
-
-BEHAVIOURS = ("cruise", "curve", "turn_in_place", "stop", "reverse")
-BEHAVIOUR_P = (0.45, 0.25, 0.12, 0.12, 0.06)  # default probabilities of drawing each
-
-
-def behaviour_probabilities(weights: dict[str, float]) -> tuple[float, ...]:
-    """Probabilities of drawing each of ``BEHAVIOURS``: ``BEHAVIOUR_P`` with the weights a
-    site names (its ``behaviour_weights``) in place of the defaults, normalised to sum 1.
-    No weights: ``BEHAVIOUR_P`` itself (so a site without them drives exactly as before)."""
-    if not weights:
-        return BEHAVIOUR_P
-    raw = [float(weights.get(b, p)) for b, p in zip(BEHAVIOURS, BEHAVIOUR_P, strict=True)]
-    total = sum(raw)
-    if total <= 0:
-        raise ValueError(f"behaviour weights sum to {total}, need > 0")
-    return tuple(w / total for w in raw)
 
 
 class TeleopDriver:

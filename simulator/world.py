@@ -24,6 +24,24 @@ from forestdata.errors import InputError
 SITES_PACKAGE = "forestdata.simulator"
 
 
+# The driver's behaviours (``driver.TeleopDriver``), which a site may weight
+BEHAVIOURS = ("cruise", "curve", "turn_in_place", "stop", "reverse")
+BEHAVIOUR_P = (0.45, 0.25, 0.12, 0.12, 0.06)  # default probabilities of drawing each
+
+
+def behaviour_probabilities(weights: dict[str, float]) -> tuple[float, ...]:
+    """Probabilities of drawing each of ``BEHAVIOURS``: ``BEHAVIOUR_P`` with the weights a
+    site names (its ``behaviour_weights``) in place of the defaults, normalised to sum 1.
+    No weights: ``BEHAVIOUR_P`` itself (so a site without them drives exactly as before)."""
+    if not weights:
+        return BEHAVIOUR_P
+    raw = [float(weights.get(b, p)) for b, p in zip(BEHAVIOURS, BEHAVIOUR_P, strict=True)]
+    total = sum(raw)
+    if total <= 0:
+        raise ValueError(f"behaviour weights sum to {total}, need > 0")
+    return tuple(w / total for w in raw)
+
+
 @dataclass(frozen=True)
 class SiteConfig:
     """A site preset (one YAML file under ``simulator/sites/``).
@@ -99,9 +117,6 @@ class SiteConfig:
                 raise InputError(
                     f"{source}: unknown terrain class {name!r}; known: {', '.join(T.TERRAIN_NAMES)}"
                 )
-        # the driver imports this module
-        from forestdata.simulator.driver import BEHAVIOURS, behaviour_probabilities
-
         for name, weight in site.behaviour_weights.items():
             if name not in BEHAVIOURS:
                 raise InputError(

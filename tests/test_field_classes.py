@@ -276,8 +276,12 @@ def test_zero_velocity_settings_are_checked(tmp_path, value):
 
 
 def test_site_behaviour_weights_default_to_the_drivers_and_are_checked():
-    from forestdata.simulator.driver import BEHAVIOUR_P, behaviour_probabilities
-    from forestdata.simulator.world import SiteConfig, load_site
+    from forestdata.simulator.world import (
+        BEHAVIOUR_P,
+        SiteConfig,
+        behaviour_probabilities,
+        load_site,
+    )
 
     from forestdata.errors import InputError
 
