@@ -105,14 +105,7 @@ def _prediction_error(bag: Path, folder: Path, k: int) -> tuple[float, float, fl
     poses = np.load(folder / "scan_poses.npy")  # T_map_base at the stamps
     rel = invert_transform(poses[k - 1]) @ poses[k]
     v0 = rel[:3, :3].T @ rel[:3, 3] / (stamps[k] - stamps[k - 1])  # m/s, base frame
-    sources = MotionSources(
-        streams.imu.t,
-        streams.imu.gyro,
-        streams.imu.acc,
-        streams.wheel_odometry,
-        streams.command,
-        profile.command_timeout,
-    )
+    sources = MotionSources.of(streams, profile.command_timeout)
     predicted, _ = predict_motion(sources, stamps[k], stamps[k + 1], poses[k][:3, :3], v0)
     gt = streams.ground_truth  # t, world position, orientation (w, x, y, z) of base
     T_world_base = transform_from_quat(gt[:, 4:8], gt[:, 1:4])

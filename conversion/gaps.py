@@ -18,10 +18,14 @@ Times in s on the reference clock.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from forestdata.geometry import make_transform, so3_exp
+
+if TYPE_CHECKING:
+    from forestdata.conversion.streams import Streams
 
 GRAVITY = np.array([0.0, 0.0, 9.81])  # m/s^2, map frame (z up)
 STEP = 0.01  # s, integration step of the dead reckoning
@@ -37,6 +41,14 @@ class MotionSources:
     wheel: np.ndarray  # (W, 2): t, forward speed (m/s)
     command: np.ndarray  # (C, 3): t, linear x (m/s), angular z (rad/s)
     command_timeout: float  # s: an older command is zero
+
+    @classmethod
+    def of(cls, streams: Streams, command_timeout: float) -> MotionSources:
+        """The sources a bag's small streams offer (IMU in base, wheel odometry, command)."""
+        imu = streams.imu
+        return cls(
+            imu.t, imu.gyro, imu.acc, streams.wheel_odometry, streams.command, command_timeout
+        )
 
     def covered(self, t: np.ndarray, t0: float, t1: float) -> bool:
         """Whether samples at times ``t`` cover ``[t0, t1]`` without a hole over 0.2 s."""

@@ -506,14 +506,7 @@ def process_trajectory(
             timer,
             traj.paths[0],
             streams.reference_offset,
-            MotionSources(
-                streams.imu.t,
-                streams.imu.gyro,
-                streams.imu.acc,
-                streams.wheel_odometry,
-                streams.command,
-                profile.command_timeout,
-            ),
+            MotionSources.of(streams, profile.command_timeout),
         )
         lidar = lidar_pass.run(bag, roles["lidar"], t_end, bar)
         camera_clock = None

@@ -50,7 +50,6 @@ One fit with every present modality: no ablation (evaluated under ``all`` only).
 from __future__ import annotations
 
 import json
-import os
 import pickle
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
@@ -68,6 +67,7 @@ from forestdata.models.ridge import (
     rates,
     targets,
     training_starts,
+    write_atomically,
 )
 
 from forestdata.errors import InputError
@@ -311,13 +311,9 @@ class GBMModel:
         if self.base is not None:
             self.base.save(folder)
         path = folder / "gbm.pkl"
-        for target, data in (
-            (path, pickle.dumps(self.fits)),
-            (folder / "gbm.json", json.dumps(self.meta, indent=1).encode()),
-        ):
-            tmp = target.with_suffix(target.suffix + ".tmp")
-            tmp.write_bytes(data)
-            os.replace(tmp, target)
+        fits, meta = pickle.dumps(self.fits), json.dumps(self.meta, indent=1).encode()
+        write_atomically(path, lambda fh: fh.write(fits))
+        write_atomically(folder / "gbm.json", lambda fh: fh.write(meta))
         return path
 
     @classmethod

@@ -254,6 +254,15 @@ def _subset_key(horizon: int, subset: frozenset) -> str:
     return f"h{horizon}:" + ("+".join(m for m in MODALITY_NAMES if m in subset) or "commands")
 
 
+def write_atomically(target: Path, write) -> None:
+    """Write ``target`` through ``write(fh)`` on a binary file beside it, then rename it into
+    place: an interrupted save leaves the old file or none, never half of one."""
+    tmp = target.with_suffix(target.suffix + ".tmp")
+    with open(tmp, "wb") as fh:
+        write(fh)
+    os.replace(tmp, target)
+
+
 class RidgeModel:
     """The ``ridge`` zoo baseline: command + linear residual (see the module docstring)."""
 
@@ -355,14 +364,9 @@ class RidgeModel:
         folder.mkdir(parents=True, exist_ok=True)
         arrays = {f"{k}/{p}": v for k, fit in self.fits.items() for p, v in fit.items()}
         path = folder / "ridge.npz"
-        for target, write in (
-            (path, lambda fh: np.savez(fh, **arrays)),
-            (folder / "ridge.json", lambda fh: fh.write(json.dumps(self.meta, indent=1).encode())),
-        ):
-            tmp = target.with_suffix(target.suffix + ".tmp")
-            with open(tmp, "wb") as fh:
-                write(fh)
-            os.replace(tmp, target)
+        write_atomically(path, lambda fh: np.savez(fh, **arrays))
+        meta = json.dumps(self.meta, indent=1).encode()
+        write_atomically(folder / "ridge.json", lambda fh: fh.write(meta))
         return path
 
     @classmethod
