@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -e '.[dev,open3d]'
+	$(BIN)/pip install --no-cache-dir -e '.[dev,open3d]'
 	touch $(STAMP)
 
 # open3d needs the system library libusb-1.0-0 (Debian); installed when missing and root.
