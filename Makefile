@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint format bench system-deps clean
+.PHONY: demo reproduce test test-slow lint format bench system-deps clean
 
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
@@ -24,6 +24,10 @@ system-deps:
 
 demo: $(STAMP)
 	$(BIN)/forestdata demo --out demo-output
+
+# the paper's two experiments at the issue's sizes (hours; resumable) -> docs/results.md
+reproduce: $(STAMP)
+	$(BIN)/forestdata reproduce reproduce-output --scale paper --results docs/results.md
 
 lint: $(STAMP)
 	$(BIN)/ruff format --check .

@@ -97,6 +97,29 @@ app.command("push")(models_cli.push)
 
 
 @app.command()
+def reproduce(
+    out: Path = typer.Argument(Path("reproduce-output"), help="Work folder (resumable)."),
+    scale: str = typer.Option(
+        "paper", "--scale", help="Data and training sizes: paper, session or small."
+    ),
+    results: Path = typer.Option(
+        Path("docs/results.md"), "--results", help="Markdown written at the end."
+    ),
+    study: list[str] = typer.Option(
+        ["simulation", "forest"], "--study", help="Studies run (repeat): simulation, forest."
+    ),
+    jobs: int = typer.Option(
+        2, "--jobs", help="Parallel processes (simulation, conversion, folds)."
+    ),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
+) -> None:
+    """The paper's two experiments (terrain transitions; the forest study) -> docs/results.md."""
+    from forestdata.reproduce import run_reproduce
+
+    run_reproduce(out, scale, jobs, results, tuple(study), progress=not quiet)
+
+
+@app.command()
 def demo(
     out: Path = typer.Option(Path("demo-output"), "--out", help="Output folder (resumable)."),
     site: str = typer.Option("maple-grove", "--site", help="Simulated site preset."),

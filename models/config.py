@@ -27,6 +27,8 @@ VECTOR_SIZES: dict[str, int] = {
     if len(_FEATURES[key].shape) == 1
 }
 IMAGE_MODALITIES: tuple[str, ...] = ("lidar", "camera")
+#: How an image decoder layer doubles the side (``models/networks.py``, ``upsample_layer``).
+UPSAMPLE_KINDS: tuple[str, ...] = ("transpose", "subpixel")
 #: The evaluation's modality conditions (the paper's): the modalities a model may filter with.
 CONDITIONS: dict[str, tuple[str, ...]] = {
     "all": MODALITY_NAMES,
@@ -54,6 +56,10 @@ class ModelConfig:
     embedding_size: int = 1024  # image encoder output before its expert head
     conv_depth: int = 32  # channels of the first conv layer (doubles per layer, PlaNet)
     image_size: int = 64  # side of the camera and heightmap inputs inside the model (avg-pooled)
+    # how the image decoders double the side per layer: "subpixel" (3x3 conv + PixelShuffle,
+    # a superset of PlaNet's layer, half the time on a CPU thread) or "transpose" (PlaNet's
+    # ConvTranspose2d; model folders written before this setting existed)
+    decoder_upsample: str = "subpixel"
     min_std: float = 0.1  # floor of the prior's and the concat posterior's std
     # floor of each modality expert's std: below the prior's floor, so that one expert can
     # outweigh the prior (with equal floors a single modality holds at most half the precision)
@@ -122,6 +128,10 @@ class ModelConfig:
             )
         if self.openloop_steps < 0 or self.openloop_stride < 1:
             raise InputError("model.openloop_steps must be >= 0 and model.openloop_stride >= 1")
+        if self.decoder_upsample not in UPSAMPLE_KINDS:
+            raise InputError(
+                f"model.decoder_upsample must be one of {UPSAMPLE_KINDS}: {self.decoder_upsample!r}"
+            )
         if self.image_size < 8 or self.image_size & (self.image_size - 1):
             raise InputError(f"model.image_size must be a power of two >= 8: {self.image_size}")
 
@@ -172,6 +182,8 @@ class Config:
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Config:
         model = dict(d.get("model", {}))
+        # folders written before the setting existed were trained with transposed convolutions
+        model.setdefault("decoder_upsample", "transpose")
         if "modalities" in model:
             model["modalities"] = tuple(model["modalities"])
         cfg = cls(ModelConfig(**model), TrainConfig(**d.get("train", {})))

@@ -579,3 +579,55 @@ def plot_velocity_predictions(
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return Path(path)
+
+
+def plot_decoded_images(
+    predictor,
+    window: dict,
+    path: Path,
+    condition: tuple[str, ...] = ("camera",),
+    frames: tuple[int, ...] = (20, 80, 140, 200),
+) -> Path:
+    """What a filtered state holds: the camera and the heightmap (mean height) decoded from
+    the posterior of a model filtering only ``condition``, beside the observed ones (pooled to
+    the model's image size) at ``frames`` of ``window``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    model, norm = predictor.model, predictor.normalizer
+    shown = [m for m in ("camera", "lidar") if m in model.modalities]
+    if not shown:
+        raise InputError(f"{getattr(predictor, 'name', 'model')}: no image modality to decode")
+    n = len(window["action"])
+    frames = tuple(f for f in frames if f < n) or (n - 1,)
+    inp = predictor.inputs(window)
+    f = predictor.filter_sequence(window, condition)
+    with torch.no_grad():
+        decoded = model.decode(f.beliefs, f.states, tuple(shown))
+    fig, axes = plt.subplots(2 * len(shown), len(frames), figsize=(2 * len(frames), 4 * len(shown)),
+                             squeeze=False)  # fmt: skip
+    for i, m in enumerate(shown):
+        for j, t in enumerate(frames):
+            pair = [
+                ("observed", norm.denormalize(m, inp.targets[m][0, t]).cpu().numpy()),
+                ("decoded", norm.denormalize(m, decoded[m][0, t]).cpu().numpy()),
+            ]
+            low = min(float(img[0].min()) for _, img in pair)
+            high = max(float(img[0].max()) for _, img in pair)
+            for row, (label, img) in enumerate(pair):
+                ax = axes[2 * i + row, j]
+                if m == "camera":  # the model's camera space is RGB in [0, 1]
+                    ax.imshow(img.transpose(1, 2, 0).clip(0, 1))
+                else:  # heightmap channel 0: mean height (m), one colour scale per pair
+                    ax.imshow(img[0], cmap="terrain", vmin=low, vmax=high)
+                ax.set_xticks([])
+                ax.set_yticks([])
+                ax.set_title(f"{m} {label}, t={t * DT:.0f} s", fontsize=7)
+    fig.suptitle(f"{getattr(predictor, 'name', '')}: decoded from a state filtered on "
+                 f"{', '.join(condition)} only", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return Path(path)

@@ -2,7 +2,12 @@
 
 The conv stacks use kernel 4, stride 2, padding 1 layers (each halves the side) down to a 4x4
 map, so one class serves 16x16, 32x32 and 64x64 inputs; channels double per layer from
-``depth`` (PlaNet: 32).
+``depth`` (PlaNet: 32). The decoder doubles the side per layer either with PlaNet's transposed
+convolutions or with sub-pixel convolutions (Shi et al. 2016: a 3x3 conv to 4x the channels,
+then ``PixelShuffle(2)``). A kernel-4 stride-2 transposed conv is a sub-pixel conv whose 3x3
+kernels are zero outside a 2x2 block per output phase, so the sub-pixel layer can represent
+everything the transposed one can; on one CPU thread it runs about twice as fast
+(BENCHMARKS.md "Decoder upsampling").
 """
 
 from __future__ import annotations
@@ -10,6 +15,7 @@ from __future__ import annotations
 import math
 
 import torch
+from forestdata.models.config import UPSAMPLE_KINDS
 from torch import nn
 
 
@@ -48,10 +54,21 @@ class ConvEncoder(nn.Module):
         return self.fc(self.conv(x).flatten(1))
 
 
-class ConvDecoder(nn.Module):
-    """``(N, features)`` -> ``(N, C, S, S)`` image mean (transposed convs, the encoder mirrored)."""
+def upsample_layer(inputs: int, outputs: int, kind: str) -> nn.Module:
+    """One decoder layer: ``(N, inputs, S, S)`` -> ``(N, outputs, 2S, 2S)``."""
+    if kind == "transpose":
+        return nn.ConvTranspose2d(inputs, outputs, 4, stride=2, padding=1)
+    if kind == "subpixel":
+        return nn.Sequential(nn.Conv2d(inputs, 4 * outputs, 3, padding=1), nn.PixelShuffle(2))
+    raise ValueError(f"unknown upsampling {kind!r}; kinds: {UPSAMPLE_KINDS}")
 
-    def __init__(self, features: int, channels: int, size: int, depth: int) -> None:
+
+class ConvDecoder(nn.Module):
+    """``(N, features)`` -> ``(N, C, S, S)`` image mean (the encoder mirrored)."""
+
+    def __init__(
+        self, features: int, channels: int, size: int, depth: int, upsample: str = "subpixel"
+    ) -> None:
         super().__init__()
         n = _n_conv_layers(size)
         self.top = depth * 2 ** (n - 1)
@@ -60,7 +77,7 @@ class ConvDecoder(nn.Module):
         c = self.top
         for i in reversed(range(n)):
             out = channels if i == 0 else depth * 2 ** (i - 1)
-            mods.append(nn.ConvTranspose2d(c, out, 4, stride=2, padding=1))
+            mods.append(upsample_layer(c, out, upsample))
             if i > 0:
                 mods.append(nn.ELU())
             c = out

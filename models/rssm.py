@@ -82,7 +82,9 @@ class MRSSM(nn.Module):
             if m in IMAGE_MODALITIES:
                 channels = 4 if m == "lidar" else 3  # the heightmap carries its mask channel
                 self.encoders[m] = ConvEncoder(channels, cfg.image_size, cfg.conv_depth, emb)
-                self.decoders[m] = ConvDecoder(b + s, 3, cfg.image_size, cfg.conv_depth)
+                self.decoders[m] = ConvDecoder(
+                    b + s, 3, cfg.image_size, cfg.conv_depth, cfg.decoder_upsample
+                )
                 embed_sizes[m] = emb
             else:
                 self.encoders[m] = nn.Sequential(mlp(VECTOR_SIZES[m], hid, hid, layers=1), nn.ELU())

@@ -85,6 +85,16 @@ ZOO: dict[str, ZooEntry] = {
             True,
             {"model.fusion": "poe", "model.objective": "newelbo"},
         ),
+        ZooEntry(
+            "mrssm-newelbo-proprio",
+            "mrssm-newelbo trained on proprioception alone (the simulation study's reference)",
+            True,
+            {
+                "model.fusion": "poe",
+                "model.objective": "newelbo",
+                "model.modalities": "linear_velocity,angular_velocity,accelerometer",
+            },
+        ),
     )
 }
 

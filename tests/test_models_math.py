@@ -159,3 +159,43 @@ def test_learning_rate_schedules():
     assert all(a >= b for a, b in zip(lrs[9:], lrs[10:], strict=False))  # then decays
     with pytest.raises(ValueError, match="lr_schedule"):
         make_config("tiny", overrides={"train.lr_schedule": "step"})
+
+
+def test_subpixel_layer_represents_the_transposed_conv():
+    """A kernel-4 stride-2 transposed conv is a 3x3 sub-pixel conv with zeros outside one 2x2
+    block per output phase: copying its weights there reproduces it exactly."""
+    from forestdata.models.networks import ConvDecoder, upsample_layer
+
+    torch.manual_seed(0)
+    cin, cout = 5, 3
+    tconv = upsample_layer(cin, cout, "transpose")
+    sub = upsample_layer(cin, cout, "subpixel")
+    conv = sub[0]
+    w = torch.zeros_like(conv.weight)  # (4 * cout, cin, 3, 3), channel = c * 4 + 2 * a + b
+    for a in range(2):  # output row phase: y = 2i + a
+        for b in range(2):
+            for dy in range(3):
+                for dx in range(3):
+                    ky, kx = a + 3 - 2 * dy, b + 3 - 2 * dx  # y = 2 (i + dy - 1) - 1 + ky
+                    if 0 <= ky < 4 and 0 <= kx < 4:
+                        w[a * 2 + b :: 4, :, dy, dx] = tconv.weight[:, :, ky, kx].T
+    with torch.no_grad():
+        conv.weight.copy_(w)
+        conv.bias.copy_(tconv.bias.repeat_interleave(4))
+    x = torch.randn(2, cin, 4, 4)
+    assert torch.allclose(sub(x), tconv(x), atol=1e-5)
+    for kind in ("transpose", "subpixel"):
+        y = ConvDecoder(10, 3, 16, 4, kind)(torch.randn(7, 10))
+        assert y.shape == (7, 3, 16, 16)
+
+
+def test_model_folders_before_decoder_upsample_load_as_transposed():
+    from forestdata.models.config import Config
+
+    cfg = make_config("tiny")
+    assert cfg.model.decoder_upsample == "subpixel"
+    old = cfg.to_dict()
+    del old["model"]["decoder_upsample"]
+    assert Config.from_dict(old).model.decoder_upsample == "transpose"
+    with pytest.raises(Exception, match="decoder_upsample"):
+        make_config("tiny", overrides={"model.decoder_upsample": "bilinear"})

@@ -1,0 +1,277 @@
+"""``forestdata reproduce`` (``make reproduce``): the paper's two experiments, results.md.
+
+Both studies run on simulated bags converted through the whole pipeline (packets -> lidar
+odometry labels, never the simulator's truth as labels), each stage resumable:
+
+    simulate each site (OUT/<study>/sim/<site>, renamed from .partial when complete)
+      -> link the bags into OUT/<study>/bags -> convert to OUT/<study>/dataset (per-bag resume)
+      -> leave-one-trajectory-out over the evaluated site (finished folds and models kept)
+      -> OUT/<study>/eval (results.json, violins) -> docs/results.md
+
+1. ``simulation``: the ``terrain-transitions`` site, horizon 1 s, ``mrssm-newelbo`` with all
+   modalities against proprioception only (the same model with the others removed at test
+   time, and ``mrssm-newelbo-proprio`` trained on proprioception alone), on windows with and
+   without a change of terrain class inside the horizon (``truth.terrain``). The paper: at
+   transitions all modalities give >= 40 % lower median error, and no worse elsewhere.
+2. ``forest``: maple-grove (the evaluated site) plus other forest sites for training, the
+   zoo, horizons 1 s and 3 s, the paper's conditions. The paper: ``mrssm-newelbo`` 0.48x
+   ``control`` at 3 s (11.3 against 23.6 cm). ``gbm`` and ``gbm-truth`` give the ceiling.
+
+``SCALES`` sizes the runs: ``paper`` is the issue's (60 minutes of maple-grove), ``session``
+what fits beside other work in an afternoon on 2 cores, ``small`` the test suite's. A GPU
+makes the learned models' training faster, not larger (the presets are the same).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from forestdata.errors import InputError, UnknownNameError
+from forestdata.results import write_results
+
+
+@dataclass(frozen=True)
+class Study:
+    """One experiment: what is simulated, what is evaluated, leave-one-trajectory-out."""
+
+    name: str
+    data: dict[str, tuple[int, float]]  # site -> (trajectories, minutes each)
+    eval_site: str
+    models: tuple[str, ...]
+    conditions: tuple[str, ...]
+    horizons: tuple[str, ...]
+    folds: int | None = None  # the first N trajectories of eval_site held out; None: all
+    seed: int = 0
+
+    @property
+    def minutes(self) -> float:
+        return sum(n * m for n, m in self.data.values())
+
+
+@dataclass(frozen=True)
+class Scale:
+    simulation: Study
+    forest: Study
+    preset: str = "study"
+    steps: int | None = 800  # training steps per learned model and fold (None: the preset's)
+    stride: int = 5  # evaluated start frames: every k-th
+    lidar_column_step: int = 2  # HDL-32E columns cast (2: half the azimuth resolution)
+
+
+SIM_MODELS = ("control", "mrssm-newelbo", "mrssm-newelbo-proprio")
+SIM_CONDITIONS = ("all", "proprioception")
+FOREST_MODELS = (
+    "control",
+    "constant-velocity",
+    "ridge",
+    "gbm",
+    "gbm-truth",
+    "rssm-concat",
+    "mrssm-mvae",
+    "mrssm-newelbo",
+)
+FOREST_CONDITIONS = ("all", "vision", "proprioception", "lidar", "no-camera")
+
+
+def _studies(sim: dict, forest: dict, folds: int | None, sim_folds: int | None) -> tuple:
+    return (
+        Study("simulation", sim, "terrain-transitions", SIM_MODELS, SIM_CONDITIONS, ("1s",),
+              sim_folds),
+        Study("forest", forest, "maple-grove", FOREST_MODELS, FOREST_CONDITIONS, ("1s", "3s"),
+              folds),
+    )  # fmt: skip
+
+
+SCALES: dict[str, Scale] = {
+    # the issue's sizes: 8 x 7.5 min of maple-grove (60 min), two other forest sites for
+    # training, 6 x 4 min of terrain-transitions
+    "paper": Scale(
+        *_studies(
+            {"terrain-transitions": (6, 4.0)},
+            {"maple-grove": (8, 7.5), "hemlock-ridge": (2, 5.0), "spruce-bog": (2, 5.0)},
+            None,
+            None,
+        )
+    ),
+    # a few hours on 2 cores: 8 x 2 min of maple-grove, half the folds, 400 steps
+    "session": Scale(
+        *_studies({"terrain-transitions": (4, 2.0)}, {"maple-grove": (8, 2.0)}, 4, 4),
+        steps=400,
+    ),
+    # the test suite's: seconds of data, the tiny preset
+    "small": Scale(
+        Study(
+            "simulation",
+            {"terrain-transitions": (2, 0.4)},
+            "terrain-transitions",
+            SIM_MODELS,
+            SIM_CONDITIONS,
+            ("1s",),
+        ),
+        Study(
+            "forest",
+            {"maple-grove": (2, 0.4)},
+            "maple-grove",
+            ("control", "ridge", "mrssm-newelbo"),
+            ("all", "vision"),
+            ("1s",),
+        ),
+        preset="tiny",
+        steps=60,
+        stride=10,
+        lidar_column_step=8,
+    ),  # fmt: skip
+}
+
+
+def _stage(name: str) -> float:
+    print(f"\n== {name}", flush=True)
+    return time.perf_counter()
+
+
+@dataclass
+class Timings:
+    """Wall seconds per stage, kept across resumed runs in ``OUT/timings.json``."""
+
+    path: Path
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def load(cls, path: Path) -> Timings:
+        return cls(path, json.loads(path.read_text()) if path.is_file() else {})
+
+    def add(self, stage: str, seconds: float) -> None:
+        self.seconds[stage] = self.seconds.get(stage, 0.0) + seconds
+        self.path.write_text(json.dumps(self.seconds, indent=1))
+
+
+def simulate_study(work: Path, study: Study, scale: Scale, jobs: int, progress: bool) -> Path:
+    """Bags of every site of ``study`` in ``work/bags`` (hard links to ``work/sim/<site>``,
+    one ``sites.yaml``); a site simulated before is kept."""
+    from forestdata.simulator import simulate_site
+    from forestdata.simulator.lidar import LidarSettings
+    from forestdata.simulator.simulate import SimSettings
+
+    bags = work / "bags"
+    index: dict[str, Any] = {}
+    for site, (n, minutes) in study.data.items():
+        done = work / "sim" / site
+        if not (done / "sites.yaml").is_file():
+            tmp = done.with_name(site + ".partial")
+            shutil.rmtree(tmp, ignore_errors=True)
+            settings = SimSettings(lidar=LidarSettings(column_step=scale.lidar_column_step))
+            t = time.perf_counter()
+            simulate_site(tmp, site, n=n, minutes=minutes, seed=study.seed, settings=settings,
+                          jobs=jobs, progress=progress)  # fmt: skip
+            tmp.rename(done)
+            print(f"   {site}: {n} x {minutes} min in {time.perf_counter() - t:.0f} s")
+        else:
+            print(f"   {site}: simulated before, kept ({done})")
+        entries = yaml.safe_load((done / "sites.yaml").read_text()) or {}
+        for path in done.iterdir():
+            if path.name == "sites.yaml":
+                continue
+            target = bags / path.name
+            if not target.exists():
+                bags.mkdir(parents=True, exist_ok=True)
+                _link_tree(path, target)
+        index.update(entries)
+    (bags / "sites.yaml").write_text(yaml.safe_dump(index, sort_keys=True))
+    return bags
+
+
+def _link_tree(src: Path, dst: Path) -> None:
+    """Hard-link a bag file (ROS 1) or a bag folder's files (ROS 2) to ``dst``."""
+    if src.is_dir():
+        dst.mkdir()
+        for p in src.iterdir():
+            _link_tree(p, dst / p.name)
+    else:
+        try:
+            os.link(src, dst)
+        except OSError:  # another file system
+            shutil.copy2(src, dst)
+
+
+def run_study(
+    out: Path, study: Study, scale: Scale, jobs: int, timings: Timings, progress: bool
+) -> dict[str, Any]:
+    """Simulate, convert and evaluate one study under ``out/<study.name>``; the collected
+    results (``models.evaluate.collect``)."""
+    from forestdata.conversion.convert import convert
+    from forestdata.conversion.pipeline import Options
+    from forestdata.loader import load_episodes
+    from forestdata.models.config import CONDITIONS
+    from forestdata.models.evaluate import HORIZONS, collect, fold_trajectories, run_folds
+
+    work = out / study.name
+    dataset, results = work / "dataset", work / "eval"
+    t = _stage(f"{study.name}: simulate {study.data} -> {work / 'bags'}")
+    bags = simulate_study(work, study, scale, jobs, progress)
+    timings.add(f"{study.name}.simulate", time.perf_counter() - t)
+
+    t = _stage(f"{study.name}: convert {bags} -> {dataset}")
+    if (dataset / "meta" / "info.json").is_file():
+        print(f"   {dataset} exists: kept")
+    else:
+        convert(bags, dataset, profile="simulator", jobs=jobs, resume=True,
+                options=Options(progress=progress))  # fmt: skip
+        timings.add(f"{study.name}.convert", time.perf_counter() - t)
+
+    ds = load_episodes(dataset)
+    _, trajs = fold_trajectories(ds, study.eval_site)
+    n_folds = len(trajs) if study.folds is None else min(study.folds, len(trajs))
+    todo = [k for k in range(n_folds) if not list((results / "folds").glob(f"{k}-*.json"))]
+    t = _stage(
+        f"{study.name}: leave-one-trajectory-out over {study.eval_site}, folds 0-{n_folds - 1} "
+        f"of {len(trajs)} ({len(todo)} to run): {', '.join(study.models)}"
+    )
+    if todo:
+        run_folds(
+            list(study.models), dataset, results, todo, jobs=jobs, site=study.eval_site,
+            preset=scale.preset, steps=scale.steps, stride=scale.stride, progress=progress,
+            conditions={c: CONDITIONS[c] for c in study.conditions},
+            horizons={h: HORIZONS[h] for h in study.horizons},
+        )  # fmt: skip
+        timings.add(f"{study.name}.evaluate", time.perf_counter() - t)
+    return collect(results)
+
+
+def run_reproduce(
+    out: str | Path,
+    scale: str = "paper",
+    jobs: int = 2,
+    results_path: str | Path = Path("docs/results.md"),
+    studies: tuple[str, ...] = ("simulation", "forest"),
+    progress: bool = True,
+) -> Path:
+    """Run the studies of ``scale`` into ``out`` (resumable) and write ``results_path`` with its
+    figures in ``<results_path's folder>/figures/results``."""
+    if scale not in SCALES:
+        raise UnknownNameError(f"unknown scale {scale!r}; scales: {sorted(SCALES)}")
+    sc = SCALES[scale]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plan = out / "scale.json"
+    if plan.is_file() and json.loads(plan.read_text())["scale"] != scale:
+        raise InputError(
+            f"{out} holds a run of scale {json.loads(plan.read_text())['scale']!r}, not "
+            f"{scale!r}: use another folder"
+        )
+    plan.write_text(json.dumps({"scale": scale, **asdict(sc)}, indent=1, default=list))
+    timings = Timings.load(out / "timings.json")
+    found = {}
+    for study in (sc.simulation, sc.forest):
+        if study.name in studies:
+            found[study.name] = run_study(out, study, sc, jobs, timings, progress)
+    path = write_results(out, scale, sc, found, timings.seconds, Path(results_path))
+    print(f"\nresults: {path}")
+    return path

@@ -1,0 +1,83 @@
+"""``forestdata reproduce`` at the test suite's scale: the simulation study end to end
+(simulate -> convert -> leave-one-trajectory-out -> docs/results.md), resumed, and the direction
+of its main effect."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from forestdata.models.data import episode_window
+from forestdata.models.evaluate import plot_decoded_images
+from forestdata.models.predictor import load_model
+
+from forestdata.errors import InputError
+from forestdata.loader import load_episodes
+from forestdata.reproduce import SCALES, run_reproduce
+from forestdata.results import headline, write_results
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    path = run_reproduce(out, "small", jobs=2, results_path=out / "docs" / "results.md",
+                         studies=("simulation",), progress=False)  # fmt: skip
+    return out, path
+
+
+def test_simulation_study_writes_results(small_run):
+    out, path = small_run
+    text = path.read_text()
+    assert "## 1. Simulation study: terrain transitions" in text
+    assert "proprioception only (trained on it)" in text
+    assert "--scale small" in text and "| simulation | terrain-transitions | 2 |" in text
+    for split in ("transition", "steady"):
+        assert (path.parent / "figures" / "results" / f"simulation_violin_1s_{split}.png").is_file()
+    timings = json.loads((out / "timings.json").read_text())
+    assert {"simulation.simulate", "simulation.convert", "simulation.evaluate"} <= set(timings)
+    res = json.loads((out / "simulation" / "eval" / "results.json").read_text())
+    assert sorted(res["models"]) == ["control", "mrssm-newelbo", "mrssm-newelbo-proprio"]
+    # windows are split by a terrain change inside the horizon
+    assert "splits" in res["models"]["mrssm-newelbo"]["all"]["1s"]
+
+
+def test_simulation_study_main_effect(small_run):
+    """On this seed the effect is large: removing the exteroception at test time raises the
+    1 s error of the MRSSM (pooled over every window)."""
+    out, _ = small_run
+    res = json.loads((out / "simulation" / "eval" / "results.json").read_text())
+    pooled = {c: res["models"]["mrssm-newelbo"][c]["1s"]["pooled"]["median"]
+              for c in ("all", "proprioception")}  # fmt: skip
+    assert pooled["all"] < 0.9 * pooled["proprioception"], pooled
+    assert headline(res, "mrssm-newelbo", "all", "1s") < headline(
+        res, "mrssm-newelbo", "proprioception", "1s"
+    )
+
+
+def test_rerun_keeps_finished_work(small_run):
+    out, _ = small_run
+    folds = sorted((out / "simulation" / "eval" / "folds").glob("*.json"))
+    stamps = [p.stat().st_mtime_ns for p in folds]
+    dataset = (out / "simulation" / "dataset" / "meta" / "info.json").stat().st_mtime_ns
+    run_reproduce(out, "small", jobs=1, results_path=out / "docs" / "again.md",
+                  studies=("simulation",), progress=False)  # fmt: skip
+    assert [p.stat().st_mtime_ns for p in folds] == stamps
+    assert (out / "simulation" / "dataset" / "meta" / "info.json").stat().st_mtime_ns == dataset
+    with pytest.raises(InputError, match="scale 'small'"):
+        run_reproduce(out, "session", studies=(), progress=False)
+
+
+def test_forest_tables_and_decoded_images(small_run, tmp_path):
+    """The forest section's tables from collected results, and the decoded-image figure."""
+    out, _ = small_run
+    res = json.loads((out / "simulation" / "eval" / "results.json").read_text())
+    path = write_results(out, "small", SCALES["small"], {"forest": res}, {}, tmp_path / "r.md")
+    text = path.read_text()
+    assert "## 2. Forest study" in text and "| mrssm-newelbo | " in text
+    assert "did not evaluate" in text  # the small scale has no 3 s horizon
+    folder = next((out / "simulation" / "eval" / "folds").glob("0-*/mrssm-newelbo"))
+    ds = load_episodes(out / "simulation" / "dataset")
+    held = folder.parent.name.split("-", 1)[1]
+    window = episode_window(ds, ds.select(trajectories=[held])[0])
+    png = plot_decoded_images(load_model(folder, device="cpu"), window, tmp_path / "d.png")
+    assert png.stat().st_size > 10_000
