@@ -101,9 +101,10 @@ SCALES: dict[str, Scale] = {
             None,
         )
     ),
-    # a few hours on 2 cores: 8 x 2 min of maple-grove, half the folds, 400 steps
+    # about 70 minutes beside other work on 2 cores: 4 x 1.5 min of terrain-transitions, 6 x
+    # 1.5 min of maple-grove, 4 and 3 folds, 400 steps
     "session": Scale(
-        *_studies({"terrain-transitions": (4, 2.0)}, {"maple-grove": (8, 2.0)}, 4, 4),
+        *_studies({"terrain-transitions": (4, 1.5)}, {"maple-grove": (6, 1.5)}, 3, 4),
         steps=400,
     ),
     # the test suite's: seconds of data, the tiny preset
