@@ -13,7 +13,7 @@ from pathlib import Path
 
 # The demo's budget is 15 minutes on a 2-core CPU machine: one learned model (the paper's), on
 # the first two of the four leave-one-trajectory-out folds, one fold per core. Each model
-# trains 400 steps in about 7 minutes there; all five models on all four folds take about
+# trains 400 steps in about 6-7 minutes there; all five models on all four folds take about
 # 45 minutes (README "Results"). ``forestdata eval`` runs the whole zoo.
 DEMO_MODELS = ("control", "constant-velocity", "ridge", "mrssm-newelbo")
 DEMO_FOLDS = 2
