@@ -101,10 +101,10 @@ SCALES: dict[str, Scale] = {
             None,
         )
     ),
-    # about 70 minutes beside other work on 2 cores: 4 x 1.5 min of terrain-transitions, 6 x
-    # 1.5 min of maple-grove, 4 and 3 folds, 400 steps
+    # about an hour on 2 cores: 4 x 1.5 min of terrain-transitions (4 folds), 6 x 1.5 min of
+    # maple-grove (2 folds), 400 steps
     "session": Scale(
-        *_studies({"terrain-transitions": (4, 1.5)}, {"maple-grove": (6, 1.5)}, 3, 4),
+        *_studies({"terrain-transitions": (4, 1.5)}, {"maple-grove": (6, 1.5)}, 2, 4),
         steps=400,
     ),
     # the test suite's: seconds of data, the tiny preset
