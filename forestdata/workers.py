@@ -3,13 +3,17 @@
 Workers are *spawned* (never forked: a fork of a process that already runs OpenMP, Open3D or
 torch threads can deadlock in the child) and limited to ``threads`` threads each, set in the
 environment before the worker imports numpy, Open3D, kiss-icp or torch, so that ``jobs``
-workers do not oversubscribe the cores.
+workers do not oversubscribe the cores. A worker whose parent dies (``kill``, not only Ctrl-C,
+which reaches the whole process group) exits within a second: an orphan would otherwise go on
+writing into the caches that a resumed run is writing too.
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -23,12 +27,26 @@ def limit_threads(threads: int) -> None:
     os.environ["FORESTDATA_THREADS"] = str(threads)
 
 
+def _exit_when_orphaned(parent: int, every_s: float = 0.5) -> None:
+    while os.getppid() == parent:
+        time.sleep(every_s)
+    os._exit(3)
+
+
+def init_worker(threads: int) -> None:
+    """The pool's initializer: thread limits, and a watcher that ends the worker once its
+    parent is gone (it is then re-parented, so ``getppid`` changes)."""
+    limit_threads(threads)
+    watcher = threading.Thread(target=_exit_when_orphaned, args=(os.getppid(),), daemon=True)
+    watcher.start()
+
+
 def worker_pool(jobs: int, threads: int | None = None) -> ProcessPoolExecutor:
     """``jobs`` spawned processes of ``threads`` threads each (default: the cores shared out)."""
     threads = threads or max(1, (os.cpu_count() or 1) // jobs)
     return ProcessPoolExecutor(
         max_workers=jobs,
         mp_context=mp.get_context("spawn"),
-        initializer=limit_threads,
+        initializer=init_worker,
         initargs=(threads,),
     )
