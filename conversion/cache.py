@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from forestdata.errors import InputError
 from forestdata.schema import Schema
 
 EPISODE_FILE = "episode.json"
@@ -132,7 +133,14 @@ class NpyFile:
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
-        m = np.load(self.path, mmap_mode="r")
+        try:
+            m = np.load(self.path, mmap_mode="r")
+        except (EOFError, ValueError) as e:  # empty, truncated, or not an .npy file
+            raise InputError(
+                f"conversion cache file {self.path} is truncated or corrupt ({e}); delete "
+                f"{self.path.parent} and convert again with --resume (that trajectory only is "
+                "redone)"
+            ) from e
         self.shape, self.dtype = m.shape, m.dtype
         del m
 
@@ -151,12 +159,11 @@ def load_cache(folder: Path, schema: Schema):
     from forestdata.dataset import Episode
 
     meta = read_meta(folder)
-    frames = {k: NpyFile(feature_path(folder, k)) for k in schema.keys}
     # a cache written before a feature with a default (``pose.valid``, ``pose.segment``): the
     # writer fills in the default
     frames = {
-        k: v
-        for k, v in frames.items()
+        k: NpyFile(feature_path(folder, k))
+        for k in schema.keys
         if feature_path(folder, k).is_file() or schema.features[k].default is None
     }
     if not schema.with_truth:

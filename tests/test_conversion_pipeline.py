@@ -1,6 +1,7 @@
 """End-to-end conversion of synthetic bags (ROS 1 and ROS 2, PointCloud2) to a dataset."""
 
 import json
+import shutil
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -15,6 +16,7 @@ from forestdata.conversion.pipeline import Options, process_trajectory
 from forestdata.conversion.profile import load_profile
 from test_conversion_synthetic import Motion, write_bag
 
+from forestdata.errors import InputError
 from forestdata.schema import MODALITIES
 
 
@@ -180,6 +182,21 @@ def test_interrupted_run_leaves_no_dataset_and_resume_skips_finished(tmp_path):
         len(json.loads((root / "meta" / "forestdata_episodes.json").read_text())["episodes"]) == 2
     )
     assert cache.stat().st_mtime_ns == stamp  # r_00 was not converted again
+
+
+def test_truncated_cache_file_is_a_clear_error(tmp_path):
+    """A finished cache whose array file is empty (a second writer, a full disk) names the file
+    and what to do, instead of numpy's EOFError (which the command line shows as 'Aborted.')."""
+    d = tmp_path / "bags"
+    d.mkdir()
+    write_bag(d / "t_00.bag", Motion(duration=2.0), with_camera=False)
+    out = tmp_path / "ds"
+    convert(d, out, _profile(), site="s", options=Options(progress=False), keep_work=True)
+    damaged = work_dir_for(out) / "t_00" / "observation.velocity.linear.npy"
+    damaged.write_bytes(b"")
+    shutil.rmtree(out)
+    with pytest.raises(InputError, match=r"observation.velocity.linear.npy is truncated.*delete"):
+        convert(d, out, _profile(), site="s", resume=True, options=Options(progress=False))
 
 
 def test_missing_site_is_an_error(tmp_path):
