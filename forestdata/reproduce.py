@@ -102,11 +102,28 @@ SCALES: dict[str, Scale] = {
         )
     ),
     # about an hour on 2 cores: 4 x 1.5 min of terrain-transitions (4 folds), 6 x 1.5 min of
-    # maple-grove (2 folds), 400 steps
+    # maple-grove (2 folds, without the oracle and rssm-concat), 400 steps
     "session": Scale(
-        *_studies({"terrain-transitions": (4, 1.5)}, {"maple-grove": (6, 1.5)}, 2, 4),
+        Study(
+            "simulation",
+            {"terrain-transitions": (4, 1.5)},
+            "terrain-transitions",
+            SIM_MODELS,
+            SIM_CONDITIONS,
+            ("1s",),
+            4,
+        ),
+        Study(
+            "forest",
+            {"maple-grove": (6, 1.5)},
+            "maple-grove",
+            tuple(m for m in FOREST_MODELS if m not in ("gbm-truth", "rssm-concat")),
+            FOREST_CONDITIONS,
+            ("1s", "3s"),
+            2,
+        ),
         steps=400,
-    ),
+    ),  # fmt: skip
     # the test suite's: seconds of data, the tiny preset
     "small": Scale(
         Study(
