@@ -371,7 +371,17 @@ def train(
         cfg = Config.from_dict(json.loads((out / CONFIG_FILE).read_text()))
         if steps is not None:
             cfg.train.steps = steps
-        old_meta = json.loads((out / META_FILE).read_text())
+        # meta.json is written when a run ends; a run interrupted after a checkpoint resumes
+        # with the selection it is given (its elapsed time is the checkpoint's last row)
+        meta_path = out / META_FILE
+        old_meta = json.loads(meta_path.read_text()) if meta_path.is_file() else None
+        if old_meta is None:
+            old_meta = {
+                "excluded_trajectories": list(exclude_trajectories or []),
+                "site_filter": sites,
+                "preset": preset,
+                "wall_time_s": None,
+            }
         exclude_trajectories = old_meta["excluded_trajectories"]
         sites = old_meta["site_filter"]
     else:
@@ -418,6 +428,8 @@ def train(
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         step, rows = ck["step"], ck["curves"]
+        if old_meta["wall_time_s"] is None:
+            old_meta["wall_time_s"] = rows[-1]["time_s"] if rows else 0.0
         rng.bit_generator.state = ck["numpy_rng"]
         torch.set_rng_state(ck["torch_rng"])
         if ck["cuda_rng"] is not None and torch.cuda.is_available():

@@ -162,6 +162,15 @@ def test_resume_and_seed_are_deterministic(toy_root, tmp_path, fast_model):
         torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
     rows = list(csv.DictReader(open(tmp_path / "b" / "curves.csv")))
     assert [int(r["step"]) for r in rows] == [1, 2, 3, 4, 5, 6]
+    # interrupted after a checkpoint, before meta.json (written at the end): the same again
+    train("mrssm-newelbo", toy_root, tmp_path / "c", steps=3, **kw)
+    (tmp_path / "c" / "meta.json").unlink()
+    train("mrssm-newelbo", toy_root, tmp_path / "c", steps=6, resume=True, **kw)
+    c = load_file(tmp_path / "c" / "model.safetensors")
+    for k in a:
+        torch.testing.assert_close(a[k], c[k], rtol=0, atol=0, msg=k)
+    meta = json.loads((tmp_path / "c" / "meta.json").read_text())
+    assert meta["excluded_trajectories"] == ["toy-3"] and meta["steps_done"] == 6
 
 
 def test_train_given_a_loaded_dataset_equals_train_given_its_root(
