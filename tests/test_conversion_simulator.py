@@ -40,10 +40,11 @@ def test_conversion_output_matches_the_reference(sim_dataset):
         a, b = got[key], ref[key]
         assert a.shape == b.shape and a.dtype == b.dtype, key
         if "heightmap" in key:
-            # the ~1e-8 of two runs can move a point across a cell border: a handful of cells
-            # change (6 of 245760 values in one clone), every other one must match
+            # the ~1e-8 of two runs can move a point across a cell border: a few cells change
+            # (6 of 245760 values in one fresh clone, 42 in another on a loaded machine), every
+            # other one must match; a real change of the heightmaps moves far more than 0.1 %
             close = (a == b) if a.dtype == bool else np.isclose(a, b, rtol=1e-5, atol=1e-5)
-            assert close.mean() > 1 - 1e-4, (key, int((~close).sum()))
+            assert close.mean() > 1 - 1e-3, (key, int((~close).sum()))
         elif a.dtype == bool or np.issubdtype(a.dtype, np.integer):
             np.testing.assert_array_equal(a, b, err_msg=key)
         else:  # two runs of the same code differ by ~1e-8 (multi-threaded registration)
