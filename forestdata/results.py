@@ -252,8 +252,8 @@ def write_results(
         f"Written by `forestdata reproduce {out} --scale {scale}` (`make reproduce` runs "
         f"`--scale paper`) at commit `{commit()}`, {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, on "
         f"{machine()}. Preset `{sc.preset}`, {sc.steps or 'the preset'} training steps per "
-        f"learned model and fold, every {sc.stride}-th start frame scored, lidar every "
-        f"{sc.lidar_column_step}-th column. Numbers are headlines: the average over "
+        f"learned model and fold, a start every {sc.stride} frames scored, lidar column step "
+        f"{sc.lidar_column_step}. Numbers are headlines: the average over "
         "leave-one-trajectory-out folds of the median final translation error (m).",
         "",
         "## Data and wall time",
