@@ -81,10 +81,15 @@ FOREST_MODELS = (
 FOREST_CONDITIONS = ("all", "vision", "proprioception", "lidar", "no-camera")
 
 
+def simulation_study(data: dict[str, tuple[int, float]], folds: int | None = None) -> Study:
+    """The terrain-transitions study on ``data`` (site -> trajectories, minutes)."""
+    return Study("simulation", data, "terrain-transitions", SIM_MODELS, SIM_CONDITIONS, ("1s",),
+                 folds)  # fmt: skip
+
+
 def _studies(sim: dict, forest: dict, folds: int | None, sim_folds: int | None) -> tuple:
     return (
-        Study("simulation", sim, "terrain-transitions", SIM_MODELS, SIM_CONDITIONS, ("1s",),
-              sim_folds),
+        simulation_study(sim, sim_folds),
         Study("forest", forest, "maple-grove", FOREST_MODELS, FOREST_CONDITIONS, ("1s", "3s"),
               folds),
     )  # fmt: skip
@@ -104,15 +109,7 @@ SCALES: dict[str, Scale] = {
     # about an hour on 2 cores: 4 x 1.5 min of terrain-transitions (4 folds), 6 x 1.5 min of
     # maple-grove (2 folds, without the oracle and rssm-concat), 400 steps
     "session": Scale(
-        Study(
-            "simulation",
-            {"terrain-transitions": (4, 1.5)},
-            "terrain-transitions",
-            SIM_MODELS,
-            SIM_CONDITIONS,
-            ("1s",),
-            4,
-        ),
+        simulation_study({"terrain-transitions": (4, 1.5)}, 4),
         Study(
             "forest",
             {"maple-grove": (6, 1.5)},
@@ -126,14 +123,7 @@ SCALES: dict[str, Scale] = {
     ),  # fmt: skip
     # the test suite's: seconds of data, the tiny preset
     "small": Scale(
-        Study(
-            "simulation",
-            {"terrain-transitions": (2, 0.4)},
-            "terrain-transitions",
-            SIM_MODELS,
-            SIM_CONDITIONS,
-            ("1s",),
-        ),
+        simulation_study({"terrain-transitions": (2, 0.4)}),
         Study(
             "forest",
             {"maple-grove": (2, 0.4)},
