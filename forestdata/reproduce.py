@@ -35,6 +35,7 @@ from typing import Any
 import yaml
 
 from forestdata.errors import InputError, UnknownNameError
+from forestdata.models.zoo import ZOO
 from forestdata.results import write_results
 
 
@@ -68,16 +69,8 @@ class Scale:
 
 SIM_MODELS = ("control", "mrssm-newelbo", "mrssm-newelbo-proprio")
 SIM_CONDITIONS = ("all", "proprioception")
-FOREST_MODELS = (
-    "control",
-    "constant-velocity",
-    "ridge",
-    "gbm",
-    "gbm-truth",
-    "rssm-concat",
-    "mrssm-mvae",
-    "mrssm-newelbo",
-)
+#: every zoo entry but the simulation study's proprioception-trained reference
+FOREST_MODELS = tuple(name for name in ZOO if name != "mrssm-newelbo-proprio")
 FOREST_CONDITIONS = ("all", "vision", "proprioception", "lidar", "no-camera")
 
 
@@ -274,7 +267,7 @@ def run_reproduce(
             f"{out} holds a run of scale {json.loads(plan.read_text())['scale']!r}, not "
             f"{scale!r}: use another folder"
         )
-    plan.write_text(json.dumps({"scale": scale, **asdict(sc)}, indent=1, default=list))
+    plan.write_text(json.dumps({"scale": scale, **asdict(sc)}, indent=1))
     timings = Timings.load(out / "timings.json")
     found = {}
     for study in (sc.simulation, sc.forest):

@@ -602,9 +602,9 @@ def plot_decoded_images(
         raise InputError(f"{getattr(predictor, 'name', 'model')}: no image modality to decode")
     n = len(window["action"])
     frames = tuple(f for f in frames if f < n) or (n - 1,)
-    inp = predictor.inputs(window)
-    f = predictor.filter_sequence(window, condition)
+    inp = predictor.inputs(window, condition)  # targets kept; availability only ``condition``
     with torch.no_grad():
+        f = model.filter(inp, sample=False)
         decoded = model.decode(f.beliefs, f.states, tuple(shown))
     fig, axes = plt.subplots(2 * len(shown), len(frames), figsize=(2 * len(frames), 4 * len(shown)),
                              squeeze=False)  # fmt: skip
