@@ -67,7 +67,9 @@ class Scale:
     lidar_column_step: int = 2  # HDL-32E columns cast (2: half the azimuth resolution)
 
 
-SIM_MODELS = ("control", "mrssm-newelbo", "mrssm-newelbo-proprio")
+#: ``ridge`` and ``gbm`` (regressions on the same inputs) and the oracle ``gbm-truth`` (also fed
+#: the true terrain ahead): what the data allow at transitions, beside the MRSSM
+SIM_MODELS = ("control", "mrssm-newelbo", "mrssm-newelbo-proprio", "ridge", "gbm", "gbm-truth")
 SIM_CONDITIONS = ("all", "proprioception")
 #: every zoo entry but the simulation study's proprioception-trained reference
 FOREST_MODELS = tuple(name for name in ZOO if name != "mrssm-newelbo-proprio")
@@ -230,7 +232,7 @@ def run_study(
     ds = load_episodes(dataset)
     _, trajs = fold_trajectories(ds, study.eval_site)
     n_folds = len(trajs) if study.folds is None else min(study.folds, len(trajs))
-    todo = [k for k in range(n_folds) if not list((results / "folds").glob(f"{k}-*.json"))]
+    todo = [k for k in range(n_folds) if not _fold_done(results / "folds", k, study.models)]
     t = _stage(
         f"{study.name}: leave-one-trajectory-out over {study.eval_site}, folds 0-{n_folds - 1} "
         f"of {len(trajs)} ({len(todo)} to run): {', '.join(study.models)}"
@@ -244,6 +246,13 @@ def run_study(
         )  # fmt: skip
         timings.add(f"{study.name}.evaluate", time.perf_counter() - t)
     return collect(results)
+
+
+def _fold_done(folds: Path, k: int, models: tuple[str, ...]) -> bool:
+    """Fold ``k`` has a results file with every one of ``models`` (a study that gained a model
+    runs its folds again: ``run_fold`` keeps the trained models and the results it has)."""
+    files = list(folds.glob(f"{k}-*.json"))
+    return bool(files) and set(models) <= set(json.loads(files[0].read_text())["models"])
 
 
 def run_reproduce(

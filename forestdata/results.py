@@ -60,6 +60,10 @@ def simulation_section(res: dict) -> list[str]:
         ("mrssm-newelbo", "proprioception", "proprioception only (removed at test time)"),
         ("mrssm-newelbo-proprio", "all", "proprioception only (trained on it)"),
         ("control", "all", "the commands"),
+        ("ridge", "all", "all modalities"),
+        ("ridge", "proprioception", "proprioception only"),
+        ("gbm", "all", "all modalities"),
+        ("gbm-truth", "all", "all modalities and the true terrain ahead (an oracle)"),
     ]
     lines = [
         "| model | condition | transitions | n | steady | n |",
@@ -90,6 +94,27 @@ def simulation_section(res: dict) -> list[str]:
             f"| steady windows: all modalities no worse | {label} | {_f(all_st)} vs "
             f"{_f(ref_st)} m | {_verdict(_cmp(all_st, ref_st, lambda a, b: a <= b))} |"
         )
+    oracle = headline(res, "gbm-truth", "all", h, "transition")
+    proprio = headline(res, "ridge", "proprioception", h, "transition")
+    if not (math.isnan(oracle) or math.isnan(proprio)):
+        gain = 1 - oracle / proprio
+        lines += [
+            "",
+            f"The ceiling at transitions: `gbm-truth`, fed the true terrain class under the robot "
+            f"and ahead, is {_f(oracle)} m against {_f(proprio)} m for `ridge` on "
+            f"proprioception only: "
+            + (
+                f"{_f(100 * gain, 0)} % lower, "
+                if gain >= 0
+                else f"{_f(-100 * gain, 0)} % higher, "
+            )
+            + (
+                "so the data allow the paper's 40 %."
+                if gain >= PAPER["transition_gain"]
+                else "short of the paper's 40 % even with the terrain known: on these data "
+                "the terrain ahead does not explain enough of the motion at transitions."
+            ),
+        ]
     return lines
 
 

@@ -261,9 +261,23 @@ def run_fold(
     held = trajs[fold]
     fold_dir = Path(out_dir) / "folds"
     fold_dir.mkdir(parents=True, exist_ok=True)
-    record: dict[str, Any] = {"site": site, "fold": fold, "trajectory": held, "models": {}}
+    record: dict[str, Any] = {
+        "site": site,
+        "fold": fold,
+        "trajectory": held,
+        "stride": stride,
+        "conditions": sorted(conditions or CONDITIONS),
+        "horizons": sorted(horizons or HORIZONS),
+        "models": {},
+    }
+    path = fold_dir / f"{fold}-{held}.json"
+    partial = path.with_name(path.name + ".partial")  # the models done so far
+    earlier = {**_reusable_results(path, record), **_reusable_results(partial, record)}
+    record["models"] = {m: earlier[m] for m in models if m in earlier}
     episodes = ds.select(trajectories=[held])
     for name in models:
+        if name in record["models"]:  # evaluated before with the same protocol: kept
+            continue
         folder = None
         if get_entry(name).learned:
             folder = fold_dir / f"{fold}-{held}" / name
@@ -302,9 +316,33 @@ def run_fold(
             }
             note = f"Leave-one-trajectory-out fold {fold}: held-out trajectory `{held}`.\n\n"
             write_model_card(folder, results=note + summary_markdown(name, summary))
-    path = fold_dir / f"{fold}-{held}.json"
+        partial.write_text(json.dumps(record))  # after each model: a rerun keeps what is done
     path.write_text(json.dumps(record))
+    partial.unlink(missing_ok=True)
     return path
+
+
+def _reusable_results(path: Path, record: dict[str, Any]) -> dict[str, Any]:
+    """The per-model results of an earlier fold file ``path`` that this run would compute
+    again: same site, trajectory and stride, and its conditions and horizons include this
+    run's (cut down to them). A file that does not record them (written before they were)
+    is not reused."""
+    if not path.is_file():
+        return {}
+    old = json.loads(path.read_text())
+    if any(old.get(k) != record[k] for k in ("site", "trajectory", "stride")):
+        return {}
+    if not (set(record["conditions"]) <= set(old.get("conditions", ()))):
+        return {}
+    if not (set(record["horizons"]) <= set(old.get("horizons", ()))):
+        return {}
+    keep_c, keep_h = set(record["conditions"]), set(record["horizons"])
+    return {
+        name: {
+            c: {h: r for h, r in hs.items() if h in keep_h} for c, hs in res.items() if c in keep_c
+        }
+        for name, res in old["models"].items()
+    }
 
 
 def _run_fold_worker(kwargs: dict[str, Any]) -> str:

@@ -406,3 +406,25 @@ def test_parallel_folds_match_serial_ones(toy_root, tmp_path):
                     atol=1e-5,
                 )
     assert (tmp_path / "par" / "folds" / "3-toy-3" / "ridge" / "ridge.npz").is_file()
+
+
+def test_rerun_fold_keeps_results_of_the_same_protocol(toy_root, tmp_path):
+    """A fold run again with one more model keeps the results it has (same stride, conditions
+    and horizons) and adds the new model; another stride computes everything again."""
+    kw = dict(horizons={"1s": 10}, conditions={"all": CONDITIONS["all"]}, progress=False)
+    (path,) = run_folds(["control"], toy_root, tmp_path, [1], stride=20, **kw)
+    record = json.loads(path.read_text())
+    assert record["stride"] == 20 and record["conditions"] == ["all"]
+    record["models"]["control"]["all"]["1s"]["marker"] = "kept"  # computed runs lack it
+    path.write_text(json.dumps(record))
+    (path,) = run_folds(["control", "ridge"], toy_root, tmp_path, [1], stride=20, **kw)
+    again = json.loads(path.read_text())["models"]
+    assert set(again) == {"control", "ridge"}
+    assert again["control"]["all"]["1s"]["marker"] == "kept"
+    assert not path.with_name(path.name + ".partial").exists()
+    (path,) = run_folds(["control"], toy_root, tmp_path, [1], stride=10, **kw)
+    redone = json.loads(path.read_text())["models"]
+    assert "marker" not in redone["control"]["all"]["1s"] and set(redone) == {"control"}
+    assert len(redone["control"]["all"]["1s"]["pose_error"]) > len(
+        again["control"]["all"]["1s"]["pose_error"]
+    )

@@ -36,7 +36,9 @@ def test_simulation_study_writes_results(small_run):
     timings = json.loads((out / "timings.json").read_text())
     assert {"simulation.simulate", "simulation.convert", "simulation.evaluate"} <= set(timings)
     res = json.loads((out / "simulation" / "eval" / "results.json").read_text())
-    assert sorted(res["models"]) == ["control", "mrssm-newelbo", "mrssm-newelbo-proprio"]
+    expected = ["control", "gbm", "gbm-truth", "mrssm-newelbo", "mrssm-newelbo-proprio", "ridge"]
+    assert sorted(res["models"]) == expected
+    assert "The ceiling at transitions: `gbm-truth`" in text
     # windows are split by a terrain change inside the horizon
     assert "splits" in res["models"]["mrssm-newelbo"]["all"]["1s"]
 
