@@ -9,11 +9,11 @@ to a cache (``process_trajectory``; or reuses ``--work DIR/...``, named alike), 
 streams again and asks, per failure reason, which frames it takes the velocity label from, and
 what error those labels would have had if kept:
 
-- ``jump``, ``gyro``, ``wheel`` (``odometry.scan_failures``) only mask labels: the label
-  trajectory is smoothed from every scan either way, so a flagged frame's label if kept is the
-  value the converter computed there (and wrote, marked unavailable);
-- ``gate`` (the smoother's innovation gate) leaves the rejected scans out of the smoother, so
-  its labels if kept are those of the smoother run with the gate off.
+- every scan failed by ``jump``, ``gyro``, ``wheel`` (``odometry.scan_failures``) or the
+  smoother's innovation gate (``gate``) is left out of the smoother; a short run of them is
+  bridged (``labels.bridge_s``: its labels kept, counted under "bridged"), a longer one loses
+  its labels. A flagged frame's label if kept is the value the converter computed there (and
+  wrote, marked unavailable).
 
 A frame's label is "wrong" when its forward velocity error exceeds 3x the forward target
 (0.03 m/s) or its yaw-rate error 3x the yaw target (0.02 rad/s). Precision: the fraction of a
@@ -107,10 +107,11 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
         return errors, available[:, MODALITIES.index("velocity_linear")]
 
     errors, converter_kept = labels(profile)
-    no_gate = dataclasses.replace(profile, labels=dataclasses.replace(profile.labels, gate=1e9))
-    errors_ungated, _ = labels(no_gate)
-    # the scans the smoother's gate rejected: failed in the label trajectory, not by a rule
-    _, failed, _, _ = _label_trajectory_checked(stamps, poses, segments, imu, wheel, profile)
+    # the scans left out of the smoother (by a rule or the gate): every one masked with
+    # bridge_s 0; with the profile's bridge_s the short runs keep their labels
+    no_bridge = dataclasses.replace(profile, labels=dataclasses.replace(profile.labels, bridge_s=0))
+    _, failed, _, _ = _label_trajectory_checked(stamps, poses, segments, imu, wheel, no_bridge)
+    _, masked, _, _ = _label_trajectory_checked(stamps, poses, segments, imu, wheel, profile)
 
     def wrong(err: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         return (np.abs(err[0]) > WRONG * FORWARD_TARGET) | (np.abs(err[1]) > WRONG * YAW_TARGET)
@@ -122,23 +123,22 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
         stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry
     )
     masks["gate"] = failed & ~np.logical_or.reduce(list(masks.values()))
-    rejected = masks["gate"]
+    is_wrong = wrong(errors)  # the label as computed, written and marked unavailable if masked
     out = {"frames": int(labellable.sum()), "reasons": {}}
-    kept = labellable.copy()
+    kept = labellable & velocity_available(stamps, masked, grid, timeout)
     for name, mask in masks.items():
-        flagged = labellable & ~velocity_available(stamps, mask, grid, timeout)
-        kept &= ~flagged
-        bad = wrong(errors_ungated if name == "gate" else errors)[flagged]
+        flagged = labellable & ~velocity_available(stamps, mask & masked, grid, timeout)
+        bad = is_wrong[flagged]
         out["reasons"][name] = {"flagged": int(flagged.sum()), "wrong": int(bad.sum())}
     # the converter's own labelling of the cached lidar pass, with the current code and profile
     if not np.array_equal(kept, converter_kept):
         raise SystemExit(f"{folder}: the kept frames differ from label_frames'")
     out["kept"] = int(kept.sum())
-    by_gate = labellable & ~velocity_available(stamps, rejected, grid, timeout)
-    wrong_if_kept = np.where(by_gate, wrong(errors_ungated), wrong(errors))
     out["any"] = {"flagged": int((~kept & labellable).sum())}
-    out["any"]["wrong"] = int((wrong_if_kept & ~kept & labellable).sum())
-    out["misses"] = int((wrong(errors) & kept).sum())
+    out["any"]["wrong"] = int((is_wrong & ~kept & labellable).sum())
+    bridged = labellable & kept & ~velocity_available(stamps, failed, grid, timeout)
+    out["bridged"] = {"frames": int(bridged.sum()), "wrong": int((is_wrong & bridged).sum())}
+    out["misses"] = int((is_wrong & kept).sum())
     out["forward_sq"] = float((errors[0][kept] ** 2).sum())
     out["yaw_sq"] = float((errors[1][kept] ** 2).sum())
     return out
@@ -183,6 +183,7 @@ def main() -> None:
         results.append(r)
         print(
             f"seed {seed}: {r['frames']} frames, kept {r['kept']}, misses {r['misses']}, "
+            f"bridged {r['bridged']['frames']} ({r['bridged']['wrong']} wrong), "
             + ", ".join(f"{k} {v['flagged']} ({v['wrong']} wrong)" for k, v in r["reasons"].items())
         )
     frames = sum(r["frames"] for r in results)
@@ -199,6 +200,9 @@ def main() -> None:
     yaw = np.sqrt(sum(r["yaw_sq"] for r in results) / kept)
     print(f"labelled: {kept} / {frames} = {100 * kept / frames:.1f} %")
     print(f"misses (kept frames that are wrong): {misses} = {100 * misses / kept:.2f} % of kept")
+    bridged = sum(r["bridged"]["frames"] for r in results)
+    bridged_wrong = sum(r["bridged"]["wrong"] for r in results)
+    print(f"bridged (kept across failed scans): {bridged} frames, {bridged_wrong} of them wrong")
     print(f"kept labels: forward RMSE {forward:.4f} m/s, yaw-rate RMSE {yaw:.4f} rad/s")
 
 

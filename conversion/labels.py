@@ -108,8 +108,9 @@ def label_frames(
 def _label_trajectory_checked(
     stamps, poses, segments, imu: Imu, wheel: np.ndarray, profile: Profile
 ):
-    """The label poses at the scan stamps, the failed scans (``bad[k]``: the interval
-    ``(stamps[k-1], stamps[k]]``, by ``scan_failures`` or the smoother's gate), quality, and
+    """The label poses at the scan stamps, the scans whose intervals lose their labels
+    (``bad[k]``: the interval ``(stamps[k-1], stamps[k]]``, failed by ``scan_failures`` or the
+    smoother's gate and not bridged: ``unbridged``), quality, and
     the gyro bias (rad/s, base) the lidar-IMU smoother found for each scan's run ``(K, 3)``
     (NaN where no smoother ran).
 
@@ -127,6 +128,8 @@ def _label_trajectory_checked(
     failure_counts = {name: int(mask.sum()) for name, mask in reasons.items()}
     label_poses = poses.copy()
     rejected = np.zeros(len(stamps), dtype=bool)
+    bridgeable = np.zeros(len(stamps), dtype=bool)  # scans of a run the IMU smoother carried
+    run_of = np.zeros(len(stamps), dtype=np.int64)  # the smoother run of each scan
     still = None
     if profile.labels.zero_velocity:
         still = stationary_scans(
@@ -135,7 +138,8 @@ def _label_trajectory_checked(
     fusion_quality = []
     gyro_bias = np.full((len(stamps), 3), np.nan)
     breaks = (np.diff(segments) != 0) | (np.diff(stamps) > profile.lidar_timeout)
-    for run in np.split(np.arange(len(stamps)), np.flatnonzero(breaks) + 1):
+    for i, run in enumerate(np.split(np.arange(len(stamps)), np.flatnonzero(breaks) + 1)):
+        run_of[run] = i
         if len(run) < 2:  # a segment of one scan: its pose as registered
             continue
         run_still = None
@@ -143,10 +147,20 @@ def _label_trajectory_checked(
             run_still = still[run].copy()
             run_still[0] = False  # the interval before a segment's first scan is not in it
         lever_arm = imu.p_base_imu if profile.labels.imu_lever_arm else None
+        exclude = bad_scan[run]  # failed by a rule: its position is not used
         out, q, rej = label_trajectory(
-            stamps[run], poses[run], imu.t, imu.gyro, imu.acc, profile.labels, run_still, lever_arm
+            stamps[run],
+            poses[run],
+            imu.t,
+            imu.gyro,
+            imu.acc,
+            profile.labels,
+            run_still,
+            lever_arm,
+            exclude,
         )
-        label_poses[run], rejected[run] = out, rej
+        label_poses[run], rejected[run] = out, rej & ~exclude  # rejected: by the gate
+        bridgeable[run] = q["method"] == "lidar_imu_smoother"
         if "gyro_bias" in q:
             gyro_bias[run] = q["gyro_bias"]
         fusion_quality.append(q)
@@ -158,7 +172,40 @@ def _label_trajectory_checked(
         quality["zero_velocity_scans"] = int(still.sum())
     if len(fusion_quality) > 1:  # the first run's above; every run's here
         quality["label_trajectory_per_run"] = fusion_quality
-    return label_poses, bad_scan | rejected, quality, gyro_bias
+    failed = bad_scan | rejected
+    masked = unbridged(stamps, failed, bridgeable, run_of, profile.labels.bridge_s)
+    quality["bridged_scans"] = int((failed & ~masked).sum())
+    return label_poses, masked, quality, gyro_bias
+
+
+def unbridged(
+    stamps: np.ndarray,
+    failed: np.ndarray,
+    bridgeable: np.ndarray,
+    run_of: np.ndarray,
+    bridge_s: float,
+) -> np.ndarray:
+    """The failed scans whose intervals lose their labels ``(K,)`` bool.
+
+    A run of consecutive failed scans (by a rule or the gate: the smoother left their
+    positions out) is bridged, its labels kept, when the smoother carried it on the IMU
+    (``bridgeable``) and the scans it did use either side, in the same smoother run
+    (``run_of``), are at most ``bridge_s`` s apart. Longer runs, runs at either end of a
+    smoother run, and runs without the IMU smoother lose them."""
+    masked = failed.copy()
+    k = len(stamps)
+    starts = np.flatnonzero(failed & ~np.concatenate([[False], failed[:-1]]))
+    for a in starts:
+        b = a
+        while b + 1 < k and failed[b + 1]:
+            b += 1
+        if a == 0 or b == k - 1 or not bridgeable[a : b + 1].all():
+            continue
+        if run_of[a - 1] != run_of[b + 1]:
+            continue
+        if stamps[b + 1] - stamps[a - 1] <= bridge_s + 1e-6:
+            masked[a : b + 1] = False
+    return masked
 
 
 def gyro_grid_attitude(
@@ -272,6 +319,7 @@ def label_trajectory(
     settings: LabelsConfig,
     still: np.ndarray | None = None,
     lever_arm: np.ndarray | None = None,
+    exclude: np.ndarray | None = None,
 ):
     """The base poses at the scan stamps that the labels are computed from.
 
@@ -282,8 +330,10 @@ def label_trajectory(
     the smoother runs on the positions of that point (the lidar's base positions plus the
     lever arm turned by the fused attitude), whose acceleration the accelerometer measures,
     and the result is moved back to the base origin (None: the base origin's positions,
-    as if the IMU sat there). Without an IMU: positions smoothed by ``smooth_positions``
-    over ``smooth_scans`` scans (``still``, ``lever_arm`` unused).
+    as if the IMU sat there). ``exclude`` (K,) bool: scans whose positions the smoother does
+    not use (failed by ``scan_failures``; returned as rejected), carried on the IMU.
+    Without an IMU: positions smoothed by ``smooth_positions`` over ``smooth_scans`` scans
+    (``still``, ``lever_arm``, ``exclude`` unused).
     Returns ``(poses (K, 4, 4), quality dict, rejected (K,) bool)``.
     """
     k = len(stamps)
@@ -292,9 +342,12 @@ def label_trajectory(
         lever_map = np.zeros((k, 3))  # m, map frame: base origin -> IMU
         if lever_arm is not None:
             lever_map = np.einsum("nij,j->ni", R, np.asarray(lever_arm, dtype=np.float64))
+        positions = poses[:, :3, 3] + lever_map
+        if exclude is not None:  # failed scans: no lidar update, the IMU carries the state
+            positions = np.where(exclude[:, None], np.nan, positions)
         p, _, rejected = smooth_positions_imu(
             stamps,
-            poses[:, :3, 3] + lever_map,
+            positions,
             imu_t,
             acc_base,
             R,

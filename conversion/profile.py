@@ -233,6 +233,13 @@ class LabelsConfig:
     # feature-poor clearing: p95 |forward| at standstills 0.035 -> 0.002 m/s; BENCHMARKS.md
     # "Field classes"). Needs wheel odometry (without it nothing is still).
     zero_velocity: bool = True
+    # s: a run of failed scans (``odometry.scan_failures`` or the gate) is left out of the
+    # smoother, and its labels are kept (the IMU carries the state across) when the scans used
+    # either side are at most this far apart; longer runs lose their labels. On rock-field bags
+    # the rules flag single-scan registration glitches (0.3-0.4 m out of line) whose labels
+    # were within target; a 1.3 s burst of failed scans stays masked (BENCHMARKS.md "Failure
+    # detector"). 0: every failed scan's interval loses its label.
+    bridge_s: float = bounded(0.35, ge=0)
     still_wheel_speed: float = bounded(0.02, gt=0)  # m/s, |wheel forward speed| below it
     still_gyro: float = bounded(0.02, gt=0)  # rad/s, |mean gyro| (bias included) below it
     still_seconds: float = bounded(0.5, ge=0)  # s, shorter standstills get no update

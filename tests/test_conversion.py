@@ -520,3 +520,47 @@ def test_velocity_available_marks_failed_intervals_and_gaps():
     ok = velocity_available(stamps, bad, grid, lidar_timeout=0.25)
     # frame t covers (t-0.1, t]: 0 never; 0.2 touches the failed interval; 0.4..0.7 the gap
     assert ok.tolist() == [False, True, False, True, False, False, False, False, True, True]
+
+
+def _straight_drive(glitches: list[int]) -> tuple:
+    """A 10 Hz scan trajectory at 0.6 m/s along x with a perfect 100 Hz IMU, and scans
+    ``glitches`` registered 0.4 m off to the side (a registration that slid)."""
+    from forestdata.conversion.streams import Imu
+
+    stamps = np.arange(120) * 0.1
+    poses = np.repeat(np.eye(4)[None], len(stamps), axis=0)
+    poses[:, 0, 3] = 0.6 * stamps
+    poses[glitches, 1, 3] += 0.4
+    t = np.arange(0, stamps[-1] + 0.005, 0.01)
+    acc = np.tile([0.0, 0.0, 9.80665], (len(t), 1))
+    imu = Imu(t, acc, np.zeros((len(t), 3)), np.tile([1.0, 0, 0, 0], (len(t), 1)), np.eye(3),
+              np.zeros(3))  # fmt: skip
+    wheel = np.stack([t, np.full(len(t), 0.6)], axis=1)
+    return stamps, poses, imu, wheel
+
+
+def test_a_single_failed_scan_is_bridged_and_a_long_failure_masked():
+    """A scan that the rules or the gate fail is left out of the smoother: one glitch keeps
+    its labels (the IMU carries the state across 0.2 s) and they are right; a run of failed
+    scans longer than ``labels.bridge_s`` loses them."""
+    import dataclasses
+
+    from forestdata.conversion.labels import _label_trajectory_checked
+    from forestdata.conversion.profile import load_profile
+
+    profile = load_profile("simulator")
+    # one glitch at 40; from 80 to 87 every other scan slides out and back (a failing match)
+    stamps, poses, imu, wheel = _straight_drive([40, 80, 82, 84, 86])
+    segments = np.zeros(len(stamps), dtype=np.int64)
+    label_poses, masked, quality, _ = _label_trajectory_checked(
+        stamps, poses, segments, imu, wheel, profile
+    )
+    assert not masked[38:43].any()  # the glitch at 40 is bridged
+    assert masked[80:88].all() and not masked[:80].any() and not masked[89:].any()
+    assert quality["bridged_scans"] >= 1
+    assert np.abs(label_poses[35:46, 1, 3]).max() < 0.02  # m: the glitch does not leak in
+    speed = np.diff(label_poses[:, 0, 3]) / 0.1
+    assert np.abs(speed[35:46] - 0.6).max() < 0.01  # m/s
+    no_bridge = dataclasses.replace(profile, labels=dataclasses.replace(profile.labels, bridge_s=0))
+    _, masked0, _, _ = _label_trajectory_checked(stamps, poses, segments, imu, wheel, no_bridge)
+    assert masked0[40] and masked0[41]  # out and back: both intervals fail without the bridge
