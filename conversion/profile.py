@@ -157,6 +157,7 @@ class OdometryConfig:
     # where the predicted registration fails: a global one against the local map (Open3D
     # RANSAC on FPFH features; refinement only), held to the same fitness and RMSE checks
     relocalize: bool = True
+    relocalize_attempts: int = bounded(3, ge=1)  # global registrations tried before a new segment
     # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed
     max_speed: float = bounded(3.0, gt=0)  # m/s: faster motion between scans is a jump
     max_rate: float = bounded(3.0, gt=0)  # rad/s: so is faster rotation

@@ -118,7 +118,7 @@ SCALES: dict[str, Scale] = {
     ),  # fmt: skip
     # the test suite's: seconds of data, the tiny preset
     "small": Scale(
-        simulation_study({"terrain-transitions": (2, 0.4)}),
+        simulation_study({"terrain-transitions": (2, 0.5)}),
         Study(
             "forest",
             {"maple-grove": (2, 0.4)},

@@ -48,6 +48,10 @@ TERRAIN_CLASSES: tuple[TerrainClass, ...] = (
     TerrainClass("moss", 0.50, 0.16, 0.085, 1.07, (0.22, 0.42, 0.12), 0.30, 0.0, 22.0),
     TerrainClass("mud", 0.40, 0.20, 0.120, 1.075, (0.24, 0.17, 0.10), 0.15, 0.5, 10.0),
     TerrainClass("ice", 0.12, 0.15, 0.012, 0.97, (0.84, 0.89, 0.95), 0.10, 0.8, 110.0),
+    # deep snow: the wheels sink, so rolling resistance is high against little traction, and
+    # steady driving needs a large slip (about a third of the speed, BENCHMARKS.md "The paper's
+    # two studies"); bright and matte to the camera, strongly reflective to the lidar
+    TerrainClass("snow", 0.30, 0.30, 0.200, 1.10, (0.95, 0.95, 0.97), 0.05, 0.0, 150.0),
 )
 TERRAIN_NAMES: tuple[str, ...] = tuple(c.name for c in TERRAIN_CLASSES)
 TERRAIN_INDEX: dict[str, int] = {name: i for i, name in enumerate(TERRAIN_NAMES)}

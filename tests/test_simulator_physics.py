@@ -133,24 +133,31 @@ def test_drive_is_deterministic_for_a_seed():
 
 def test_driver_turns_in_place_stops_and_crosses_terrain_classes():
     world = build_world(load_site("terrain-transitions"))
-    traj = simulate_drive(world, 120.0, seed=0, index=0)
-    v, w = traj.cmd_v, traj.cmd_w
+    trajs = [simulate_drive(world, 120.0, seed=0, index=i) for i in range(2)]  # 4 minutes
+    v = np.concatenate([t.cmd_v for t in trajs])
+    w = np.concatenate([t.cmd_w for t in trajs])
     assert np.mean((v == 0) & (np.abs(w) > 0.3)) > 0.02  # turns in place
     assert np.mean((v == 0) & (w == 0)) > 0.01  # stops
-    assert np.abs(np.diff(v)).max() <= 0.8 / 20 + 0.1  # ramps (plus stick noise)
-    crossings = np.count_nonzero(np.diff(traj.terrain.astype(int)))
-    assert crossings >= 8  # frequent terrain-class crossings in two minutes
-    assert len(np.unique(traj.terrain)) == 3
+    for traj in trajs:
+        assert np.abs(np.diff(traj.cmd_v)).max() <= 0.8 / 20 + 0.1  # ramps (plus stick noise)
+        crossings = np.count_nonzero(np.diff(traj.terrain.astype(int)))
+        assert crossings >= 8  # frequent terrain-class crossings in two minutes
+        assert len(np.unique(traj.terrain)) == 3
 
 
-@pytest.mark.parametrize("name", ["maple-grove", "terrain-transitions"])
-def test_control_error_is_of_the_real_robots_order(name):
+# the real robots' 3 s control error: 4-12 % of the distance (a forest drive: 6.4 %); the
+# terrain-transitions study site is built for large terrain effects (deep snow slows the robot
+# by about 40 %), so its commands are further off
+@pytest.mark.parametrize(
+    ("name", "upper", "upper_m"), [("maple-grove", 0.18, 0.40), ("terrain-transitions", 0.35, 0.6)]
+)
+def test_control_error_is_of_the_real_robots_order(name, upper, upper_m):
     world = build_world(load_site(name))
     trajs = [simulate_drive(world, 120.0, seed=0, index=i) for i in range(2)]
     s3 = summarize([control_error(t, world, 3.0) for t in trajs], 3.0)
     s1 = summarize([control_error(t, world, 1.0) for t in trajs], 1.0)
-    assert 0.03 < s3["median_relative"] < 0.18
-    assert 0.05 < s3["median_error_m"] < 0.40
+    assert 0.03 < s3["median_relative"] < upper
+    assert 0.05 < s3["median_error_m"] < upper_m
     assert s1["median_error_m"] < s3["median_error_m"]
     # a good part of it is explained by what the sensors can see
     assert s3["r2_command_perception"] > s3["r2_command"] + 0.1
@@ -161,8 +168,9 @@ def test_presets():
     assert {"maple-grove", "terrain-transitions"} <= set(names) and len(names) >= 4
     assert load_site("maple-grove").trajectories >= 8
     tt = load_site("terrain-transitions")
-    fr = [T.TERRAIN_CLASSES[T.terrain_index(k)].friction for k in tt.stripe_order]
-    assert len(fr) == 3 and max(fr) / min(fr) > 4
+    # its three classes move the robot clearly differently: steady speed at 0.8 m/s commanded
+    speeds = [steady(drive(flat_world(k), 0.8, 0.0))[0] for k in tt.stripe_order]
+    assert len(speeds) == 3 and max(speeds) / min(speeds) > 1.3, speeds
     # every preset's world has >= 3 terrain classes, trunks, rocks and branches
     for name in names:
         world = build_world(load_site(name))

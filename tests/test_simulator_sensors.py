@@ -192,6 +192,7 @@ def test_camera_shows_the_terrain_class_under_the_view():
     traj = simulate_drive(world, 20.0, seed=0, index=1)
     rng = np.random.default_rng(0)
     agree, total = 0, 0
+    classes = [T.terrain_index(name) for name in site.stripe_order]  # the site's classes
     rows = np.array([settings.height - 4])
     for t in np.arange(1.0, 20.0, 1.3):
         img, _ = render(world, traj, float(t), rng, settings)
@@ -200,7 +201,7 @@ def test_camera_shows_the_terrain_class_under_the_view():
         r, c = rows[0], settings.width // 2
         patch = decoded[r - 2 : r + 2, c - 3 : c + 3].reshape(-1, 3).mean(axis=0)
         expected = _expected_class_in_view(world, traj, float(t), settings, rows)[0]
-        nearest = int(np.argmin(np.linalg.norm(T.COLOR - patch, axis=1)))
+        nearest = classes[int(np.argmin(np.linalg.norm(T.COLOR[classes] - patch, axis=1)))]
         agree += nearest == expected
         total += 1
     assert agree >= 0.8 * total

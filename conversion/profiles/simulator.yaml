@@ -33,4 +33,4 @@ topics:
 # Below: only what differs from the converter's defaults (conversion/profile.py); the bags'
 # /tf_static holds every extrinsic.
 # Terrain class names in index order (truth.terrain); the simulator's TERRAIN_CLASSES.txt.
-terrain_classes: [packed_soil, rock, moss, mud, ice]
+terrain_classes: [packed_soil, rock, moss, mud, ice, snow]

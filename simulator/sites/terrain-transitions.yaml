@@ -1,9 +1,16 @@
-# Terrain transitions: three classes of clearly different traction (rock: high, moss: medium,
-# ice: very low) in 4 m stripes, so the robot crosses a class boundary every few seconds.
+# Terrain transitions: three classes that move the robot clearly differently (rock: grip;
+# deep snow: about 40 % slower, turns at less than half the rate; moss: a little slower, turns
+# at 0.85) in 4 m stripes, so the robot crosses a class boundary every few seconds, and each
+# class looks different to the camera (grey, bright white, green) and the lidar (reflectivity
+# 75, 150, 22). Snow and ice would look alike to the camera, so ice is not one of them.
+# Until 2026-12-17 the stripes were rock, moss and ice: on flat ground those change the speed
+# by about 5 % and the turning by 15-25 %, and knowing the terrain ahead cut a regression's
+# 1 s error at transitions by 6 % (rock, snow, moss: 36 %; BENCHMARKS.md "The paper's two
+# studies").
 # Moderate tree density: enough structure for lidar odometry; the traction change is the
 # effect under study (paper, Sec. simulation).
 name: terrain-transitions
-description: flat stripes of rock, moss and ice (high, medium, very low traction), sparse trees
+description: flat stripes of rock, deep snow and moss (grip, sinking, soft), sparse trees
 world_seed: 5
 size_m: 60.0
 incline_deg: 0.0
@@ -13,8 +20,8 @@ roughness_m: 0.008
 layout: stripes
 patch_size_m: 4.0
 incline_direction_deg: 20.0
-stripe_order: [rock, moss, ice]
-mix: {rock: 1.0, moss: 1.0, ice: 1.0}
+stripe_order: [rock, snow, moss]
+mix: {rock: 1.0, snow: 1.0, moss: 1.0}
 tree_density: 180
 trunk_radius_m: [0.15, 0.30]
 rock_density: 120
