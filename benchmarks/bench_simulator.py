@@ -238,7 +238,9 @@ def speed_comparison(seconds: float) -> str:
     )
 
 
-def calibration(minutes: float, figures: Path) -> tuple[str, dict]:
+def calibration(
+    minutes: float, figures: Path | None, sites: list[str] | None = None
+) -> tuple[str, dict]:
     from forestdata.simulator.calibration import control_error, summarize
     from forestdata.simulator.figures import calibration_figure
     from forestdata.simulator.simulate import simulate_drive
@@ -246,7 +248,7 @@ def calibration(minutes: float, figures: Path) -> tuple[str, dict]:
 
     stats: dict = {}
     rows = []
-    for name in site_names():
+    for name in sites or site_names():
         site = load_site(name)
         world = build_world(site)
         trajs = [
@@ -263,7 +265,8 @@ def calibration(minutes: float, figures: Path) -> tuple[str, dict]:
             f"{100 * s3['median_error_m']:.1f} ({100 * s3['median_relative']:.1f} %) | "
             f"{s3['r2_command']:.2f} -> {s3['r2_command_perception']:.2f} |"
         )
-    calibration_figure(stats, figures / "simulator_calibration.png")
+    if figures is not None:
+        calibration_figure(stats, figures / "simulator_calibration.png")
     classes = {}
     for name in stats:
         for c, e in stats[name][3.0]["per_class"].items():
@@ -362,13 +365,13 @@ def speed(seconds: float) -> str:
     )
 
 
-def figures(out: Path) -> None:
+def figures(out: Path, sites: list[str] | None = None) -> None:
     from forestdata.simulator.camera import CameraSettings, render
     from forestdata.simulator.figures import site_figure
     from forestdata.simulator.simulate import simulate_drive
     from forestdata.simulator.world import build_world, load_site, site_names
 
-    for name in site_names():
+    for name in sites or site_names():
         site = load_site(name)
         world = build_world(site)
         trajs = [
@@ -403,7 +406,19 @@ def main() -> None:
     ap.add_argument(
         "--speed-only", action="store_true", help="only the one-core speed and caster comparison"
     )
+    ap.add_argument(
+        "--calibration-sites",
+        nargs="+",
+        default=None,
+        help="only these sites: their calibration printed and their site figures (no speed run)",
+    )
     args = ap.parse_args()
+    if args.calibration_sites:
+        print(f"Command: `python benchmarks/bench_simulator.py {' '.join(sys.argv[1:])}`.")
+        print(f"Machine: {machine()}.\n")
+        print(calibration(args.minutes, None, args.calibration_sites)[0])
+        figures(ROOT / "docs" / "figures", args.calibration_sites)
+        return
     if args.speed_only:
         env = " ".join(
             f"{v}={os.environ[v]}"
