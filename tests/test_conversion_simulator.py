@@ -47,8 +47,11 @@ def test_conversion_output_matches_the_reference(sim_dataset):
             assert close.mean() > 1 - 1e-3, (key, int((~close).sum()))
         elif a.dtype == bool or np.issubdtype(a.dtype, np.integer):
             np.testing.assert_array_equal(a, b, err_msg=key)
-        else:  # two runs of the same code differ by ~1e-8 (multi-threaded registration)
-            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5, err_msg=key)
+        else:
+            # two runs of the same code differ by ~1e-8 m in the scan poses (multi-threaded
+            # registration); on a loaded machine the velocity labels (pose differences over
+            # 0.1 s) of one run differed by 1.7e-5 m/s: 0.1 mm(/s) is far below any real change
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-4, err_msg=key)
 
 
 def test_simulator_bags_convert_and_load(sim_dataset):
