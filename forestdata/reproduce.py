@@ -13,6 +13,8 @@ odometry labels, never the simulator's truth as labels), each stage resumable:
    time, and ``mrssm-newelbo-proprio`` trained on proprioception alone), on windows with and
    without a change of terrain class inside the horizon (``truth.terrain``). The paper: at
    transitions all modalities give >= 40 % lower median error, and no worse elsewhere.
+   ``ridge``, ``gbm`` and the oracle ``gbm-truth`` (told the true terrain ahead) give the
+   ceiling there.
 2. ``forest``: maple-grove (the evaluated site) plus other forest sites for training, the
    zoo, horizons 1 s and 3 s, the paper's conditions. The paper: ``mrssm-newelbo`` 0.48x
    ``control`` at 3 s (11.3 against 23.6 cm). ``gbm`` and ``gbm-truth`` give the ceiling.

@@ -53,6 +53,13 @@ def _lt(a: float, b: float) -> bool | None:
     return _cmp(a, b, lambda x, y: x < y)
 
 
+def _lower(gain: float) -> str:
+    """A relative gain (1 - ours / reference) in words: "12 % lower" or "3 % higher"."""
+    if math.isnan(gain):
+        return "-"
+    return f"{_f(100 * gain, 0)} % lower" if gain >= 0 else f"{_f(-100 * gain, 0)} % higher"
+
+
 def simulation_section(res: dict) -> list[str]:
     h = "1s"
     rows = [
@@ -88,7 +95,7 @@ def simulation_section(res: dict) -> list[str]:
         ok = None if math.isnan(gain) else gain >= PAPER["transition_gain"]
         lines.append(
             f"| transitions: all modalities >= 40 % below proprioception | {label} "
-            f"| {_f(100 * gain, 0)} % lower | {_verdict(ok)} |"
+            f"| {_lower(gain)} | {_verdict(ok)} |"
         )
         lines.append(
             f"| steady windows: all modalities no worse | {label} | {_f(all_st)} vs "
@@ -102,12 +109,7 @@ def simulation_section(res: dict) -> list[str]:
             "",
             f"The ceiling at transitions: `gbm-truth`, fed the true terrain class under the robot "
             f"and ahead, is {_f(oracle)} m against {_f(proprio)} m for `ridge` on "
-            f"proprioception only: "
-            + (
-                f"{_f(100 * gain, 0)} % lower, "
-                if gain >= 0
-                else f"{_f(-100 * gain, 0)} % higher, "
-            )
+            f"proprioception only: {_lower(gain)}, "
             + (
                 "so the data allow the paper's 40 %."
                 if gain >= PAPER["transition_gain"]
