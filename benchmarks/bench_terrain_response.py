@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import os
 import platform
 import sys
 
@@ -24,6 +23,7 @@ from forestdata.simulator.terrain import TERRAIN_NAMES
 
 from forestdata.geometry import yaw_rate
 from forestdata.loader import load_episodes
+from forestdata.results import machine
 from forestdata.schema import DT
 
 
@@ -33,11 +33,8 @@ def main() -> None:
     ap.add_argument("--site", default=None, help="only this site's episodes")
     a = ap.parse_args()
     print(f"command: {' '.join(sys.argv)}")
-    print(
-        f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
-        f"Python {platform.python_version()}; "
-        f"{datetime.datetime.now().isoformat(timespec='seconds')}"
-    )
+    now = datetime.datetime.now().isoformat(timespec="seconds")
+    print(f"machine: {machine()}, Python {platform.python_version()}; {now}")
     ds = load_episodes(a.dataset)
     rows = {k: [] for k in ("cmd", "v", "w", "terrain")}
     for e in ds.episodes:

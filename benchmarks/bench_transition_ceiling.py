@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import os
 import platform
 import sys
 
@@ -31,6 +30,8 @@ from forestdata.simulator.simulate import simulate_drive
 from forestdata.simulator.terrain import TERRAIN_NAMES
 from forestdata.simulator.world import build_world, load_site
 from sklearn.ensemble import HistGradientBoostingRegressor
+
+from forestdata.results import machine
 
 DT = 0.1  # s, the dataset grid
 HORIZON = 10  # steps: 1 s
@@ -94,11 +95,8 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=90.0)
     a = ap.parse_args()
     print(f"command: {' '.join(sys.argv)}")
-    print(
-        f"machine: {platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
-        f"Python {platform.python_version()}; "
-        f"{datetime.datetime.now().isoformat(timespec='seconds')}"
-    )
+    now = datetime.datetime.now().isoformat(timespec="seconds")
+    print(f"machine: {machine()}, Python {platform.python_version()}; {now}")
     site = load_site(a.site)
     if a.stripes:
         site = dataclasses.replace(site, stripe_order=tuple(a.stripes.split(",")))

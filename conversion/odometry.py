@@ -225,15 +225,15 @@ class LidarOdometry:
             if self._accepted(fit) and self._small_correction(predicted, pose):
                 self._reacquired("registered")
                 return pose
-            # RANSAC draws at random (and Open3D's is not reproducible even seeded): a failed
-            # draw is tried again
-            attempts = s.relocalize_attempts if s.relocalize else 0
-            for _ in range(attempts if self.refinement and self._target is not None else 0):
-                pose, fit = self._relocalize(frame, predicted)
-                self.last_fit = fit
-                if self._accepted(fit):
-                    self._reacquired("relocalized")
-                    return pose
+            if s.relocalize and self.refinement and self._target is not None:
+                # RANSAC draws at random (and Open3D's is not reproducible even seeded): a
+                # failed draw is tried again
+                for _ in range(s.relocalize_attempts):
+                    pose, fit = self._relocalize(frame, predicted)
+                    self.last_fit = fit
+                    if self._accepted(fit):
+                        self._reacquired("relocalized")
+                        return pose
         self._restart(frame, predicted)
         self._reacquired("new_segment")
         return predicted
