@@ -1,5 +1,6 @@
 # Two commands: `make demo` (the main job on the embedded simulated data) and `make test`.
-# Each creates .venv and installs the project when missing.
+# Each creates .venv and installs the project when missing (uv, for its parallel downloads:
+# about 3 min instead of pip's 7 for torch, lerobot and open3d).
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -10,8 +11,8 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install --no-cache-dir -e '.[dev,open3d]'
+	$(BIN)/pip install -q --upgrade pip uv
+	$(BIN)/uv pip install --python $(BIN)/python --no-cache -e '.[dev,open3d]'
 	touch $(STAMP)
 
 # open3d needs the system library libusb-1.0-0 (Debian); installed when missing and root.
@@ -37,8 +38,9 @@ format: $(STAMP)
 	$(BIN)/ruff format .
 	$(BIN)/ruff check --fix .
 
+# one pytest worker per logical core; a test file's tests stay on one worker (module fixtures)
 test: $(STAMP) lint
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n logical --dist loadfile
 
 test-slow: $(STAMP)
 	$(BIN)/pytest -q -m slow

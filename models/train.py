@@ -113,11 +113,17 @@ def plot_curves(out: Path, rows: list[dict]) -> None:
     for ax, k in zip(axes.flat, keys, strict=False):
         ax.plot(steps, [r[k] for r in rows])
         ax.set_title(k, fontsize=9)
-        ax.set_xlabel("step", fontsize=8)
         ax.tick_params(labelsize=7)
+        ax.locator_params(nbins=4)
     for ax in list(axes.flat)[len(keys) :]:
         ax.axis("off")
-    fig.tight_layout()
+    fig.supxlabel("step", fontsize=9)
+    # a fixed layout: tight_layout measured every tick label of the ~36 panels and took
+    # longer than drawing them (about half of a short training run's wall time)
+    height = fig.get_figheight()  # inches
+    fig.subplots_adjust(
+        left=0.04, right=0.99, bottom=0.6 / height, top=1 - 0.3 / height, hspace=0.45, wspace=0.25
+    )
     fig.savefig(out / CURVES_PNG, dpi=80)
     plt.close(fig)
 
