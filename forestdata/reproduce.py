@@ -4,7 +4,9 @@ Both studies run on simulated bags converted through the whole pipeline (packets
 odometry labels, never the simulator's truth as labels), each stage resumable:
 
     simulate each site (OUT/<study>/sim/<site>, renamed from .partial when complete)
-      -> link the bags into OUT/<study>/bags -> convert to OUT/<study>/dataset (per-bag resume)
+      -> link the bags into OUT/<study>/bags (a site simulated again replaces its links, and
+         the dataset and folds made from the old bags are removed)
+      -> convert to OUT/<study>/dataset (per-bag resume)
       -> leave-one-trajectory-out over the evaluated site (finished folds and models kept)
       -> OUT/<study>/eval (results.json, violins) -> docs/results.md
 
@@ -158,15 +160,19 @@ class Timings:
         self.path.write_text(json.dumps(self.seconds, indent=1))
 
 
-def simulate_study(work: Path, study: Study, scale: Scale, jobs: int, progress: bool) -> Path:
+def simulate_study(
+    work: Path, study: Study, scale: Scale, jobs: int, progress: bool
+) -> tuple[Path, bool]:
     """Bags of every site of ``study`` in ``work/bags`` (hard links to ``work/sim/<site>``,
-    one ``sites.yaml``); a site simulated before is kept."""
+    one ``sites.yaml``); a site simulated before is kept. Returns the folder and whether its
+    bags changed: a link added, replaced (the site was simulated again) or removed."""
     from forestdata.simulator import simulate_site
     from forestdata.simulator.lidar import LidarSettings
     from forestdata.simulator.simulate import SimSettings
 
     bags = work / "bags"
     index: dict[str, Any] = {}
+    wanted: dict[str, Path] = {}  # bag name in work/bags -> its source in work/sim/<site>
     for site, (n, minutes) in study.data.items():
         done = work / "sim" / site
         if not (done / "sites.yaml").is_file():
@@ -180,30 +186,55 @@ def simulate_study(work: Path, study: Study, scale: Scale, jobs: int, progress: 
             print(f"   {site}: {n} x {minutes} min in {time.perf_counter() - t:.0f} s")
         else:
             print(f"   {site}: simulated before, kept ({done})")
-        entries = yaml.safe_load((done / "sites.yaml").read_text()) or {}
-        for path in done.iterdir():
-            if path.name == "sites.yaml":
-                continue
-            target = bags / path.name
-            if not target.exists():
-                bags.mkdir(parents=True, exist_ok=True)
-                _link_tree(path, target)
-        index.update(entries)
+        index.update(yaml.safe_load((done / "sites.yaml").read_text()) or {})
+        wanted.update({p.name: p for p in done.iterdir() if p.name != "sites.yaml"})
+    bags.mkdir(parents=True, exist_ok=True)
+    changed = False
+    for path in bags.iterdir():  # bags of a site simulated since with fewer trajectories
+        if path.name != "sites.yaml" and path.name not in wanted:
+            _remove(path)
+            changed = True
+    for name, src in wanted.items():
+        changed |= _link_tree(src, bags / name)
     (bags / "sites.yaml").write_text(yaml.safe_dump(index, sort_keys=True))
-    return bags
+    return bags, changed
 
 
-def _link_tree(src: Path, dst: Path) -> None:
-    """Hard-link a bag file (ROS 1) or a bag folder's files (ROS 2) to ``dst``."""
-    if src.is_dir():
-        dst.mkdir()
-        for p in src.iterdir():
-            _link_tree(p, dst / p.name)
+def _same_file(a: Path, b: Path) -> bool:
+    """``b`` is a hard link to ``a``, or a copy of it (same size and modification time)."""
+    sa, sb = a.stat(), b.stat()
+    return os.path.samefile(a, b) or (sa.st_size, sa.st_mtime) == (sb.st_size, sb.st_mtime)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
     else:
-        try:
-            os.link(src, dst)
-        except OSError:  # another file system
-            shutil.copy2(src, dst)
+        path.unlink()
+
+
+def _link_tree(src: Path, dst: Path) -> bool:
+    """Hard-link a bag file (ROS 1) or a bag folder's files (ROS 2) to ``dst``, replacing what
+    ``dst`` holds where it is not that file. Returns whether anything was linked."""
+    if src.is_dir():
+        if dst.exists() and not dst.is_dir():
+            dst.unlink()
+        dst.mkdir(exist_ok=True)
+        names = {p.name for p in src.iterdir()}
+        stale = [p for p in dst.iterdir() if p.name not in names]
+        for p in stale:
+            _remove(p)
+        linked = [_link_tree(p, dst / p.name) for p in src.iterdir()]
+        return bool(stale) or any(linked)
+    if dst.exists() or dst.is_symlink():
+        if dst.is_file() and _same_file(src, dst):
+            return False
+        _remove(dst)
+    try:
+        os.link(src, dst)
+    except OSError:  # another file system
+        shutil.copy2(src, dst)
+    return True
 
 
 def run_study(
@@ -220,8 +251,13 @@ def run_study(
     work = out / study.name
     dataset, results = work / "dataset", work / "eval"
     t = _stage(f"{study.name}: simulate {study.data} -> {work / 'bags'}")
-    bags = simulate_study(work, study, scale, jobs, progress)
+    bags, changed = simulate_study(work, study, scale, jobs, progress)
     timings.add(f"{study.name}.simulate", time.perf_counter() - t)
+    if changed:  # what was converted and trained from the bags before is out of date
+        for stale in (dataset, results):
+            if stale.exists():
+                print(f"   the bags changed since {stale} was written: removed")
+                shutil.rmtree(stale)
 
     t = _stage(f"{study.name}: convert {bags} -> {dataset}")
     if (dataset / "meta" / "info.json").is_file():

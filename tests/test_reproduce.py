@@ -5,6 +5,8 @@ of its main effect."""
 from __future__ import annotations
 
 import json
+import os
+import shutil
 
 import pytest
 from forestdata.models.data import episode_window
@@ -13,7 +15,7 @@ from forestdata.models.predictor import load_model
 
 from forestdata.errors import InputError
 from forestdata.loader import load_episodes
-from forestdata.reproduce import SCALES, run_reproduce
+from forestdata.reproduce import SCALES, run_reproduce, simulate_study
 from forestdata.results import headline, write_results
 
 
@@ -83,3 +85,29 @@ def test_forest_tables_and_decoded_images(small_run, tmp_path):
     window = episode_window(ds, ds.select(trajectories=[held])[0])
     png = plot_decoded_images(load_model(folder, device="cpu"), window, tmp_path / "d.png")
     assert png.stat().st_size > 10_000
+
+
+def test_a_site_simulated_again_replaces_its_bag_links(small_run, tmp_path):
+    """``work/bags`` follows ``work/sim``: a bag simulated again (a new file of the same name)
+    is linked in place of the old one, and a bag no longer simulated is removed; each time
+    ``simulate_study`` says the bags changed, so that the dataset made from them is rebuilt."""
+    out, _ = small_run
+    study = SCALES["small"].simulation
+    work = tmp_path / "simulation"
+    shutil.copytree(out / "simulation" / "sim", work / "sim")  # simulated: nothing to run
+    site = work / "sim" / next(iter(study.data))
+    first, second = sorted(p for p in site.iterdir() if p.name != "sites.yaml")
+    bags, changed = simulate_study(work, study, SCALES["small"], jobs=1, progress=False)
+    assert changed and os.path.samefile(bags / first.name, first)
+    assert simulate_study(work, study, SCALES["small"], 1, False)[1] is False
+    # `first` simulated again: a new file under the same name (the old link keeps the old one)
+    new = first.with_name("new.tmp")
+    shutil.copyfile(second, new)
+    os.replace(new, first)
+    assert not os.path.samefile(bags / first.name, first)
+    assert simulate_study(work, study, SCALES["small"], 1, False)[1] is True
+    assert os.path.samefile(bags / first.name, first)
+    # the site simulated again with one trajectory fewer
+    second.unlink()
+    assert simulate_study(work, study, SCALES["small"], 1, False)[1] is True
+    assert not (bags / second.name).exists() and (bags / first.name).exists()
