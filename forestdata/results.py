@@ -191,20 +191,28 @@ def ceiling_section(res: dict) -> list[str]:
         lines.append(f"| {m} | {label} | {_f(v)} | {_f(v / control, 2)}x |")
     truth = headline(res, "gbm-truth", "all", h) / control
     if not math.isnan(truth):
-        lines += [
-            "",
-            (
-                f"The oracle reaches {truth:.2f}x `control`: "
-                + (
-                    "below 0.5x, so the data allow the paper's ratio."
-                    if truth <= 0.5
-                    else "above 0.5x, so on these data even an oracle of the terrain cannot "
-                    "reach the paper's ratio: the simulator's traction is not observable "
-                    "enough (issue 13, item 3)."
-                )
-            ),
-        ]
+        lines += ["", _ceiling_sentence(res, truth, control, h)]
     return lines
+
+
+def _ceiling_sentence(res: dict, truth: float, control: float, h: str) -> str:
+    """What the oracle's ratio says, and whether a model beat it (then the oracle is not the
+    ceiling, and the best model measured bounds it instead)."""
+    ratios = {m: headline(res, m, "all", h) / control for m in res["models"] if m != "control"}
+    best, low = min(((m, r) for m, r in ratios.items() if not math.isnan(r)), key=lambda x: x[1])
+    text = f"The oracle reaches {truth:.2f}x `control`."
+    if best != "gbm-truth" and low < truth:
+        text += (
+            f" It is not the ceiling: `{best}` is lower, {low:.2f}x, so the data allow at "
+            "least that."
+        )
+    if min(low, truth) <= 0.5:
+        return text + " That is within the paper's 0.5x: the data allow the paper's ratio."
+    return text + (
+        f" No model measured here reaches the paper's 0.5x (the closest: `{best}`, "
+        f"{low:.2f}x). Either the simulator's traction is not observable enough, or every "
+        "model here misses part of it (issue 13, item 3)."
+    )
 
 
 def _copy_figure(src: Path, figures: Path, name: str) -> str | None:

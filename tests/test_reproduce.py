@@ -16,7 +16,7 @@ from forestdata.models.predictor import load_model
 from forestdata.errors import InputError
 from forestdata.loader import load_episodes
 from forestdata.reproduce import SCALES, run_reproduce, simulate_study
-from forestdata.results import headline, write_results
+from forestdata.results import ceiling_section, headline, write_results
 
 
 @pytest.fixture(scope="module")
@@ -111,3 +111,21 @@ def test_a_site_simulated_again_replaces_its_bag_links(small_run, tmp_path):
     second.unlink()
     assert simulate_study(work, study, SCALES["small"], 1, False)[1] is True
     assert not (bags / second.name).exists() and (bags / first.name).exists()
+
+
+def test_the_ceiling_sentence_names_a_model_below_the_oracle():
+    """A learned model under the oracle ``gbm-truth`` bounds the ceiling instead, and the
+    verdict on the paper's 0.5x follows the lower of the two."""
+
+    def results(**medians: float) -> dict:
+        return {"models": {m: {"all": {"3s": {"headline_median": v}}} for m, v in medians.items()}}
+
+    res = results(**{"control": 0.2, "ridge": 0.14, "gbm": 0.13, "gbm-truth": 0.12})
+    text = ceiling_section(res)[-1]
+    assert "0.60x" in text and "not the ceiling" not in text and "(the closest: `gbm-truth`" in text
+    res = results(**{"control": 0.2, "ridge": 0.14, "gbm-truth": 0.12, "rssm-concat": 0.102})
+    text = ceiling_section(res)[-1]
+    assert "It is not the ceiling: `rssm-concat` is lower, 0.51x" in text
+    assert "No model measured here reaches the paper's 0.5x" in text
+    res["models"]["rssm-concat"]["all"]["3s"]["headline_median"] = 0.09
+    assert "the data allow the paper's ratio" in ceiling_section(res)[-1]
