@@ -1,6 +1,9 @@
 # Two commands: `make demo` (the main job on the embedded simulated data) and `make test`.
 # Each creates .venv and installs the project when missing (uv, for its parallel downloads:
-# about 3 min instead of pip's 7 for torch, lerobot and open3d).
+# about 3 min instead of pip's 7 for torch, lerobot and open3d). --compile-bytecode writes the
+# packages' .pyc files at install (about 50 s): where PYTHONDONTWRITEBYTECODE is set, as on this
+# project's machines, every Python process would otherwise compile torch, lerobot and open3d
+# from source again, 3-5 s per process (each CLI call, test subprocess and worker).
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -12,7 +15,7 @@ $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip uv
-	$(BIN)/uv pip install --python $(BIN)/python --no-cache -e '.[dev,open3d]'
+	$(BIN)/uv pip install --python $(BIN)/python --no-cache --compile-bytecode -e '.[dev,open3d]'
 	touch $(STAMP)
 
 # open3d needs the system library libusb-1.0-0 (Debian); installed when missing and root.
