@@ -107,6 +107,11 @@ class ModelConfig:
     # through the GRU; the direct input makes slip (velocity as a function of command and
     # state) a product the decoder can form
     decoder_action: bool = False
+    # newelbo only: the sub-sampled series' KL, KL(q(s_t | O) || p(s_t | s~_{t-1}, a_{t-1})),
+    # also trains the full-set posterior q (True, the paper's estimator) or holds it fixed
+    # (False: stop-gradient on q, so the term trains only the sub-sampled chain to predict the
+    # most informed posterior, and q is not pulled toward what a subset can predict)
+    sub_kl_posterior_grad: bool = True
 
     def validate(self) -> None:
         if self.fusion not in ("poe", "concat"):

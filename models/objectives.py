@@ -222,8 +222,11 @@ def elbo_terms(
         terms[f"recon_sub_{m}"] = v
     for m, v in openloop_nll(model, f, inputs, recon_mask, rs).items():
         terms[f"openloop_sub_{m}"] = v
+    q_mean, q_std = f.post_mean[q_rows], f.post_std[q_rows]
+    if cfg.objective == "newelbo" and not cfg.sub_kl_posterior_grad:
+        q_mean, q_std = q_mean.detach(), q_std.detach()
     terms["kl_sub"], metrics["kl_sub_raw"] = kl_term(
-        cfg, f.post_mean[q_rows], f.post_std[q_rows], f.prior_mean[rs], f.prior_std[rs]
+        cfg, q_mean, q_std, f.prior_mean[rs], f.prior_std[rs]
     )
     return terms, metrics
 

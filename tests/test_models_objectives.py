@@ -194,6 +194,21 @@ def test_newelbo_reconstructs_all_present_modalities_from_the_subsampled_state()
             assert _grad_norm(terms["kl_sub"], lin_expert) > 0.0
 
 
+def test_newelbo_sub_kl_can_hold_the_full_posterior_fixed():
+    """``sub_kl_posterior_grad=False``: the same KL value, but its gradient reaches only the
+    sub-sampled chain (the camera expert here), not the full-set posterior's other experts."""
+    batch = _batch()
+    values = {}
+    for grad in (True, False):
+        model = _model("newelbo", **{"model.sub_kl_posterior_grad": grad})
+        _, terms, _ = compute_losses(model, _inputs(model, batch), subset=_camera_only())
+        values[grad] = terms["kl_sub"].item()
+        lin = _grad_norm(terms["kl_sub"], model.experts["linear_velocity"])
+        assert (lin > 0.0) == grad
+        assert _grad_norm(terms["kl_sub"], model.experts["camera"]) > 0.0
+    assert values[True] == pytest.approx(values[False])
+
+
 def test_truly_missing_modalities_are_neither_encoded_nor_reconstructed():
     available = torch.ones(B, T, 5, dtype=torch.bool)
     available[:, :, LIN] = False
