@@ -220,7 +220,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         },
     },
     # leave-one-trajectory-out studies on a 2-core machine: one fold's three learned models in
-    # <= 15 min on one thread each (BENCHMARKS.md "Model zoo", where each setting is measured)
+    # about 25 min on one thread with a second fold beside it, so 8 folds with --jobs 2 in about
+    # 1 h 40 min (BENCHMARKS.md "Model zoo", where each setting and the wall time are measured)
     "study": {
         "model": {
             "belief_size": 64,
