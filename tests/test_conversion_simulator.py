@@ -16,10 +16,34 @@ def sim_dataset(tmp_path_factory):
     return build_sim_dataset(tmp_path_factory.mktemp("sim"))
 
 
+#: Tolerances (absolute) of the lidar-derived float features against the reference. The bags
+#: themselves differ between CPUs in the last bits (Embree dispatches to the CPU's vector
+#: instructions; numpy's transcendental functions too), a ray's 2 mm range bin flips now and
+#: then, and the registration moves by millimetres: the stored reference (written on an Intel
+#: Xeon VM, numpy 2.2.6) against an AMD EPYC, numpy 2.3.5 differs by at most 3.1 mm/s in the
+#: velocity labels, 8.5e-5 in the angular-velocity quaternion, 4.2 mm in position, 8.1e-4 in
+#: the orientation quaternion, 4e-4 in an image mean (0-255). Each bound is about 3x that and
+#: a third of the label target or less (forward 0.03 m/s), so a real change of the labels fails.
+FLOAT_ATOL = {
+    "observation.velocity.linear": 0.01,
+    "observation.velocity.angular": 5e-4,
+    "pose.position": 0.015,
+    "pose.orientation": 3e-3,
+    "observation.images.front.mean": 0.01,
+}
+#: Heightmaps (every 3rd frame): the masks agree on >= 99.5 % of the cells (99.87 % across the
+#: two CPUs above), and over the cells both hold, the mean |difference| per channel is at most
+#: 5 mm for the mean height and the spread (0.8 mm measured) and 1 for the intensity (0.14)
+HEIGHTMAP_MASK_AGREEMENT = 0.995
+HEIGHTMAP_MEAN_ATOL = (0.005, 0.005, 1.0)
+
+
 def test_conversion_output_matches_the_reference(sim_dataset):
-    """The converted dataset of the fixed simulated bags equals the stored reference (labels,
-    poses, flags, IMU, commands, truth exactly up to float tolerance; heightmaps of every 3rd
-    frame; image means). A change here is a change of what the converter produces.
+    """The converted dataset of the fixed simulated bags equals the stored reference: flags,
+    IMU, commands and truth exactly (up to 1e-4), the lidar-derived labels, poses, heightmaps
+    and the image means within the cross-CPU bounds above. A change here is a change of what
+    the converter (or the simulator) produces: regenerate with ``tests/reference.py`` and say
+    why in the commit.
 
     The pose-validity features (``pose.valid``, ``pose.segment``, newer than the first
     reference) are also checked on their own: the clean bags have no lidar gap, so every pose
@@ -38,20 +62,22 @@ def test_conversion_output_matches_the_reference(sim_dataset):
     assert sorted(got) == sorted(ref.files)
     for key in ref.files:
         a, b = got[key], ref[key]
+        feature = key.split("/", 1)[1]
         assert a.shape == b.shape and a.dtype == b.dtype, key
-        if "heightmap" in key:
-            # the ~1e-8 of two runs can move a point across a cell border: a few cells change
-            # (6 of 245760 values in one fresh clone, 42 in another on a loaded machine), every
-            # other one must match; a real change of the heightmaps moves far more than 0.1 %
-            close = (a == b) if a.dtype == bool else np.isclose(a, b, rtol=1e-5, atol=1e-5)
-            assert close.mean() > 1 - 1e-3, (key, int((~close).sum()))
+        if feature == "observation.lidar.heightmap_mask":
+            assert (a == b).mean() >= HEIGHTMAP_MASK_AGREEMENT, (key, int((a != b).sum()))
+        elif feature == "observation.lidar.heightmap":
+            both = got[key + "_mask"] & ref[key + "_mask"]  # (frames, H, W); a is (frames, C, H, W)
+            for c, atol in enumerate(HEIGHTMAP_MEAN_ATOL):
+                err = float(np.abs(a[:, c] - b[:, c])[both].mean())
+                assert err <= atol, (key, c, err)
         elif a.dtype == bool or np.issubdtype(a.dtype, np.integer):
             np.testing.assert_array_equal(a, b, err_msg=key)
         else:
-            # two runs of the same code differ by ~1e-8 m in the scan poses (multi-threaded
-            # registration); on a loaded machine the velocity labels (pose differences over
-            # 0.1 s) of one run differed by 1.7e-5 m/s: 0.1 mm(/s) is far below any real change
-            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-4, err_msg=key)
+            # two runs on one machine differ by ~1e-8 m in the scan poses (multi-threaded
+            # registration), 1.7e-5 m/s in the velocity labels on a loaded machine
+            atol = FLOAT_ATOL.get(feature, 1e-4)
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=atol, err_msg=key)
 
 
 def test_simulator_bags_convert_and_load(sim_dataset):
