@@ -19,11 +19,12 @@ def sim_dataset(tmp_path_factory):
 #: Tolerances (absolute) of the lidar-derived float features against the reference. The bags
 #: themselves differ between CPUs in the last bits (Embree dispatches to the CPU's vector
 #: instructions; numpy's transcendental functions too), a ray's 2 mm range bin flips now and
-#: then, and the registration moves by millimetres: the stored reference (written on an Intel
-#: Xeon VM, numpy 2.2.6) against an AMD EPYC, numpy 2.3.5 differs by at most 3.1 mm/s in the
-#: velocity labels, 8.5e-5 in the angular-velocity quaternion, 4.2 mm in position, 8.1e-4 in
-#: the orientation quaternion, 4e-4 in an image mean (0-255). Each bound is about 3x that and
-#: a third of the label target or less (forward 0.03 m/s), so a real change of the labels fails.
+#: then, and the registration moves by millimetres. The stored reference was written on an
+#: Intel Xeon VM (where it also held with numpy 2.3.5, so the CPU is the cause); on an AMD EPYC
+#: VM the output differs by at most 3.1 mm/s in the velocity labels, 8.5e-5 in the
+#: angular-velocity quaternion, 4.2 mm in position, 8.1e-4 in the orientation quaternion, 4e-4
+#: in an image mean (0-255). Each bound is about 3x that and a third of the label target or
+#: less (forward 0.03 m/s), so a real change of the labels fails.
 FLOAT_ATOL = {
     "observation.velocity.linear": 0.01,
     "observation.velocity.angular": 5e-4,
