@@ -77,7 +77,7 @@ def eval(  # noqa: A001 - the command's name
     stride: int = typer.Option(1, "--stride", help="Evaluate every STRIDE-th start frame."),
     set_: list[str] = typer.Option(None, "--set", help="Training overrides for LOO folds."),
     jobs: int = typer.Option(
-        1, "--jobs", help="LOO folds run as parallel processes, one thread each."
+        1, "--jobs", help="LOO trainings, then folds, run as parallel processes, one thread each."
     ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
 ) -> None:

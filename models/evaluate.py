@@ -23,6 +23,7 @@ frames ``t..t+H``) or ``steady``, and the statistics are also given for each of 
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -232,9 +233,90 @@ def fold_trajectories(ds, site: str | None) -> tuple[str, list[str]]:
     return site, trajs
 
 
+def _fold_record(
+    ds,
+    out_dir: str | Path,
+    fold: int,
+    site: str | None,
+    conditions: dict[str, tuple[str, ...]] | None,
+    horizons: dict[str, int] | None,
+    stride: int,
+) -> tuple[dict[str, Any], Path, Path, dict[str, Any]]:
+    """Fold ``fold``'s record header, its result file, the file of its models done so far
+    (``.partial``) and the per-model results of earlier runs of the same protocol."""
+    site, trajs = fold_trajectories(ds, site)
+    if not 0 <= fold < len(trajs):
+        raise UnknownNameError(
+            f"fold {fold} out of range: site {site} has {len(trajs)} trajectories"
+        )
+    held = trajs[fold]
+    record: dict[str, Any] = {
+        "site": site,
+        "fold": fold,
+        "trajectory": held,
+        "stride": stride,
+        "conditions": sorted(conditions or CONDITIONS),
+        "horizons": sorted(horizons or HORIZONS),
+        "models": {},
+    }
+    path = Path(out_dir) / "folds" / f"{fold}-{held}.json"
+    partial = path.with_name(path.name + ".partial")  # the models done so far
+    earlier = {**_reusable_results(path, record), **_reusable_results(partial, record)}
+    return record, path, partial, earlier
+
+
+def fold_model_folder(out_dir: str | Path, fold: int, trajectory: str, name: str) -> Path:
+    """The folder of learned model ``name`` trained for fold ``fold`` (held-out ``trajectory``)."""
+    return Path(out_dir) / "folds" / f"{fold}-{trajectory}" / name
+
+
+def _trained(folder: Path, name: str, steps: int | None) -> bool:
+    """Whether ``folder`` holds a finished model (with at least ``steps`` steps when given)."""
+    from forestdata.models.zoo import get_entry
+
+    meta = folder / "meta.json"
+    return meta.is_file() and (
+        steps is None
+        or get_entry(name).kind != "rssm"
+        or json.loads(meta.read_text())["steps_done"] >= steps
+    )
+
+
+def train_fold_model(
+    name: str,
+    data_root: str | Path | Any,
+    out_dir: str | Path,
+    fold: int,
+    trajectory: str,
+    preset: str = "study",
+    steps: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> Path:
+    """Train (or finish training) learned entry ``name`` without the held-out ``trajectory``
+    into its fold folder; a finished model there is kept. ``data_root``: a dataset root or a
+    loaded ``ForestDataset``. Returns the folder."""
+    from forestdata.models.train import train
+
+    folder = fold_model_folder(out_dir, fold, trajectory, name)
+    if not _trained(folder, name, steps):
+        train(
+            name,
+            data_root,
+            folder,
+            preset=preset,
+            exclude_trajectories=[trajectory],
+            steps=steps,
+            resume=True,
+            overrides=overrides,
+            progress=progress,
+        )
+    return folder
+
+
 def run_fold(
     models: list[str],
-    data_root: str | Path,
+    data_root: str | Path | Any,
     out_dir: str | Path,
     fold: int,
     site: str | None = None,
@@ -248,31 +330,17 @@ def run_fold(
 ) -> Path:
     """Leave-one-trajectory-out fold ``fold``: train each learned model without the held-out
     trajectory (reusing a finished model folder), evaluate every model on it, and write
-    ``out_dir/folds/<fold>-<trajectory>.json``."""
-    from forestdata.models.train import train
+    ``out_dir/folds/<fold>-<trajectory>.json``. ``data_root``: a dataset root or a loaded
+    ``ForestDataset`` (its decoded arrays are reused)."""
+    from forestdata.models.train import _loaded
     from forestdata.models.zoo import get_entry
 
-    ds = load_episodes(data_root)
-    site, trajs = fold_trajectories(ds, site)
-    if not 0 <= fold < len(trajs):
-        raise UnknownNameError(
-            f"fold {fold} out of range: site {site} has {len(trajs)} trajectories"
-        )
-    held = trajs[fold]
-    fold_dir = Path(out_dir) / "folds"
-    fold_dir.mkdir(parents=True, exist_ok=True)
-    record: dict[str, Any] = {
-        "site": site,
-        "fold": fold,
-        "trajectory": held,
-        "stride": stride,
-        "conditions": sorted(conditions or CONDITIONS),
-        "horizons": sorted(horizons or HORIZONS),
-        "models": {},
-    }
-    path = fold_dir / f"{fold}-{held}.json"
-    partial = path.with_name(path.name + ".partial")  # the models done so far
-    earlier = {**_reusable_results(path, record), **_reusable_results(partial, record)}
+    ds = _loaded(data_root)
+    record, path, partial, earlier = _fold_record(
+        ds, out_dir, fold, site, conditions, horizons, stride
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    held = record["trajectory"]
     record["models"] = {m: earlier[m] for m in models if m in earlier}
     episodes = ds.select(trajectories=[held])
     for name in models:
@@ -280,25 +348,9 @@ def run_fold(
             continue
         folder = None
         if get_entry(name).learned:
-            folder = fold_dir / f"{fold}-{held}" / name
-            meta = folder / "meta.json"
-            done = meta.is_file() and (
-                steps is None
-                or get_entry(name).kind != "rssm"
-                or json.loads(meta.read_text())["steps_done"] >= steps
+            folder = train_fold_model(
+                name, ds, out_dir, fold, held, preset, steps, overrides, progress
             )
-            if not done:
-                train(
-                    name,
-                    ds,
-                    folder,
-                    preset=preset,
-                    exclude_trajectories=[held],
-                    steps=steps,
-                    resume=True,
-                    overrides=overrides,
-                    progress=progress,
-                )
         predictor = get_predictor(name, folder)
         res = evaluate_predictor(
             predictor, ds, episodes, conditions, horizons, stride, progress=progress
@@ -345,9 +397,84 @@ def _reusable_results(path: Path, record: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+#: The dataset a worker process loaded last (``_worker_dataset``): the training and fold
+#: tasks that a worker runs one after another decode it once.
+_WORKER_DATA: dict[str, Any] = {}
+
+
+def _worker_dataset(root: str | Path):
+    key = str(Path(root).resolve())
+    if key not in _WORKER_DATA:
+        _WORKER_DATA.clear()
+        _WORKER_DATA[key] = load_episodes(root)
+    return _WORKER_DATA[key]
+
+
+def _train_worker(kwargs: dict[str, Any]) -> str:
+    torch.set_num_threads(1)
+    kwargs = {**kwargs, "data_root": _worker_dataset(kwargs["data_root"])}
+    return str(train_fold_model(**kwargs))
+
+
 def _run_fold_worker(kwargs: dict[str, Any]) -> str:
     torch.set_num_threads(1)
+    kwargs = {**kwargs, "data_root": _worker_dataset(kwargs["data_root"])}
     return str(run_fold(**kwargs))
+
+
+def training_cost(name: str) -> int:
+    """Relative training cost of a zoo entry, to start the longest first: the MRSSM objectives
+    with a sub-sampled filter (``mvae``, ``newelbo``: two filters a batch, about 0.6 s a step
+    on one core with the study preset) above a single-filter RSSM (about 0.4 s), above the
+    closed-form fits; baselines train nothing."""
+    from forestdata.models.zoo import get_entry
+
+    entry = get_entry(name)
+    if not entry.learned:
+        return -1
+    if entry.kind != "rssm":
+        return 0
+    return 2 if entry.settings.get("model.objective") in ("mvae", "newelbo") else 1
+
+
+def fold_training_tasks(
+    models: list[str],
+    ds,
+    out_dir: str | Path,
+    folds: list[int],
+    site: str | None = None,
+    steps: int | None = None,
+    conditions: dict[str, tuple[str, ...]] | None = None,
+    horizons: dict[str, int] | None = None,
+    stride: int = 1,
+) -> list[tuple[int, str, str]]:
+    """The ``(fold, held-out trajectory, model)`` trainings that ``run_fold`` would do, costliest
+    first: learned models without results of this protocol and without a finished folder."""
+    tasks = []
+    for k in folds:
+        record, _, _, earlier = _fold_record(ds, out_dir, k, site, conditions, horizons, stride)
+        held = record["trajectory"]
+        for name in models:
+            if training_cost(name) < 0 or name in earlier:
+                continue
+            if not _trained(fold_model_folder(out_dir, k, held, name), name, steps):
+                tasks.append((k, held, name))
+    order = {name: i for i, name in enumerate(models)}
+    return sorted(tasks, key=lambda t: (-training_cost(t[2]), t[0], order[t[2]]))
+
+
+def _as_done(futures: dict) -> Iterator[tuple[Any, Any]]:
+    """``(key, result)`` of each future as it finishes; the first error cancels the tasks not
+    yet started (the pool then waits only for those running) and is raised."""
+    from concurrent.futures import as_completed
+
+    try:
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
 
 
 def run_folds(
@@ -358,33 +485,57 @@ def run_folds(
     jobs: int = 1,
     **kwargs: Any,
 ) -> list[Path]:
-    """``run_fold`` for each of ``folds``; with ``jobs > 1`` as that many parallel processes,
-    one torch thread each (``train.threads=1``; the workers show no bars, the parent one bar
-    of folds done). A fold that fails stops the run with its error; finished folds keep their
-    files (a rerun reuses them)."""
+    """``run_fold`` for each of ``folds``. With ``jobs > 1``, in that many parallel processes of
+    one torch thread each (``train.threads=1``), in two phases: every (fold, learned model)
+    training as its own task, costliest first (so that one fold's models train side by side
+    too), then each fold's evaluation. Workers show no bars, the parent one bar per phase. A
+    task that fails stops the run with its error; finished models and folds keep their files
+    (a rerun reuses them)."""
     base = dict(models=list(models), data_root=data_root, out_dir=out_dir, **kwargs)
-    if jobs <= 1 or len(folds) <= 1:
+    if jobs <= 1:
         return [run_fold(fold=k, **base) for k in folds]
-    from concurrent.futures import as_completed
-
     from tqdm import tqdm
 
     from forestdata.workers import worker_pool
 
     overrides = {**(kwargs.get("overrides") or {}), "train.threads": 1}
     base.update(overrides=overrides, progress=False)
-    paths: dict[int, Path] = {}
-    bar = tqdm(
-        total=len(folds), desc="folds", unit="fold", disable=not kwargs.get("progress", True)
+    show = kwargs.get("progress", True)
+    protocol = {k: kwargs[k] for k in ("site", "conditions", "horizons", "stride") if k in kwargs}
+    tasks = fold_training_tasks(
+        list(models),
+        load_episodes(data_root),
+        out_dir,
+        folds,
+        steps=kwargs.get("steps"),
+        **protocol,
     )
-    with worker_pool(min(jobs, len(folds)), threads=1) as pool:
+    train_kw = dict(
+        data_root=data_root,
+        out_dir=out_dir,
+        preset=kwargs.get("preset", "study"),
+        steps=kwargs.get("steps"),
+        overrides=overrides,
+        progress=False,
+    )
+    paths: dict[int, Path] = {}
+    with worker_pool(min(jobs, max(len(tasks), len(folds))), threads=1) as pool:
+        bar = tqdm(total=len(tasks), desc="trainings", unit="model", disable=not show)
+        futures = {}
+        for k, held, name in tasks:
+            task = {**train_kw, "name": name, "fold": k, "trajectory": held}
+            futures[pool.submit(_train_worker, task)] = (k, name)
+        for (k, name), result in _as_done(futures):
+            bar.write(f"fold {k} {name}: {result}")
+            bar.update(1)
+        bar.close()
+        bar = tqdm(total=len(folds), desc="folds", unit="fold", disable=not show)
         futures = {pool.submit(_run_fold_worker, {**base, "fold": k}): k for k in folds}
-        for fut in as_completed(futures):
-            k = futures[fut]
-            paths[k] = Path(fut.result())
+        for k, result in _as_done(futures):
+            paths[k] = Path(result)
             bar.write(f"fold {k}: {paths[k]}")
             bar.update(1)
-    bar.close()
+        bar.close()
     return [paths[k] for k in folds]
 
 

@@ -124,7 +124,12 @@ def openloop_nll(
     """The K-step open-loop velocity terms of one filter (``openloop_steps``; see the module
     docstring). Start ``t`` (every ``openloop_stride``-th frame), step ``k = 1..K`` predicts
     frame ``t+k`` from ``(h_t, s_t)`` and ``a_t..a_{t+k-1}``; pairs with ``t+k`` past the
-    window or where ``mask`` is false are not scored."""
+    window or where ``mask`` is false are not scored.
+
+    The roll-out is ``MRSSM.imagine`` (prior means) with its rows ordered start-major, so that
+    the starts whose frame ``t+k`` is still inside the window are a prefix of the rows at step
+    ``k``: the steps past the window are never computed (with 50-frame windows, K = 30 and
+    stride 4 they are 31 % of the roll-out; BENCHMARKS.md "A fold's wall time")."""
     cfg = model.cfg
     k_steps, stride = cfg.openloop_steps, cfg.openloop_stride
     wanted = [m for m in OPENLOOP_MODALITIES if m in model.modalities]
@@ -132,31 +137,33 @@ def openloop_nll(
         return {}
     beliefs, states = filtered.beliefs[slc], filtered.states[slc]
     b, t = beliefs.shape[:2]
-    device = beliefs.device
-    starts = torch.arange(0, t - 1, stride, device=device)  # a start needs one frame after it
-    n = len(starts)
-    steps = torch.arange(k_steps, device=device)
-    act_idx = starts[:, None] + steps[None]  # (n, K): a_{t+k-1} for step k
-    tgt_idx = act_idx + 1  # (n, K): frame t+k
-    inside = tgt_idx < t
-    act_idx, tgt_idx = act_idx.clamp_max(t - 1), tgt_idx.clamp_max(t - 1)
-    actions = inputs.action[:, act_idx]  # (B, n, K, 2)
-    h, s = model.imagine(
-        beliefs[:, starts].reshape(b * n, -1),
-        states[:, starts].reshape(b * n, -1),
-        actions.reshape(b * n, k_steps, 2),
-    )
-    rolled = actions.reshape(b, n * k_steps, 2)  # a_{t+k-1}, the action into step k
+    starts = list(range(0, t - 1, stride))  # a start needs one frame after it
+    # (n, B) rows, start-major: row i * B + j is start starts[i] of sequence j
+    h = beliefs[:, starts].transpose(0, 1).reshape(len(starts) * b, -1)
+    s = states[:, starts].transpose(0, 1).reshape(len(starts) * b, -1)
+    hs, ss, acts, frames = [], [], [], []
+    for k in range(k_steps):
+        alive = [t0 for t0 in starts if t0 + k + 1 < t]  # frame t0+k+1 inside the window
+        if not alive:
+            break
+        rows = len(alive) * b
+        a_k = inputs.action[:, [t0 + k for t0 in alive]].transpose(0, 1).reshape(rows, 2)
+        h, s, _ = model.transition(h[:rows], s[:rows], a_k)  # s: the prior mean
+        hs.append(h)
+        ss.append(s)
+        acts.append(a_k)
+        frames += [t0 + k + 1 for t0 in alive]
     preds = model.decode(
-        h.view(b, n * k_steps, -1), s.view(b, n * k_steps, -1), tuple(wanted), rolled
-    )
-    flat_idx = tgt_idx.reshape(-1)
-    targets = {m: inputs.targets[m][:, flat_idx] for m in wanted}
-    nll = observation_nll(model, preds, targets, {})
+        torch.cat(hs)[None], torch.cat(ss)[None], tuple(wanted), torch.cat(acts)[None]
+    )  # (1, R, .) for the R scored (start, step) pairs
+
+    def rows_of(x: torch.Tensor) -> torch.Tensor:  # (B, T, ...) -> (1, R, ...) at ``frames``
+        return x[:, frames].transpose(0, 1).reshape(1, len(frames) * b, *x.shape[2:])
+
+    nll = observation_nll(model, preds, {m: rows_of(inputs.targets[m]) for m in wanted}, {})
     out = {}
     for m in wanted:
-        j = model.modalities.index(m)
-        w = (mask[:, flat_idx, j] & inside.reshape(1, -1)).to(nll[m].dtype)  # (B, n*K)
+        w = rows_of(mask[..., model.modalities.index(m)]).to(nll[m].dtype)  # (1, R)
         loss = (nll[m] * w).sum() / w.sum().clamp_min(1.0)
         out[m] = cfg.openloop_weight * cfg.loss_weights.get(m, 1.0) * loss
     return out

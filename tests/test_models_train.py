@@ -15,6 +15,7 @@ from forestdata.models.evaluate import (
     CONDITIONS,
     episode_window,
     evaluate_predictor,
+    fold_training_tasks,
     pose_errors,
     run_folds,
 )
@@ -406,6 +407,34 @@ def test_parallel_folds_match_serial_ones(toy_root, tmp_path):
                     atol=1e-5,
                 )
     assert (tmp_path / "par" / "folds" / "3-toy-3" / "ridge" / "ridge.npz").is_file()
+
+
+def test_fold_trainings_are_tasks_costliest_first(toy_root, tmp_path):
+    """``run_folds --jobs`` trains each (fold, learned model) as its own task, the two-filter
+    MRSSMs first; a model with results of the same protocol, or a finished folder, is not
+    trained again."""
+    ds = load_episodes(toy_root)
+    models = ["control", "ridge", "rssm-concat", "mrssm-newelbo"]
+    kw = dict(horizons={"1s": 10}, conditions={"all": CONDITIONS["all"]}, stride=20)
+    tasks = fold_training_tasks(models, ds, tmp_path, [0, 1], **kw)
+    assert [(k, m) for k, _, m in tasks] == [
+        (0, "mrssm-newelbo"),
+        (1, "mrssm-newelbo"),
+        (0, "rssm-concat"),
+        (1, "rssm-concat"),
+        (0, "ridge"),
+        (1, "ridge"),
+    ]
+    assert {held for _, held, _ in tasks} == set(sorted(e["trajectory"] for e in ds.episodes)[:2])
+    (path,) = run_folds(["control", "ridge"], toy_root, tmp_path, [0], progress=False, **kw)
+    left = [(k, m) for k, _, m in fold_training_tasks(models, ds, tmp_path, [0, 1], **kw)]
+    assert (0, "ridge") not in left and (1, "ridge") in left
+    path.unlink()  # results gone, the fitted folder kept: still not fitted again
+    left = [(k, m) for k, _, m in fold_training_tasks(models, ds, tmp_path, [0, 1], **kw)]
+    assert (0, "ridge") not in left and (0, "mrssm-newelbo") in left
+    other = dict(kw, stride=10)  # another protocol: results not reusable, the folder still is
+    left = [(k, m) for k, _, m in fold_training_tasks(models, ds, tmp_path, [0], **other)]
+    assert left == [(0, "mrssm-newelbo"), (0, "rssm-concat")]
 
 
 def test_rerun_fold_keeps_results_of_the_same_protocol(toy_root, tmp_path):
