@@ -220,7 +220,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         },
     },
     # leave-one-trajectory-out studies on a 2-core machine: one fold's three learned models in
-    # about 25 min on one thread with a second fold beside it, so 8 folds with --jobs 2 in about
+    # about 15 min with --jobs 2 (each training on one thread, side by side), so 8 folds in about
     # 1 h 40 min (BENCHMARKS.md "Model zoo", where each setting and the wall time are measured)
     "study": {
         "model": {
