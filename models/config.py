@@ -234,12 +234,18 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             # lambda_i: an image's log-density sums 768 pixels, a velocity's 3 or 4 elements;
             # without these weights the state spends its nats on the images (fold 0 of the
             # maple-grove study: 3 s error 0.160 m at weight 1, 0.120 m at these weights)
+            # 8 folds x 2 seeds of mrssm-newelbo (BENCHMARKS.md "The study preset of
+            # 2026-12-17"): velocity weights 100 (50 before), accelerometer 20 (10), open-loop
+            # weight 10 (5) and the sub-sampled KL holding the full-set posterior fixed take
+            # the 3 s error from 0.63x to 0.56-0.58x control, proprioception only from
+            # 0.74x to 0.66-0.68x (the three knobs were changed together)
             "loss_weights": {
-                "linear_velocity": 50.0,
-                "angular_velocity": 50.0,
-                "accelerometer": 10.0,
+                "linear_velocity": 100.0,
+                "angular_velocity": 100.0,
+                "accelerometer": 20.0,
             },
-            "openloop_weight": 5.0,
+            "openloop_weight": 10.0,
+            "sub_kl_posterior_grad": False,
         },
         "train": {
             "batch_size": 16,
