@@ -233,7 +233,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "free_nats": 1.0,
             # lambda_i: an image's log-density sums 768 pixels, a velocity's 3 or 4 elements;
             # without these weights the state spends its nats on the images (fold 0 of the
-            # maple-grove study: 3 s error 0.160 m at weight 1, 0.120 m at these weights)
+            # maple-grove study: 3 s error 0.160 m at weight 1, 0.120 m at 50 / 10)
             # 8 folds x 2 seeds of mrssm-newelbo (BENCHMARKS.md "The study preset of
             # 2026-12-17"): velocity weights 100 (50 before), accelerometer 20 (10), open-loop
             # weight 10 (5) and the sub-sampled KL holding the full-set posterior fixed take

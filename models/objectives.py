@@ -129,7 +129,7 @@ def openloop_nll(
     The roll-out is ``MRSSM.imagine`` (prior means) with its rows ordered start-major, so that
     the starts whose frame ``t+k`` is still inside the window are a prefix of the rows at step
     ``k``: the steps past the window are never computed (with 50-frame windows, K = 30 and
-    stride 4 they are 31 % of the roll-out; BENCHMARKS.md "A fold's wall time")."""
+    stride 4 they are 31 % of the roll-out; BENCHMARKS.md "One fold with `--jobs 2`")."""
     cfg = model.cfg
     k_steps, stride = cfg.openloop_steps, cfg.openloop_stride
     wanted = [m for m in OPENLOOP_MODALITIES if m in model.modalities]
