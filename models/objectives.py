@@ -99,19 +99,37 @@ def observation_nll(
     return out
 
 
+def _rows_per_block(masks: list[torch.Tensor]) -> tuple[int, int]:
+    """``(n, B)``: the number of row blocks and the rows ``B`` of each."""
+    return len(masks), masks[0].shape[0]
+
+
+def _tiled(x: torch.Tensor, n: int) -> torch.Tensor:
+    """``(B, ...)`` -> ``(n B, ...)``: ``x`` once per row block."""
+    return x.repeat(n, *([1] * (x.dim() - 1)))
+
+
 def reconstruction_nll(
-    model: MRSSM, filtered: Filtered, inputs: ModelInputs, mask: torch.Tensor, slc: slice
-) -> dict[str, torch.Tensor]:
-    """Per-modality weighted NLL averaged over frames, counting only frames where ``mask``
-    ``(B, T, M)`` is true. ``slc`` selects the rows of ``filtered`` matching ``inputs``."""
+    model: MRSSM, filtered: Filtered, inputs: ModelInputs, masks: list[torch.Tensor]
+) -> list[dict[str, torch.Tensor]]:
+    """Per-modality weighted NLL averaged over frames, one dict per row block of ``filtered``:
+    block ``i`` is rows ``[i B, (i + 1) B)``, scored against ``inputs`` where ``masks[i]``
+    ``(B, T, M)`` is true. Every block is decoded in one pass (the filters of ``mvae`` and
+    ``newelbo`` are two blocks)."""
+    n, b = _rows_per_block(masks)
     preds = model.decode(
-        filtered.beliefs[slc], filtered.states[slc], actions=previous_actions(inputs.action)
+        filtered.beliefs, filtered.states, actions=_tiled(previous_actions(inputs.action), n)
     )
-    nll = observation_nll(model, preds, inputs.targets, inputs.weights)
-    out = {}
+    targets = {m: _tiled(x, n) for m, x in inputs.targets.items()}
+    weights = {m: _tiled(x, n) for m, x in inputs.weights.items()}
+    nll = observation_nll(model, preds, targets, weights)
+    mask = torch.cat(masks)
+    out: list[dict[str, torch.Tensor]] = [{} for _ in masks]
     for j, m in enumerate(model.modalities):
         w = mask[..., j].to(nll[m].dtype)
-        out[m] = model.cfg.loss_weights.get(m, 1.0) * (nll[m] * w).mean()
+        per_block = (nll[m] * w).view(n, -1).mean(1)  # (n,): the mean over each block's frames
+        for i in range(n):
+            out[i][m] = model.cfg.loss_weights.get(m, 1.0) * per_block[i]
     return out
 
 
@@ -119,35 +137,39 @@ OPENLOOP_MODALITIES: tuple[str, ...] = VELOCITY_MODALITIES
 
 
 def openloop_nll(
-    model: MRSSM, filtered: Filtered, inputs: ModelInputs, mask: torch.Tensor, slc: slice
-) -> dict[str, torch.Tensor]:
-    """The K-step open-loop velocity terms of one filter (``openloop_steps``; see the module
-    docstring). Start ``t`` (every ``openloop_stride``-th frame), step ``k = 1..K`` predicts
-    frame ``t+k`` from ``(h_t, s_t)`` and ``a_t..a_{t+k-1}``; pairs with ``t+k`` past the
-    window or where ``mask`` is false are not scored.
+    model: MRSSM, filtered: Filtered, inputs: ModelInputs, masks: list[torch.Tensor]
+) -> list[dict[str, torch.Tensor]]:
+    """The K-step open-loop velocity terms (``openloop_steps``; see the module docstring), one
+    dict per row block of ``filtered`` as in ``reconstruction_nll``. Start ``t`` (every
+    ``openloop_stride``-th frame), step ``k = 1..K`` predicts frame ``t+k`` from ``(h_t, s_t)``
+    and ``a_t..a_{t+k-1}``; pairs with ``t+k`` past the window or where the block's mask is
+    false are not scored.
 
-    The roll-out is ``MRSSM.imagine`` (prior means) with its rows ordered start-major, so that
-    the starts whose frame ``t+k`` is still inside the window are a prefix of the rows at step
-    ``k``: the steps past the window are never computed (with 50-frame windows, K = 30 and
-    stride 4 they are 31 % of the roll-out; BENCHMARKS.md "One fold with `--jobs 2`")."""
+    The roll-out is ``MRSSM.imagine`` (prior means, as the evaluator) of every block at once,
+    its rows ordered start-major, so that the starts whose frame ``t+k`` is still inside the
+    window are a prefix of the rows at step ``k``: the steps past the window are never computed
+    (with 50-frame windows, K = 30 and stride 4 they are 31 % of the roll-out; BENCHMARKS.md
+    "One fold with `--jobs 2`")."""
     cfg = model.cfg
     k_steps, stride = cfg.openloop_steps, cfg.openloop_stride
     wanted = [m for m in OPENLOOP_MODALITIES if m in model.modalities]
     if not k_steps or not wanted:
-        return {}
-    beliefs, states = filtered.beliefs[slc], filtered.states[slc]
-    b, t = beliefs.shape[:2]
+        return [{} for _ in masks]
+    n, b = _rows_per_block(masks)
+    beliefs, states = filtered.beliefs, filtered.states  # (n B, T, .)
+    nb, t = beliefs.shape[:2]
+    action = _tiled(inputs.action, n)
     starts = list(range(0, t - 1, stride))  # a start needs one frame after it
-    # (n, B) rows, start-major: row i * B + j is start starts[i] of sequence j
-    h = beliefs[:, starts].transpose(0, 1).reshape(len(starts) * b, -1)
-    s = states[:, starts].transpose(0, 1).reshape(len(starts) * b, -1)
+    # row i * nB + j is start starts[i] of filtered row j
+    h = beliefs[:, starts].transpose(0, 1).reshape(len(starts) * nb, -1)
+    s = states[:, starts].transpose(0, 1).reshape(len(starts) * nb, -1)
     hs, ss, acts, frames = [], [], [], []
     for k in range(k_steps):
         alive = [t0 for t0 in starts if t0 + k + 1 < t]  # frame t0+k+1 inside the window
         if not alive:
             break
-        rows = len(alive) * b
-        a_k = inputs.action[:, [t0 + k for t0 in alive]].transpose(0, 1).reshape(rows, 2)
+        rows = len(alive) * nb
+        a_k = action[:, [t0 + k for t0 in alive]].transpose(0, 1).reshape(rows, 2)
         h, s, _ = model.transition(h[:rows], s[:rows], a_k)  # s: the prior mean
         hs.append(h)
         ss.append(s)
@@ -155,17 +177,22 @@ def openloop_nll(
         frames += [t0 + k + 1 for t0 in alive]
     preds = model.decode(
         torch.cat(hs)[None], torch.cat(ss)[None], tuple(wanted), torch.cat(acts)[None]
-    )  # (1, R, .) for the R scored (start, step) pairs
+    )  # (1, R, .) for the R scored (start, step, row) triples
 
-    def rows_of(x: torch.Tensor) -> torch.Tensor:  # (B, T, ...) -> (1, R, ...) at ``frames``
-        return x[:, frames].transpose(0, 1).reshape(1, len(frames) * b, *x.shape[2:])
+    def rows_of(x: torch.Tensor) -> torch.Tensor:  # (nB, T, ...) -> (1, R, ...) at ``frames``
+        return x[:, frames].transpose(0, 1).reshape(1, len(frames) * nb, *x.shape[2:])
 
-    nll = observation_nll(model, preds, {m: rows_of(inputs.targets[m]) for m in wanted}, {})
-    out = {}
+    targets = {m: rows_of(_tiled(inputs.targets[m], n)) for m in wanted}
+    nll = observation_nll(model, preds, targets, {})
+    mask = torch.cat(masks)
+    out: list[dict[str, torch.Tensor]] = [{} for _ in masks]
     for m in wanted:
         w = rows_of(mask[..., model.modalities.index(m)]).to(nll[m].dtype)  # (1, R)
-        loss = (nll[m] * w).sum() / w.sum().clamp_min(1.0)
-        out[m] = cfg.openloop_weight * cfg.loss_weights.get(m, 1.0) * loss
+        # (frames, n, B): sums over each block's scored pairs
+        sums = (nll[m] * w).view(len(frames), n, b).sum((0, 2))
+        counts = w.view(len(frames), n, b).sum((0, 2)).clamp_min(1.0)
+        for i in range(n):
+            out[i][m] = cfg.openloop_weight * cfg.loss_weights.get(m, 1.0) * sums[i] / counts[i]
     return out
 
 
@@ -209,26 +236,32 @@ def elbo_terms(
     cfg = model.cfg
     b = full.shape[0]
     rf, rs = slice(0, b), slice(b, 2 * b)
+    # the masks of the row blocks: the full-set filter scores O; the sub-sampled filter
+    # scores Õ (mvae: ELBO(Õ), own posterior) or O (newelbo: ELBO(O | Õ), full-set posterior)
+    masks = [full]
+    q_rows = rf
+    if cfg.objective == "mvae":
+        assert sub is not None
+        masks.append(sub)
+        q_rows = rs
+    elif cfg.objective == "newelbo":
+        masks.append(full)
+    blocks = ["full", "sub"][: len(masks)]
     terms: dict[str, torch.Tensor] = {}
     metrics: dict[str, torch.Tensor] = {}
-    for m, v in reconstruction_nll(model, f, inputs, full, rf).items():
-        terms[f"recon_full_{m}"] = v
-    for m, v in openloop_nll(model, f, inputs, full, rf).items():
-        terms[f"openloop_full_{m}"] = v
-    terms["kl_full"], metrics["kl_full_raw"] = kl_term(
-        cfg, f.post_mean[rf], f.post_std[rf], f.prior_mean[rf], f.prior_std[rf]
-    )
+    recon = reconstruction_nll(model, f, inputs, masks)
+    openloop = openloop_nll(model, f, inputs, masks)
+    for i, name in enumerate(blocks):
+        for m, v in recon[i].items():
+            terms[f"recon_{name}_{m}"] = v
+        for m, v in openloop[i].items():
+            terms[f"openloop_{name}_{m}"] = v
+        if name == "full":
+            terms["kl_full"], metrics["kl_full_raw"] = kl_term(
+                cfg, f.post_mean[rf], f.post_std[rf], f.prior_mean[rf], f.prior_std[rf]
+            )
     if cfg.objective == "elbo":
         return terms, metrics
-    assert sub is not None
-    if cfg.objective == "mvae":
-        recon_mask, q_rows = sub, rs  # ELBO(Õ): reconstruct Õ, own posterior
-    else:
-        recon_mask, q_rows = full, rf  # ELBO(O | Õ): reconstruct O, full-set posterior
-    for m, v in reconstruction_nll(model, f, inputs, recon_mask, rs).items():
-        terms[f"recon_sub_{m}"] = v
-    for m, v in openloop_nll(model, f, inputs, recon_mask, rs).items():
-        terms[f"openloop_sub_{m}"] = v
     q_mean, q_std = f.post_mean[q_rows], f.post_std[q_rows]
     if cfg.objective == "newelbo" and not cfg.sub_kl_posterior_grad:
         q_mean, q_std = q_mean.detach(), q_std.detach()

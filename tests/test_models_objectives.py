@@ -11,7 +11,14 @@ import torch
 from forestdata.models.config import MODALITY_NAMES, make_config
 from forestdata.models.data import STAT_NAMES, Normalizer, prepare_inputs
 from forestdata.models.distributions import kl_gaussian
-from forestdata.models.objectives import compute_losses, elbo_terms, kl_term, sample_subsets
+from forestdata.models.objectives import (
+    compute_losses,
+    elbo_terms,
+    kl_term,
+    openloop_nll,
+    reconstruction_nll,
+    sample_subsets,
+)
 from forestdata.models.rssm import MRSSM, Filtered
 
 torch.set_num_threads(1)
@@ -137,6 +144,36 @@ def test_openloop_term_scores_the_prior_rolled_from_each_posterior():
             count += int(ok.sum())
     terms, _ = elbo_terms(model, f, inputs, inputs.available, None)
     torch.testing.assert_close(terms["openloop_full_linear_velocity"], nll_sum / count)
+
+
+def test_row_blocks_scored_together_equal_each_block_alone():
+    """The two filters of mvae/newelbo are decoded and rolled out in one pass (row blocks):
+    each block's terms equal those of the block scored on its own, with its own mask."""
+    model = _model("mvae", **{"model.openloop_stride": 1})
+    batch = _batch()
+    batch["available"][1, 2:, LIN] = False
+    inputs = _inputs(model, batch)
+    full = inputs.available
+    subset = torch.tensor([[1, 1, 1, 0, 0], [1, 0, 0, 1, 1], [0, 1, 0, 0, 1]], dtype=torch.bool)
+    sub = full & subset[:, None]  # a different non-empty subset per sequence
+    both = type(inputs)({}, {}, {}, torch.cat([full, sub]), torch.cat([inputs.action] * 2))
+    f = model.filter(
+        both, both.available, {m: torch.cat([e] * 2) for m, e in model.embed(inputs.obs).items()}
+    )
+    rows = (slice(0, B), slice(B, 2 * B))
+    for score in (reconstruction_nll, openloop_nll):
+        together = score(model, f, inputs, [full, sub])
+        for block, (r, mask) in enumerate(zip(rows, (full, sub), strict=True)):
+            alone = score(
+                model,
+                Filtered(*(getattr(f, k)[r] for k in Filtered.__dataclass_fields__)),
+                inputs,
+                [mask],
+            )[0]
+            assert together[block].keys() == alone.keys() and alone
+            for m in alone:
+                torch.testing.assert_close(together[block][m], alone[m])
+        assert together[0]["linear_velocity"] != together[1]["linear_velocity"]
 
 
 def test_newelbo_kl_uses_full_posterior_and_subsampled_prior():
