@@ -220,8 +220,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         },
     },
     # leave-one-trajectory-out studies on a 2-core machine: one fold's three learned models in
-    # about 15 min with --jobs 2 (each training on one thread, side by side), so 8 folds in about
-    # 1 h 40 min (BENCHMARKS.md "Model zoo", where each setting and the wall time are measured)
+    # about 11 min with --jobs 2 (each training on one thread, side by side), so 8 folds in about
+    # 1 h 15 min (BENCHMARKS.md "One fold with `--jobs 2`, the two filters in one pass"; "Model
+    # zoo" measures each setting)
     "study": {
         "model": {
             "belief_size": 64,
