@@ -99,9 +99,15 @@ def observation_nll(
     return out
 
 
-def _rows_per_block(masks: list[torch.Tensor]) -> tuple[int, int]:
-    """``(n, B)``: the number of row blocks and the rows ``B`` of each."""
-    return len(masks), masks[0].shape[0]
+def _rows_per_block(filtered: Filtered, masks: list[torch.Tensor]) -> tuple[int, int]:
+    """``(n, B)``: the number of row blocks of ``filtered`` (one per mask) and the rows ``B``
+    of each."""
+    n, b = len(masks), masks[0].shape[0]
+    if filtered.beliefs.shape[0] != n * b:
+        raise ValueError(
+            f"{filtered.beliefs.shape[0]} filtered rows for {n} masks of {b} rows each"
+        )
+    return n, b
 
 
 def _tiled(x: torch.Tensor, n: int) -> torch.Tensor:
@@ -116,7 +122,7 @@ def reconstruction_nll(
     block ``i`` is rows ``[i B, (i + 1) B)``, scored against ``inputs`` where ``masks[i]``
     ``(B, T, M)`` is true. Every block is decoded in one pass (the filters of ``mvae`` and
     ``newelbo`` are two blocks)."""
-    n, b = _rows_per_block(masks)
+    n, b = _rows_per_block(filtered, masks)
     preds = model.decode(
         filtered.beliefs, filtered.states, actions=_tiled(previous_actions(inputs.action), n)
     )
@@ -155,7 +161,7 @@ def openloop_nll(
     wanted = [m for m in OPENLOOP_MODALITIES if m in model.modalities]
     if not k_steps or not wanted:
         return [{} for _ in masks]
-    n, b = _rows_per_block(masks)
+    n, b = _rows_per_block(filtered, masks)
     beliefs, states = filtered.beliefs, filtered.states  # (n B, T, .)
     nb, t = beliefs.shape[:2]
     action = _tiled(inputs.action, n)
