@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 from forestdata.models.config import MODALITY_NAMES, make_config
-from forestdata.models.data import STAT_NAMES, Normalizer, prepare_inputs
+from forestdata.models.data import STAT_NAMES, ModelInputs, Normalizer, prepare_inputs
 from forestdata.models.distributions import kl_gaussian
 from forestdata.models.objectives import (
     compute_losses,
@@ -156,7 +156,13 @@ def test_row_blocks_scored_together_equal_each_block_alone():
     full = inputs.available
     subset = torch.tensor([[1, 1, 1, 0, 0], [1, 0, 0, 1, 1], [0, 1, 0, 0, 1]], dtype=torch.bool)
     sub = full & subset[:, None]  # a different non-empty subset per sequence
-    both = type(inputs)({}, {}, {}, torch.cat([full, sub]), torch.cat([inputs.action] * 2))
+    both = ModelInputs(
+        obs={},
+        targets={},
+        weights={},
+        available=torch.cat([full, sub]),
+        action=torch.cat([inputs.action] * 2),
+    )  # the two filters' rows, as compute_losses stacks them
     f = model.filter(
         both, both.available, {m: torch.cat([e] * 2) for m, e in model.embed(inputs.obs).items()}
     )
