@@ -59,6 +59,25 @@ class MotionSources:
         return bool(np.diff(edges).max() <= 0.2)
 
 
+def gyro_rotation(sources: MotionSources, t0: float, t1: float) -> np.ndarray | None:
+    """The base's rotation ``R_base(t0)_base(t1)`` (3x3) from the gyro integrated over ``[t0,
+    t1]`` (s; trapezoid between the samples, linear in between), or ``None`` where the IMU does
+    not cover it (no sample before ``t0`` or after ``t1``, or a hole over 0.2 s). The scan
+    interval's rotation prior of the lidar odometry (``odometry.gyro_prior``); the gyro bias,
+    under 0.01 rad/s here, is left to the registration."""
+    t = sources.imu_t
+    i0 = int(np.searchsorted(t, t0, side="right")) - 1  # the last sample at or before t0
+    i1 = int(np.searchsorted(t, t1, side="left"))  # the first sample at or after t1
+    if i0 < 0 or i1 >= len(t) or np.diff(t[i0 : i1 + 1]).max() > 0.2:
+        return None
+    knots = np.concatenate([[t0], t[i0 + 1 : i1], [t1]])
+    g = np.stack([np.interp(knots, t[i0 : i1 + 1], w) for w in sources.gyro[i0 : i1 + 1].T], 1)
+    R = np.eye(3)
+    for k in range(len(knots) - 1):
+        R = R @ so3_exp(0.5 * (g[k] + g[k + 1]) * (knots[k + 1] - knots[k]))
+    return R
+
+
 def predict_motion(
     sources: MotionSources,
     t0: float,

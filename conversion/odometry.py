@@ -35,6 +35,7 @@ from forestdata.conversion.lidar import Scan
 from forestdata.conversion.profile import OdometryConfig, RefinementConfig
 
 from forestdata.errors import UserError
+from forestdata.geometry import make_transform
 
 
 class OdometryError(UserError, RuntimeError):
@@ -131,7 +132,9 @@ class LidarOdometry:
         self.last_fit: Fit | None = None  # of the last scan registered after a gap
         self.last_reacquisition: str | None = None  # how it was placed: a reacquisitions key
 
-    def register(self, scan: Scan, gap: GapPrediction | None = None) -> np.ndarray:
+    def register(
+        self, scan: Scan, gap: GapPrediction | None = None, rotation: np.ndarray | None = None
+    ) -> np.ndarray:
         """Register one scan; returns its pose ``T_lidar0_lidar`` at ``scan.stamp``.
 
         The odometry gets every ``subsample``-th point in range (the registration voxelizes
@@ -143,6 +146,11 @@ class LidarOdometry:
         scan is deskewed by the predicted motion of its sweep and registered from the
         predicted pose; if that fails the checks (``_reacquire``), the map restarts from the
         predicted pose and ``segment`` goes up by one.
+
+        ``rotation``: the lidar's rotation ``R_lidar(last scan)_lidar(this scan)`` over the
+        interval, from the gyro (``odometry.gyro_prior``). It replaces the rotation of the
+        constant-velocity motion (the last interval's) that deskews the scan and predicts its
+        pose; the translation stays the last interval's.
         """
         hi = self.max_range if self.kiss else self.refinement.max_range
         r2 = np.einsum("ij,ij->i", scan.points, scan.points)
@@ -160,6 +168,8 @@ class LidarOdometry:
         # constant velocity: the last interval's motion deskews the scan and predicts it;
         # after a gap, the motion predicted across it does
         motion = np.linalg.inv(self._prev_pose) @ self.pose
+        if rotation is not None and gap is None:
+            motion = make_transform(rotation, motion[:3, 3])
         sweep_motion = motion if gap is None else gap.scan_motion
         predicted = self.pose @ (motion if gap is None else gap.motion)
         fit = None
@@ -168,6 +178,8 @@ class LidarOdometry:
             pose, fit = self._refine(frame, predicted, wide=gap is not None)
         else:
             kiss_map = self._kiss_map_points() if gap is not None and not self.refinement else None
+            if rotation is not None and gap is None:  # kiss-icp predicts with last_delta
+                self.kiss.last_delta = make_transform(rotation, self.kiss.last_delta[:3, 3])
             frame, kiss_pose = self._kiss_register(pts, t, t_range, gap)
             if self.refinement:
                 r2 = np.einsum("ij,ij->i", frame, frame)

@@ -52,7 +52,7 @@ from forestdata.conversion.bag import BagSet, Trajectory, sha256, static_transfo
 from forestdata.conversion.cache import CacheWriter
 from forestdata.conversion.camera import camera_pass
 from forestdata.conversion.clocks import StreamClock
-from forestdata.conversion.gaps import MotionSources, predict_motion
+from forestdata.conversion.gaps import MotionSources, gyro_rotation, predict_motion
 from forestdata.conversion.heightmap import RollingMap
 from forestdata.conversion.labels import label_frames
 from forestdata.conversion.lidar import LidarError, Scan, make_decoder
@@ -205,6 +205,7 @@ class LidarPass:
         self.odometry = LidarOdometry(profile.odometry, profile.refinement if refine else None)
         self.lidar_settings = profile.lidar
         self.lidar_timeout = profile.lidar_timeout  # s: longer scan gaps are stale
+        self.gyro_prior = profile.odometry.gyro_prior
         self.max_gap = profile.odometry.max_gap_s  # s: longer ones are an error
         self.gravity = profile.gravity
         self.max_clock_offset = profile.clock.max_offset_s  # s
@@ -300,13 +301,18 @@ class LidarPass:
         """``T_lidar0_lidar`` at ``scan.stamp``; ``None`` (counted) if it cannot register.
         The first scan after a lidar gap (longer than ``lidar_timeout``) is registered from
         the motion predicted across the gap (``_gap_prediction``)."""
-        gap = None
+        gap, rotation = None, None
         if self.stamps and scan.stamp - self.stamps[-1] > self.lidar_timeout:
             gap = self._gap_prediction(scan.stamp)
+        elif self.stamps and self.gyro_prior:  # the interval's rotation from the gyro
+            R_base = gyro_rotation(self.motion, self.stamps[-1], scan.stamp)
+            if R_base is not None:
+                R_lidar_base = self.T_lidar_base[:3, :3]
+                rotation = R_lidar_base @ R_base @ R_lidar_base.T
         segment = self.odometry.segment
         try:
             with self.timer("odometry"):
-                T_lidar0_lidar = self.odometry.register(scan, gap)
+                T_lidar0_lidar = self.odometry.register(scan, gap, rotation)
         except OdometryError:  # too few points in range to register
             self.counts["failed"] += 1
             return None

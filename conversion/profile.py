@@ -158,6 +158,12 @@ class OdometryConfig:
     # RANSAC on FPFH features; refinement only), held to the same fitness and RMSE checks
     relocalize: bool = True
     relocalize_attempts: int = bounded(3, ge=1)  # global registrations tried before a new segment
+    # each scan's rotation predicted by the gyro integrated over its interval (the translation
+    # by constant velocity), instead of the last interval's rotation: the deskew and the
+    # registration's initial guess. Without it a turn that starts or stops within a scan
+    # starts the registration up to 5 degrees off (0.9 rad/s), which in a sparse scene can
+    # converge to a wrong heading that the local map then keeps (BENCHMARKS.md "Field classes")
+    gyro_prior: bool = True
     # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed
     max_speed: float = bounded(3.0, gt=0)  # m/s: faster motion between scans is a jump
     max_rate: float = bounded(3.0, gt=0)  # rad/s: so is faster rotation

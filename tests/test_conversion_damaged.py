@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from forestdata.conversion.bag import BagError, BagSet, DamagedBagWarning, find_trajectories
 from forestdata.conversion.cache import feature_path, read_meta
-from test_conversion_faults import LABELS, assert_same_labels, convert_one
+from test_conversion_faults import LABELS, assert_same_heightmaps, assert_same_labels, convert_one
 
 SECONDS = 6.0  # of each simulated trajectory
 LIDAR = "/velodyne_points"
@@ -283,11 +283,8 @@ def test_pointcloud2_lidar_and_camera_on_their_own_clocks_are_shifted(tmp_path, 
     a, b = np.load(feature_path(folder, imu)), np.load(feature_path(clean, imu))
     np.testing.assert_allclose(a, b, atol=1e-4)
     # the heightmaps: the clean bag's but for a few cells of points that the grid's 0.15 ms
-    # shift (the lidar's latency) moves across a cell boundary (12 of 725k values with the
-    # analytic caster, 92 with the Embree caster: a different scan, other points near borders)
-    hm = "observation.lidar.heightmap"
-    a, b = np.load(feature_path(folder, hm)), np.load(feature_path(clean, hm))
-    assert (np.abs(a - b) > 1e-4).mean() < 1e-3
+    # shift (the lidar's latency) moves across a cell boundary
+    assert_same_heightmaps(bag, mcap_clean[0], tmp_path / "no-prior")
     images = "observation.images.front"
     a, b = np.load(feature_path(folder, images)), np.load(feature_path(clean, images))
     np.testing.assert_array_equal(a, b)

@@ -9,6 +9,7 @@ episode is compared with the clean bag's episode.
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,11 +32,14 @@ def simulate(out: Path, *faults: str) -> Path:
     return Path(r.stdout.split()[0])
 
 
-def convert_one(bag: Path, work: Path) -> Path:
-    """The cache folder of the bag's episode (``process_trajectory``, kiss-icp alone: fast)."""
+def convert_one(bag: Path, work: Path, **odometry) -> Path:
+    """The cache folder of the bag's episode (``process_trajectory``, kiss-icp alone: fast),
+    with the profile's ``odometry`` settings changed by ``odometry``."""
     (traj,) = find_trajectories(bag)
     options = Options(refine=False, progress=False)
-    return process_trajectory(traj, load_profile("simulator"), work, "maple-grove", "t", options)
+    profile = load_profile("simulator")
+    profile = replace(profile, odometry=replace(profile.odometry, **odometry))
+    return process_trajectory(traj, profile, work, "maple-grove", "t", options)
 
 
 def arrays(folder: Path) -> dict[str, np.ndarray]:
@@ -61,6 +65,25 @@ def assert_same_labels(got: Path, ref: Path, frames: np.ndarray) -> None:
     for key in LABELS:
         diff = np.abs(a[key][frames][both] - b[key][frames][both])
         assert diff.max() < 0.05 and np.median(diff) < 0.01, (key, diff.max(), np.median(diff))
+
+
+def assert_same_heightmaps(bag: Path, ref_bag: Path, work: Path) -> None:
+    """The heightmaps of ``bag`` are ``ref_bag``'s but for a few cells (under 0.1 % of the
+    values), both converted with ``odometry.gyro_prior`` off. With the prior on, the scan
+    poses depend on the clock shift's 0.1 ms estimation error (the gyro is integrated over
+    intervals it moves), and the registration of these sparse scans (every 8th firing column,
+    kiss-icp alone) turns that into centimetres (6 cm at most on the ROS 1 bag), so the
+    heightmaps of the two differ as much as one frame out of line; without it, the inputs of
+    the odometry are the same to the bit, and only points that the shift moves across a cell
+    border differ."""
+    a, b = (
+        np.load(feature_path(convert_one(x, work / name, gyro_prior=False), key))
+        for x, name, key in (
+            (bag, "got", "observation.lidar.heightmap"),
+            (ref_bag, "ref", "observation.lidar.heightmap"),
+        )
+    )
+    assert np.mean(~np.isclose(a, b, rtol=0, atol=1e-4)) < 1e-3
 
 
 def test_ros1_bag_cut_short_converts_what_it_holds(tmp_path, clean):
@@ -234,10 +257,8 @@ def test_lidar_on_its_own_clock_is_shifted_onto_the_imu_clock(tmp_path, clean):
     )
     np.testing.assert_allclose(a, b, atol=1e-4)
     # the shift is estimated to about 0.1 ms, which moves the deskewed points by about 0.1 mm:
-    # the odd point crosses a cell border (the packets themselves are byte-identical), so a
-    # few heightmap cells differ (42 of 356352 values with the Embree caster)
-    a, b = (np.load(feature_path(f, "observation.lidar.heightmap")) for f in (folder, clean[1]))
-    assert np.mean(~np.isclose(a, b, rtol=0, atol=1e-4)) < 1e-3
+    # the odd point crosses a cell border (the packets themselves are byte-identical)
+    assert_same_heightmaps(bag, clean[0], tmp_path / "no-prior")
     ok = np.load(feature_path(folder, "observation.available"))
     assert (
         ok.mean() > 0.9 and (ok == np.load(feature_path(clean[1], "observation.available"))).all()
