@@ -1,7 +1,7 @@
 """How often the converter's failure detector is right, measured on clean simulated bags.
 
     python benchmarks/bench_failure_detector.py [--site maple-grove] [--seeds 3 4 5]
-        [--minutes 1] [--column-step 2] [--bags DIR] [--work DIR]
+        [--minutes 1] [--column-step 2] [--bags DIR] [--work DIR] [--no-gyro-prior]
 
 Per seed: simulates one clean trajectory of ``--site`` (``forestdata simulate``; or reuses
 ``--bags DIR/seed<S>``, ``DIR/<site>-seed<S>`` for a site other than maple-grove), converts it
@@ -152,6 +152,11 @@ def main() -> None:
     ap.add_argument("--column-step", type=int, default=2)
     ap.add_argument("--bags", type=Path, default=Path("/tmp/bench_failure_detector/bags"))
     ap.add_argument("--work", type=Path, default=Path("/tmp/bench_failure_detector/work"))
+    ap.add_argument(
+        "--no-gyro-prior",
+        action="store_true",
+        help="odometry.gyro_prior off (the lidar pass before it; use its own --work)",
+    )
     a = ap.parse_args()
     from forestdata.conversion.profile import load_profile
 
@@ -163,11 +168,15 @@ def main() -> None:
         f"{datetime.datetime.now().isoformat(timespec='seconds')}"
     )
     profile = load_profile("simulator")
+    if a.no_gyro_prior:
+        odometry = dataclasses.replace(profile.odometry, gyro_prior=False)
+        profile = dataclasses.replace(profile, odometry=odometry)
     o = profile.odometry
     print(
         f"rules: max_speed {o.max_speed} m/s, max_rate {o.max_rate} rad/s, "
         f"max_gyro_disagreement {o.max_gyro_disagreement} rad/s, "
         f"max_wheel_disagreement {o.max_wheel_disagreement} m/s, gate {profile.labels.gate} sigma"
+        f"; gyro_prior {o.gyro_prior}"
     )
     print(
         f"wrong label: |forward error| > {WRONG * FORWARD_TARGET:.2f} m/s "
