@@ -23,6 +23,13 @@ height) and the map and its normals are rebuilt less often. Its seed (``refineme
   the previous refined pose times kiss-icp's relative motion.
 
 Without refinement (``--no-refine``) the poses are kiss-icp's.
+
+Gyro prior (``odometry.gyro_prior``, on): where the IMU covers the scan interval, the rotation
+of that motion (the deskew's and the prediction's, and kiss-icp's ``last_delta``) is the gyro's
+over the interval (``gaps.gyro_rotation``, passed in as ``rotation``); the translation stays
+the last interval's. A turn that starts or stops within a scan no longer starts the
+registration degrees off (measured: a 0.9 rad/s turn at the site border of a 20-minute
+maple-grove drive had locked the map 22 degrees off in heading; BENCHMARKS.md "Field classes").
 """
 
 from __future__ import annotations
