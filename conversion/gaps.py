@@ -63,8 +63,9 @@ def gyro_rotation(sources: MotionSources, t0: float, t1: float) -> np.ndarray | 
     """The base's rotation ``R_base(t0)_base(t1)`` (3x3) from the gyro integrated over ``[t0,
     t1]`` (s; trapezoid between the samples, linear in between), or ``None`` where the IMU does
     not cover it (no sample before ``t0`` or after ``t1``, or a hole over 0.2 s). The scan
-    interval's rotation prior of the lidar odometry (``odometry.gyro_prior``); the gyro bias,
-    under 0.01 rad/s here, is left to the registration."""
+    interval's rotation prior of the lidar odometry (``odometry.gyro_prior``); the gyro bias
+    (0.004 rad/s, 0.02 degrees a scan, on the 20-minute simulated drive) is left to the
+    registration."""
     t = sources.imu_t
     i0 = int(np.searchsorted(t, t0, side="right")) - 1  # the last sample at or before t0
     i1 = int(np.searchsorted(t, t1, side="left"))  # the first sample at or after t1
