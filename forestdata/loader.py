@@ -60,15 +60,28 @@ HEIGHTMAP_MASK_KEY = "observation.lidar.heightmap_mask"
 
 
 def _column_numpy(column, shape: tuple[int, ...]) -> np.ndarray:
-    """A fixed-shape (nested) list column of a parquet table as an array ``(N, *shape)``."""
+    """A fixed-shape (nested) list column of a parquet table as a writable array ``(N,
+    *shape)``, filled chunk by chunk (one copy of the values, not two)."""
     import pyarrow as pa
 
-    arr = column.combine_chunks()
-    if isinstance(arr, pa.ExtensionArray):
-        arr = arr.storage
-    while pa.types.is_list(arr.type) or pa.types.is_fixed_size_list(arr.type):
-        arr = arr.flatten()
-    return np.array(arr.to_numpy(zero_copy_only=False)).reshape(-1, *shape)  # writable copy
+    def values(chunk) -> np.ndarray:
+        if isinstance(chunk, pa.ExtensionArray):
+            chunk = chunk.storage
+        while pa.types.is_list(chunk.type) or pa.types.is_fixed_size_list(chunk.type):
+            chunk = chunk.flatten()
+        return chunk.to_numpy(zero_copy_only=False).reshape(-1, *shape)
+
+    chunks = [c for c in column.chunks if len(c)]
+    if not chunks:
+        return np.array(values(column.combine_chunks()))
+    first = values(chunks[0])
+    out = np.empty((len(column), *shape), dtype=first.dtype)
+    i = 0
+    for chunk in chunks:
+        v = first if i == 0 else values(chunk)
+        out[i : i + len(v)] = v
+        i += len(v)
+    return out
 
 
 def _decode_images(column) -> np.ndarray:
@@ -153,23 +166,36 @@ class ForestDataset:
             files = sorted((self.root / "data").glob("*/*.parquet"))
             if not files:
                 raise FileNotFoundError(f"{self.root}/data: no parquet files")
-            table = pa.concat_tables([pq.read_table(f) for f in files])
-            order = np.argsort(table.column("index").to_numpy())
-            table = table.take(order)
-            ep_index = table.column("episode_index").to_numpy()
+            names = set(pq.read_schema(files[0]).names)
+
+            def read(key: str) -> pa.ChunkedArray:
+                # one column of every file at a time, in global index order: memory holds the
+                # finished arrays and one column's arrow data, not the whole table
+                col = pa.chunked_array(
+                    [c for f in files for c in pq.read_table(f, columns=[key]).column(0).chunks]
+                )
+                return col if in_order else col.take(order)
+
+            index = np.concatenate(
+                [pq.read_table(f, columns=["index"]).column(0).to_numpy() for f in files]
+            )
+            order = np.argsort(index, kind="stable")
+            in_order = bool(np.array_equal(order, np.arange(len(order))))
+            ep_index = read("episode_index").to_numpy()
             columns = {}
             for key, f in self.schema.features.items():
-                if f.components and key not in table.column_names:
+                if f.components and key not in names:
                     continue  # a dataset written before the derived feature: computed below
-                if f.default is not None and key not in table.column_names:
+                if f.default is not None and key not in names:
                     # a dataset written before the feature (pose.valid: all valid, pose.segment:
                     # one segment)
-                    columns[key] = f.default_frames(table.num_rows)
+                    columns[key] = f.default_frames(len(index))
                     continue
-                col = table.column(key)
+                col = read(key)
                 columns[key] = (
                     _decode_images(col) if f.dtype == "image" else _column_numpy(col, f.shape)
                 )
+                del col
             for f in self.schema.derived:
                 if f.key not in columns:
                     columns[f.key] = np.concatenate([columns[k] for k in f.components], axis=-1)
@@ -181,6 +207,8 @@ class ForestDataset:
                         f"{self.root}: episode {e['episode_index']} ('{e['trajectory']}') has "
                         f"{len(sel)} frames in data/, its metadata says {e['num_frames']}"
                     )
+                if len(sel) and sel[-1] - sel[0] + 1 == len(sel):
+                    sel = slice(sel[0], sel[-1] + 1)  # contiguous rows: views, not copies
                 self._arrays[e["episode_index"]] = {k: v[sel] for k, v in columns.items()}
         return self._arrays
 
@@ -213,15 +241,15 @@ class ForestDataset:
                 mean = sums / max(count, 1)
                 std = np.sqrt(np.maximum(sq / max(count, 1) - mean**2, 0.0))
             elif key == "observation.lidar.heightmap":
-                chans = [[] for _ in HEIGHTMAP_CHANNELS]
-                for e in eps:
-                    keep = e["observation.available"][:, j]
-                    x, m = e[key][keep], e[HEIGHTMAP_MASK_KEY][keep]
-                    for c, values in enumerate(chans):
-                        values.append(x[:, c][m])
-                vals = [np.concatenate(c) if c else np.zeros(0) for c in chans]
-                mean = np.array([v.mean() if v.size else 0.0 for v in vals])
-                std = np.array([v.std() if v.size else 1.0 for v in vals])
+                mean, std = np.zeros(len(HEIGHTMAP_CHANNELS)), np.ones(len(HEIGHTMAP_CHANNELS))
+                for c in range(len(HEIGHTMAP_CHANNELS)):  # a channel at a time: less memory
+                    parts = []
+                    for e in eps:
+                        keep = e["observation.available"][:, j]
+                        parts.append(e[key][keep, c][e[HEIGHTMAP_MASK_KEY][keep]])
+                    v = np.concatenate(parts)
+                    if v.size:
+                        mean[c], std[c] = v.mean(), v.std()
             else:
                 x = np.concatenate([e[key][e["observation.available"][:, j]] for e in eps])
                 mean = x.mean(0) if len(x) else np.zeros(x.shape[1:])
