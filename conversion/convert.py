@@ -27,7 +27,7 @@ from forestdata.conversion.pipeline import Options, process_trajectory
 from forestdata.conversion.profile import Profile, load_profile
 
 from forestdata.dataset import MAX_EPISODE_FRAMES
-from forestdata.workers import worker_pool
+from forestdata.workers import worker_pool, worker_result
 
 
 def work_dir_for(out_root: Path) -> Path:
@@ -108,9 +108,9 @@ def _process(todo: list, jobs: int, progress) -> dict[str, Path]:
     done = {}
     if jobs > 1 and len(todo) > 1:
         with worker_pool(jobs) as ex:  # spawned, the cores shared out (no oversubscription)
-            futures = [ex.submit(_run_one, a) for a in todo]
+            futures = {ex.submit(_run_one, a): a[4] for a in todo}  # -> trajectory name
             for f in as_completed(futures):
-                name, folder = f.result()
+                name, folder = worker_result(f, f"conversion of {futures[f]}")
                 done[name] = Path(folder)
                 progress.update(1)
     else:

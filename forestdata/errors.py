@@ -32,6 +32,10 @@ class UnknownNameError(UserError, KeyError):
         return str(self.args[0]) if self.args else ""
 
 
+class WorkerDiedError(UserError, RuntimeError):
+    """A worker process ended without a result (killed by the system, most often for memory)."""
+
+
 #: Built-in exceptions that are user errors wherever they come from.
 USER_BUILTINS: tuple[type[BaseException], ...] = (FileNotFoundError, FileExistsError)
 

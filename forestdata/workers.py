@@ -14,7 +14,11 @@ import multiprocessing as mp
 import os
 import threading
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any
+
+from forestdata.errors import WorkerDiedError
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
@@ -50,3 +54,17 @@ def worker_pool(jobs: int, threads: int | None = None) -> ProcessPoolExecutor:
         initializer=init_worker,
         initargs=(threads,),
     )
+
+
+def worker_result(future: Future, what: str) -> Any:
+    """``future.result()``; a worker that ended without one (``BrokenProcessPool``: the kernel's
+    OOM killer, a signal, a crash in native code) is a ``WorkerDiedError`` naming ``what``, the
+    task it ran, and saying that finished work is kept for a rerun."""
+    try:
+        return future.result()
+    except BrokenProcessPool as e:
+        raise WorkerDiedError(
+            f"{what}: a worker process ended abruptly (killed by the system, most often for lack "
+            "of memory: see `dmesg`); what had finished is kept, so the same command resumes; "
+            "with less memory, use fewer --jobs"
+        ) from e

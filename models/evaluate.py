@@ -463,14 +463,17 @@ def fold_training_tasks(
     return sorted(tasks, key=lambda t: (-training_cost(t[2]), t[0], order[t[2]]))
 
 
-def _as_done(futures: dict) -> Iterator[tuple[Any, Any]]:
+def _as_done(futures: dict, what: str) -> Iterator[tuple[Any, Any]]:
     """``(key, result)`` of each future as it finishes; the first error cancels the tasks not
-    yet started (the pool then waits only for those running) and is raised."""
+    yet started (the pool then waits only for those running) and is raised; ``what`` and the
+    key name the task of a worker that died."""
     from concurrent.futures import as_completed
+
+    from forestdata.workers import worker_result
 
     try:
         for fut in as_completed(futures):
-            yield futures[fut], fut.result()
+            yield futures[fut], worker_result(fut, f"{what} {futures[fut]}")
     except BaseException:
         for fut in futures:
             fut.cancel()
@@ -525,13 +528,13 @@ def run_folds(
         for k, held, name in tasks:
             task = {**train_kw, "name": name, "fold": k, "trajectory": held}
             futures[pool.submit(_train_worker, task)] = (k, name)
-        for (k, name), result in _as_done(futures):
+        for (k, name), result in _as_done(futures, "training (fold, model)"):
             bar.write(f"fold {k} {name}: {result}")
             bar.update(1)
         bar.close()
         bar = tqdm(total=len(folds), desc="folds", unit="fold", disable=not show)
         futures = {pool.submit(_run_fold_worker, {**base, "fold": k}): k for k in folds}
-        for k, result in _as_done(futures):
+        for k, result in _as_done(futures, "evaluation of fold"):
             paths[k] = Path(result)
             bar.write(f"fold {k}: {paths[k]}")
             bar.update(1)

@@ -482,14 +482,14 @@ def simulate_site(
 
         from tqdm import tqdm
 
-        from forestdata.workers import worker_pool
+        from forestdata.workers import worker_pool, worker_result
 
         bar = tqdm(total=n, desc=f"{cfg.name}: trajectories", unit="traj", disable=not progress)
         with worker_pool(min(jobs, n)) as pool:  # spawned: never a fork of a threaded process
             futures = {pool.submit(_simulate_one, a): k for k, a in enumerate(args)}
             done: dict[int, TrajectoryResult] = {}
             for fut in as_completed(futures):
-                done[futures[fut]] = fut.result()
+                done[futures[fut]] = worker_result(fut, f"{cfg.name}: trajectory {futures[fut]}")
                 bar.update(1)
         bar.close()
         results = [done[k] for k in range(n)]

@@ -40,3 +40,20 @@ def test_worker_exits_when_its_parent_is_killed():
     if orphaned:
         os.kill(worker, signal.SIGKILL)
     assert not orphaned, "the worker outlived its killed parent"
+
+
+def test_a_worker_that_dies_is_a_clear_error_naming_the_task():
+    """A worker killed by the system (here: it exits without a result, as under the kernel's
+    OOM killer) is one ``WorkerDiedError`` line naming the task, not a bare BrokenProcessPool."""
+    import pytest
+
+    from forestdata.errors import WorkerDiedError, is_user_error
+    from forestdata.workers import worker_pool, worker_result
+
+    with worker_pool(1, threads=1) as pool:
+        future = pool.submit(os._exit, 9)
+        with pytest.raises(
+            WorkerDiedError, match="fold 3 mrssm-newelbo: a worker process ended"
+        ) as e:
+            worker_result(future, "fold 3 mrssm-newelbo")
+    assert is_user_error(e.value) and "fewer --jobs" in str(e.value)
