@@ -61,7 +61,7 @@ HEIGHTMAP_MASK_KEY = "observation.lidar.heightmap_mask"
 
 def _column_numpy(column, shape: tuple[int, ...]) -> np.ndarray:
     """A fixed-shape (nested) list column of a parquet table as a writable array ``(N,
-    *shape)``, filled chunk by chunk (one copy of the values, not two)."""
+    *shape)``, chunk by chunk (one copy of the values, not two)."""
     import pyarrow as pa
 
     def values(chunk) -> np.ndarray:
@@ -71,17 +71,8 @@ def _column_numpy(column, shape: tuple[int, ...]) -> np.ndarray:
             chunk = chunk.flatten()
         return chunk.to_numpy(zero_copy_only=False).reshape(-1, *shape)
 
-    chunks = [c for c in column.chunks if len(c)]
-    if not chunks:
-        return np.array(values(column.combine_chunks()))
-    first = values(chunks[0])
-    out = np.empty((len(column), *shape), dtype=first.dtype)
-    i = 0
-    for chunk in chunks:
-        v = first if i == 0 else values(chunk)
-        out[i : i + len(v)] = v
-        i += len(v)
-    return out
+    parts = [values(c) for c in column.chunks]  # views of the arrow buffers where it can
+    return np.concatenate(parts) if parts else np.array(values(column.combine_chunks()))
 
 
 def _decode_images(column) -> np.ndarray:
@@ -242,12 +233,12 @@ class ForestDataset:
                 std = np.sqrt(np.maximum(sq / max(count, 1) - mean**2, 0.0))
             elif key == "observation.lidar.heightmap":
                 mean, std = np.zeros(len(HEIGHTMAP_CHANNELS)), np.ones(len(HEIGHTMAP_CHANNELS))
+                keeps = [e["observation.available"][:, j] for e in eps]
+                masks = [e[HEIGHTMAP_MASK_KEY][k] for e, k in zip(eps, keeps, strict=True)]
                 for c in range(len(HEIGHTMAP_CHANNELS)):  # a channel at a time: less memory
-                    parts = []
-                    for e in eps:
-                        keep = e["observation.available"][:, j]
-                        parts.append(e[key][keep, c][e[HEIGHTMAP_MASK_KEY][keep]])
-                    v = np.concatenate(parts)
+                    v = np.concatenate(
+                        [e[key][k, c][m] for e, k, m in zip(eps, keeps, masks, strict=True)]
+                    )
                     if v.size:
                         mean[c], std[c] = v.mean(), v.std()
             else:
