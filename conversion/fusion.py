@@ -24,6 +24,7 @@ import numpy as np
 from forestdata.geometry import invert_transform, so3_exp, so3_log
 
 GRAVITY = np.array([0.0, 0.0, 9.81])
+START_SIGMA_M = 100.0  # m: the position prior of a run that starts without a lidar position
 
 
 def _cumulative(t: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -122,9 +123,17 @@ def smooth_positions_imu(
     P = np.zeros((k, 3, 3, 3))
     xp, Pp = np.zeros_like(x), np.zeros_like(P)
     Fs = np.zeros((k, 3, 3))
-    x[0, :, 0] = positions[0]
-    P[0] = np.diag([sigma_lidar**2, 0.5**2, 0.3**2])
+    # the start: the first finite lidar position (the scans before it, NaN, have none); from a
+    # later scan, with a position prior wide enough (START_SIGMA_M) for the first update to
+    # take it over, the IMU carrying the state back to the earlier scans in the RTS pass
+    usable = np.flatnonzero(np.isfinite(positions).all(axis=1))
+    if len(usable) == 0:
+        raise ValueError(f"smooth_positions_imu: no finite lidar position in {k} scans")
+    x[0, :, 0] = positions[usable[0]]
+    sigma_p0 = sigma_lidar if usable[0] == 0 else START_SIGMA_M
+    P[0] = np.diag([sigma_p0**2, 0.5**2, 0.3**2])
     rejected = np.zeros(k, dtype=bool)
+    rejected[: usable[0]] = True
     for i in range(1, k):
         dt = dt_all[i - 1]
         F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])

@@ -44,8 +44,9 @@ class MotionSources:
 
     @classmethod
     def of(cls, streams: Streams, command_timeout: float) -> MotionSources:
-        """The sources a bag's small streams offer (IMU in base, wheel odometry, command)."""
-        imu = streams.imu
+        """The sources a bag's small streams offer (IMU in base, its finite samples; wheel
+        odometry; command)."""
+        imu = streams.imu.finite()
         return cls(
             imu.t, imu.gyro, imu.acc, streams.wheel_odometry, streams.command, command_timeout
         )

@@ -59,10 +59,16 @@ def label_frames(
     ``scan_stamps`` (K,) s, ``scan_poses`` (K, 4, 4) ``T_map_base`` and ``scan_segments``
     (K,) the odometry's map segment of each scan, from the lidar pass; ``grid`` (N,) s;
     ``lidar_ok`` / ``camera_ok`` (N,) the flags of those passes."""
-    imu = streams.imu
+    imu = streams.imu.finite()  # the NaN samples: the dynamics interpolate over them
     label_poses, bad_scan, quality, gyro_bias = _label_trajectory_checked(
         scan_stamps, scan_poses, scan_segments, imu, streams.wheel_odometry, profile
     )
+    if not np.isfinite(label_poses).all():  # a bug, not an input fault: say where
+        bad = np.flatnonzero(~np.isfinite(label_poses).all(axis=(1, 2)))
+        raise ValueError(
+            f"label poses not finite at {len(bad)} scans (first at {scan_stamps[bad[0]]:.3f} s; "
+            f"registered poses finite there: {np.isfinite(scan_poses[bad]).all()})"
+        )
     P = interpolate_poses(scan_stamps, label_poses, grid)  # T_map_base at the grid times
     if profile.labels.gyro_grid_attitude:
         R_grid, carried = gyro_grid_attitude(
@@ -74,7 +80,7 @@ def label_frames(
     )
     linear, angular = velocity_labels(P, DT)
     velocity_ok = velocity_available(scan_stamps, bad_scan, grid, profile.lidar_timeout)
-    imu_mean, imu_ok = window_mean(imu.t, imu.acc, grid, DT)
+    imu_mean, imu_ok = window_mean(streams.imu.t, streams.imu.acc, grid, DT)  # NaN: not ok
     imu_ok &= np.isfinite(imu_mean).all(axis=1)
     command = streams.command
     action = hold_command(command[:, 0], command[:, 1:3], grid, profile.command_timeout)
@@ -148,6 +154,8 @@ def _label_trajectory_checked(
             run_still[0] = False  # the interval before a segment's first scan is not in it
         lever_arm = imu.p_base_imu if profile.labels.imu_lever_arm else None
         exclude = bad_scan[run]  # failed by a rule: its position is not used
+        if exclude.all():  # no position to smooth: the poses as registered (all masked)
+            continue
         out, q, rej = label_trajectory(
             stamps[run],
             poses[run],

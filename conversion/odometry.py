@@ -159,6 +159,11 @@ class LidarOdometry:
         constant-velocity motion (the last interval's) that deskews the scan and predicts its
         pose; the translation stays the last interval's.
         """
+        priors = [] if gap is None else [gap.motion, gap.scan_motion]
+        if not all(
+            np.isfinite(m).all() for m in [*priors, *([] if rotation is None else [rotation])]
+        ):
+            raise OdometryError(f"scan at {scan.stamp:.3f} s: its motion prior is not finite")
         hi = self.max_range if self.kiss else self.refinement.max_range
         r2 = np.einsum("ij,ij->i", scan.points, scan.points)
         keep = np.flatnonzero((r2 >= self.min_range**2) & (r2 <= hi**2))[:: self.subsample]
@@ -204,6 +209,9 @@ class LidarOdometry:
             self._kiss_prev = kiss_pose
         if gap is not None:
             pose = self._reacquire(frame, predicted, pose, fit, gap)
+        if not np.isfinite(pose).all():  # kept from the map and the state (the last scan's)
+            raise OdometryError(f"scan at {scan.stamp:.3f} s registered to a non-finite pose")
+        if gap is not None:
             # the next scan's constant-velocity motion: the predicted motion of this sweep
             self._prev_pose, self.pose = pose @ np.linalg.inv(gap.scan_motion), pose
         else:
@@ -379,6 +387,8 @@ class LidarOdometry:
             guess = self._icp(src, guess, 2.0 * s.max_correspondence).transformation
         result = self._icp(src, guess, s.max_correspondence)
         fit = Fit(float(result.fitness), float(result.inlier_rmse))
+        if not np.isfinite(result.transformation).all():  # a degenerate solve: no match
+            return np.array(guess), Fit(0.0, float("inf"))
         if result.fitness < 0.2:  # too few matches: keep the seed's motion
             return np.array(guess), fit
         return np.array(result.transformation), fit
@@ -431,6 +441,8 @@ class LidarOdometry:
             ],
             reg.RANSACConvergenceCriteria(100000, 0.999),
         )
+        if not np.isfinite(result.transformation).all():  # no consistent match drawn
+            return predicted, Fit(0.0, float("inf"))
         guess = np.array(result.transformation) @ predicted
         return self._refine(frame, guess, wide=True)
 

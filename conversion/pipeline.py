@@ -506,7 +506,7 @@ def process_trajectory(
         lidar_pass = LidarPass(
             profile,
             options.refine,
-            streams.imu,
+            streams.imu.finite(),
             extrinsics["lidar"],
             cache,
             timer,

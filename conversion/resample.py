@@ -66,12 +66,17 @@ def clean_stamps(t: np.ndarray, max_jump: float = 5.0) -> tuple[np.ndarray, dict
 
 def window_mean(t: np.ndarray, values: np.ndarray, grid: np.ndarray, dt: float):
     """Mean of ``values`` (K, D) over each window ``(g - dt, g]``; returns ``(mean (N, D),
-    present (N,))`` where ``present`` is false for windows without a sample."""
+    present (N,))`` where ``present`` is false for windows without a sample. A window that
+    holds a non-finite sample has a NaN mean (that window only: the running sums skip it)."""
     lo = np.searchsorted(t, grid - dt, side="right")
     hi = np.searchsorted(t, grid, side="right")
-    c = np.concatenate([np.zeros((1, values.shape[1])), np.cumsum(values, axis=0)])
+    finite = np.isfinite(values).all(axis=1)
+    zero = np.zeros((1, values.shape[1]))
+    c = np.concatenate([zero, np.cumsum(np.where(finite[:, None], values, 0.0), axis=0)])
+    nonfinite = np.concatenate([[0], np.cumsum(~finite)])
     n = hi - lo
     mean = (c[hi] - c[lo]) / np.maximum(n, 1)[:, None]
+    mean[nonfinite[hi] > nonfinite[lo]] = np.nan
     return mean, n > 0
 
 

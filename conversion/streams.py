@@ -12,7 +12,7 @@ takes the reference clock from them, and shifts the streams on another clock ont
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +51,21 @@ class Imu:
         gyro_base = rows[:, 4:7] @ R_base_imu.T
         p_base_imu = np.array(T_base_imu[:3, 3], dtype=np.float64)
         return cls(rows[:, 0], acc_base, gyro_base, rows[:, 7:11], R_base_imu, p_base_imu)
+
+    def finite(self) -> Imu:
+        """The samples whose specific force and rate are finite: what the dynamics integrate
+        (the gyro prior, gravity, gap predictions, the attitude fusion and the smoother), which
+        interpolate over the NaN samples an IMU driver may publish."""
+        ok = np.isfinite(self.acc).all(axis=1) & np.isfinite(self.gyro).all(axis=1)
+        if ok.all():
+            return self
+        return replace(
+            self,
+            t=self.t[ok],
+            acc=self.acc[ok],
+            gyro=self.gyro[ok],
+            orientation=self.orientation[ok],
+        )
 
 
 @dataclass

@@ -473,10 +473,11 @@ def test_scan_failures_ignore_roll_and_pitch_the_gyro_does_not_see():
     assert not any(mask.any() for mask in reasons.values())
 
 
-def test_lidar_imu_smoother_recovers_velocity_and_gyro_bias():
-    from forestdata.conversion.fusion import fuse_attitude, smooth_positions_imu
-
-    from forestdata.geometry import make_transform, rot_z, yaw_of
+def _turning_drive() -> tuple:
+    """30 s at 2 m/s +- 0.5 m/s along map x while yawing at 0.3 rad/s: scan stamps (10 Hz),
+    a 100 Hz IMU (gyro with a 0.01 rad/s bias), lidar poses with 3 cm and 0.5 degree noise,
+    and the true forward position and speed (functions of t)."""
+    from forestdata.geometry import make_transform, rot_z
 
     rng = np.random.default_rng(0)
     stamps = 0.1 * np.arange(300)
@@ -494,10 +495,20 @@ def test_lidar_imu_smoother_recovers_velocity_and_gyro_bias():
     yaw_l = w * stamps + np.deg2rad(0.5) * rng.normal(size=len(stamps))
     p_l = np.stack([x_t(stamps), 0 * stamps, 0 * stamps], 1) + 0.03 * rng.normal(size=(300, 3))
     poses = make_transform(rot_z(yaw_l), p_l)
+    return stamps, poses, imu_t, gyro, acc_base, x_t, v_t
+
+
+def test_lidar_imu_smoother_recovers_velocity_and_gyro_bias():
+    from forestdata.conversion.fusion import fuse_attitude, smooth_positions_imu
+
+    from forestdata.geometry import yaw_of
+
+    stamps, poses, imu_t, gyro, acc_base, x_t, v_t = _turning_drive()
+    p_l = poses[:, :3, 3]
     R, bias = fuse_attitude(stamps, poses, imu_t, gyro, tau=1.0)
     assert bias[2] == pytest.approx(0.01, abs=0.002)
     rate = np.diff(np.unwrap(yaw_of(R))) / 0.1
-    assert np.sqrt(np.mean((rate - w) ** 2)) < 0.01  # raw lidar: ~0.12 rad/s
+    assert np.sqrt(np.mean((rate - 0.3) ** 2)) < 0.01  # raw lidar: ~0.12 rad/s
     p, v, rejected = smooth_positions_imu(
         stamps, p_l, imu_t, acc_base, R, sigma_lidar=0.03, sigma_acc=0.05
     )
@@ -508,6 +519,27 @@ def test_lidar_imu_smoother_recovers_velocity_and_gyro_bias():
     assert np.sqrt(np.mean((v_label - v_true)[5:-5] ** 2)) < 0.03
     assert np.sqrt(np.mean((v[5:-5, 0] - v_t(stamps[5:-5])) ** 2)) < 0.03
     assert not rejected.any()
+
+
+def test_lidar_imu_smoother_starts_from_the_first_usable_scan():
+    """A run whose first scans have no lidar position (failed by ``scan_failures``: NaN, as
+    ``label_trajectory`` passes them; the first scan after a relocalised gap, in CI): the
+    smoother starts at the first usable one and the IMU carries the state back over the
+    others (before, the NaN start made the whole run's positions NaN)."""
+    from forestdata.conversion.fusion import fuse_attitude, smooth_positions_imu
+
+    stamps, poses, imu_t, gyro, acc_base, x_t, _ = _turning_drive()
+    R, _ = fuse_attitude(stamps, poses, imu_t, gyro, tau=1.0)
+    positions = poses[:, :3, 3].copy()
+    positions[:3] = np.nan
+    p, _, rejected = smooth_positions_imu(
+        stamps, positions, imu_t, acc_base, R, sigma_lidar=0.03, sigma_acc=0.05
+    )
+    assert np.isfinite(p).all()
+    assert np.abs(p[:, 0] - x_t(stamps)).max() < 0.05  # m, the three carried scans included
+    assert rejected[:3].all() and not rejected[3:].any()
+    with pytest.raises(ValueError, match="no finite lidar position"):
+        smooth_positions_imu(stamps, np.full_like(positions, np.nan), imu_t, acc_base, R)
 
 
 def test_velocity_available_marks_failed_intervals_and_gaps():

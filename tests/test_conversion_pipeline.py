@@ -358,3 +358,60 @@ def test_odometry_tracks_the_motion_with_either_seed(seed):
     assert np.linalg.norm(rel_true[:3, 3]) > 1.5
     np.testing.assert_allclose(poses[-1][:3, 3], rel_true[:3, 3], atol=0.05)
     assert (odo.kiss is None) == (seed == "constant_velocity")
+
+
+def test_odometry_refuses_a_non_finite_pose_and_keeps_its_state():
+    """A motion prior that is not finite (predicted across a lidar gap, or the gyro's rotation,
+    from NaN samples) makes the scan an ``OdometryError`` (counted as a failed scan), not a NaN
+    pose in the trajectory or the map; the odometry's state stays the last scan's, and the
+    next scan registers."""
+    from forestdata.conversion.lidar import Scan
+    from forestdata.conversion.odometry import GapPrediction, LidarOdometry, OdometryError
+    from test_conversion_synthetic import lidar_scan
+
+    prof = load_profile("simulator")
+    motion = Motion(v=0.8, w=0.3, still=0.3, duration=3.0)
+    odo = LidarOdometry(prof.odometry, prof.refinement)
+
+    def scan(k: int) -> Scan:
+        pts, inten, trel = lidar_scan(motion, 0.1 * k, beams=32, azimuths=720)
+        times = 0.1 * k + trel.astype(np.float64)
+        return Scan(pts.astype(np.float64), inten, times, float(times.max()))
+
+    for k in range(8):
+        odo.register(scan(k))
+    last = odo.pose.copy()
+    nan = np.full((4, 4), np.nan)
+    with pytest.raises(OdometryError, match="motion prior is not finite"):
+        odo.register(scan(8), GapPrediction(motion=nan, scan_motion=nan, seconds=0.3))
+    with pytest.raises(OdometryError, match="motion prior is not finite"):
+        odo.register(scan(8), rotation=nan[:3, :3])
+    np.testing.assert_array_equal(odo.pose, last)
+    pose = odo.register(scan(9))
+    assert np.isfinite(pose).all() and np.linalg.norm(pose[:3, 3] - last[:3, 3]) < 0.3
+
+
+def test_nan_imu_samples_leave_the_labels_finite(tmp_path):
+    """An IMU that publishes NaN rate and acceleration (0.3 s of them while turning, and a few
+    single samples): the gyro prior of the odometry, the attitude fusion and the lidar-IMU
+    smoother skip them; the labels stay finite and close to the truth, and only the frames
+    whose IMU window holds a NaN lose their IMU flag."""
+    from forestdata.conversion.cache import feature_path, read_meta
+    from test_conversion_synthetic import Motion, write_bag
+
+    nan_imu = (*range(150, 180), 250, 320, 401)  # IMU samples, 100 Hz from the start
+    bag = write_bag(tmp_path / "nan_imu.bag", Motion(duration=5.0), nan_imu=nan_imu)
+    traj = Trajectory("nan_imu", [bag])
+    folder = process_trajectory(
+        traj, _profile(), tmp_path / "w", "s", "nan_imu", Options(progress=False)
+    )
+    t = read_meta(folder)["quality"]["truth"]
+    assert t["forward_velocity_rmse"] < 0.12 and t["yaw_rate_rmse"] < 0.05, t
+    for name in ("observation.velocity.linear", "observation.velocity.angular"):
+        assert np.isfinite(np.load(feature_path(folder, name))).all(), name
+    imu_ok = np.load(feature_path(folder, "observation.available"))[:, MODALITIES.index("imu")]
+    grid = read_meta(folder)["grid_start"] - 1_700_000_000.0 + 0.1 * np.arange(len(imu_ok))  # s
+    t_nan = 0.01 * np.array(nan_imu)  # s, as written
+    holds_nan = ((t_nan > grid[:, None] - 0.1) & (t_nan <= grid[:, None])).any(axis=1)
+    assert holds_nan.sum() == 6  # 3 frames over the run of NaNs, 1 per single sample
+    np.testing.assert_array_equal(imu_ok, ~holds_nan)  # before, every frame after the first NaN

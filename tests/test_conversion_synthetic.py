@@ -144,6 +144,7 @@ def write_bag(
     equal_time_scans: tuple[int, ...] = (),
     nan_scans: tuple[int, ...] = (),
     duplicate_imu: bool = False,
+    nan_imu: tuple[int, ...] = (),
     corrupt_scans: tuple[int, ...] = (),
     clock_jump: tuple[float, float] | None = None,
 ) -> Path:
@@ -246,6 +247,8 @@ def write_bag(
     w_b = so3_log(np.swapaxes(Tm[:, :3, :3], 1, 2) @ Tp[:, :3, :3]) / 0.01
     w_i = w_b @ IMU_ROT  # = IMU_ROT^T w_b
     Q = matrix_to_quat(R_wi)
+    w_i[list(nan_imu)] = np.nan  # an IMU driver's NaN samples (rate and acceleration)
+    f_i[list(nan_imu)] = np.nan
     V3, Qm = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
     for j, t in enumerate(ti):
         msg = T["sensor_msgs/msg/Imu"](
