@@ -58,6 +58,9 @@ def simulate(
     absurd_stamp: bool = typer.Option(
         False, help="Fault: one lidar scan and one IMU message stamped far in the future."
     ),
+    nan_imu: list[str] = typer.Option(
+        [], help="Fault: IMU messages with NaN rate and acceleration over START:END (s)."
+    ),
     clock_offset: list[str] = typer.Option(
         [],
         help="Fault: SENSOR=S, seconds added to a sensor's header stamps (its own clock); "
@@ -90,6 +93,7 @@ def simulate(
         corrupt=corrupt,
         corrupt_blocks=corrupt_blocks,
         absurd_stamp=absurd_stamp,
+        nan_imu=[Window(*_window(t, "--nan-imu")) for t in nan_imu],
         clock_offset=_sensor_values(clock_offset, "--clock-offset"),
         clock_drift=_sensor_values(clock_drift, "--clock-drift"),
     )

@@ -98,6 +98,8 @@ class Faults:
     random bytes, spread over its middle (35 % to 65 % of the file; a disk fault).
     ``absurd_stamp``: one lidar scan (header and packet stamps) and one IMU message stamped
     ``ABSURD_OFFSET`` s ahead, the messages before and after them on the clock.
+    ``nan_imu``: windows where the IMU's messages carry NaN rate and acceleration (a driver
+    fault; the messages are still sent, their orientation kept).
     ``clock_offset``: sensor (a name of ``CLOCK_SENSORS``) -> s added to its header stamps (a
     sensor on its own clock; the log times stay); ``clock_drift``: sensor -> s per s of
     trajectory time added likewise (a drifting clock, 0 at the start). A lidar scan's shift
@@ -111,6 +113,7 @@ class Faults:
     corrupt: bool = False
     corrupt_blocks: int = 0
     absurd_stamp: bool = False
+    nan_imu: list[Window] = field(default_factory=list)
     clock_offset: dict[str, float] = field(default_factory=dict)
     clock_drift: dict[str, float] = field(default_factory=dict)
 
@@ -362,9 +365,11 @@ def simulate_trajectory(
                 continue
             imu_stamp = stamp + (ABSURD_OFFSET if i == absurd_imu else 0.0)
             imu_stamp += faults.clock("imu", t)
-            total += writer.write(
-                "/imu/data", stamp, m.imu(imu_stamp, imu_q[i], imu_w[i], imu_f[i], "/imu/data")
-            )
+            rate, force = imu_w[i], imu_f[i]
+            if any(t in window for window in faults.nan_imu):
+                rate, force = np.full(3, np.nan), np.full(3, np.nan)
+            msg = m.imu(imu_stamp, imu_q[i], rate, force, "/imu/data")
+            total += writer.write("/imu/data", stamp, msg)
         elif kind == "cmd":
             if faults.dropped("cmd", t):
                 continue

@@ -391,3 +391,32 @@ def test_lidar_gap_that_cannot_be_bridged_starts_a_new_segment(tmp_path, gap_bag
     map restarts from the predicted pose, segment 1 after the gap, poses invalid in it."""
     folder = _convert_gap(gap_bag, tmp_path / "work", refine=True, reacquire_max_gap_s=1.0)
     _check_gap_episode(folder, segments=2)
+
+
+def test_nan_imu_samples_cost_only_their_frames(tmp_path, clean):
+    """An IMU driver that publishes NaN rate and acceleration, over 0.3 s while driving and for
+    one sample (``--nan-imu``): the conversion (kiss-icp with the gyro prior, the attitude
+    fusion, the label smoother) uses the finite samples around them; only the frames whose
+    IMU window holds a NaN lose the IMU flag, and the labels stay as accurate as the clean
+    bag's. Before, the gyro prior's NaN rotation crashed the conversion, and a NaN sample made
+    every later frame IMU-unavailable."""
+    from forestdata.schema import MODALITIES
+
+    windows = [(1.2, 1.5), (2.2, 2.205)]  # s into the trajectory: 30 samples, then 1
+    faults = [a for w in windows for a in ("--nan-imu", f"{w[0]}:{w[1]}")]
+    folder = convert_one(simulate(tmp_path / "bags", *faults), tmp_path / "work")
+    meta, ref = read_meta(folder), read_meta(clean[1])
+    assert meta["num_frames"] == ref["num_frames"] and meta["grid_start"] == ref["grid_start"]
+    imu = MODALITIES.index("imu")
+    ok = np.load(feature_path(folder, "observation.available"))[:, imu]
+    ok_clean = np.load(feature_path(clean[1], "observation.available"))[:, imu]
+    lost = ok_clean & ~ok
+    assert not (ok & ~ok_clean).any()
+    assert 3 <= lost.sum() <= 3 + 2, np.flatnonzero(lost)  # 0.3 s: 3-4 frames; 1 sample: 1
+    assert meta["lidar_scans"] == ref["lidar_scans"]  # no scan failed on a NaN prior
+    # as accurate as the clean bag's, in the bounds of the other faults here (the gyro prior
+    # is off over the 0.3 s hole, and kiss-icp on these sparse scans turns that into cm)
+    truth, ref_truth = meta["quality"]["truth"], ref["quality"]["truth"]
+    for key, bound in (("forward_velocity_rmse", 0.03), ("lateral_velocity_rmse", 0.03)):
+        assert truth[key] < ref_truth[key] + bound, (key, truth, ref_truth)
+    assert truth["yaw_rate_rmse"] < ref_truth["yaw_rate_rmse"] + 0.02, truth
