@@ -345,14 +345,16 @@ class LidarPass:
         T_start = T_map_base @ predict_motion(self.motion, last, stamp - DT, R0, v0)[0]
         sweep, _ = predict_motion(self.motion, stamp - DT, stamp, T_start[:3, :3], v0)
         to_lidar = self.T_lidar_base, self.T_base_lidar
-        self.gaps.append(
-            {
-                "start_s": last - self.stamps[0],
-                "seconds": stamp - last,
-                "prediction": how,
-                "outcome": "unregistered",  # until a scan after it registers
-            }
-        )
+        gap = {
+            "start_s": last - self.stamps[0],
+            "seconds": stamp - last,
+            "prediction": how,
+            "outcome": "unregistered",  # until a scan after it registers
+        }
+        if self.gaps and self.gaps[-1]["outcome"] == "unregistered":
+            self.gaps[-1] = gap  # the scan after it failed to register: the same gap, longer
+        else:
+            self.gaps.append(gap)
         return GapPrediction(
             motion=to_lidar[0] @ across @ to_lidar[1],
             scan_motion=to_lidar[0] @ sweep @ to_lidar[1],

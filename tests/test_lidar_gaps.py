@@ -141,3 +141,31 @@ def test_lidar_gap_just_under_the_reacquire_limit_keeps_its_labels(tmp_path):
     p = np.load(feature_path(folder, "pose.position"))
     pt = np.load(feature_path(folder, "truth.pose.position"))
     assert np.linalg.norm(p[after] - pt[after], axis=1).max() < 0.3
+
+
+def test_a_scan_after_a_gap_that_fails_to_register_extends_the_gap(
+    tmp_path, lidar_gap_bag, monkeypatch
+):
+    """The first scan after the gap cannot be registered (an ``OdometryError``: too few points
+    in range, or a non-finite motion prior): it is a failed scan, the gap runs on to the next
+    scan, which re-acquires, and the episode lists one gap (0.1 s longer), not an
+    "unregistered" one beside it."""
+    from forestdata.conversion.odometry import LidarOdometry, OdometryError
+
+    register = LidarOdometry.register
+    refused = []
+
+    def first_after_gap_fails(self, scan, gap=None, rotation=None):
+        if gap is not None and not refused:
+            refused.append(scan.stamp)
+            raise OdometryError(f"scan at {scan.stamp:.3f} s refused by the test")
+        return register(self, scan, gap, rotation)
+
+    monkeypatch.setattr(LidarOdometry, "register", first_after_gap_fails)
+    folder = _convert_gap(lidar_gap_bag, tmp_path / "work", refine=True)
+    meta = read_meta(folder)
+    (gap,) = meta["quality"]["lidar_gaps"]
+    assert gap["outcome"] == "bridged" and gap["reacquisition"] == "registered", gap
+    assert abs(gap["seconds"] - (GAP[1] - GAP[0]) - 0.1) < 0.25, gap
+    assert meta["quality"]["input"]["lidar"]["failed"] == 1
+    _check_headings_follow_the_truth(folder)
