@@ -111,12 +111,17 @@ def reproduce(
     jobs: int = typer.Option(
         2, "--jobs", help="Parallel processes (simulation, conversion, folds)."
     ),
+    steps: int = typer.Option(
+        None,
+        "--steps",
+        help="Training steps per learned model and fold (default: the scale's; more with CUDA).",
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
 ) -> None:
     """The paper's two experiments (terrain transitions; the forest study) -> docs/results.md."""
     from forestdata.reproduce import run_reproduce
 
-    run_reproduce(out, scale, jobs, results, tuple(study), progress=not quiet)
+    run_reproduce(out, scale, jobs, results, tuple(study), progress=not quiet, steps=steps)
 
 
 @app.command()

@@ -22,8 +22,11 @@ odometry labels, never the simulator's truth as labels), each stage resumable:
    ``control`` at 3 s (11.3 against 23.6 cm). ``gbm`` and ``gbm-truth`` give the ceiling.
 
 ``SCALES`` sizes the runs: ``paper`` is the issue's (60 minutes of maple-grove), ``session``
-what fits beside other work in an afternoon on 2 cores, ``small`` the test suite's. A GPU
-makes the learned models' training faster, not larger (the presets are the same).
+what fits beside other work in an afternoon on 2 cores, ``small`` the test suite's. Where a
+CUDA device trains the learned models, a scale trains them for ``gpu_steps`` (``paper``: 1600,
+twice the CPU's 800: at 1600 steps ``mrssm-newelbo`` was 0.52x ``control`` against 0.58x on
+the 24-minute study, BENCHMARKS.md "Training twice as long"); the data are the same, since
+simulation and conversion run on the CPU. A work folder keeps the steps it was started with.
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import json
 import os
 import shutil
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -69,6 +72,11 @@ class Scale:
     steps: int | None = 800  # training steps per learned model and fold (None: the preset's)
     stride: int = 5  # evaluated start frames: every k-th
     lidar_column_step: int = 2  # HDL-32E columns cast (2: half the azimuth resolution)
+    gpu_steps: int | None = None  # training steps where a CUDA device trains (None: steps)
+
+    def on(self, cuda: bool) -> Scale:
+        """This scale as run on a machine with (``cuda``) or without a CUDA device."""
+        return replace(self, steps=self.gpu_steps) if cuda and self.gpu_steps else self
 
 
 #: ``ridge`` and ``gbm`` (regressions on the same inputs) and the oracle ``gbm-truth`` (also fed
@@ -103,7 +111,8 @@ SCALES: dict[str, Scale] = {
             {"maple-grove": (8, 7.5), "hemlock-ridge": (2, 5.0), "spruce-bog": (2, 5.0)},
             None,
             None,
-        )
+        ),
+        gpu_steps=1600,
     ),
     # about an hour on 2 cores: 4 x 1.5 min of terrain-transitions (4 folds), 6 x 1.5 min of
     # maple-grove (2 folds, without the oracle and rssm-concat), 400 steps
@@ -300,20 +309,38 @@ def run_reproduce(
     results_path: str | Path = Path("docs/results.md"),
     studies: tuple[str, ...] = ("simulation", "forest"),
     progress: bool = True,
+    steps: int | None = None,
+    cuda: bool | None = None,
 ) -> Path:
     """Run the studies of ``scale`` into ``out`` (resumable) and write ``results_path`` with its
-    figures in ``<results_path's folder>/figures/results``."""
+    figures in ``<results_path's folder>/figures/results``. ``steps``: the training steps per
+    learned model and fold (None: the scale's, ``gpu_steps`` where ``cuda``); ``cuda``: whether
+    a CUDA device trains (None: ``torch.cuda.is_available()``). A folder is resumed only with
+    the scale and the steps it was started with."""
     if scale not in SCALES:
         raise UnknownNameError(f"unknown scale {scale!r}; scales: {sorted(SCALES)}")
-    sc = SCALES[scale]
+    if cuda is None:
+        import torch
+
+        cuda = torch.cuda.is_available()
+    sc = SCALES[scale].on(cuda)
+    if steps is not None:
+        sc = replace(sc, steps=steps)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     plan = out / "scale.json"
-    if plan.is_file() and json.loads(plan.read_text())["scale"] != scale:
-        raise InputError(
-            f"{out} holds a run of scale {json.loads(plan.read_text())['scale']!r}, not "
-            f"{scale!r}: use another folder"
-        )
+    if plan.is_file():
+        before = json.loads(plan.read_text())
+        if before["scale"] != scale:
+            raise InputError(
+                f"{out} holds a run of scale {before['scale']!r}, not {scale!r}: use another folder"
+            )
+        if before.get("steps") != sc.steps:
+            raise InputError(
+                f"{out} holds a run trained {before.get('steps')} steps a model, not {sc.steps}"
+                f"{' (a CUDA device trains here)' if cuda and steps is None else ''}: pass "
+                f"--steps {before.get('steps')} to resume it, or use another folder"
+            )
     plan.write_text(json.dumps({"scale": scale, **asdict(sc)}, indent=1))
     timings = Timings.load(out / "timings.json")
     found = {}

@@ -68,7 +68,27 @@ def test_rerun_keeps_finished_work(small_run):
     assert [p.stat().st_mtime_ns for p in folds] == stamps
     assert (out / "simulation" / "dataset" / "meta" / "info.json").stat().st_mtime_ns == dataset
     with pytest.raises(InputError, match="scale 'small'"):
-        run_reproduce(out, "session", studies=(), progress=False)
+        run_reproduce(out, "session", results_path=out / "x.md", studies=(), progress=False)
+
+
+def test_a_cuda_machine_trains_longer_and_a_folder_keeps_its_steps(tmp_path):
+    """Where a CUDA device trains, the paper scale trains 1600 steps a model (800 on the CPU);
+    a work folder started with other steps is refused (its folds would mix two trainings)
+    unless ``--steps`` matches it."""
+    assert SCALES["paper"].on(False).steps == 800 and SCALES["paper"].on(True).steps == 1600
+    assert SCALES["small"].on(True) == SCALES["small"]
+    (tmp_path / "scale.json").write_text(json.dumps({"scale": "paper", "steps": 800}))
+    match = r"trained 800 steps a model, not 1600 \(a CUDA device trains here\): pass --steps 800"
+    results = tmp_path / "results.md"
+    with pytest.raises(InputError, match=match):
+        run_reproduce(
+            tmp_path, "paper", results_path=results, studies=(), progress=False, cuda=True
+        )
+    run_reproduce(
+        tmp_path, "paper", results_path=results, studies=(), progress=False, steps=800, cuda=True
+    )
+    assert json.loads((tmp_path / "scale.json").read_text())["steps"] == 800
+    assert "800 training steps" in results.read_text()
 
 
 def test_forest_tables_and_decoded_images(small_run, tmp_path):
