@@ -160,9 +160,9 @@ class LidarOdometry:
         pose; the translation stays the last interval's.
         """
         priors = [] if gap is None else [gap.motion, gap.scan_motion]
-        if not all(
-            np.isfinite(m).all() for m in [*priors, *([] if rotation is None else [rotation])]
-        ):
+        if rotation is not None:
+            priors.append(rotation)
+        if not all(np.isfinite(m).all() for m in priors):
             raise OdometryError(f"scan at {scan.stamp:.3f} s: its motion prior is not finite")
         hi = self.max_range if self.kiss else self.refinement.max_range
         r2 = np.einsum("ij,ij->i", scan.points, scan.points)
