@@ -35,21 +35,23 @@ plain dicts (``dataclasses.asdict``).
 
 from __future__ import annotations
 
-import difflib
 import math
-import operator
-import re
-import types
-import typing
-from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
+from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
-from forestdata.errors import UserError
 from forestdata.schema import DEFAULT_IMAGE_SIZE, HEIGHTMAP
+from forestdata.settings import (
+    Invalid,
+    SettingsError,
+    bounded,
+    check,
+    hint,
+    load_mapping,
+    reported,
+    to_dataclass,
+)
 
 ROLES: tuple[str, ...] = (
     "lidar",
@@ -67,30 +69,11 @@ BY_NAME_ONLY: tuple[str, ...] = ("ground_truth", "terrain")
 SENSORS: tuple[str, ...] = ("lidar", "imu", "camera")
 
 
-class ProfileError(UserError, ValueError):
-    """A profile file is malformed."""
+class ProfileError(SettingsError):
+    """A profile file is malformed (a ``SettingsError``: a ``UserError`` and a ``ValueError``)."""
 
 
 # --- the schema -------------------------------------------------------------------------------
-
-#: The comparisons a field's ``bounds`` may name (``bounded``), with the sign an error shows.
-_BOUND_OPS = {
-    "gt": (operator.gt, ">"),
-    "ge": (operator.ge, ">="),
-    "lt": (operator.lt, "<"),
-    "le": (operator.le, "<="),
-}
-
-
-def bounded(default: Any, **bounds: float | str) -> Any:
-    """A field with ``default`` whose loaded value must satisfy ``bounds`` (``gt``, ``ge``,
-    ``lt``, ``le``): each a number, or another field's key path from the profile's top,
-    optionally scaled (``"lidar.min_range"``, ``"2 * heightmap.map_radius_m"``). Checked by
-    ``load_profile`` once the whole profile is built (``_check_bounds``)."""
-    unknown = set(bounds) - set(_BOUND_OPS)
-    if unknown:
-        raise TypeError(f"unknown bound(s) {sorted(unknown)}; known: {', '.join(_BOUND_OPS)}")
-    return field(default=default, metadata={"bounds": bounds})
 
 
 @dataclass(frozen=True)
@@ -328,120 +311,23 @@ class Profile:
 # --- loading ------------------------------------------------------------------------------------
 
 
-class _Invalid(Exception):
-    """A value that does not fit the schema; ``path`` is its key path (``None``: in ``msg``)."""
-
-    def __init__(self, path: str | None, msg: str) -> None:
-        super().__init__(msg)
-        self.path, self.msg = path, msg
-
-
-_BOOLS = {"true": True, "false": False, "yes": True, "no": False, "on": True, "off": False}
-
-
-def _key(path: str, key: Any) -> str:
-    return f"{path}.{key}" if path else str(key)
-
-
-def _hint(name: Any, known, prefix: str = "") -> str:
-    """``did you mean 'X'?`` with the closest known name (difflib), else the known names."""
-    close = difflib.get_close_matches(str(name), list(known), n=1)
-    return f"did you mean '{_key(prefix, close[0])}'?" if close else f"known: {', '.join(known)}"
-
-
-def _scalar(tp: type, value: Any, path: str) -> Any:
-    """``value`` as a bool, int, float or str; ``_Invalid`` when it is not one."""
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.strip().lower() in _BOOLS:
-            return _BOOLS[value.strip().lower()]
-        raise _Invalid(path, f"expected true or false, got {value!r}")
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            return str(value)
-        raise _Invalid(path, f"expected a string, got {value!r}")
-    number = None if isinstance(value, bool) else value
-    if isinstance(number, str):
-        try:
-            number = float(number)
-        except ValueError:
-            number = None
-    if tp is int:
-        if isinstance(number, int):
-            return number
-        if isinstance(number, float) and number.is_integer():
-            return int(number)
-        raise _Invalid(path, f"expected an integer, got {value!r}")
-    if isinstance(number, int | float) and not math.isnan(number):
-        return float(number)
-    raise _Invalid(path, f"expected a number, got {value!r}")
-
-
-def _convert(tp: Any, value: Any, path: str) -> Any:
-    """``value`` (as YAML read it) converted to the type ``tp`` of the field at ``path``."""
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if is_dataclass(tp):
-        return _build(tp, value, path)
-    if origin in (typing.Union, types.UnionType):  # X | None
-        if value is None and type(None) in args:
-            return None
-        (inner,) = [a for a in args if a is not type(None)]
-        return _convert(inner, value, path)
-    if origin is Literal:
-        if value in args:
-            return value
-        raise _Invalid(path, f"expected one of {', '.join(args)}, got {value!r}")
-    if origin is list:
-        if not isinstance(value, list | tuple):
-            raise _Invalid(path, f"expected a list, got {value!r}")
-        return [_convert(args[0], v, f"{path}[{i}]") for i, v in enumerate(value)]
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise _Invalid(path, f"expected a mapping, got {value!r}")
-        return {str(k): _convert(args[1], v, _key(path, k)) for k, v in value.items()}
-    return _scalar(tp, value, path)
-
-
-def _build(cls: type, raw: Any, path: str = "", **given: Any) -> Any:
-    """A ``cls`` dataclass from the mapping ``raw``: each key converted to its field's type,
-    unknown keys rejected, missing ones at their defaults; ``given`` fields are set as is (not
-    YAML keys). A null section is an empty one."""
-    raw = {} if raw is None else raw
-    if not isinstance(raw, dict):
-        raise _Invalid(path or None, f"expected a mapping, got {raw!r}")
-    hints = typing.get_type_hints(cls)
-    keys = [f.name for f in fields(cls) if f.metadata.get("yaml", True) and f.name not in given]
-    values = dict(given)
-    for key, value in raw.items():
-        if key not in keys:
-            raise _Invalid(None, f"unknown key '{_key(path, key)}' ({_hint(key, keys, path)})")
-        values[key] = _convert(hints[key], value, _key(path, key))
-    for f in fields(cls):
-        if f.name not in values and f.default is MISSING and f.default_factory is MISSING:
-            raise _Invalid(_key(path, f.name), "missing (required)")
-    return cls(**values)
-
-
 def _topics(raw: Any) -> dict[str, TopicSpec]:
     """The ``topics`` mapping: role -> ``TopicSpec``, with the role's defaults."""
     if not isinstance(raw, dict):
-        raise _Invalid(None, f"a profile needs a 'topics' mapping (roles: {', '.join(ROLES)})")
+        raise Invalid(None, f"a profile needs a 'topics' mapping (roles: {', '.join(ROLES)})")
     topics = {}
     for role, spec in raw.items():
         if role not in ROLES:
-            raise _Invalid("topics", f"unknown topic role '{role}' ({_hint(role, ROLES)})")
+            raise Invalid("topics", f"unknown topic role '{role}' ({hint(role, ROLES)})")
         if not isinstance(spec, dict | None):
-            raise _Invalid(f"topics.{role}", f"expected a mapping, got {spec!r}")
+            raise Invalid(f"topics.{role}", f"expected a mapping, got {spec!r}")
         defaults = {"required": role == "lidar", "match_by_type": role not in BY_NAME_ONLY}
-        spec = _build(TopicSpec, defaults | (spec or {}), f"topics.{role}")
+        spec = to_dataclass(TopicSpec, defaults | (spec or {}), f"topics.{role}")
         if not spec.types:
-            raise _Invalid(f"topics.{role}", "needs a 'types' list")
+            raise Invalid(f"topics.{role}", "needs a 'types' list")
         topics[role] = spec
     if "lidar" not in topics:
-        raise _Invalid(None, "topics.lidar is required")
+        raise Invalid(None, "topics.lidar is required")
     return topics
 
 
@@ -454,49 +340,18 @@ def _check_extrinsics(extrinsics: dict[str, list[float]]) -> None:
     for sensor, pose in extrinsics.items():
         path = f"extrinsics.{sensor}"
         if sensor not in SENSORS:
-            raise _Invalid("extrinsics", f"unknown sensor '{sensor}' ({_hint(sensor, SENSORS)})")
+            raise Invalid("extrinsics", f"unknown sensor '{sensor}' ({hint(sensor, SENSORS)})")
         if len(pose) != 7:
-            raise _Invalid(path, f"expected [x, y, z, qw, qx, qy, qz], got {pose!r}")
+            raise Invalid(path, f"expected [x, y, z, qw, qx, qy, qz], got {pose!r}")
         if not all(math.isfinite(v) for v in pose):
-            raise _Invalid(path, f"expected finite numbers, got {pose!r}")
+            raise Invalid(path, f"expected finite numbers, got {pose!r}")
         norm = math.sqrt(sum(v * v for v in pose[3:]))
         if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
-            raise _Invalid(
+            raise Invalid(
                 path,
                 f"the {sensor} rotation [qw, qx, qy, qz] = {pose[3:]} has norm {norm:.6g}; "
                 f"expected a unit quaternion (norm 1 within {QUATERNION_NORM_TOLERANCE:g})",
             )
-
-
-_BOUND_PATH = re.compile(r"(?:(?P<scale>[0-9.]+) \* )?(?P<path>[a-z_][a-z0-9_.]*)")
-
-
-def _bound_value(profile: Profile, bound: float | str) -> tuple[float, str]:
-    """A bound's value and how an error names it (``lidar.min_range = 1``)."""
-    if not isinstance(bound, str):
-        return bound, f"{bound:g}"
-    m = _BOUND_PATH.fullmatch(bound)
-    if m is None:
-        raise TypeError(f"bound {bound!r}: expected a number or '[k * ]key.path'")
-    value: Any = profile
-    for part in m["path"].split("."):
-        value = getattr(value, part)
-    value *= float(m["scale"] or 1.0)
-    return value, f"{bound} = {value:g}"
-
-
-def _check_bounds(section: Any, profile: Profile, path: str = "") -> None:
-    """Each ``bounded`` field of ``section`` (a dataclass, the profile at the top) and of its
-    dataclass fields, against its bounds: ``_Invalid`` naming the key path otherwise."""
-    for f in fields(section):
-        value, key = getattr(section, f.name), _key(path, f.name)
-        if is_dataclass(value):
-            _check_bounds(value, profile, key)
-        for op, bound in f.metadata.get("bounds", {}).items():
-            compare, sign = _BOUND_OPS[op]
-            limit, text = _bound_value(profile, bound)
-            if not compare(value, limit):
-                raise _Invalid(key, f"must be {sign} {text}, got {value!r}")
 
 
 def profile_from_dict(raw: Any, label: str, name: str, source: str = "") -> Profile:
@@ -504,13 +359,11 @@ def profile_from_dict(raw: Any, label: str, name: str, source: str = "") -> Prof
     ``name`` is the profile's name unless the file gives one."""
     raw = raw if isinstance(raw, dict) else {}
     body = {"name": name} | {k: v for k, v in raw.items() if k != "topics"}
-    try:
-        profile = _build(Profile, body, topics=_topics(raw.get("topics")), source=source)
+    with reported(label, ProfileError):
+        given = {"topics": _topics(raw.get("topics")), "source": source}
+        profile = to_dataclass(Profile, body, given=given)
         _check_extrinsics(profile.extrinsics)
-        _check_bounds(profile, profile)
-    except _Invalid as e:
-        where = f"{e.path}: " if e.path else ""
-        raise ProfileError(f"{label}: {where}{e.msg}") from None
+        check(profile)
     return profile
 
 
@@ -537,8 +390,5 @@ def load_profile(name_or_path: str | Path) -> Profile:
                 "pass a YAML file path to use your own"
             )
         text, source, label = res.read_text(), f"shipped:{name_or_path}", f"{name_or_path}.yaml"
-    try:
-        raw = yaml.safe_load(text) or {}
-    except yaml.YAMLError as e:
-        raise ProfileError(f"{label}: not valid YAML: {e}") from e
+    raw = load_mapping(text, label, ProfileError)
     return profile_from_dict(raw, label, path.stem, source)

@@ -3,19 +3,34 @@
 A configuration is a ``ModelConfig`` (network sizes, fusion, objective, loss weights) plus a
 ``TrainConfig`` (optimiser, batch, sequence length, schedule). Presets fill both; a YAML/JSON
 file or ``key=value`` overrides change single fields (``model.belief_size=100``,
-``train.steps=500``, or an unqualified field name when it is unambiguous).
+``train.steps=500``, or an unqualified field name when it is unambiguous). Every one of them goes
+through ``forestdata.settings`` (the loader of profiles and sites too): each value converted to
+its field's type and checked against the range next to its default (``bounded``) or its
+``Literal`` choices; an error names the source (the preset, the file, ``--set``), the key path,
+the value and the closest valid name. What each preset value was chosen on: ``docs/presets.md``.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
-from dataclasses import asdict, dataclass, field
+import typing
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-from forestdata.errors import InputError, UnknownNameError
+from forestdata.errors import UnknownNameError
 from forestdata.schema import MODEL_MODALITIES, Schema
+from forestdata.settings import (
+    Invalid,
+    bounded,
+    build,
+    check,
+    check_names,
+    hint,
+    load_mapping,
+    parse_assignments,
+    reported,
+)
+from forestdata.settings import apply_overrides as override_fields
 
 #: The five model modalities, in the order of ``observation.available`` (from the schema).
 MODALITY_NAMES: tuple[str, ...] = tuple(MODEL_MODALITIES)
@@ -28,7 +43,8 @@ VECTOR_SIZES: dict[str, int] = {
 }
 IMAGE_MODALITIES: tuple[str, ...] = ("lidar", "camera")
 #: How an image decoder layer doubles the side (``models/networks.py``, ``upsample_layer``).
-UPSAMPLE_KINDS: tuple[str, ...] = ("transpose", "subpixel")
+UpsampleKind = Literal["transpose", "subpixel"]
+UPSAMPLE_KINDS: tuple[str, ...] = typing.get_args(UpsampleKind)
 #: The evaluation's modality conditions (the paper's): the modalities a model may filter with.
 CONDITIONS: dict[str, tuple[str, ...]] = {
     "all": MODALITY_NAMES,
@@ -50,29 +66,31 @@ class ModelConfig:
     own reconstruction and KL), ``newelbo`` (the paper's eq. "newelbo").
     """
 
-    belief_size: int = 200  # deterministic GRU state h
-    state_size: int = 30  # stochastic state s
-    hidden_size: int = 200  # MLP widths of the transition, experts and vector decoders
-    embedding_size: int = 1024  # image encoder output before its expert head
-    conv_depth: int = 32  # channels of the first conv layer (doubles per layer, PlaNet)
-    image_size: int = 64  # side of the camera and heightmap inputs inside the model (avg-pooled)
+    belief_size: int = bounded(200, ge=1)  # deterministic GRU state h
+    state_size: int = bounded(30, ge=1)  # stochastic state s
+    hidden_size: int = bounded(200, ge=1)  # MLP widths of the transition, experts, vector decoders
+    embedding_size: int = bounded(1024, ge=1)  # image encoder output before its expert head
+    conv_depth: int = bounded(32, ge=1)  # channels of the first conv layer (doubles per layer)
+    # px, side of the camera and heightmap inputs inside the model (avg-pooled); a power of two
+    image_size: int = bounded(64, ge=8)
     # how the image decoders double the side per layer: "subpixel" (3x3 conv + PixelShuffle,
     # a superset of PlaNet's layer, half the time on a CPU thread) or "transpose" (PlaNet's
     # ConvTranspose2d; model folders written before this setting existed)
-    decoder_upsample: str = "subpixel"
-    min_std: float = 0.1  # floor of the prior's and the concat posterior's std
+    decoder_upsample: UpsampleKind = "subpixel"
+    min_std: float = bounded(0.1, gt=0)  # floor of the prior's and the concat posterior's std
     # floor of each modality expert's std: below the prior's floor, so that one expert can
     # outweigh the prior (with equal floors a single modality holds at most half the precision)
-    expert_min_std: float = 0.01
-    modalities: tuple[str, ...] = MODALITY_NAMES
-    fusion: str = "poe"
-    objective: str = "newelbo"
+    expert_min_std: float = bounded(0.01, gt=0)
+    modalities: tuple[str, ...] = MODALITY_NAMES  # of MODALITY_NAMES
+    fusion: Literal["poe", "concat"] = "poe"
+    objective: Literal["elbo", "mvae", "newelbo"] = "newelbo"
     # KL: "free_nats" (PlaNet: max(KL, free_nats) per step) or "balance" (DreamerV2/3)
-    kl_mode: str = "free_nats"
-    free_nats: float = 3.0
-    kl_balance: float = 0.8  # weight of the prior-training side when kl_mode == "balance"
-    kl_scale: float = 1.0  # beta
-    # lambda_i of the reconstruction terms, per modality
+    kl_mode: Literal["free_nats", "balance"] = "free_nats"
+    free_nats: float = bounded(3.0, ge=0)  # nats per step
+    # weight of the prior-training side when kl_mode == "balance"
+    kl_balance: float = bounded(0.8, ge=0, le=1)
+    kl_scale: float = bounded(1.0, ge=0)  # beta
+    # lambda_i of the reconstruction terms, per modality (a modality left out: weight 1)
     loss_weights: dict[str, float] = field(
         default_factory=lambda: {
             "linear_velocity": 1.0,
@@ -82,26 +100,26 @@ class ModelConfig:
             "camera": 1.0,
         }
     )
-    kendall_norm: int = 1  # norm of the quaternion error (Kendall & Cipolla 2017 use L1)
+    kendall_norm: int = bounded(1, ge=1)  # norm of the quaternion error (Kendall & Cipolla: L1)
     # initial Kendall log-weight s of the quaternion loss; its optimum is log E|q - q_hat|,
     # about -3 to -5 for 0.1 s rotations (a 0 start under-weights yaw for a whole short run)
     kendall_init: float = -4.0
     # reconstruction log-densities: "sum" over an observation's elements (PlaNet: one image is
     # worth its pixels) or "mean" (one image weighs like one vector)
-    recon_reduction: str = "sum"
+    recon_reduction: Literal["sum", "mean"] = "sum"
     # vector likelihoods N(x; mu, sigma_i^2 I) with a learned per-modality sigma_i (a proper
     # log-density whose scale follows the residual), instead of unit variance
     learn_obs_std: bool = True
-    obs_min_std: float = 0.05  # floor of a learned sigma_i, normalised units
+    obs_min_std: float = bounded(0.05, gt=0)  # floor of a learned sigma_i, normalised units
     # vector modalities scaled by one std per modality (its components' RMS std), so that a
     # near-constant component (lateral, vertical velocity) does not weigh like the forward speed
     isotropic_vectors: bool = True
     # multi-step open-loop velocity term: from the posterior at every frame t of the window,
     # roll the prior with a_t..a_{t+K-1} and score the decoded velocities of t+1..t+K (what the
-    # evaluator does at 1 s and 3 s); 0 disables it
-    openloop_steps: int = 30
-    openloop_weight: float = 1.0
-    openloop_stride: int = 4  # every k-th start frame of a window enters the term
+    # evaluator does at 1 s and 3 s); 0 disables it. Steps are frames (0.1 s).
+    openloop_steps: int = bounded(30, ge=0)
+    openloop_weight: float = bounded(1.0, ge=0)
+    openloop_stride: int = bounded(4, ge=1)  # every k-th start frame of a window enters the term
     # the velocity decoders also read the action that entered the step, p(v_t | h_t, s_t,
     # a_{t-1}) (the command that drove the robot over (t-1, t]): h_t holds a_{t-1} already,
     # through the GRU; the direct input makes slip (velocity as a function of command and
@@ -113,65 +131,51 @@ class ModelConfig:
     # most informed posterior, and q is not pulled toward what a subset can predict)
     sub_kl_posterior_grad: bool = True
 
-    def validate(self) -> None:
-        if self.fusion not in ("poe", "concat"):
-            raise InputError(f"model.fusion must be 'poe' or 'concat', not {self.fusion!r}")
-        if self.objective not in ("elbo", "mvae", "newelbo"):
-            raise InputError(
-                f"model.objective must be 'elbo', 'mvae' or 'newelbo', not {self.objective!r}"
-            )
-        if self.fusion == "concat" and self.objective != "elbo":
-            raise InputError("fusion 'concat' needs all modalities: only objective 'elbo' fits")
-        if self.kl_mode not in ("free_nats", "balance"):
-            raise InputError(f"model.kl_mode must be 'free_nats' or 'balance': {self.kl_mode!r}")
-        unknown = set(self.modalities) - set(MODALITY_NAMES)
-        if unknown:
-            raise InputError(f"unknown modalities {sorted(unknown)}; known: {MODALITY_NAMES}")
-        if self.recon_reduction not in ("sum", "mean"):
-            raise InputError(
-                f"model.recon_reduction must be 'sum' or 'mean': {self.recon_reduction!r}"
-            )
-        if self.openloop_steps < 0 or self.openloop_stride < 1:
-            raise InputError("model.openloop_steps must be >= 0 and model.openloop_stride >= 1")
-        if self.decoder_upsample not in UPSAMPLE_KINDS:
-            raise InputError(
-                f"model.decoder_upsample must be one of {UPSAMPLE_KINDS}: {self.decoder_upsample!r}"
-            )
-        if self.image_size < 8 or self.image_size & (self.image_size - 1):
-            raise InputError(f"model.image_size must be a power of two >= 8: {self.image_size}")
+    def validate(self, source: str = "model config") -> None:
+        """The ranges and choices of the fields, the modality names and the rules across fields;
+        a ``SettingsError`` naming ``source`` otherwise."""
+        with reported(source):
+            check(self, path="model")
+            check_names(self.modalities, MODALITY_NAMES, "modality", "model.modalities")
+            check_names(self.loss_weights, MODALITY_NAMES, "modality", "model.loss_weights")
+            if self.fusion == "concat" and self.objective != "elbo":
+                raise Invalid(
+                    "model.fusion",
+                    "fusion 'concat' needs all modalities: only objective 'elbo' fits, "
+                    f"got objective {self.objective!r}",
+                )
+            if self.image_size & (self.image_size - 1):
+                raise Invalid("model.image_size", f"must be a power of two, got {self.image_size}")
 
 
 @dataclass
 class TrainConfig:
     """Optimisation settings. Units: steps are gradient steps; lengths are frames (0.1 s)."""
 
-    steps: int = 100_000
-    batch_size: int = 50
-    seq_len: int = 50
-    lr: float = 1e-3
+    steps: int = bounded(100_000, ge=0)
+    batch_size: int = bounded(50, ge=1)  # windows per step
+    seq_len: int = bounded(50, ge=1)  # frames per window
+    lr: float = bounded(1e-3, gt=0)
     # learning rate over the run: "constant", or "cosine" (linear warm-up over warmup_steps,
     # then a cosine decay to lr_final_fraction * lr at the last step)
-    lr_schedule: str = "constant"
-    warmup_steps: int = 0
-    lr_final_fraction: float = 0.05
-    adam_eps: float = 1e-4
-    grad_clip: float = 1000.0  # max global gradient norm (PlaNet)
+    lr_schedule: Literal["constant", "cosine"] = "constant"
+    warmup_steps: int = bounded(0, ge=0)
+    lr_final_fraction: float = bounded(0.05, ge=0, le=1)
+    adam_eps: float = bounded(1e-4, gt=0)
+    grad_clip: float = bounded(1000.0, gt=0)  # max global gradient norm (PlaNet)
     seed: int = 0
-    log_every: int = 50
+    log_every: int = bounded(50, ge=1)  # steps
     # the last fraction of every training trajectory is kept out of training and gives the
     # held-out batch of the diagnostics (open-loop velocity error at 1 s and 3 s in curves.csv)
-    holdout_fraction: float = 0.0
-    checkpoint_every: int = 1000
-    device: str = "auto"  # "auto": CUDA when present, CPU otherwise
-    threads: int = 0  # torch CPU threads; 0 leaves torch's default
+    holdout_fraction: float = bounded(0.0, ge=0, lt=1)
+    checkpoint_every: int = bounded(1000, ge=1)  # steps
+    device: str = "auto"  # "auto": CUDA when present, CPU otherwise; or a torch device name
+    threads: int = bounded(0, ge=0)  # torch CPU threads; 0 leaves torch's default
 
-    def validate(self) -> None:
-        if self.lr_schedule not in ("constant", "cosine"):
-            raise InputError(
-                f"train.lr_schedule must be 'constant' or 'cosine', not {self.lr_schedule!r}"
-            )
-        if self.warmup_steps < 0 or not 0 <= self.lr_final_fraction <= 1:
-            raise InputError("train.warmup_steps must be >= 0, train.lr_final_fraction in [0, 1]")
+    def validate(self, source: str = "train config") -> None:
+        """The ranges and choices of the fields; a ``SettingsError`` naming ``source``."""
+        with reported(source):
+            check(self, path="train")
 
 
 @dataclass
@@ -185,18 +189,20 @@ class Config:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> Config:
-        model = dict(d.get("model", {}))
+    def from_dict(cls, d: dict[str, Any], source: str = "config.json") -> Config:
+        """A ``Config`` from ``to_dict``'s data (a model folder's ``config.json``)."""
+        model = dict(d.get("model") or {})
         # folders written before the setting existed were trained with transposed convolutions
         model.setdefault("decoder_upsample", "transpose")
-        if "modalities" in model:
-            model["modalities"] = tuple(model["modalities"])
-        cfg = cls(ModelConfig(**model), TrainConfig(**d.get("train", {})))
-        cfg.model.validate()
-        cfg.train.validate()
+        cfg = build(cls, {**d, "model": model}, source)
+        cfg.model.validate(source)
         return cfg
 
 
+#: The sections of a ``Config`` (the first part of a key path) and their schemas.
+SECTIONS: dict[str, type] = {"model": ModelConfig, "train": TrainConfig}
+
+#: The presets: what each value was chosen on is ``docs/presets.md``.
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # unit and learning tests: seconds per step on 2 cores
     "tiny": {
@@ -219,10 +225,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "checkpoint_every": 100,
         },
     },
-    # leave-one-trajectory-out studies on a 2-core machine: one fold's three learned models in
-    # about 11 min with --jobs 2 (each training on one thread, side by side), so 8 folds in about
-    # 1 h 15 min (BENCHMARKS.md "One fold with `--jobs 2`, the two filters in one pass"; "Model
-    # zoo" measures each setting)
+    # leave-one-trajectory-out studies on a 2-core machine (one fold's three learned models side
+    # by side with --jobs 2, one thread each)
     "study": {
         "model": {
             "belief_size": 64,
@@ -233,13 +237,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "image_size": 16,
             "free_nats": 1.0,
             # lambda_i: an image's log-density sums 768 pixels, a velocity's 3 or 4 elements;
-            # without these weights the state spends its nats on the images (fold 0 of the
-            # maple-grove study: 3 s error 0.160 m at weight 1, 0.120 m at 50 / 10)
-            # 8 folds x 2 seeds of mrssm-newelbo (BENCHMARKS.md "The study preset of
-            # 2026-12-17"): velocity weights 100 (50 before), accelerometer 20 (10), open-loop
-            # weight 10 (5) and the sub-sampled KL holding the full-set posterior fixed take
-            # the 3 s error from 0.63x to 0.56-0.58x control, proprioception only from
-            # 0.74x to 0.66-0.68x (the three knobs were changed together)
+            # these weights keep the state from spending its nats on the images
             "loss_weights": {
                 "linear_velocity": 100.0,
                 "angular_velocity": 100.0,
@@ -252,10 +250,6 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             "batch_size": 16,
             "seq_len": 50,
             "steps": 800,
-            # fold 0, 800 steps, constant rates: 3 s error 0.120 m at 1e-3, 0.107 m at 2e-3; a
-            # cosine decay from 3e-3 (50 warm-up steps): 0.106 m, proprioception only 0.113 m
-            # instead of 0.138 m, held-out 3 s velocity error 0.051 m/s instead of 0.063
-            # (BENCHMARKS.md "What makes the MRSSM learn")
             "lr": 3e-3,
             "lr_schedule": "cosine",
             "warmup_steps": 50,
@@ -269,58 +263,41 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
-def _set_field(obj: Any, name: str, value: Any) -> None:
-    fields = {f.name: f for f in dataclasses.fields(obj)}
-    if name not in fields:
-        raise UnknownNameError(
-            f"{type(obj).__name__} has no field {name!r}; fields: {sorted(fields)}"
+def _qualified(key: str) -> str:
+    """``key`` as ``section.field``: a bare field name gets the one section that has it."""
+    if "." in key:
+        return key
+    owners = [s for s, schema in SECTIONS.items() if key in {f.name for f in fields(schema)}]
+    if len(owners) != 1:
+        known = [f.name for schema in SECTIONS.values() for f in fields(schema)]
+        raise Invalid(
+            None,
+            f"unknown key {key!r}: no such field (or ambiguous); use model./train. "
+            f"({hint(key, known)})",
+            unknown=True,
         )
-    current = getattr(obj, name)
-    if isinstance(value, str) and not isinstance(current, str):
-        value = _parse_value(value)
-    if isinstance(current, tuple) and isinstance(value, str | list):
-        value = tuple(value.split(",")) if isinstance(value, str) else tuple(value)
-    if isinstance(current, dict) and isinstance(value, dict):
-        value = {**current, **value}
-    if isinstance(current, float) and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    setattr(obj, name, value)
+    return f"{owners[0]}.{key}"
 
 
-def _parse_value(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
-def apply_overrides(cfg: Config, overrides: dict[str, Any]) -> Config:
+def apply_overrides(cfg: Config, overrides: dict[str, Any], source: str = "--set") -> Config:
     """Apply ``{"model.belief_size": 100, "steps": 10, ...}`` to ``cfg`` in place.
 
-    A key is ``section.field`` or a bare field name that exists in exactly one section.
-    """
-    for key, value in overrides.items():
-        if "." in key:
-            section, name = key.split(".", 1)
-            if section not in ("model", "train"):
-                raise UnknownNameError(f"override {key!r}: section must be 'model' or 'train'")
-            _set_field(getattr(cfg, section), name, value)
-            continue
-        owners = [s for s in ("model", "train") if hasattr(getattr(cfg, s), key)]
-        if len(owners) != 1:
-            raise UnknownNameError(
-                f"override {key!r}: no such field (or ambiguous); use model./train."
-            )
-        _set_field(getattr(cfg, owners[0]), key, value)
-    cfg.model.validate()
-    cfg.train.validate()
+    A key is ``section.field`` or a bare field name that exists in exactly one section; a
+    mapping value (``model.loss_weights``) merges into the field's mapping. ``source`` names
+    where the overrides come from in errors (``--set``, a file, a preset)."""
+    with reported(source):
+        qualified = {_qualified(k): v for k, v in overrides.items()}
+    new = override_fields(cfg, qualified, source)
+    cfg.model, cfg.train = new.model, new.train
+    cfg.model.validate(source)
+    cfg.train.validate(source)
     return cfg
 
 
 def flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in d.items():
-        if isinstance(v, dict) and k in ("model", "train"):
+        if isinstance(v, dict) and k in SECTIONS:
             out.update(flatten(v, f"{k}."))
         else:
             out[f"{prefix}{k}"] = v
@@ -332,21 +309,7 @@ def load_config_file(path: Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"config file {path} does not exist")
-    text = path.read_text()
-    if path.suffix in (".yaml", ".yml"):
-        import yaml
-
-        try:
-            data = yaml.safe_load(text) or {}
-        except yaml.YAMLError as e:
-            raise InputError(f"config file {path}: not valid YAML: {e}") from e
-    else:
-        try:
-            data = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise InputError(f"config file {path}: not valid JSON: {e}") from e
-    if not isinstance(data, dict):
-        raise InputError(f"config file {path}: expected a mapping at the top level")
+    data = load_mapping(path.read_text(), str(path), is_json=path.suffix not in (".yaml", ".yml"))
     return flatten(data)
 
 
@@ -360,20 +323,15 @@ def make_config(
     if preset not in PRESETS:
         raise UnknownNameError(f"unknown preset {preset!r}; presets: {sorted(PRESETS)}")
     cfg = Config()
-    apply_overrides(cfg, flatten(PRESETS[preset]))
-    apply_overrides(cfg, entry_overrides or {})
+    apply_overrides(cfg, flatten(PRESETS[preset]), f"preset '{preset}'")
+    apply_overrides(cfg, entry_overrides or {}, "the zoo entry's settings")
     if config_file is not None:
-        apply_overrides(cfg, load_config_file(config_file))
-    apply_overrides(cfg, overrides or {})
+        apply_overrides(cfg, load_config_file(config_file), str(config_file))
+    apply_overrides(cfg, overrides or {}, "--set")
     return cfg
 
 
 def parse_overrides(items: list[str] | None) -> dict[str, Any]:
-    """``["model.belief_size=64", "steps=10"]`` -> dict (values parsed as JSON when possible)."""
-    out: dict[str, Any] = {}
-    for item in items or []:
-        if "=" not in item:
-            raise InputError(f"override {item!r} must be key=value")
-        key, value = item.split("=", 1)
-        out[key.strip()] = _parse_value(value.strip())
-    return out
+    """``["model.belief_size=64", "steps=10"]`` -> dict (each value parsed as a YAML scalar, as
+    in a file; its field converts it: ``train.lr=3e-4`` is a float)."""
+    return parse_assignments(items)

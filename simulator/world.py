@@ -10,16 +10,17 @@ Grids are indexed ``[row, col] = [iy, ix]`` with cell centres at ``(ix + 0.5) * 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
-import yaml
 from forestdata.simulator import terrain as T
 from scipy import ndimage
 
 from forestdata.errors import InputError
+from forestdata.settings import Invalid, bounded, build, check_names, load_mapping, reported
 
 SITES_PACKAGE = "forestdata.simulator"
 
@@ -44,45 +45,49 @@ def behaviour_probabilities(weights: dict[str, float]) -> tuple[float, ...]:
 
 @dataclass(frozen=True)
 class SiteConfig:
-    """A site preset (one YAML file under ``simulator/sites/``).
+    """A site preset (one YAML file under ``simulator/sites/``), loaded by
+    ``forestdata.settings`` (the loader of profiles and model configs too): each value converted
+    to its field's type and checked against the range next to its default.
 
-    Lengths in metres, angles in degrees, densities per hectare.
+    Lengths in metres, angles in degrees, densities per hectare. A ``[min, max]`` pair is a
+    range that values are drawn from uniformly.
     """
 
     name: str
     description: str = ""
     world_seed: int = 0
-    size_m: float = 60.0  # the site is a square of this side
-    resolution_m: float = 0.1  # heightfield cell size
+    size_m: float = bounded(60.0, gt=0)  # the site is a square of this side
+    resolution_m: float = bounded(0.1, gt=0)  # heightfield cell size
     # Terrain shape: a tilted plane (the site's overall incline) plus hills plus fine roughness.
-    incline_deg: float = 0.0
+    incline_deg: float = bounded(0.0, ge=0, lt=90)
     incline_direction_deg: float = 0.0  # direction of steepest ascent, counter-clockwise from +x
-    hill_amplitude_m: float = 0.5
-    hill_wavelength_m: float = 20.0
-    roughness_m: float = 0.01  # std of the fine (0.3 m scale) ground roughness
+    hill_amplitude_m: float = bounded(0.5, ge=0)
+    hill_wavelength_m: float = bounded(20.0, gt=0)
+    roughness_m: float = bounded(0.01, ge=0)  # std of the fine (0.3 m scale) ground roughness
     # Terrain classes: patches from a noisy Voronoi tessellation, or parallel stripes.
-    layout: str = "patches"  # "patches" or "stripes"
-    patch_size_m: float = 8.0
+    layout: Literal["patches", "stripes"] = "patches"
+    patch_size_m: float = bounded(8.0, gt=0)  # patch size, or stripe width
+    # terrain class -> relative weight of its patches (``layout: patches``)
     mix: dict[str, float] = field(default_factory=lambda: {"packed_soil": 1.0})
-    stripe_order: tuple[str, ...] = ()
+    stripe_order: tuple[str, ...] = ()  # terrain classes of the stripes (``layout: stripes``)
     # Obstacles.
-    tree_density: float = 300.0
+    tree_density: float = bounded(300.0, ge=0)
     trunk_radius_m: tuple[float, float] = (0.1, 0.3)
-    rock_density: float = 200.0
+    rock_density: float = bounded(200.0, ge=0)
     rock_radius_m: tuple[float, float] = (0.08, 0.3)
-    branch_density: float = 150.0
+    branch_density: float = bounded(150.0, ge=0)
     branch_length_m: tuple[float, float] = (0.8, 2.5)
     branch_radius_m: tuple[float, float] = (0.03, 0.07)
     # Light (camera).
-    sun_elevation_deg: float = 40.0
+    sun_elevation_deg: float = bounded(40.0, ge=0, le=90)
     sun_azimuth_deg: float = 120.0
-    brightness: float = 1.0
+    brightness: float = bounded(1.0, gt=0)  # factor on the rendered image
     # Defaults of a run.
-    trajectories: int = 4
-    minutes: float = 1.0
+    trajectories: int = bounded(4, ge=1)
+    minutes: float = bounded(1.0, gt=0)  # per trajectory
     # Driver: cruise speed range (m/s), turn rate scale (rad/s).
     cruise_speed: tuple[float, float] = (0.5, 1.0)
-    turn_rate: float = 0.8
+    turn_rate: float = bounded(0.8, ge=0)
     # Driver behaviours (``driver.BEHAVIOURS``): relative weights of those named, the others
     # keeping their default weight (``driver.BEHAVIOUR_P``); empty: the defaults. And how long
     # a stop is held (s, drawn uniformly). The defaults leave existing sites' drives unchanged.
@@ -91,53 +96,43 @@ class SiteConfig:
 
     @classmethod
     def from_dict(cls, data: dict, source: str = "<dict>") -> SiteConfig:
-        """Build from a parsed YAML mapping; unknown keys or bad classes are errors naming
-        ``source``."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise InputError(f"{source}: unknown site keys {unknown}; known: {sorted(known)}")
-        if "name" not in data:
-            raise InputError(f"{source}: a site needs a 'name'")
-        kwargs = dict(data)
-        for key in (
-            "trunk_radius_m",
-            "rock_radius_m",
-            "branch_length_m",
-            "branch_radius_m",
-            "stop_seconds",
-        ):
-            if key in kwargs:
-                kwargs[key] = tuple(float(v) for v in kwargs[key])
-        if "stripe_order" in kwargs:
-            kwargs["stripe_order"] = tuple(kwargs["stripe_order"])
-        site = cls(**kwargs)
-        for name in list(site.mix) + list(site.stripe_order):
-            if name not in T.TERRAIN_INDEX:
-                raise InputError(
-                    f"{source}: unknown terrain class {name!r}; known: {', '.join(T.TERRAIN_NAMES)}"
-                )
-        for name, weight in site.behaviour_weights.items():
-            if name not in BEHAVIOURS:
-                raise InputError(
-                    f"{source}: unknown driver behaviour {name!r}; known: {', '.join(BEHAVIOURS)}"
-                )
-            if not weight >= 0:
-                raise InputError(f"{source}: behaviour weight of {name!r} must be >= 0")
-        try:
-            behaviour_probabilities(site.behaviour_weights)
-        except ValueError as err:
-            raise InputError(f"{source}: {err}") from err
-        lo, hi = site.stop_seconds
-        if not 0 < lo <= hi:
-            raise InputError(f"{source}: stop_seconds must be [min, max] with 0 < min <= max")
-        if site.layout not in ("patches", "stripes"):
-            raise InputError(
-                f"{source}: layout must be 'patches' or 'stripes', not {site.layout!r}"
-            )
-        if site.layout == "stripes" and not site.stripe_order:
-            raise InputError(f"{source}: layout 'stripes' needs a 'stripe_order' list")
+        """Build from a parsed YAML mapping; an unknown key, a value of the wrong type or out of
+        range, an unknown terrain class or behaviour is a ``SettingsError`` (an ``InputError``)
+        naming ``source``, the key path and the value."""
+        site = build(cls, data, source)
+        with reported(source):
+            site._check_names_and_ranges()
         return site
+
+    def _check_names_and_ranges(self) -> None:
+        """Known terrain classes and behaviours, usable weights and ``[min, max]`` ranges."""
+        check_names(self.mix, T.TERRAIN_NAMES, "terrain class", "mix")
+        check_names(self.stripe_order, T.TERRAIN_NAMES, "terrain class", "stripe_order")
+        check_names(self.behaviour_weights, BEHAVIOURS, "driver behaviour", "behaviour_weights")
+        for key in ("mix", "behaviour_weights"):
+            for name, weight in getattr(self, key).items():
+                if not weight >= 0:
+                    raise Invalid(f"{key}.{name}", f"weight must be >= 0, got {weight!r}")
+        if not sum(self.mix.values()) > 0:
+            raise Invalid("mix", f"weights must sum to > 0, got {self.mix!r}")
+        try:
+            behaviour_probabilities(self.behaviour_weights)
+        except ValueError as err:
+            raise Invalid(None, f"{err} (behaviour_weights: {self.behaviour_weights!r})") from None
+        for key in ("trunk_radius_m", "rock_radius_m", "branch_length_m", "branch_radius_m"):
+            lo, hi = getattr(self, key)
+            if not 0 < lo <= hi:
+                raise Invalid(key, f"must be [min, max] with 0 < min <= max, got {[lo, hi]}")
+        lo, hi = self.cruise_speed
+        if not 0 <= lo <= hi:
+            raise Invalid(
+                "cruise_speed", f"must be [min, max] with 0 <= min <= max, got {[lo, hi]}"
+            )
+        lo, hi = self.stop_seconds
+        if not 0 < lo <= hi:
+            raise Invalid("stop_seconds", f"must be [min, max] with 0 < min <= max, got {[lo, hi]}")
+        if self.layout == "stripes" and not self.stripe_order:
+            raise Invalid("stripe_order", "layout 'stripes' needs a 'stripe_order' list")
 
 
 def site_names() -> list[str]:
@@ -156,10 +151,7 @@ def load_site(name_or_path: str | Path) -> SiteConfig:
         if not resource.is_file():
             raise InputError(f"unknown site {name_or_path!r}; bundled sites: {site_names()}")
         text, source = resource.read_text(), str(resource)
-    data = yaml.safe_load(text)
-    if not isinstance(data, dict):
-        raise InputError(f"{source}: a site file must hold a mapping")
-    return SiteConfig.from_dict(data, source)
+    return SiteConfig.from_dict(load_mapping(text, source), source)
 
 
 def _smooth_noise(rng: np.random.Generator, n: int, sigma_cells: float) -> np.ndarray:

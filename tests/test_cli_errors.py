@@ -123,7 +123,7 @@ def test_debug_shows_the_traceback_of_a_conversion_error(tmp_path):
     "args, words",
     [
         (["--model", "rssm-concat", "--preset", "huge"], ["unknown preset 'huge'", "study"]),
-        (["--model", "mrssm-newelbo", "--set", "model.bogus=1"], ["no field 'bogus'"]),
+        (["--model", "mrssm-newelbo", "--set", "model.bogus=1"], ["unknown key 'model.bogus'"]),
         (["--model", "mrssm-newelbo", "--set", "model.fusion=sum"], ["model.fusion", "'sum'"]),
         (["--model", "control"], ["baseline with nothing to train"]),
     ],

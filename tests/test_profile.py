@@ -219,7 +219,7 @@ def test_values_at_their_bounds_load(tmp_path):
 def test_every_bound_is_declared_on_a_field_and_resolves():
     from dataclasses import fields
 
-    from forestdata.conversion.profile import _BOUND_OPS, _bound_value, bounded
+    from forestdata.settings import BOUND_OPS, bound_value, bounded
 
     default = Profile("x", {})
     n = 0
@@ -228,8 +228,8 @@ def test_every_bound_is_declared_on_a_field_and_resolves():
             continue
         for f in fields(section):
             for op, bound in f.metadata.get("bounds", {}).items():
-                assert op in _BOUND_OPS
-                _bound_value(default, bound)  # a key path that exists
+                assert op in BOUND_OPS
+                bound_value(default, bound)  # a key path that exists
                 n += 1
     assert n > 30
     with pytest.raises(TypeError, match="unknown bound"):
