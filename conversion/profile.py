@@ -20,7 +20,8 @@ field with its default, unit and meaning. Sections and their keys (a YAML key is
 - ``sites``: bag stem -> ``{site, trajectory}`` (``SiteEntry``); ``terrain_classes``: names in
   index order.
 
-Loading checks the file against the schema: each value is converted to its field's type (a
+Loading checks the file against the schema (``forestdata.settings``, the loader of model configs
+and sites too): each value is converted to its field's type (a
 string ``"1e-3"``, as PyYAML reads that number, becomes a float; ``64.0`` an integer), and a
 value that cannot be, an unknown key or an unknown role is a ``ProfileError`` naming the file
 and the key path, with the closest known name (``robot.yaml: unknown key 'heightmap.cell'
@@ -30,7 +31,7 @@ a bound may name another key, ``max_range`` ``gt="lidar.min_range"``), and each 
 quaternion must have norm 1 within 1e-3; a value outside is a ``ProfileError`` naming the file
 and key path too (``robot.yaml: odometry.voxel_size: must be > 0, got -1.0``). The stages
 read typed attributes (``profile.heightmap.cells``); ``episode.json`` records the sections as
-plain dicts (``dataclasses.asdict``).
+plain dicts (``dataclasses.asdict``). What the defaults were chosen on: ``docs/presets.md``.
 """
 
 from __future__ import annotations
@@ -144,16 +145,13 @@ class OdometryConfig:
     # each scan's rotation predicted by the gyro integrated over its interval (the translation
     # by constant velocity), instead of the last interval's rotation: the deskew and the
     # registration's initial guess. Without it a turn that starts or stops within a scan
-    # starts the registration up to 5 degrees off (0.9 rad/s), which in a sparse scene can
-    # converge to a wrong heading that the local map then keeps (BENCHMARKS.md "Field classes")
+    # starts the registration off by the turn rate's change times the scan interval, which in
+    # a sparse scene can converge to a wrong heading that the local map then keeps
     gyro_prior: bool = True
     # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed
     max_speed: float = bounded(3.0, gt=0)  # m/s: faster motion between scans is a jump
     max_rate: float = bounded(3.0, gt=0)  # rad/s: so is faster rotation
-    # rad/s between the scan's yaw rate (about base z) and the integrated gyro's. Measured on
-    # clean simulated bags (benchmarks/bench_failure_detector.py, BENCHMARKS.md "Failure
-    # detector"): the 3-D disagreement > 0.35 flagged 45 frames of 1852, 1 of them a wrong label;
-    # the yaw disagreement reaches 0.39 there (6 s bag, every 4th column), 0.15 over 3 min
+    # rad/s between the scan's yaw rate (about base z) and the integrated gyro's
     max_gyro_disagreement: float = bounded(0.6, gt=0)
     max_wheel_disagreement: float = bounded(1.5, gt=0)  # m/s of scan speed above the wheel odometry
 
@@ -220,15 +218,12 @@ class LabelsConfig:
     # Zero-velocity updates (``labels.stationary_scans``): where the wheel odometry and the gyro
     # say the robot stands still (and the scans do not see it slide on), the smoother is told
     # its velocity is 0. For scenes where the scan match wanders while the robot stands (a
-    # feature-poor clearing: p95 |forward| at standstills 0.035 -> 0.002 m/s; BENCHMARKS.md
-    # "Field classes"). Needs wheel odometry (without it nothing is still).
+    # feature-poor clearing). Needs wheel odometry (without it nothing is still).
     zero_velocity: bool = True
     # s: a run of failed scans (``odometry.scan_failures`` or the gate) is left out of the
     # smoother, and its labels are kept (the IMU carries the state across) when the scans used
-    # either side are at most this far apart; longer runs lose their labels. On rock-field bags
-    # the rules flag single-scan registration glitches (0.3-0.4 m out of line) whose labels
-    # were within target; a 1.3 s burst of failed scans stays masked (BENCHMARKS.md "Failure
-    # detector"). 0: every failed scan's interval loses its label.
+    # either side are at most this far apart; longer runs lose their labels. 0: every failed
+    # scan's interval loses its label.
     bridge_s: float = bounded(0.35, ge=0)
     still_wheel_speed: float = bounded(0.02, gt=0)  # m/s, |wheel forward speed| below it
     still_gyro: float = bounded(0.02, gt=0)  # rad/s, |mean gyro| (bias included) below it
@@ -238,14 +233,12 @@ class LabelsConfig:
     # The IMU's lever arm (``labels.label_trajectory``): smooth the positions of the IMU's
     # mounting point, whose acceleration the accelerometer measures, and move them back to the
     # base origin; off, the smoother takes that acceleration for the base origin's, wrong by
-    # ``omega x r`` (0.05 m/s forward over rocks for an IMU 0.1 m above base; BENCHMARKS.md
-    # "Field classes"). The lever arm is the IMU's translation in /tf_static.
+    # ``omega x r`` (m/s). The lever arm is the IMU's translation in /tf_static.
     imu_lever_arm: bool = True
     # The attitude at the grid times (``labels.gyro_grid_attitude``): the label attitude at the
     # last scan stamp carried on by the bias-corrected gyro to the grid time, instead of
     # interpolated between the scan stamps, which loses the rotation between them that the gyro
-    # saw (over rocks, 0.017 rad/s of yaw-rate error with the true poses; BENCHMARKS.md "Field
-    # classes"; on a flat clearing 0.0004 rad/s worse).
+    # saw.
     gyro_grid_attitude: bool = True
 
 

@@ -3,10 +3,7 @@
 # at 0.85) in 4 m stripes, so the robot crosses a class boundary every few seconds, and each
 # class looks different to the camera (grey, bright white, green) and the lidar (reflectivity
 # 75, 150, 22). Snow and ice would look alike to the camera, so ice is not one of them.
-# Until 2026-12-17 the stripes were rock, moss and ice: on flat ground those change the speed
-# by about 5 % and the turning by 15-25 %, and knowing the terrain ahead cut a regression's
-# 1 s error at transitions by 6 % (rock, snow, moss: 36 %; BENCHMARKS.md "The paper's two
-# studies").
+# Why these three: docs/presets.md.
 # Moderate tree density: enough structure for lidar odometry; the traction change is the
 # effect under study (paper, Sec. simulation).
 name: terrain-transitions
