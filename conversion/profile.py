@@ -20,7 +20,8 @@ field with its default, unit and meaning. Sections and their keys (a YAML key is
 - ``sites``: bag stem -> ``{site, trajectory}`` (``SiteEntry``); ``terrain_classes``: names in
   index order.
 
-Loading checks the file against the schema: each value is converted to its field's type (a
+Loading checks the file against the schema (``forestdata.settings``, the loader of model configs
+and sites too): each value is converted to its field's type (a
 string ``"1e-3"``, as PyYAML reads that number, becomes a float; ``64.0`` an integer), and a
 value that cannot be, an unknown key or an unknown role is a ``ProfileError`` naming the file
 and the key path, with the closest known name (``robot.yaml: unknown key 'heightmap.cell'
@@ -30,26 +31,28 @@ a bound may name another key, ``max_range`` ``gt="lidar.min_range"``), and each 
 quaternion must have norm 1 within 1e-3; a value outside is a ``ProfileError`` naming the file
 and key path too (``robot.yaml: odometry.voxel_size: must be > 0, got -1.0``). The stages
 read typed attributes (``profile.heightmap.cells``); ``episode.json`` records the sections as
-plain dicts (``dataclasses.asdict``).
+plain dicts (``dataclasses.asdict``). What the defaults were chosen on: ``docs/presets.md``.
 """
 
 from __future__ import annotations
 
-import difflib
 import math
-import operator
-import re
-import types
-import typing
-from dataclasses import MISSING, asdict, dataclass, field, fields, is_dataclass
+from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
-
-from forestdata.errors import UserError
 from forestdata.schema import DEFAULT_IMAGE_SIZE, HEIGHTMAP
+from forestdata.settings import (
+    Invalid,
+    SettingsError,
+    bounded,
+    check,
+    hint,
+    load_mapping,
+    reported,
+    to_dataclass,
+)
 
 ROLES: tuple[str, ...] = (
     "lidar",
@@ -67,30 +70,11 @@ BY_NAME_ONLY: tuple[str, ...] = ("ground_truth", "terrain")
 SENSORS: tuple[str, ...] = ("lidar", "imu", "camera")
 
 
-class ProfileError(UserError, ValueError):
-    """A profile file is malformed."""
+class ProfileError(SettingsError):
+    """A profile file is malformed (a ``SettingsError``: a ``UserError`` and a ``ValueError``)."""
 
 
 # --- the schema -------------------------------------------------------------------------------
-
-#: The comparisons a field's ``bounds`` may name (``bounded``), with the sign an error shows.
-_BOUND_OPS = {
-    "gt": (operator.gt, ">"),
-    "ge": (operator.ge, ">="),
-    "lt": (operator.lt, "<"),
-    "le": (operator.le, "<="),
-}
-
-
-def bounded(default: Any, **bounds: float | str) -> Any:
-    """A field with ``default`` whose loaded value must satisfy ``bounds`` (``gt``, ``ge``,
-    ``lt``, ``le``): each a number, or another field's key path from the profile's top,
-    optionally scaled (``"lidar.min_range"``, ``"2 * heightmap.map_radius_m"``). Checked by
-    ``load_profile`` once the whole profile is built (``_check_bounds``)."""
-    unknown = set(bounds) - set(_BOUND_OPS)
-    if unknown:
-        raise TypeError(f"unknown bound(s) {sorted(unknown)}; known: {', '.join(_BOUND_OPS)}")
-    return field(default=default, metadata={"bounds": bounds})
 
 
 @dataclass(frozen=True)
@@ -161,16 +145,13 @@ class OdometryConfig:
     # each scan's rotation predicted by the gyro integrated over its interval (the translation
     # by constant velocity), instead of the last interval's rotation: the deskew and the
     # registration's initial guess. Without it a turn that starts or stops within a scan
-    # starts the registration up to 5 degrees off (0.9 rad/s), which in a sparse scene can
-    # converge to a wrong heading that the local map then keeps (BENCHMARKS.md "Field classes")
+    # starts the registration off by the turn rate's change times the scan interval, which in
+    # a sparse scene can converge to a wrong heading that the local map then keeps
     gyro_prior: bool = True
     # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed
     max_speed: float = bounded(3.0, gt=0)  # m/s: faster motion between scans is a jump
     max_rate: float = bounded(3.0, gt=0)  # rad/s: so is faster rotation
-    # rad/s between the scan's yaw rate (about base z) and the integrated gyro's. Measured on
-    # clean simulated bags (benchmarks/bench_failure_detector.py, BENCHMARKS.md "Failure
-    # detector"): the 3-D disagreement > 0.35 flagged 45 frames of 1852, 1 of them a wrong label;
-    # the yaw disagreement reaches 0.39 there (6 s bag, every 4th column), 0.15 over 3 min
+    # rad/s between the scan's yaw rate (about base z) and the integrated gyro's
     max_gyro_disagreement: float = bounded(0.6, gt=0)
     max_wheel_disagreement: float = bounded(1.5, gt=0)  # m/s of scan speed above the wheel odometry
 
@@ -237,15 +218,12 @@ class LabelsConfig:
     # Zero-velocity updates (``labels.stationary_scans``): where the wheel odometry and the gyro
     # say the robot stands still (and the scans do not see it slide on), the smoother is told
     # its velocity is 0. For scenes where the scan match wanders while the robot stands (a
-    # feature-poor clearing: p95 |forward| at standstills 0.035 -> 0.002 m/s; BENCHMARKS.md
-    # "Field classes"). Needs wheel odometry (without it nothing is still).
+    # feature-poor clearing). Needs wheel odometry (without it nothing is still).
     zero_velocity: bool = True
     # s: a run of failed scans (``odometry.scan_failures`` or the gate) is left out of the
     # smoother, and its labels are kept (the IMU carries the state across) when the scans used
-    # either side are at most this far apart; longer runs lose their labels. On rock-field bags
-    # the rules flag single-scan registration glitches (0.3-0.4 m out of line) whose labels
-    # were within target; a 1.3 s burst of failed scans stays masked (BENCHMARKS.md "Failure
-    # detector"). 0: every failed scan's interval loses its label.
+    # either side are at most this far apart; longer runs lose their labels. 0: every failed
+    # scan's interval loses its label.
     bridge_s: float = bounded(0.35, ge=0)
     still_wheel_speed: float = bounded(0.02, gt=0)  # m/s, |wheel forward speed| below it
     still_gyro: float = bounded(0.02, gt=0)  # rad/s, |mean gyro| (bias included) below it
@@ -255,14 +233,12 @@ class LabelsConfig:
     # The IMU's lever arm (``labels.label_trajectory``): smooth the positions of the IMU's
     # mounting point, whose acceleration the accelerometer measures, and move them back to the
     # base origin; off, the smoother takes that acceleration for the base origin's, wrong by
-    # ``omega x r`` (0.05 m/s forward over rocks for an IMU 0.1 m above base; BENCHMARKS.md
-    # "Field classes"). The lever arm is the IMU's translation in /tf_static.
+    # ``omega x r`` (m/s). The lever arm is the IMU's translation in /tf_static.
     imu_lever_arm: bool = True
     # The attitude at the grid times (``labels.gyro_grid_attitude``): the label attitude at the
     # last scan stamp carried on by the bias-corrected gyro to the grid time, instead of
     # interpolated between the scan stamps, which loses the rotation between them that the gyro
-    # saw (over rocks, 0.017 rad/s of yaw-rate error with the true poses; BENCHMARKS.md "Field
-    # classes"; on a flat clearing 0.0004 rad/s worse).
+    # saw.
     gyro_grid_attitude: bool = True
 
 
@@ -328,120 +304,23 @@ class Profile:
 # --- loading ------------------------------------------------------------------------------------
 
 
-class _Invalid(Exception):
-    """A value that does not fit the schema; ``path`` is its key path (``None``: in ``msg``)."""
-
-    def __init__(self, path: str | None, msg: str) -> None:
-        super().__init__(msg)
-        self.path, self.msg = path, msg
-
-
-_BOOLS = {"true": True, "false": False, "yes": True, "no": False, "on": True, "off": False}
-
-
-def _key(path: str, key: Any) -> str:
-    return f"{path}.{key}" if path else str(key)
-
-
-def _hint(name: Any, known, prefix: str = "") -> str:
-    """``did you mean 'X'?`` with the closest known name (difflib), else the known names."""
-    close = difflib.get_close_matches(str(name), list(known), n=1)
-    return f"did you mean '{_key(prefix, close[0])}'?" if close else f"known: {', '.join(known)}"
-
-
-def _scalar(tp: type, value: Any, path: str) -> Any:
-    """``value`` as a bool, int, float or str; ``_Invalid`` when it is not one."""
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        if isinstance(value, str) and value.strip().lower() in _BOOLS:
-            return _BOOLS[value.strip().lower()]
-        raise _Invalid(path, f"expected true or false, got {value!r}")
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            return str(value)
-        raise _Invalid(path, f"expected a string, got {value!r}")
-    number = None if isinstance(value, bool) else value
-    if isinstance(number, str):
-        try:
-            number = float(number)
-        except ValueError:
-            number = None
-    if tp is int:
-        if isinstance(number, int):
-            return number
-        if isinstance(number, float) and number.is_integer():
-            return int(number)
-        raise _Invalid(path, f"expected an integer, got {value!r}")
-    if isinstance(number, int | float) and not math.isnan(number):
-        return float(number)
-    raise _Invalid(path, f"expected a number, got {value!r}")
-
-
-def _convert(tp: Any, value: Any, path: str) -> Any:
-    """``value`` (as YAML read it) converted to the type ``tp`` of the field at ``path``."""
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if is_dataclass(tp):
-        return _build(tp, value, path)
-    if origin in (typing.Union, types.UnionType):  # X | None
-        if value is None and type(None) in args:
-            return None
-        (inner,) = [a for a in args if a is not type(None)]
-        return _convert(inner, value, path)
-    if origin is Literal:
-        if value in args:
-            return value
-        raise _Invalid(path, f"expected one of {', '.join(args)}, got {value!r}")
-    if origin is list:
-        if not isinstance(value, list | tuple):
-            raise _Invalid(path, f"expected a list, got {value!r}")
-        return [_convert(args[0], v, f"{path}[{i}]") for i, v in enumerate(value)]
-    if origin is dict:
-        if not isinstance(value, dict):
-            raise _Invalid(path, f"expected a mapping, got {value!r}")
-        return {str(k): _convert(args[1], v, _key(path, k)) for k, v in value.items()}
-    return _scalar(tp, value, path)
-
-
-def _build(cls: type, raw: Any, path: str = "", **given: Any) -> Any:
-    """A ``cls`` dataclass from the mapping ``raw``: each key converted to its field's type,
-    unknown keys rejected, missing ones at their defaults; ``given`` fields are set as is (not
-    YAML keys). A null section is an empty one."""
-    raw = {} if raw is None else raw
-    if not isinstance(raw, dict):
-        raise _Invalid(path or None, f"expected a mapping, got {raw!r}")
-    hints = typing.get_type_hints(cls)
-    keys = [f.name for f in fields(cls) if f.metadata.get("yaml", True) and f.name not in given]
-    values = dict(given)
-    for key, value in raw.items():
-        if key not in keys:
-            raise _Invalid(None, f"unknown key '{_key(path, key)}' ({_hint(key, keys, path)})")
-        values[key] = _convert(hints[key], value, _key(path, key))
-    for f in fields(cls):
-        if f.name not in values and f.default is MISSING and f.default_factory is MISSING:
-            raise _Invalid(_key(path, f.name), "missing (required)")
-    return cls(**values)
-
-
 def _topics(raw: Any) -> dict[str, TopicSpec]:
     """The ``topics`` mapping: role -> ``TopicSpec``, with the role's defaults."""
     if not isinstance(raw, dict):
-        raise _Invalid(None, f"a profile needs a 'topics' mapping (roles: {', '.join(ROLES)})")
+        raise Invalid(None, f"a profile needs a 'topics' mapping (roles: {', '.join(ROLES)})")
     topics = {}
     for role, spec in raw.items():
         if role not in ROLES:
-            raise _Invalid("topics", f"unknown topic role '{role}' ({_hint(role, ROLES)})")
+            raise Invalid("topics", f"unknown topic role '{role}' ({hint(role, ROLES)})")
         if not isinstance(spec, dict | None):
-            raise _Invalid(f"topics.{role}", f"expected a mapping, got {spec!r}")
+            raise Invalid(f"topics.{role}", f"expected a mapping, got {spec!r}")
         defaults = {"required": role == "lidar", "match_by_type": role not in BY_NAME_ONLY}
-        spec = _build(TopicSpec, defaults | (spec or {}), f"topics.{role}")
+        spec = to_dataclass(TopicSpec, defaults | (spec or {}), f"topics.{role}")
         if not spec.types:
-            raise _Invalid(f"topics.{role}", "needs a 'types' list")
+            raise Invalid(f"topics.{role}", "needs a 'types' list")
         topics[role] = spec
     if "lidar" not in topics:
-        raise _Invalid(None, "topics.lidar is required")
+        raise Invalid(None, "topics.lidar is required")
     return topics
 
 
@@ -454,49 +333,18 @@ def _check_extrinsics(extrinsics: dict[str, list[float]]) -> None:
     for sensor, pose in extrinsics.items():
         path = f"extrinsics.{sensor}"
         if sensor not in SENSORS:
-            raise _Invalid("extrinsics", f"unknown sensor '{sensor}' ({_hint(sensor, SENSORS)})")
+            raise Invalid("extrinsics", f"unknown sensor '{sensor}' ({hint(sensor, SENSORS)})")
         if len(pose) != 7:
-            raise _Invalid(path, f"expected [x, y, z, qw, qx, qy, qz], got {pose!r}")
+            raise Invalid(path, f"expected [x, y, z, qw, qx, qy, qz], got {pose!r}")
         if not all(math.isfinite(v) for v in pose):
-            raise _Invalid(path, f"expected finite numbers, got {pose!r}")
+            raise Invalid(path, f"expected finite numbers, got {pose!r}")
         norm = math.sqrt(sum(v * v for v in pose[3:]))
         if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
-            raise _Invalid(
+            raise Invalid(
                 path,
                 f"the {sensor} rotation [qw, qx, qy, qz] = {pose[3:]} has norm {norm:.6g}; "
                 f"expected a unit quaternion (norm 1 within {QUATERNION_NORM_TOLERANCE:g})",
             )
-
-
-_BOUND_PATH = re.compile(r"(?:(?P<scale>[0-9.]+) \* )?(?P<path>[a-z_][a-z0-9_.]*)")
-
-
-def _bound_value(profile: Profile, bound: float | str) -> tuple[float, str]:
-    """A bound's value and how an error names it (``lidar.min_range = 1``)."""
-    if not isinstance(bound, str):
-        return bound, f"{bound:g}"
-    m = _BOUND_PATH.fullmatch(bound)
-    if m is None:
-        raise TypeError(f"bound {bound!r}: expected a number or '[k * ]key.path'")
-    value: Any = profile
-    for part in m["path"].split("."):
-        value = getattr(value, part)
-    value *= float(m["scale"] or 1.0)
-    return value, f"{bound} = {value:g}"
-
-
-def _check_bounds(section: Any, profile: Profile, path: str = "") -> None:
-    """Each ``bounded`` field of ``section`` (a dataclass, the profile at the top) and of its
-    dataclass fields, against its bounds: ``_Invalid`` naming the key path otherwise."""
-    for f in fields(section):
-        value, key = getattr(section, f.name), _key(path, f.name)
-        if is_dataclass(value):
-            _check_bounds(value, profile, key)
-        for op, bound in f.metadata.get("bounds", {}).items():
-            compare, sign = _BOUND_OPS[op]
-            limit, text = _bound_value(profile, bound)
-            if not compare(value, limit):
-                raise _Invalid(key, f"must be {sign} {text}, got {value!r}")
 
 
 def profile_from_dict(raw: Any, label: str, name: str, source: str = "") -> Profile:
@@ -504,13 +352,11 @@ def profile_from_dict(raw: Any, label: str, name: str, source: str = "") -> Prof
     ``name`` is the profile's name unless the file gives one."""
     raw = raw if isinstance(raw, dict) else {}
     body = {"name": name} | {k: v for k, v in raw.items() if k != "topics"}
-    try:
-        profile = _build(Profile, body, topics=_topics(raw.get("topics")), source=source)
+    with reported(label, ProfileError):
+        given = {"topics": _topics(raw.get("topics")), "source": source}
+        profile = to_dataclass(Profile, body, given=given)
         _check_extrinsics(profile.extrinsics)
-        _check_bounds(profile, profile)
-    except _Invalid as e:
-        where = f"{e.path}: " if e.path else ""
-        raise ProfileError(f"{label}: {where}{e.msg}") from None
+        check(profile)
     return profile
 
 
@@ -537,8 +383,5 @@ def load_profile(name_or_path: str | Path) -> Profile:
                 "pass a YAML file path to use your own"
             )
         text, source, label = res.read_text(), f"shipped:{name_or_path}", f"{name_or_path}.yaml"
-    try:
-        raw = yaml.safe_load(text) or {}
-    except yaml.YAMLError as e:
-        raise ProfileError(f"{label}: not valid YAML: {e}") from e
+    raw = load_mapping(text, label, ProfileError)
     return profile_from_dict(raw, label, path.stem, source)
