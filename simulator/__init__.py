@@ -2,17 +2,20 @@
 
 Public API: :func:`simulate_site` (bags of a site), :func:`simulate_trajectory` (one bag),
 :func:`simulate_drive` (true motion only), :func:`load_site`, :func:`site_names`,
-:func:`build_world`, ``TERRAIN_NAMES``. Imports are lazy so ``import forestdata`` stays light.
+:func:`build_world`, ``TERRAIN_NAMES``; faults: ``Fault``, ``Window``, :func:`fault_list`
+(the fault classes: ``forestdata.simulator.faults``). Imports are lazy so ``import forestdata``
+stays light.
 """
 
 from __future__ import annotations
 
 __all__ = [
     "TERRAIN_NAMES",
+    "Fault",
     "SimSettings",
-    "Faults",
     "Window",
     "build_world",
+    "fault_list",
     "load_site",
     "simulate_drive",
     "simulate_site",
@@ -27,12 +30,14 @@ def __getattr__(name: str):
         "simulate_trajectory",
         "simulate_drive",
         "SimSettings",
-        "Faults",
-        "Window",
     ):
         from forestdata.simulator import simulate
 
         return getattr(simulate, name)
+    if name in ("Fault", "Window", "fault_list"):
+        from forestdata.simulator import faults
+
+        return getattr(faults, name)
     if name in ("load_site", "site_names", "build_world"):
         from forestdata.simulator import world
 

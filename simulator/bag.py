@@ -220,6 +220,10 @@ class BagWriter:
             return self.ts.serialize_ros1(msg, msgtype)
         return self.ts.serialize_cdr(msg, msgtype)
 
+    def serialize(self, topic: str, msg) -> bytes:
+        """The bytes of ``msg`` as written on ``topic`` (ROS 1 or CDR serialization)."""
+        return self._serialize(msg, self.topics[topic])
+
     def _open(self, t: float) -> None:
         if self._writer is not None:
             self._writer.close()

@@ -32,6 +32,43 @@ def _sensor_values(texts: list[str], option: str) -> dict[str, float]:
     return out
 
 
+def _faults(
+    dropout: list[str],
+    night: list[str],
+    blackout: list[str],
+    truncate: bool,
+    corrupt: bool,
+    corrupt_blocks: int,
+    absurd_stamp: bool,
+    nan_imu: list[str],
+    clock_offset: list[str],
+    clock_drift: list[str],
+) -> list:
+    """The fault objects of the fault options (``simulator.faults.fault_list``)."""
+    from forestdata.simulator.faults import Window, fault_list
+
+    drops: dict[str, list[Window]] = {}
+    for text in dropout:
+        name, _, rest = text.partition(":")
+        drops.setdefault(name, []).append(Window(*_window(rest, "--dropout")))
+
+    def windows(texts: list[str], option: str) -> list[Window]:
+        return [Window(*_window(t, option)) for t in texts]
+
+    return fault_list(
+        dropouts=drops,
+        night=windows(night, "--night"),
+        blackout=windows(blackout, "--blackout"),
+        nan_imu=windows(nan_imu, "--nan-imu"),
+        corrupt=corrupt,
+        absurd_stamp=absurd_stamp,
+        clock_offset=_sensor_values(clock_offset, "--clock-offset"),
+        clock_drift=_sensor_values(clock_drift, "--clock-drift"),
+        corrupt_blocks=corrupt_blocks,
+        truncate=truncate,
+    )
+
+
 def simulate(
     out_dir: Path = typer.Argument(..., help="Output folder for the bags and sites.yaml."),
     site: str = typer.Option("maple-grove", help="Site preset name, or a site YAML file."),
@@ -78,26 +115,13 @@ def simulate(
 ) -> None:
     """Simulate a forest robot (Husky + HDL-32E + camera + IMU) and write one bag per trajectory."""
     from forestdata.simulator.lidar import LidarSettings
-    from forestdata.simulator.simulate import Faults, SimSettings, Window, simulate_site
+    from forestdata.simulator.simulate import SimSettings, simulate_site
 
-    drops: dict[str, list] = {}
-    for text in dropout:
-        name, _, rest = text.partition(":")
-        a, b = _window(rest, "--dropout")
-        drops.setdefault(name, []).append(Window(a, b))
-    faults = Faults(
-        dropouts=drops,
-        night=[Window(*_window(t, "--night")) for t in night],
-        blackout=[Window(*_window(t, "--blackout")) for t in blackout],
-        truncate=truncate,
-        corrupt=corrupt,
-        corrupt_blocks=corrupt_blocks,
-        absurd_stamp=absurd_stamp,
-        nan_imu=[Window(*_window(t, "--nan-imu")) for t in nan_imu],
-        clock_offset=_sensor_values(clock_offset, "--clock-offset"),
-        clock_drift=_sensor_values(clock_drift, "--clock-drift"),
-    )
     # bad settings (InputError) end in forestdata.cli.run: one line, exit status 2
+    faults = _faults(
+        dropout, night, blackout, truncate, corrupt, corrupt_blocks, absurd_stamp, nan_imu,
+        clock_offset, clock_drift,
+    )  # fmt: skip
     settings = SimSettings(
         fmt=format,
         lidar_mode=lidar,

@@ -159,6 +159,260 @@ class CommandSource:
         return self.driver.command(t, x, y, yaw)
 
 
+class _Ground:
+    """Scalar lookups on the world grid for the 200 Hz loop: ``height`` (m, bilinear, clamped at
+    the border) and ``cell`` (terrain class, obstacle class) at a world point (m)."""
+
+    def __init__(self, world: World) -> None:
+        self.h = world.height
+        self.hn = world.height.shape[0]
+        self.res = world.res
+        self.ter = world.terrain
+        self.obs = world.obstacle
+
+    def height(self, x: float, y: float) -> float:
+        h, hn, res = self.h, self.hn, self.res
+        gx = min(max(x / res - 0.5, 0.0), hn - 1.001)
+        gy = min(max(y / res - 0.5, 0.0), hn - 1.001)
+        ix, iy = int(gx), int(gy)
+        fx, fy = gx - ix, gy - iy
+        h00, h01 = h[iy, ix], h[iy, ix + 1]
+        h10, h11 = h[iy + 1, ix], h[iy + 1, ix + 1]
+        return float((h00 + fx * (h01 - h00)) * (1 - fy) + (h10 + fx * (h11 - h10)) * fy)
+
+    def cell(self, x: float, y: float) -> tuple[int, int]:
+        ix = min(max(int(x / self.res), 0), self.hn - 1)
+        iy = min(max(int(y / self.res), 0), self.hn - 1)
+        return int(self.ter[iy, ix]), int(self.obs[iy, ix])
+
+
+@dataclass(slots=True)
+class _Body:
+    """The robot's state: planar pose ``x, y`` (world, m), ``yaw`` (rad); body velocity
+    ``vx, vy`` (base_link, m/s), ``wz`` (rad/s); height ``z`` (m) and ``zd`` (m/s), ``roll``,
+    ``pitch`` (rad) and their rates (rad/s); wheel surface speeds ``wl, wr`` (m/s)."""
+
+    x: float
+    y: float
+    yaw: float
+    z: float
+    vx: float = 0.0
+    vy: float = 0.0
+    wz: float = 0.0
+    zd: float = 0.0
+    roll: float = 0.0
+    pitch: float = 0.0
+    rolld: float = 0.0
+    pitchd: float = 0.0
+    wl: float = 0.0
+    wr: float = 0.0
+
+
+class _Controller:
+    """The command path: polls ``commands`` every ``every`` steps, applies each command one
+    control period later and replaces it by zero once older than ``timeout`` s; logs the
+    polled commands (``t`` s, ``v`` m/s, ``w`` rad/s)."""
+
+    def __init__(self, commands: CommandSource, every: int, timeout: float) -> None:
+        self.commands, self.every, self.timeout = commands, every, timeout
+        self.pending = (0.0, 0.0)  # command received, applied at the next control tick
+        self.active = (0.0, 0.0)
+        self.age = 0.0  # s since ``active`` was applied
+        self.t: list[float] = []
+        self.v: list[float] = []
+        self.w: list[float] = []
+
+    def step(self, k: int, t: float, dt: float, body: _Body) -> tuple[float, float]:
+        """The command ``(v m/s, w rad/s)`` the wheels track at step ``k`` (time ``t`` s)."""
+        if k % self.every == 0:
+            self.active, self.age = self.pending, 0.0
+            c = self.commands(t, body.x, body.y, body.yaw)
+            self.t.append(t)
+            self.v.append(c[0])
+            self.w.append(c[1])
+            self.pending = c
+        self.age += dt
+        return self.active if self.age <= self.timeout + 1e-9 else (0.0, 0.0)
+
+
+def _wheel_points(p: RobotParams) -> tuple[tuple[float, float], ...]:
+    """The wheel contact points (m) in base_link: front-left, front-right, rear-left, rear-right."""
+    hl, hw = p.wheelbase / 2, p.track / 2
+    return ((hl, hw), (hl, -hw), (-hl, hw), (-hl, -hw))
+
+
+def _wheel_position(
+    body: _Body, cs: tuple[float, float], wheel: tuple[float, float]
+) -> tuple[float, float]:
+    """World position (m) of the base_link point ``wheel`` with heading ``cs`` = (cos, sin)."""
+    cy, sy = cs
+    wx_b, wy_b = wheel
+    return body.x + cy * wx_b - sy * wy_b, body.y + sy * wx_b + cy * wy_b
+
+
+def _follow_terrain(body: _Body, hs: list[float], p: RobotParams, dt: float, first: bool) -> float:
+    """Move height, pitch and roll towards the plane through the wheel heights ``hs`` (m, in
+    ``_wheel_points`` order; second-order response, snapped on the ``first`` step); returns the
+    vertical acceleration (m/s^2)."""
+    z_t = 0.25 * sum(hs) + p.wheel_radius
+    pitch_t = math.atan2(0.5 * (hs[2] + hs[3] - hs[0] - hs[1]), p.wheelbase)
+    roll_t = math.atan2(0.5 * (hs[0] + hs[2] - hs[1] - hs[3]), p.track)
+    if first:
+        body.z, body.pitch, body.roll = z_t, pitch_t, roll_t
+    wn, zeta = p.bounce_omega, p.bounce_zeta
+    zdd = wn * wn * (z_t - body.z) - 2 * zeta * wn * body.zd
+    body.zd += zdd * dt
+    body.z += body.zd * dt
+    body.pitchd += (wn * wn * (pitch_t - body.pitch) - 2 * zeta * wn * body.pitchd) * dt
+    body.pitch += body.pitchd * dt
+    body.rolld += (wn * wn * (roll_t - body.roll) - 2 * zeta * wn * body.rolld) * dt
+    body.roll += body.rolld * dt
+    return zdd
+
+
+def _track_command(body: _Body, v_c: float, w_c: float, p: RobotParams, dt: float) -> None:
+    """The velocity controller, per side: the wheel speed (m/s) follows the command's
+    ``v -/+ w B_eff / 2`` with a first-order lag and an acceleration limit."""
+    b_eff = p.b_eff
+    tl = min(max(v_c - w_c * b_eff / 2, -p.max_wheel_speed), p.max_wheel_speed)
+    tr = min(max(v_c + w_c * b_eff / 2, -p.max_wheel_speed), p.max_wheel_speed)
+    a_max = p.max_accel * dt
+    body.wl += min(max((tl - body.wl) * dt / p.tau, -a_max), a_max)
+    body.wr += min(max((tr - body.wr) * dt / p.tau, -a_max), a_max)
+
+
+class _WheelForces:
+    """Traction, rolling resistance and lateral skid friction of the four wheels from the
+    terrain and obstacle class under each (``terrain``'s tables)."""
+
+    def __init__(self, p: RobotParams) -> None:
+        self.wheels = _wheel_points(p)
+        self.fric = T.FRICTION.tolist()
+        self.s0 = T.SLIP_VELOCITY.tolist()
+        self.crr = T.ROLLING_RESISTANCE.tolist()
+        self.lat = T.LATERAL_RATIO.tolist()
+        self.ofric = T.OBSTACLE_FRICTION.tolist()
+
+    def __call__(
+        self, body: _Body, cells: list[tuple[int, int]], n_w: float
+    ) -> tuple[float, float, float]:
+        """Total force ``(fx, fy)`` (N, base_link) and yaw moment ``mz`` (N m) with normal
+        load ``n_w`` (N) on each wheel; ``cells``: (terrain, obstacle) under each wheel."""
+        vx, vy, wz = body.vx, body.vy, body.wz
+        fx = fy = mz = 0.0
+        for (wx_b, wy_b), (cls, ob) in zip(self.wheels, cells, strict=True):
+            mu = self.fric[cls] * self.ofric[ob]
+            s0 = self.s0[cls]
+            vcx = vx - wz * wy_b
+            vcy = vy + wz * wx_b
+            vw = body.wl if wy_b > 0 else body.wr
+            f_long = mu * n_w * math.tanh((vw - vcx) / s0) - self.crr[cls] * n_w * math.tanh(
+                vcx / 0.05
+            )
+            f_lat = -mu * self.lat[cls] * n_w * math.tanh(vcy / s0)
+            fx += f_long
+            fy += f_lat
+            mz += wx_b * f_lat - wy_b * f_long
+        return fx, fy, mz
+
+
+def _gravity(body: _Body) -> tuple[float, float, float]:
+    """Gravity's acceleration (m/s^2) in base_link (z: its normal component)."""
+    sp, cp = math.sin(body.pitch), math.cos(body.pitch)
+    sr, cr = math.sin(body.roll), math.cos(body.roll)
+    return G * sp, -G * cp * sr, G * cp * cr
+
+
+def _integrate_planar(
+    body: _Body,
+    force: tuple[float, float, float],
+    g_xy: tuple[float, float],
+    cs: tuple[float, float],
+    p: RobotParams,
+    dt: float,
+) -> None:
+    """One semi-implicit Euler step of the planar motion under the wheel ``force`` (fx, fy N;
+    mz N m, base_link), gravity ``g_xy`` (m/s^2, base_link) and the start-of-step heading
+    ``cs`` = (cos yaw, sin yaw)."""
+    fx, fy, mz = force
+    cy, sy = cs
+    ax = fx / p.mass + g_xy[0] + body.wz * body.vy
+    ay = fy / p.mass + g_xy[1] - body.wz * body.vx
+    body.vx += ax * dt
+    body.vy += ay * dt
+    body.wz += mz / p.yaw_inertia * dt
+    body.x += (cy * body.vx - sy * body.vy) * dt
+    body.y += (sy * body.vx + cy * body.vy) * dt
+    body.yaw += body.wz * dt
+
+
+def _push_out_of_trunks(
+    body: _Body, world: World, near: np.ndarray, p: RobotParams, cs: tuple[float, float]
+) -> bool:
+    """Push the footprint out of the trunks ``near`` (indices), cancel the velocity into them
+    and rub off some along them (``cs``: the start-of-step heading); whether one touched."""
+    cy, sy = cs
+    touching = False
+    for j in near:
+        tx, ty, trr = world.trunks[j]
+        dx, dy = body.x - tx, body.y - ty
+        d = math.hypot(dx, dy)
+        lim = trr + p.footprint_radius
+        if d < lim:
+            touching = True
+            nx, ny = dx / max(d, 1e-9), dy / max(d, 1e-9)
+            body.x, body.y = tx + nx * lim, ty + ny * lim
+            vx, vy = body.vx, body.vy
+            vwx, vwy = cy * vx - sy * vy, sy * vx + cy * vy  # world frame
+            into = vwx * nx + vwy * ny
+            if into < 0:
+                vwx -= into * nx
+                vwy -= into * ny
+                # rubbing against bark: tangential friction
+                vwx *= 0.7
+                vwy *= 0.7
+            body.vx, body.vy = cy * vwx + sy * vwy, -sy * vwx + cy * vwy
+            body.wz *= 0.8
+    return touching
+
+
+class _Log:
+    """The stored trajectory, one row per step."""
+
+    def __init__(self, n: int) -> None:
+        self.a = {k: np.empty(n) for k in ("x", "y", "z", "roll", "pitch", "yaw", "wl", "wr")}
+        self.terrain = np.empty(n, dtype=np.uint8)
+        self.contact = np.zeros(n, dtype=bool)
+
+    def record(self, k: int, body: _Body, terrain: int, touching: bool) -> None:
+        a = self.a
+        a["x"][k], a["y"][k], a["z"][k] = body.x, body.y, body.z
+        a["roll"][k], a["pitch"][k], a["yaw"][k] = body.roll, body.pitch, body.yaw
+        a["wl"][k], a["wr"][k] = body.wl, body.wr
+        self.terrain[k] = terrain
+        self.contact[k] = touching
+
+    def trajectory(self, dt: float, ctl: _Controller, p: RobotParams) -> Trajectory:
+        a = self.a
+        return Trajectory(
+            t=np.arange(len(self.terrain)) * dt,
+            x=a["x"],
+            y=a["y"],
+            z=a["z"],
+            roll=a["roll"],
+            pitch=a["pitch"],
+            yaw=a["yaw"],
+            wheel_left=a["wl"],
+            wheel_right=a["wr"],
+            terrain=self.terrain,
+            contact=self.contact,
+            cmd_t=np.asarray(ctl.t),
+            cmd_v=np.asarray(ctl.v),
+            cmd_w=np.asarray(ctl.w),
+            params=p,
+        )
+
+
 def simulate_motion(
     world: World,
     duration: float,
@@ -170,177 +424,37 @@ def simulate_motion(
     """Integrate the robot for ``duration`` s from planar pose ``start = (x, y, yaw)``.
 
     ``commands(t, x, y, yaw)`` is polled at ``CMD_RATE`` Hz; the controller applies each
-    command one control period later (``0.05 s`` latency).
+    command one control period later (``0.05 s`` latency). Each step (``1 / RATE`` s): the
+    command, the body following the terrain plane under the wheels, the wheel speeds, the
+    wheel forces and gravity moving the body in the plane, the trunks stopping it.
     """
     p = params or RobotParams()
     dt = 1.0 / RATE
     n = int(round(duration * RATE)) + 1
-    cmd_every = int(round(RATE / CMD_RATE))
-    h = world.height
-    hn = h.shape[0]
-    res = world.res
-    ter = world.terrain
-    obs = world.obstacle
-    fric_tab = T.FRICTION.tolist()
-    s0_tab = T.SLIP_VELOCITY.tolist()
-    crr_tab = T.ROLLING_RESISTANCE.tolist()
-    lat_tab = T.LATERAL_RATIO.tolist()
-    ofric_tab = T.OBSTACLE_FRICTION.tolist()
-
-    def height(x: float, y: float) -> float:
-        gx = min(max(x / res - 0.5, 0.0), hn - 1.001)
-        gy = min(max(y / res - 0.5, 0.0), hn - 1.001)
-        ix, iy = int(gx), int(gy)
-        fx, fy = gx - ix, gy - iy
-        h00, h01 = h[iy, ix], h[iy, ix + 1]
-        h10, h11 = h[iy + 1, ix], h[iy + 1, ix + 1]
-        return float((h00 + fx * (h01 - h00)) * (1 - fy) + (h10 + fx * (h11 - h10)) * fy)
-
-    def cell(x: float, y: float) -> tuple[int, int]:
-        ix = min(max(int(x / res), 0), hn - 1)
-        iy = min(max(int(y / res), 0), hn - 1)
-        return int(ter[iy, ix]), int(obs[iy, ix])
-
-    hl, hw = p.wheelbase / 2, p.track / 2
-    wheels = ((hl, hw), (hl, -hw), (-hl, hw), (-hl, -hw))  # FL, FR, RL, RR in base_link
-    b_eff = p.b_eff
-
-    out = {k: np.empty(n) for k in ("x", "y", "z", "roll", "pitch", "yaw", "wl", "wr")}
-    terr = np.empty(n, dtype=np.uint8)
-    contact_log = np.zeros(n, dtype=bool)
-    cmd_t, cmd_v, cmd_w = [], [], []
-
+    ground = _Ground(world)
+    ctl = _Controller(commands, int(round(RATE / CMD_RATE)), p.cmd_timeout)
+    wheels = _wheel_points(p)
+    forces = _WheelForces(p)
+    log = _Log(n)
     x, y, yaw = start
-    vx = vy = wz = 0.0
-    wl = wr = 0.0
-    z = height(x, y) + p.wheel_radius
-    zd = 0.0
-    roll = pitch = rolld = pitchd = 0.0
-    pending = (0.0, 0.0)  # command received, applied at the next control tick
-    active = (0.0, 0.0)
-    active_age = 0.0
+    body = _Body(x=x, y=y, yaw=yaw, z=ground.height(x, y) + p.wheel_radius)
     near: np.ndarray = np.zeros(0, dtype=int)
-    wn, zeta = p.bounce_omega, p.bounce_zeta
-    first = True
-
     for k in range(n):
-        t = k * dt
-        if k % cmd_every == 0:
-            active, active_age = pending, 0.0
-            c = commands(t, x, y, yaw)
-            cmd_t.append(t)
-            cmd_v.append(c[0])
-            cmd_w.append(c[1])
-            pending = c
+        v_c, w_c = ctl.step(k, k * dt, dt, body)
         if k % 40 == 0:
-            near = world.trunks_near(x, y, 3.0)
-        active_age += dt
-        v_c, w_c = active if active_age <= p.cmd_timeout + 1e-9 else (0.0, 0.0)
-
-        # Terrain plane under the wheels -> targets for height, roll, pitch.
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        hs = []
-        cells = []
-        for wx_b, wy_b in wheels:
-            px = x + cy * wx_b - sy * wy_b
-            py = y + sy * wx_b + cy * wy_b
-            hs.append(height(px, py))
-            cells.append(cell(px, py))
-        z_t = 0.25 * sum(hs) + p.wheel_radius
-        pitch_t = math.atan2(0.5 * (hs[2] + hs[3] - hs[0] - hs[1]), p.wheelbase)
-        roll_t = math.atan2(0.5 * (hs[0] + hs[2] - hs[1] - hs[3]), p.track)
-        if first:
-            z, pitch, roll, first = z_t, pitch_t, roll_t, False
-        zdd = wn * wn * (z_t - z) - 2 * zeta * wn * zd
-        zd += zdd * dt
-        z += zd * dt
-        pitchd += (wn * wn * (pitch_t - pitch) - 2 * zeta * wn * pitchd) * dt
-        pitch += pitchd * dt
-        rolld += (wn * wn * (roll_t - roll) - 2 * zeta * wn * rolld) * dt
-        roll += rolld * dt
-
-        # Velocity controller (per side): first-order lag with acceleration limit.
-        tl = min(max(v_c - w_c * b_eff / 2, -p.max_wheel_speed), p.max_wheel_speed)
-        tr = min(max(v_c + w_c * b_eff / 2, -p.max_wheel_speed), p.max_wheel_speed)
-        a_max = p.max_accel * dt
-        wl += min(max((tl - wl) * dt / p.tau, -a_max), a_max)
-        wr += min(max((tr - wr) * dt / p.tau, -a_max), a_max)
-
-        # Gravity in the body frame, normal load.
-        sp, cp = math.sin(pitch), math.cos(pitch)
-        sr, cr = math.sin(roll), math.cos(roll)
-        gbx, gby, gbz = G * sp, -G * cp * sr, G * cp * cr
-        n_total = max(p.mass * (gbz + zdd), 0.0)
-        n_w = n_total / 4.0
-
-        fx = fy = mz = 0.0
-        for (wx_b, wy_b), (cls, ob) in zip(wheels, cells, strict=True):
-            mu = fric_tab[cls] * ofric_tab[ob]
-            s0 = s0_tab[cls]
-            vcx = vx - wz * wy_b
-            vcy = vy + wz * wx_b
-            vw = wl if wy_b > 0 else wr
-            f_long = mu * n_w * math.tanh((vw - vcx) / s0) - crr_tab[cls] * n_w * math.tanh(
-                vcx / 0.05
-            )
-            f_lat = -mu * lat_tab[cls] * n_w * math.tanh(vcy / s0)
-            fx += f_long
-            fy += f_lat
-            mz += wx_b * f_lat - wy_b * f_long
-        ax = fx / p.mass + gbx + wz * vy
-        ay = fy / p.mass + gby - wz * vx
-        vx += ax * dt
-        vy += ay * dt
-        wz += mz / p.yaw_inertia * dt
-        x += (cy * vx - sy * vy) * dt
-        y += (sy * vx + cy * vy) * dt
-        yaw += wz * dt
-
-        # Trunks: push the footprint out and cancel the velocity into the trunk.
-        touching = False
-        for j in near:
-            tx, ty, trr = world.trunks[j]
-            dx, dy = x - tx, y - ty
-            d = math.hypot(dx, dy)
-            lim = trr + p.footprint_radius
-            if d < lim:
-                touching = True
-                nx, ny = dx / max(d, 1e-9), dy / max(d, 1e-9)
-                x, y = tx + nx * lim, ty + ny * lim
-                vwx, vwy = cy * vx - sy * vy, sy * vx + cy * vy
-                into = vwx * nx + vwy * ny
-                if into < 0:
-                    vwx -= into * nx
-                    vwy -= into * ny
-                    # rubbing against bark: tangential friction
-                    vwx *= 0.7
-                    vwy *= 0.7
-                vx, vy = cy * vwx + sy * vwy, -sy * vwx + cy * vwy
-                wz *= 0.8
-
-        out["x"][k], out["y"][k], out["z"][k] = x, y, z
-        out["roll"][k], out["pitch"][k], out["yaw"][k] = roll, pitch, yaw
-        out["wl"][k], out["wr"][k] = wl, wr
-        terr[k] = cell(x, y)[0]
-        contact_log[k] = touching
-
-    return Trajectory(
-        t=np.arange(n) * dt,
-        x=out["x"],
-        y=out["y"],
-        z=out["z"],
-        roll=out["roll"],
-        pitch=out["pitch"],
-        yaw=out["yaw"],
-        wheel_left=out["wl"],
-        wheel_right=out["wr"],
-        terrain=terr,
-        contact=contact_log,
-        cmd_t=np.asarray(cmd_t),
-        cmd_v=np.asarray(cmd_v),
-        cmd_w=np.asarray(cmd_w),
-        params=p,
-    )
+            near = world.trunks_near(body.x, body.y, 3.0)
+        cs = (math.cos(body.yaw), math.sin(body.yaw))  # the heading at the start of the step
+        contacts = [_wheel_position(body, cs, w) for w in wheels]  # world (x, y) m
+        hs = [ground.height(px, py) for px, py in contacts]
+        cells = [ground.cell(px, py) for px, py in contacts]
+        zdd = _follow_terrain(body, hs, p, dt, first=k == 0)
+        _track_command(body, v_c, w_c, p, dt)
+        gbx, gby, gbz = _gravity(body)
+        n_w = max(p.mass * (gbz + zdd), 0.0) / 4.0  # normal load of each wheel (N)
+        _integrate_planar(body, forces(body, cells, n_w), (gbx, gby), cs, p, dt)
+        touching = _push_out_of_trunks(body, world, near, p, cs)
+        log.record(k, body, ground.cell(body.x, body.y)[0], touching)
+    return log.trajectory(dt, ctl, p)
 
 
 def free_start(world: World, rng: np.random.Generator, clearance: float = 1.5) -> tuple:

@@ -2,7 +2,8 @@
 
 Per trajectory: the driver and the robot dynamics are integrated first (cheap, 200 Hz, kept in
 memory), then every sensor message is generated in log-time order and streamed to the bag (a
-lidar turn is cast, encoded and written before the next one is cast).
+lidar turn is cast, encoded and written before the next one is cast). Faults (``faults``) are
+small objects whose hooks the message writers call at fixed points.
 
 Time: trajectory time ``t`` starts at 0; bag stamps are ``t0 + t`` (unix seconds) with
 ``t0 = START_TIME + 3600 i + 1e5 (S mod 1000)`` for trajectory ``i`` of seed ``S``.
@@ -25,6 +26,7 @@ from forestdata.simulator import lidar as lid
 from forestdata.simulator import terrain as T
 from forestdata.simulator.bag import FORMATS, BagWriter
 from forestdata.simulator.driver import TeleopDriver
+from forestdata.simulator.faults import Fault, Streams
 from forestdata.simulator.rig import EXTRINSICS, IMU
 from forestdata.simulator.robot import (
     CommandSource,
@@ -44,8 +46,6 @@ ODOM_RATE = 50.0
 TRUTH_RATE = 100.0
 TERRAIN_RATE = 10.0
 START_TIME = 1_700_000_000.0  # unix s of trajectory 0 (a fixed date keeps runs deterministic)
-ABSURD_OFFSET = 3e8  # s: the ``absurd_stamp`` fault (about 9.5 years ahead; fits int32 seconds)
-CORRUPT_BLOCK = 4096  # bytes of one ``corrupt_blocks`` block
 
 TOPICS_COMMON = {
     "/camera/image_raw/compressed": "sensor_msgs/msg/CompressedImage",
@@ -60,69 +60,8 @@ LIDAR_TOPICS = {
     "packets": ("/velodyne_packets", "velodyne_msgs/msg/VelodyneScan"),
     "pointcloud2": ("/velodyne_points", "sensor_msgs/msg/PointCloud2"),
 }
-#: Sensors whose header stamps a ``clock_offset`` / ``clock_drift`` fault moves.
-CLOCK_SENSORS = ("lidar", "camera", "imu", "odom")
-#: Sensor names usable in dropout windows, and the topics they silence.
-MODALITY_TOPICS = {
-    "lidar": ("/velodyne_packets", "/velodyne_points"),
-    "camera": ("/camera/image_raw/compressed",),
-    "imu": ("/imu/data",),
-    "odom": ("/husky_velocity_controller/odom",),
-    "cmd": ("/cmd_vel",),
-}
-
-
-@dataclass(frozen=True)
-class Window:
-    """A time window ``[start, end)`` in trajectory seconds."""
-
-    start: float
-    end: float
-
-    def __contains__(self, t: float) -> bool:
-        return self.start <= t < self.end
-
-
-@dataclass
-class Faults:
-    """Faults injected on demand (for testing the converter).
-
-    ``dropouts``: modality name (a key of ``MODALITY_TOPICS``) -> windows without messages.
-    ``night``: windows where the camera sees a dark, noisy scene; ``blackout``: windows of black
-    frames (lens covered; the messages are still sent). ``truncate``: cut the last
-    bag file short, as a power loss leaves it: a ROS 1 bag in the middle of the data of the
-    chunk at 80 % of the file (the index at its end lost), a ROS 2 MCAP file at 80 % (its
-    summary and footer lost). ``corrupt``: one lidar message with truncated serialized bytes
-    and one camera message whose JPEG bytes are garbage, both near the middle of the
-    trajectory. ``corrupt_blocks``: that many 4 KiB blocks of the first bag file overwritten by
-    random bytes, spread over its middle (35 % to 65 % of the file; a disk fault).
-    ``absurd_stamp``: one lidar scan (header and packet stamps) and one IMU message stamped
-    ``ABSURD_OFFSET`` s ahead, the messages before and after them on the clock.
-    ``nan_imu``: windows where the IMU's messages carry NaN rate and acceleration (a driver
-    fault; the messages are still sent, their orientation kept).
-    ``clock_offset``: sensor (a name of ``CLOCK_SENSORS``) -> s added to its header stamps (a
-    sensor on its own clock; the log times stay); ``clock_drift``: sensor -> s per s of
-    trajectory time added likewise (a drifting clock, 0 at the start). A lidar scan's shift
-    is the one at its start, for all its stamps (header, packets, points).
-    """
-
-    dropouts: dict[str, list[Window]] = field(default_factory=dict)
-    night: list[Window] = field(default_factory=list)
-    blackout: list[Window] = field(default_factory=list)
-    truncate: bool = False
-    corrupt: bool = False
-    corrupt_blocks: int = 0
-    absurd_stamp: bool = False
-    nan_imu: list[Window] = field(default_factory=list)
-    clock_offset: dict[str, float] = field(default_factory=dict)
-    clock_drift: dict[str, float] = field(default_factory=dict)
-
-    def dropped(self, modality: str, t: float) -> bool:
-        return any(t in w for w in self.dropouts.get(modality, ()))
-
-    def clock(self, sensor: str, t: float) -> float:
-        """s added to the header stamps of ``sensor`` at trajectory time ``t`` (s)."""
-        return self.clock_offset.get(sensor, 0.0) + self.clock_drift.get(sensor, 0.0) * t
+#: The message streams of a trajectory; messages at the same log time are written in this order.
+STREAMS = ("tf", "lidar", "camera", "imu", "cmd", "odom", "truth", "terrain")
 
 
 @dataclass
@@ -134,7 +73,7 @@ class SimSettings:
     split_seconds: float | None = None
     lidar: lid.LidarSettings = field(default_factory=lid.LidarSettings)
     camera: cam.CameraSettings = field(default_factory=cam.CameraSettings)
-    faults: Faults = field(default_factory=Faults)
+    faults: list[Fault] = field(default_factory=list)  # their hooks apply in list order
     write_camera: bool = True
     write_lidar: bool = True
 
@@ -145,14 +84,6 @@ class SimSettings:
             raise InputError(f"lidar must be one of {list(LIDAR_TOPICS)}, not {self.lidar_mode!r}")
         if self.split_seconds is not None and (self.fmt != "ros1" or self.split_seconds <= 0):
             raise InputError("--split-seconds needs --format ros1 and a positive value")
-        for name in self.faults.dropouts:
-            if name not in MODALITY_TOPICS:
-                raise InputError(
-                    f"unknown dropout modality {name!r}; known: {list(MODALITY_TOPICS)}"
-                )
-        for name in (*self.faults.clock_offset, *self.faults.clock_drift):
-            if name not in CLOCK_SENSORS:
-                raise InputError(f"unknown clock fault sensor {name!r}; known: {CLOCK_SENSORS}")
 
 
 @dataclass
@@ -237,16 +168,224 @@ def wheel_odometry(traj: Trajectory, times: np.ndarray, rng: np.random.Generator
     return np.stack([xs, ys, 0 * xs], axis=1), quat_from_yaw(yaws), vs, ws
 
 
-def _first_kept(times: np.ndarray, modality: str, faults: Faults) -> int:
-    """Index of the first message at or after the middle of ``times`` not in a dropout."""
-    for i in range(len(times) // 2, len(times)):
-        if not faults.dropped(modality, float(times[i])):
-            return i
-    return -1
-
-
 def _times(duration: float, rate: float, offset: float = 0.0) -> np.ndarray:
     return offset + np.arange(0.0, duration - offset + 1e-9, 1.0 / rate)
+
+
+def stream_times(duration: float, traj: Trajectory, s: SimSettings) -> dict[str, np.ndarray]:
+    """The message times (trajectory s) of each stream of ``STREAMS``: a lidar scan's is the
+    time of its start (it is logged at its end), every other message's is its log time."""
+    n_scans = int((duration - 1e-6) // lid.SCAN_PERIOD) if s.write_lidar else 0
+    return {
+        "tf": np.zeros(1),
+        "lidar": np.arange(n_scans) * lid.SCAN_PERIOD,
+        "camera": _times(duration, cam.CAMERA_RATE, 0.02) if s.write_camera else np.zeros(0),
+        "imu": _times(duration, IMU_RATE, 0.003),
+        "cmd": traj.cmd_t,
+        "odom": _times(duration, ODOM_RATE, 0.007),
+        "truth": _times(duration, TRUTH_RATE),
+        "terrain": _times(duration, TERRAIN_RATE),
+    }
+
+
+def event_schedule(times: dict[str, np.ndarray]) -> list[tuple[float, int, str, int]]:
+    """Every message of a trajectory as ``(log time s, stream order, stream, index)``, in log
+    order; a lidar scan ``k`` is logged at its end, ``(k + 1) * SCAN_PERIOD``."""
+    log = dict(times, lidar=(np.arange(len(times["lidar"])) + 1) * lid.SCAN_PERIOD)
+    events = [
+        (float(t), order, kind, i)
+        for order, kind in enumerate(STREAMS)
+        for i, t in enumerate(log[kind])
+    ]
+    events.sort()
+    return events
+
+
+def plan_faults(faults: list[Fault], times: dict[str, np.ndarray]) -> list[Fault]:
+    """The faults for one trajectory with stream ``times`` (``Fault.plan``; the drops are the
+    unplanned faults')."""
+
+    def dropped(sensor: str, t: float) -> bool:
+        return any(f.drops(sensor, t) for f in faults)
+
+    streams = Streams(times, dropped)
+    return [f.plan(streams) for f in faults]
+
+
+@dataclass
+class Signals:
+    """The sensor values sampled from the true motion before the messages are written:
+    ``imu_q`` (n, 4) w,x,y,z, ``imu_w`` (n, 3) rad/s, ``imu_f`` (n, 3) m/s^2 in imu_link;
+    wheel odometry ``od_p`` (n, 3) m, ``od_q`` (n, 4), ``od_v`` m/s, ``od_w`` rad/s in odom;
+    ground truth ``gt_p`` (n, 3) m and ``gt_q`` (n, 4) in world, ``gt_v`` (n, 3) m/s and
+    ``gt_w`` (n, 3) rad/s in base_link; ``terrain_idx``: the trajectory sample of each
+    terrain message."""
+
+    imu_q: np.ndarray
+    imu_w: np.ndarray
+    imu_f: np.ndarray
+    od_p: np.ndarray
+    od_q: np.ndarray
+    od_v: np.ndarray
+    od_w: np.ndarray
+    gt_p: np.ndarray
+    gt_q: np.ndarray
+    gt_v: np.ndarray
+    gt_w: np.ndarray
+    terrain_idx: np.ndarray
+
+
+def sample_signals(traj: Trajectory, world: World, times: dict[str, np.ndarray], rngs) -> Signals:
+    """The IMU, wheel odometry and ground truth at their message ``times`` (noise from
+    ``rngs["imu"]``, ``rngs["odom"]``)."""
+    imu_q, imu_w, imu_f = imu_samples(traj, world, times["imu"], rngs["imu"])
+    od_p, od_q, od_v, od_w = wheel_odometry(traj, times["odom"], rngs["odom"])
+    gt_t = times["truth"]
+    gt_p, gt_r = traj.interp(gt_t)
+    v_world = traj.velocity_world()
+    v_gt = np.stack([np.interp(gt_t, traj.t, v_world[:, k]) for k in range(3)], axis=1)
+    w_body = traj.body_rates()
+    ter_t = times["terrain"]
+    return Signals(
+        imu_q=imu_q,
+        imu_w=imu_w,
+        imu_f=imu_f,
+        od_p=od_p,
+        od_q=od_q,
+        od_v=od_v,
+        od_w=od_w,
+        gt_p=gt_p,
+        gt_q=matrix_to_quat(gt_r),
+        gt_v=np.einsum("nji,nj->ni", gt_r, v_gt),  # world -> base_link
+        gt_w=np.stack([np.interp(gt_t, traj.t, w_body[:, k]) for k in range(3)], axis=1),
+        terrain_idx=np.interp(ter_t, traj.t, np.arange(len(traj.t))).round().astype(int),
+    )
+
+
+class MessageWriter:
+    """Writes the messages of one trajectory to ``writer``: one method per stream of
+    ``STREAMS``, called with the message's log time ``t`` (trajectory s) and index ``i``, that
+    returns the bytes written or ``None`` when a fault drops it. Log stamps are ``t0 + t``
+    (unix s); the faults' hooks apply as ``faults``' module docstring says."""
+
+    def __init__(
+        self,
+        writer: BagWriter,
+        world: World,
+        traj: Trajectory,
+        signals: Signals,
+        rngs: dict[str, np.random.Generator],
+        settings: SimSettings,
+        faults: list[Fault],
+        t0: float,
+    ) -> None:
+        self.writer, self.m = writer, writer.msgs
+        self.world, self.traj, self.sig, self.rngs = world, traj, signals, rngs
+        self.s, self.faults, self.t0 = settings, faults, t0
+        self.lidar_topic, _ = LIDAR_TOPICS[settings.lidar_mode]
+
+    def _dropped(self, sensor: str, t: float) -> bool:
+        return any(f.drops(sensor, t) for f in self.faults)
+
+    def _stamp(self, sensor: str, i: int, t: float, stamp: float) -> float:
+        for f in self.faults:
+            stamp = f.stamp(sensor, i, t, stamp)
+        return stamp
+
+    def _emit(self, sensor: str, i: int, topic: str, t: float, msg, latched=False) -> int:
+        data = self.writer.serialize(topic, msg)
+        for f in self.faults:
+            data = f.serialized(sensor, i, data)
+        return self.writer.write(topic, self.t0 + t, msg, latched=latched, raw=data)
+
+    def tf(self, t: float, i: int) -> int:
+        msg = self.m.tf_static(self.t0 + t, EXTRINSICS, "/tf_static")
+        return self._emit("tf", i, "/tf_static", t, msg, latched=True)
+
+    def lidar(self, t: float, i: int) -> int | None:
+        """Scan ``i``: cast over ``[i, i + 1) * SCAN_PERIOD`` (even if dropped: the random
+        stream stays), logged at its end; its stamps are on its clock at its start."""
+        t_start = i * lid.SCAN_PERIOD
+        scan = lid.cast_scan(self.world, self.traj, i, self.rngs["lidar"], self.s.lidar)
+        if self._dropped("lidar", t_start):
+            return None
+        t_clock = self._stamp("lidar", i, t_start, self.t0)  # the stamps' clock (unix s)
+        topic = self.lidar_topic
+        if self.s.lidar_mode == "packets":
+            packets = lid.encode_packets(scan, t_clock)
+            msg = self.m.velodyne_scan(t_clock + scan.stamp, packets, topic)
+        else:
+            msg = self.m.pointcloud2(t_clock + scan.stamp, scan.points(), topic)
+        return self._emit("lidar", i, topic, t, msg)
+
+    def camera(self, t: float, i: int) -> int | None:
+        """Frame ``i``: rendered (even if dropped: the random stream stays), JPEG-encoded."""
+        rng = self.rngs["camera"]
+        night = any(f.dark(t) for f in self.faults)
+        img, _ = cam.render(self.world, self.traj, t, rng, self.s.camera, night=night)
+        for f in self.faults:
+            img = f.image(img, t, rng)
+        if self._dropped("camera", t):
+            return None
+        jpeg = cam.encode_jpeg(img, self.s.camera.jpeg_quality)
+        for f in self.faults:
+            jpeg = f.jpeg(jpeg, i, rng)
+        topic = "/camera/image_raw/compressed"
+        header = self._stamp("camera", i, t, self.t0 + t)
+        return self._emit("camera", i, topic, t, self.m.compressed_image(header, jpeg, topic))
+
+    def imu(self, t: float, i: int) -> int | None:
+        if self._dropped("imu", t):
+            return None
+        header = self._stamp("imu", i, t, self.t0 + t)
+        rate, force = self.sig.imu_w[i], self.sig.imu_f[i]
+        for f in self.faults:
+            rate, force = f.imu(rate, force, t)
+        msg = self.m.imu(header, self.sig.imu_q[i], rate, force, "/imu/data")
+        return self._emit("imu", i, "/imu/data", t, msg)
+
+    def cmd(self, t: float, i: int) -> int | None:
+        if self._dropped("cmd", t):
+            return None
+        return self._emit(
+            "cmd", i, "/cmd_vel", t, self.m.twist(self.traj.cmd_v[i], self.traj.cmd_w[i])
+        )
+
+    def odom(self, t: float, i: int) -> int | None:
+        if self._dropped("odom", t):
+            return None
+        topic, sig = "/husky_velocity_controller/odom", self.sig
+        header = self._stamp("odom", i, t, self.t0 + t)
+        twist = ((sig.od_v[i], 0, 0), (0, 0, sig.od_w[i]))
+        msg = self.m.odometry(
+            header, "odom", "base_link", sig.od_p[i], sig.od_q[i], *twist, topic, 1e-3
+        )
+        return self._emit("odom", i, topic, t, msg)
+
+    def truth(self, t: float, i: int) -> int:
+        topic, sig, stamp = "/ground_truth/odom", self.sig, self.t0 + t
+        msg = self.m.odometry(
+            stamp, "world", "base_link", sig.gt_p[i], sig.gt_q[i], sig.gt_v[i], sig.gt_w[i], topic
+        )
+        return self._emit("truth", i, topic, t, msg)
+
+    def terrain(self, t: float, i: int) -> int:
+        name = T.TERRAIN_NAMES[int(self.traj.terrain[self.sig.terrain_idx[i]])]
+        return self._emit("terrain", i, "/ground_truth/terrain", t, self.m.string(name))
+
+
+def _progress_bar(duration: float, desc: str, show: bool):
+    """A bar of the seconds simulated (counts tenths of a second, shown as seconds)."""
+    from tqdm import tqdm
+
+    return tqdm(
+        total=round(duration * 10),
+        unit_scale=0.1,
+        desc=desc,
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
+        "[{elapsed}<{remaining}]",
+        disable=not show,
+    )
 
 
 def simulate_trajectory(
@@ -261,8 +400,6 @@ def simulate_trajectory(
 ) -> TrajectoryResult:
     """Simulate trajectory ``index`` of ``site`` for ``duration`` s and write its bag(s).
     ``progress``: a bar of the seconds simulated on stderr (``label`` after the name)."""
-    from tqdm import tqdm
-
     s = settings or SimSettings()
     world = build_world(site)
     rngs = trajectory_rngs(seed, site.name, index)
@@ -270,143 +407,27 @@ def simulate_trajectory(
     stem = f"{site.name}_{index:02d}"
     t0 = START_TIME + 3600.0 * index + 1e5 * (seed % 1000)
     lidar_topic, lidar_type = LIDAR_TOPICS[s.lidar_mode]
-    topics = dict(TOPICS_COMMON)
-    if s.write_lidar:
-        topics = {lidar_topic: lidar_type, **topics}
+    topics = {lidar_topic: lidar_type, **TOPICS_COMMON} if s.write_lidar else dict(TOPICS_COMMON)
     writer = BagWriter(Path(out_dir), stem, s.fmt, topics, s.split_seconds)
-    m = writer.msgs
-    faults = s.faults
-
-    # Event schedule: (log time, order, kind, payload). Lidar turns are logged at their end.
-    events: list[tuple[float, int, str, int]] = [(0.0, 0, "tf", 0)]
-    n_scans = int((duration - 1e-6) // lid.SCAN_PERIOD) if s.write_lidar else 0
-    events += [((k + 1) * lid.SCAN_PERIOD, 1, "lidar", k) for k in range(n_scans)]
-    cam_t = _times(duration, cam.CAMERA_RATE, 0.02) if s.write_camera else np.zeros(0)
-    events += [(float(t), 2, "camera", i) for i, t in enumerate(cam_t)]
-    imu_t = _times(duration, IMU_RATE, 0.003)
-    events += [(float(t), 3, "imu", i) for i, t in enumerate(imu_t)]
-    events += [(float(t), 4, "cmd", i) for i, t in enumerate(traj.cmd_t)]
-    odom_t = _times(duration, ODOM_RATE, 0.007)
-    events += [(float(t), 5, "odom", i) for i, t in enumerate(odom_t)]
-    gt_t = _times(duration, TRUTH_RATE)
-    events += [(float(t), 6, "truth", i) for i, t in enumerate(gt_t)]
-    ter_t = _times(duration, TERRAIN_RATE)
-    events += [(float(t), 7, "terrain", i) for i, t in enumerate(ter_t)]
-    events.sort()
-
-    imu_q, imu_w, imu_f = imu_samples(traj, world, imu_t, rngs["imu"])
-    od_p, od_q, od_v, od_w = wheel_odometry(traj, odom_t, rngs["odom"])
-    gt_p, gt_r = traj.interp(gt_t)
-    gt_q = matrix_to_quat(gt_r)
-    v_world = traj.velocity_world()
-    v_gt = np.stack([np.interp(gt_t, traj.t, v_world[:, k]) for k in range(3)], axis=1)
-    v_gt_body = np.einsum("nji,nj->ni", gt_r, v_gt)
-    w_body = traj.body_rates()
-    w_gt = np.stack([np.interp(gt_t, traj.t, w_body[:, k]) for k in range(3)], axis=1)
-    ter_idx = np.interp(ter_t, traj.t, np.arange(len(traj.t))).round().astype(int)
-    # the corrupted messages: the first ones written after the middle of the trajectory
-    scan_starts = np.arange(n_scans) * lid.SCAN_PERIOD
-    corrupt_scan = _first_kept(scan_starts, "lidar", faults) if faults.corrupt else -1
-    corrupt_frame = _first_kept(cam_t, "camera", faults) if faults.corrupt else -1
-    # the absurd stamps: a few messages later (not the corrupted ones)
-    absurd_scan = _first_kept(scan_starts[3:], "lidar", faults) + 3 if faults.absurd_stamp else -1
-    absurd_imu = _first_kept(imu_t[7:], "imu", faults) + 7 if faults.absurd_stamp else -1
+    times = stream_times(duration, traj, s)
+    faults = plan_faults(s.faults, times)
+    signals = sample_signals(traj, world, times, rngs)
+    out = MessageWriter(writer, world, traj, signals, rngs, s, faults, t0)
     counts: dict[str, int] = {}
     total = 0
-    bar = tqdm(  # counts tenths of a second, shown as seconds
-        total=round(duration * 10),
-        unit_scale=0.1,
-        desc=f"{stem}{label}",
-        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.1f}/{total:.1f} s simulated "
-        "[{elapsed}<{remaining}]",
-        disable=not progress,
-    )
-
-    for t, _, kind, i in events:
-        stamp = t0 + t
+    bar = _progress_bar(duration, f"{stem}{label}", progress)
+    for t, _, kind, i in event_schedule(times):
         if kind == "terrain":  # 10 Hz, always written
             bar.update(min(round(t * 10), bar.total) - bar.n)
-        if kind == "tf":
-            total += writer.write(
-                "/tf_static", stamp, m.tf_static(stamp, EXTRINSICS, "/tf_static"), latched=True
-            )
-        elif kind == "lidar":
-            t_start = i * lid.SCAN_PERIOD
-            scan = lid.cast_scan(world, traj, i, rngs["lidar"], s.lidar)
-            if faults.dropped("lidar", t_start):
-                continue
-            t_clock = t0 + (ABSURD_OFFSET if i == absurd_scan else 0.0)  # the stamps' clock
-            t_clock += faults.clock("lidar", t_start)
-            if s.lidar_mode == "packets":
-                packets = lid.encode_packets(scan, t_clock)
-                msg = m.velodyne_scan(t_clock + scan.stamp, packets, lidar_topic)
-            else:
-                msg = m.pointcloud2(t_clock + scan.stamp, scan.points(), lidar_topic)
-            raw = None
-            if i == corrupt_scan:
-                raw = writer._serialize(msg, lidar_type)
-                raw = raw[: len(raw) // 2]
-            total += writer.write(lidar_topic, stamp, msg, raw=raw)
-        elif kind == "camera":
-            night = any(t in w for w in faults.night)
-            img, _ = cam.render(world, traj, t, rngs["camera"], s.camera, night=night)
-            if any(t in w for w in faults.blackout):
-                img = (rngs["camera"].random(img.shape) < 0.01).astype(np.uint8) * 40
-            if faults.dropped("camera", t):
-                continue
-            jpeg = cam.encode_jpeg(img, s.camera.jpeg_quality)
-            if i == corrupt_frame:
-                jpeg = bytes(rngs["camera"].integers(0, 256, len(jpeg), dtype=np.uint8))
-            topic = "/camera/image_raw/compressed"
-            header = stamp + faults.clock("camera", t)
-            total += writer.write(topic, stamp, m.compressed_image(header, jpeg, topic))
-        elif kind == "imu":
-            if faults.dropped("imu", t):
-                continue
-            imu_stamp = stamp + (ABSURD_OFFSET if i == absurd_imu else 0.0)
-            imu_stamp += faults.clock("imu", t)
-            rate, force = imu_w[i], imu_f[i]
-            if any(t in window for window in faults.nan_imu):
-                rate, force = np.full(3, np.nan), np.full(3, np.nan)
-            msg = m.imu(imu_stamp, imu_q[i], rate, force, "/imu/data")
-            total += writer.write("/imu/data", stamp, msg)
-        elif kind == "cmd":
-            if faults.dropped("cmd", t):
-                continue
-            total += writer.write("/cmd_vel", stamp, m.twist(traj.cmd_v[i], traj.cmd_w[i]))
-        elif kind == "odom":
-            if faults.dropped("odom", t):
-                continue
-            topic = "/husky_velocity_controller/odom"
-            msg = m.odometry(
-                stamp + faults.clock("odom", t),
-                "odom",
-                "base_link",
-                od_p[i],
-                od_q[i],
-                (od_v[i], 0, 0),
-                (0, 0, od_w[i]),
-                topic,
-                1e-3,
-            )
-            total += writer.write(topic, stamp, msg)
-        elif kind == "truth":
-            topic = "/ground_truth/odom"
-            msg = m.odometry(
-                stamp, "world", "base_link", gt_p[i], gt_q[i], v_gt_body[i], w_gt[i], topic
-            )
-            total += writer.write(topic, stamp, msg)
-        elif kind == "terrain":
-            name = T.TERRAIN_NAMES[int(traj.terrain[ter_idx[i]])]
-            total += writer.write("/ground_truth/terrain", stamp, m.string(name))
-        counts[kind] = counts.get(kind, 0) + 1
+        written = getattr(out, kind)(t, i)
+        if written is not None:
+            total += written
+            counts[kind] = counts.get(kind, 0) + 1
     bar.update(bar.total - bar.n)
     bar.close()
     paths = writer.close()
-    if faults.corrupt_blocks and paths:
-        _overwrite_blocks(_data_file(paths[0]), faults.corrupt_blocks, rngs["lidar"])
-    if faults.truncate and paths:
-        _truncate(_data_file(paths[-1]))
+    for f in faults:
+        f.finish(paths, rngs["lidar"])
     return TrajectoryResult(
         name=f"{site.name}-{index:02d}",
         site=site.name,
@@ -416,39 +437,6 @@ def simulate_trajectory(
         bytes_written=total,
         counts=counts,
     )
-
-
-def _data_file(path: Path) -> Path:
-    """The file holding a bag's messages: the ROS 1 bag, or a ROS 2 folder's last MCAP or
-    sqlite3 file."""
-    return path if path.is_file() else sorted([*path.glob("*.mcap"), *path.glob("*.db3")])[-1]
-
-
-def _truncate(path: Path) -> None:
-    """Cut a bag file short as a power loss leaves it: a ROS 1 bag in the middle of the data
-    of the chunk at 80 % of the file (so its last chunk is incomplete and its index lost), any
-    other file at 80 %."""
-    size = path.stat().st_size
-    cut = int(size * 0.8)
-    if path.suffix == ".bag":
-        from rosbags.rosbag1 import Reader
-
-        with Reader(path) as reader:
-            chunks = sorted(reader.chunks.values(), key=lambda c: c.datapos)
-        before = [c for c in chunks if c.datapos <= cut] or chunks[:1]
-        cut = before[-1].datapos + before[-1].datasize // 2
-    with open(path, "r+b") as fh:
-        fh.truncate(cut)
-
-
-def _overwrite_blocks(path: Path, n: int, rng: np.random.Generator) -> None:
-    """Overwrite ``n`` blocks of ``CORRUPT_BLOCK`` bytes of ``path`` with random bytes, at
-    positions spread evenly over 35 % to 65 % of the file."""
-    size = path.stat().st_size
-    with open(path, "r+b") as fh:
-        for f in np.linspace(0.35, 0.65, n):
-            fh.seek(int(f * size))
-            fh.write(rng.integers(0, 256, CORRUPT_BLOCK, dtype=np.uint8).tobytes())
 
 
 def simulate_site(

@@ -10,12 +10,11 @@ from forestdata.simulator import lidar as L
 from forestdata.simulator import raycast
 from forestdata.simulator import terrain as T
 from forestdata.simulator.camera import CameraSettings, pixel_rays, render
+from forestdata.simulator.faults import Window, fault_list
 from forestdata.simulator.rig import CAMERA, VELODYNE, sensor_pose
 from forestdata.simulator.robot import CommandSource, simulate_motion
 from forestdata.simulator.simulate import (
-    Faults,
     SimSettings,
-    Window,
     simulate_drive,
     simulate_site,
     simulate_trajectory,
@@ -263,7 +262,7 @@ def test_split_bags_and_determinism(tmp_path):
 
 
 def test_faults_dropout_truncation_and_corruption(tmp_path):
-    faults = Faults(
+    faults = fault_list(
         dropouts={"camera": [Window(0.5, 1.5)], "lidar": [Window(1.0, 1.3)]},
         night=[Window(1.6, 1.8)],
         blackout=[Window(1.8, 2.0)],
@@ -297,7 +296,7 @@ def test_faults_dropout_truncation_and_corruption(tmp_path):
         counts = {k: v.msgcount for k, v in reader.topics.items()}
     assert bad_lidar == 1 and bad_jpeg == 1
     assert counts["/velodyne_packets"] == 19 - 3
-    truncated = SimSettings(lidar=L.LidarSettings(column_step=8), faults=Faults(truncate=True))
+    truncated = SimSettings(lidar=L.LidarSettings(column_step=8), faults=fault_list(truncate=True))
     (tpath,) = simulate_site(
         tmp_path / "t", "maple-grove", n=1, minutes=1.0 / 60, seed=0, settings=truncated
     )
