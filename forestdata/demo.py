@@ -43,54 +43,89 @@ def run_demo(
     over all ``trajectories``, each fold trained on the others). ``progress``: progress bars on
     stderr (simulation, conversion, training and scoring; with ``jobs`` > 1 the folds report
     when they finish)."""
-    from forestdata.conversion.convert import convert
-    from forestdata.conversion.pipeline import Options
-    from forestdata.info import summarize
-    from forestdata.models.evaluate import collect, results_markdown, run_folds
-    from forestdata.simulator import simulate_site
-
     out = Path(out)
     bags, dataset, results = out / "bags", out / "dataset", out / "eval"
-
-    t = _stage(f"simulate: site {site}, {trajectories} trajectories x {minutes} min -> {bags}")
-    done = bags / "sites.yaml"
-    if done.is_file():
-        print(f"   {done} exists: keeping the simulated bags")
-    else:
-        tmp = out / "bags.partial"
-        paths = simulate_site(
-            tmp, site, n=trajectories, minutes=minutes, seed=seed, jobs=jobs, progress=progress
-        )
-        tmp.rename(bags)
-        print(f"   wrote {len(paths)} bags in {time.perf_counter() - t:.0f} s")
-
-    t = _stage(f"convert: {bags} -> {dataset} (profile simulator, {jobs} jobs)")
-    if (dataset / "meta" / "info.json").is_file():
-        print(f"   {dataset} exists: keeping the dataset")
-    else:
-        convert(
-            bags,
-            dataset,
-            profile="simulator",
-            jobs=jobs,
-            resume=True,
-            options=Options(progress=progress),
-        )
-        print(f"   converted in {time.perf_counter() - t:.0f} s")
-    print(summarize(dataset))
-
+    _simulate(bags, site, trajectories, minutes, seed, jobs, progress)
+    _convert(bags, dataset, jobs, progress)
     folds = min(folds, trajectories)
     t = _stage(
         f"evaluate leave-one-trajectory-out, folds 0-{folds - 1} of {trajectories}: "
         f"{', '.join(models)} (preset {preset}, {steps} steps)"
     )
+    todo = _folds_to_run(results, folds)
+    # folds in parallel processes, one thread each (jobs = 2 on a 2-core machine)
+    table = _evaluate(models, dataset, results, todo, jobs, site, preset, steps, stride, progress)
+    path = results / "results.md"
+    print(f"   evaluated in {time.perf_counter() - t:.0f} s\n")
+    print(table)
+    print(f"\nresults: {path}; figures and per-fold JSON under {results}")
+    return path
+
+
+def _simulate(
+    bags: Path, site: str, trajectories: int, minutes: float, seed: int, jobs: int, progress: bool
+) -> None:
+    """Stage 1: the simulated bags in ``bags`` (kept if its ``sites.yaml`` exists; written to
+    ``bags.partial`` first, so an interrupted run starts the stage again)."""
+    from forestdata.simulator import simulate_site
+
+    t = _stage(f"simulate: site {site}, {trajectories} trajectories x {minutes} min -> {bags}")
+    done = bags / "sites.yaml"
+    if done.is_file():
+        print(f"   {done} exists: keeping the simulated bags")
+        return
+    tmp = bags.parent / "bags.partial"
+    paths = simulate_site(
+        tmp, site, n=trajectories, minutes=minutes, seed=seed, jobs=jobs, progress=progress
+    )
+    tmp.rename(bags)
+    print(f"   wrote {len(paths)} bags in {time.perf_counter() - t:.0f} s")
+
+
+def _convert(bags: Path, dataset: Path, jobs: int, progress: bool) -> None:
+    """Stage 2: the LeRobot dataset of ``bags`` (profile ``simulator``; kept if complete,
+    resumed otherwise); prints its summary."""
+    from forestdata.conversion.convert import convert
+    from forestdata.conversion.pipeline import Options
+    from forestdata.info import summarize
+
+    t = _stage(f"convert: {bags} -> {dataset} (profile simulator, {jobs} jobs)")
+    if (dataset / "meta" / "info.json").is_file():
+        print(f"   {dataset} exists: keeping the dataset")
+    else:
+        options = Options(progress=progress)
+        convert(bags, dataset, profile="simulator", jobs=jobs, resume=True, options=options)
+        print(f"   converted in {time.perf_counter() - t:.0f} s")
+    print(summarize(dataset))
+
+
+def _folds_to_run(results: Path, folds: int) -> list[int]:
+    """The folds of ``0 .. folds - 1`` without a result under ``results/folds``."""
     todo = []
     for fold in range(folds):
         if list((results / "folds").glob(f"{fold}-*.json")):
             print(f"   fold {fold} done before: kept")
         else:
             todo.append(fold)
-    # folds in parallel processes, one thread each (jobs = 2 on a 2-core machine)
+    return todo
+
+
+def _evaluate(
+    models: tuple[str, ...],
+    dataset: Path,
+    results: Path,
+    todo: list[int],
+    jobs: int,
+    site: str,
+    preset: str,
+    steps: int,
+    stride: int,
+    progress: bool,
+) -> str:
+    """Stage 3: train and score ``models`` on the folds ``todo`` (the others kept), then the
+    results table of all folds (markdown; also written with the JSON and violins)."""
+    from forestdata.models.evaluate import collect, results_markdown, run_folds
+
     run_folds(
         list(models),
         dataset,
@@ -103,9 +138,4 @@ def run_demo(
         stride=stride,
         progress=progress,
     )
-    table = results_markdown(collect(results))  # also writes results.md, .json, violins
-    path = results / "results.md"
-    print(f"   evaluated in {time.perf_counter() - t:.0f} s\n")
-    print(table)
-    print(f"\nresults: {path}; figures and per-fold JSON under {results}")
-    return path
+    return results_markdown(collect(results))  # also writes results.md, .json, violins

@@ -258,9 +258,39 @@ def _illinois(g, a, b, ga, gb, iterations: int) -> np.ndarray:
 
 
 def _ground(world: World, o: np.ndarray, d: np.ndarray, t_min: float, t_max: float) -> np.ndarray:
-    """Distance along each ray to the heightfield (inf if none within range)."""
-    n_rays = len(o)
-    # Local height slab around the rays' origins (bounding box of the reach).
+    """Distance (m) along each ray ``o + t d`` (world frame, (N, 3)) to the heightfield (inf if
+    none within range): coarse samples bracket the first crossing, regula falsi on the bilinear
+    heights refines it."""
+    dist = np.full(len(o), np.inf)
+    cap = _ground_reach(world, o, d, t_max)
+    active = np.flatnonzero(cap > t_min)
+    if len(active) == 0:
+        return dist
+    oa, da = o[active], d[active]
+    ts, sel, k = _coarse_crossings(world, oa, da, cap[active], t_min)
+    if len(sel) == 0:
+        return dist
+    a = ts[sel, k - 1].astype(np.float64)
+    b = ts[sel, k].astype(np.float64)
+    o2, d2 = oa[sel], da[sel]
+    g = _above(world, o2, d2)
+    ga, gb = g(a), g(b)  # wanted: ga > 0 (above the ground), gb <= 0
+    lost = _rebracket(world, ts[sel], k, o2, d2, (a, b, ga, gb))
+    t = _illinois(g, a, b, ga, gb, REFINE)
+    # the few rays whose bracket holds a bump (several roots) need more iterations
+    slow = np.flatnonzero(np.abs(g(t)) > 0.005)
+    if len(slow):
+        g_slow = _above(world, o2[slow], d2[slow])
+        t[slow] = _illinois(g_slow, a[slow], b[slow], ga[slow], gb[slow], 3 * REFINE)
+    t[lost] = np.inf
+    dist[active[sel]] = t
+    return dist
+
+
+def _ground_reach(world: World, o: np.ndarray, d: np.ndarray, t_max: float) -> np.ndarray:
+    """Per ray, the distance (m, at most ``t_max``; 0 if none) within which it can meet the
+    ground: where it leaves the height range of the slab of ground around the rays' origins
+    (the bounding box of their reach)."""
     cx, cy = float(o[:, 0].mean()), float(o[:, 1].mean())
     n = world.height.shape[0]
     r = t_max + 1.0
@@ -275,14 +305,17 @@ def _ground(world: World, o: np.ndarray, d: np.ndarray, t_min: float, t_max: flo
             (h_min - o[:, 2]) / dz,
             np.where(dz > 1e-9, (h_max - o[:, 2]) / dz, np.inf),
         )
-    cap = np.minimum(np.where(np.isnan(cap) | (cap < 0), 0.0, cap), t_max)
-    active = np.flatnonzero(cap > t_min)
-    dist = np.full(n_rays, np.inf)
-    if len(active) == 0:
-        return dist
-    oa, da, ca = o[active], d[active], cap[active]
-    # Coarse samples: t_k = t_min * (cap / t_min) ** (k / (COARSE - 1)), nearest-cell heights,
-    # in float32 (this stage dominates the cost of a lidar turn).
+    return np.minimum(np.where(np.isnan(cap) | (cap < 0), 0.0, cap), t_max)
+
+
+def _coarse_crossings(
+    world: World, oa: np.ndarray, da: np.ndarray, ca: np.ndarray, t_min: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Coarse samples ``ts`` (A, COARSE) m along each ray, ``t_k = t_min (cap / t_min) ** (k /
+    (COARSE - 1))``, compared with the nearest-cell heights in float32 (this stage dominates
+    the cost of a lidar turn); returns ``ts``, the rays ``sel`` that go below the ground after
+    their first sample, and the index ``k`` of their first sample below."""
+    n = world.height.shape[0]
     frac = np.linspace(0.0, 1.0, COARSE, dtype=np.float32)
     ts = t_min * np.exp(frac[None, :] * np.log(ca / t_min).astype(np.float32)[:, None])  # (A, K)
     inv = np.float32(1.0 / world.res)
@@ -299,53 +332,46 @@ def _ground(world: World, o: np.ndarray, d: np.ndarray, t_min: float, t_max: flo
     has = below.any(axis=1)
     first = np.argmax(below, axis=1)
     sel = np.flatnonzero(has & (first > 0))
-    if len(sel) == 0:
-        return dist
-    k = first[sel]
-    a = ts[sel, k - 1].astype(np.float64)
-    b = ts[sel, k].astype(np.float64)
-    o2, d2 = oa[sel], da[sel]
+    return ts, sel, first[sel]
 
-    def above(o_: np.ndarray, d_: np.ndarray):
-        """Height (m) of the rays ``o_ + t d_`` above the ground, as a function of ``t``."""
 
-        def g(t: np.ndarray) -> np.ndarray:
-            p = o_ + t[:, None] * d_
-            return p[:, 2] - world.height_at(p[:, 0], p[:, 1])
+def _above(world: World, o: np.ndarray, d: np.ndarray):
+    """Height (m) of the rays ``o + t d`` above the (bilinear) ground, as a function of ``t``."""
 
-        return g
+    def g(t: np.ndarray) -> np.ndarray:
+        p = o + t[:, None] * d
+        return p[:, 2] - world.height_at(p[:, 0], p[:, 1])
 
-    g = above(o2, d2)
+    return g
 
-    ga, gb = g(a), g(b)  # wanted: ga > 0 (above the ground), gb <= 0
-    # Nearest-cell and bilinear heights disagree for a few rays (about 3 %): re-bracket them
-    # with a dense bilinear march over the neighbouring coarse interval.
+
+def _rebracket(
+    world: World, ts: np.ndarray, k: np.ndarray, o: np.ndarray, d: np.ndarray, bracket
+) -> np.ndarray:
+    """Nearest-cell and bilinear heights disagree for a few rays (about 3 %): re-bracket them
+    with a dense bilinear march over the neighbouring coarse interval. ``ts``: the rays' coarse
+    samples (m), ``k``: their first sample below; ``bracket = (a, b, ga, gb)`` is updated in
+    place. Returns the rays lost (grazing a bump only the nearest-cell heights had)."""
+    a, b, ga, gb = bracket
     bad = np.flatnonzero((gb > 0) | (ga <= 0))
     lost = np.zeros(len(a), dtype=bool)
-    if len(bad):
-        lo = ts[sel[bad], np.maximum(k[bad] - 2, 0)].astype(np.float64)
-        hi = ts[sel[bad], np.minimum(k[bad] + 1, COARSE - 1)].astype(np.float64)
-        u = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, 12)[None, :]
-        pb = o2[bad, None, :] + u[..., None] * d2[bad, None, :]
-        gu = pb[..., 2] - world.height_at(pb[..., 0], pb[..., 1])
-        under = gu <= 0
-        j = np.argmax(under, axis=1)
-        found = under.any(axis=1) & (j > 0)
-        rows = np.arange(len(bad))
-        a[bad] = np.where(found, u[rows, j - 1], lo)
-        b[bad] = np.where(found, u[rows, j], lo)
-        ga[bad] = np.where(found, gu[rows, j - 1], 1.0)
-        gb[bad] = np.where(found, gu[rows, j], 0.0)
-        lost[bad] = ~under.any(axis=1)  # grazing a bump only the nearest-cell heights had
-    t = _illinois(g, a, b, ga, gb, REFINE)
-    # the few rays whose bracket holds a bump (several roots) need more iterations
-    slow = np.flatnonzero(np.abs(g(t)) > 0.005)
-    if len(slow):
-        g_slow = above(o2[slow], d2[slow])
-        t[slow] = _illinois(g_slow, a[slow], b[slow], ga[slow], gb[slow], 3 * REFINE)
-    t[lost] = np.inf
-    dist[active[sel]] = t
-    return dist
+    if len(bad) == 0:
+        return lost
+    lo = ts[bad, np.maximum(k[bad] - 2, 0)].astype(np.float64)
+    hi = ts[bad, np.minimum(k[bad] + 1, COARSE - 1)].astype(np.float64)
+    u = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, 12)[None, :]
+    pb = o[bad, None, :] + u[..., None] * d[bad, None, :]
+    gu = pb[..., 2] - world.height_at(pb[..., 0], pb[..., 1])
+    under = gu <= 0
+    j = np.argmax(under, axis=1)
+    found = under.any(axis=1) & (j > 0)
+    rows = np.arange(len(bad))
+    a[bad] = np.where(found, u[rows, j - 1], lo)
+    b[bad] = np.where(found, u[rows, j], lo)
+    ga[bad] = np.where(found, gu[rows, j - 1], 1.0)
+    gb[bad] = np.where(found, gu[rows, j], 0.0)
+    lost[bad] = ~under.any(axis=1)
+    return lost
 
 
 def _trunks(

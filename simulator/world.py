@@ -253,97 +253,22 @@ def build_world(site: SiteConfig) -> World:
 
 
 def _build_world(site: SiteConfig) -> World:
+    """The world of ``site`` on its grid (frames and grids: the module docstring; arrays
+    ``[iy, ix]``), drawn from the site's own random stream in a fixed order: ground, terrain
+    classes, rocks, branches, trunks, texture."""
     rng = np.random.default_rng([site.world_seed, 7031])
     res = site.resolution_m
     n = int(round(site.size_m / res))
-    c = (np.arange(n) + 0.5) * res
+    c = (np.arange(n) + 0.5) * res  # cell centres (m)
     xx, yy = np.meshgrid(c, c)  # [iy, ix]
-
-    # Base ground: incline + hills + fine roughness.
-    a = np.radians(site.incline_direction_deg)
-    base = np.tan(np.radians(site.incline_deg)) * (xx * np.cos(a) + yy * np.sin(a))
-    # Hills: noise on a coarse grid (cheap for large sigma), upsampled bilinearly.
-    coarse = max(8, int(site.size_m / 1.0))
-    hills = _smooth_noise(rng, coarse, site.hill_wavelength_m / 1.0 / 4.0)
-    hills = ndimage.zoom(hills, n / coarse, order=1, mode="grid-wrap", grid_mode=True)[:n, :n]
-    base = base + site.hill_amplitude_m * hills
-    base = base + site.roughness_m * _smooth_noise(rng, n, 0.3 / res / 2)
-
-    # Terrain classes.
-    names = list(site.mix)
-    weights = np.array([site.mix[k] for k in names], dtype=float)
-    weights = weights / weights.sum()
-    wx = 0.35 * site.patch_size_m * _smooth_noise(rng, n, site.patch_size_m / res / 3)
-    wy = 0.35 * site.patch_size_m * _smooth_noise(rng, n, site.patch_size_m / res / 3)
-    if site.layout == "stripes":
-        order = [T.terrain_index(k) for k in site.stripe_order]
-        u = (xx + wx * 0.5) * np.cos(a) + (yy + wy * 0.5) * np.sin(a)
-        stripe = np.floor(u / site.patch_size_m).astype(int) % len(order)
-        terrain = np.asarray(order, dtype=np.uint8)[stripe]
-    else:
-        from scipy.spatial import cKDTree
-
-        n_seeds = max(4, int((site.size_m / site.patch_size_m) ** 2 * 1.3))
-        seeds = rng.uniform(0, site.size_m, size=(n_seeds, 2))
-        labels = rng.choice([T.terrain_index(k) for k in names], size=n_seeds, p=weights)
-        pts = np.stack([(xx + wx).ravel(), (yy + wy).ravel()], axis=1)
-        _, nearest = cKDTree(seeds).query(pts, workers=1)
-        terrain = labels[nearest].reshape(n, n).astype(np.uint8)
-
-    # Rocks (half-ellipsoid bumps) and fallen branches (ridges), rasterised into a bump map.
-    area_ha = (site.size_m / 100.0) ** 2
-    bump = np.zeros((n, n), dtype=np.float32)
-    obstacle = np.zeros((n, n), dtype=np.uint8)
-    for _ in range(rng.poisson(site.rock_density * area_ha)):
-        cx, cy = rng.uniform(0, site.size_m, 2)
-        r = rng.uniform(*site.rock_radius_m)
-        h = r * rng.uniform(0.4, 0.8)
-        i0, i1 = max(0, int((cy - r) / res)), min(n, int((cy + r) / res) + 2)
-        j0, j1 = max(0, int((cx - r) / res)), min(n, int((cx + r) / res) + 2)
-        dx = (c[j0:j1][None, :] - cx) / r
-        dy = (c[i0:i1][:, None] - cy) / r
-        q = 1.0 - dx**2 - dy**2
-        hh = np.where(q > 0, h * np.sqrt(np.clip(q, 0, 1)), 0.0).astype(np.float32)
-        sub = bump[i0:i1, j0:j1]
-        obstacle[i0:i1, j0:j1][hh > 0.005] = T.ROCK
-        np.maximum(sub, hh, out=sub)
-    for _ in range(rng.poisson(site.branch_density * area_ha)):
-        cx, cy = rng.uniform(0, site.size_m, 2)
-        length = rng.uniform(*site.branch_length_m)
-        r = rng.uniform(*site.branch_radius_m)
-        ang = rng.uniform(0, np.pi)
-        ux, uy = np.cos(ang), np.sin(ang)
-        ext = length / 2 + r
-        i0, i1 = max(0, int((cy - ext) / res)), min(n, int((cy + ext) / res) + 2)
-        j0, j1 = max(0, int((cx - ext) / res)), min(n, int((cx + ext) / res) + 2)
-        px = c[j0:j1][None, :] - cx
-        py = c[i0:i1][:, None] - cy
-        along = np.clip(px * ux + py * uy, -length / 2, length / 2)
-        d = np.hypot(px - along * ux, py - along * uy)
-        # a cylinder lying on the ground, widened to at least one cell so it is resolved
-        rr = max(r, 0.6 * res)
-        q = 1.0 - (d / rr) ** 2
-        hh = np.where(q > 0, r + r * np.sqrt(np.clip(q, 0, 1)), 0.0).astype(np.float32)
-        sub = bump[i0:i1, j0:j1]
-        obstacle[i0:i1, j0:j1][hh > 0.005] = T.BRANCH
-        np.maximum(sub, hh, out=sub)
-
-    # Trunks: a Poisson disc-ish process (rejection of too-close pairs).
-    n_trees = rng.poisson(site.tree_density * area_ha)
-    trunks: list[tuple[float, float, float]] = []
-    for _ in range(n_trees * 3):
-        if len(trunks) >= n_trees:
-            break
-        x, y = rng.uniform(0, site.size_m, 2)
-        r = rng.uniform(*site.trunk_radius_m)
-        if trunks:
-            arr = np.asarray(trunks)
-            if np.min(np.hypot(arr[:, 0] - x, arr[:, 1] - y) - arr[:, 2]) < r + 1.2:
-                continue
-        trunks.append((x, y, r))
-    trunk_arr = np.asarray(trunks, dtype=np.float64).reshape(-1, 3)
+    base = _base_ground(site, rng, xx, yy)
+    terrain = _terrain_classes(site, rng, xx, yy)
+    bump = np.zeros((n, n), dtype=np.float32)  # m above the base ground
+    obstacle = np.zeros((n, n), dtype=np.uint8)  # NO_OBSTACLE / ROCK / BRANCH
+    _add_rocks(site, rng, c, bump, obstacle)
+    _add_branches(site, rng, c, bump, obstacle)
+    trunk_arr = _trunks(site, rng)
     trunk_height = rng.uniform(8.0, 20.0, size=len(trunk_arr))
-
     texture = 0.6 * _smooth_noise(rng, n, 0.6) + 0.4 * _smooth_noise(rng, n, 3.0)
     height = (base + bump).astype(np.float32)
     grad_y, grad_x = np.gradient(height, res)
@@ -360,3 +285,123 @@ def _build_world(site: SiteConfig) -> World:
         grad_x=grad_x.astype(np.float32),
         grad_y=grad_y.astype(np.float32),
     )
+
+
+def _area_ha(site: SiteConfig) -> float:
+    return (site.size_m / 100.0) ** 2
+
+
+def _base_ground(
+    site: SiteConfig, rng: np.random.Generator, xx: np.ndarray, yy: np.ndarray
+) -> np.ndarray:
+    """Ground height (m) at the cell centres ``xx, yy`` (m) before rocks and branches: the
+    incline, hills and fine roughness."""
+    n = len(xx)
+    a = np.radians(site.incline_direction_deg)
+    base = np.tan(np.radians(site.incline_deg)) * (xx * np.cos(a) + yy * np.sin(a))
+    # Hills: noise on a coarse grid (cheap for large sigma), upsampled bilinearly.
+    coarse = max(8, int(site.size_m / 1.0))
+    hills = _smooth_noise(rng, coarse, site.hill_wavelength_m / 1.0 / 4.0)
+    hills = ndimage.zoom(hills, n / coarse, order=1, mode="grid-wrap", grid_mode=True)[:n, :n]
+    base = base + site.hill_amplitude_m * hills
+    return base + site.roughness_m * _smooth_noise(rng, n, 0.3 / site.resolution_m / 2)
+
+
+def _terrain_classes(
+    site: SiteConfig, rng: np.random.Generator, xx: np.ndarray, yy: np.ndarray
+) -> np.ndarray:
+    """Terrain class index (uint8) of each cell: patches with warped borders, as stripes
+    across the incline direction (``layout: stripes``) or as Voronoi cells of random seeds
+    drawn with the site's ``mix`` weights."""
+    n, res = len(xx), site.resolution_m
+    names = list(site.mix)
+    weights = np.array([site.mix[k] for k in names], dtype=float)
+    weights = weights / weights.sum()
+    wx = 0.35 * site.patch_size_m * _smooth_noise(rng, n, site.patch_size_m / res / 3)
+    wy = 0.35 * site.patch_size_m * _smooth_noise(rng, n, site.patch_size_m / res / 3)
+    if site.layout == "stripes":
+        a = np.radians(site.incline_direction_deg)
+        order = [T.terrain_index(k) for k in site.stripe_order]
+        u = (xx + wx * 0.5) * np.cos(a) + (yy + wy * 0.5) * np.sin(a)
+        stripe = np.floor(u / site.patch_size_m).astype(int) % len(order)
+        return np.asarray(order, dtype=np.uint8)[stripe]
+    from scipy.spatial import cKDTree
+
+    n_seeds = max(4, int((site.size_m / site.patch_size_m) ** 2 * 1.3))
+    seeds = rng.uniform(0, site.size_m, size=(n_seeds, 2))
+    labels = rng.choice([T.terrain_index(k) for k in names], size=n_seeds, p=weights)
+    pts = np.stack([(xx + wx).ravel(), (yy + wy).ravel()], axis=1)
+    _, nearest = cKDTree(seeds).query(pts, workers=1)
+    return labels[nearest].reshape(n, n).astype(np.uint8)
+
+
+def _box(c: np.ndarray, cx: float, cy: float, ext: float, res: float) -> tuple[slice, slice]:
+    """The rows and columns of the cells (centres ``c``, m) within ``ext`` m of (cx, cy)."""
+    n = len(c)
+    i0, i1 = max(0, int((cy - ext) / res)), min(n, int((cy + ext) / res) + 2)
+    j0, j1 = max(0, int((cx - ext) / res)), min(n, int((cx + ext) / res) + 2)
+    return slice(i0, i1), slice(j0, j1)
+
+
+def _raise(bump: np.ndarray, obstacle: np.ndarray, box, hh: np.ndarray, cls: int) -> None:
+    """Raise ``bump`` (m) to the obstacle's height ``hh`` over ``box``; mark ``cls`` where the
+    obstacle is above 5 mm."""
+    sub = bump[box]
+    obstacle[box][hh > 0.005] = cls
+    np.maximum(sub, hh, out=sub)
+
+
+def _add_rocks(site: SiteConfig, rng: np.random.Generator, c: np.ndarray, bump, obstacle) -> None:
+    """Rocks: half-ellipsoid bumps (height 0.4-0.8 of their radius) at random places."""
+    res = site.resolution_m
+    for _ in range(rng.poisson(site.rock_density * _area_ha(site))):
+        cx, cy = rng.uniform(0, site.size_m, 2)
+        r = rng.uniform(*site.rock_radius_m)
+        h = r * rng.uniform(0.4, 0.8)
+        rows, cols = box = _box(c, cx, cy, r, res)
+        dx = (c[cols][None, :] - cx) / r
+        dy = (c[rows][:, None] - cy) / r
+        q = 1.0 - dx**2 - dy**2
+        hh = np.where(q > 0, h * np.sqrt(np.clip(q, 0, 1)), 0.0).astype(np.float32)
+        _raise(bump, obstacle, box, hh, T.ROCK)
+
+
+def _add_branches(
+    site: SiteConfig, rng: np.random.Generator, c: np.ndarray, bump, obstacle
+) -> None:
+    """Fallen branches: cylinders lying on the ground (ridges) at random places and headings."""
+    res = site.resolution_m
+    for _ in range(rng.poisson(site.branch_density * _area_ha(site))):
+        cx, cy = rng.uniform(0, site.size_m, 2)
+        length = rng.uniform(*site.branch_length_m)
+        r = rng.uniform(*site.branch_radius_m)
+        ang = rng.uniform(0, np.pi)
+        ux, uy = np.cos(ang), np.sin(ang)
+        rows, cols = box = _box(c, cx, cy, length / 2 + r, res)
+        px = c[cols][None, :] - cx
+        py = c[rows][:, None] - cy
+        along = np.clip(px * ux + py * uy, -length / 2, length / 2)
+        d = np.hypot(px - along * ux, py - along * uy)
+        # a cylinder lying on the ground, widened to at least one cell so it is resolved
+        rr = max(r, 0.6 * res)
+        q = 1.0 - (d / rr) ** 2
+        hh = np.where(q > 0, r + r * np.sqrt(np.clip(q, 0, 1)), 0.0).astype(np.float32)
+        _raise(bump, obstacle, box, hh, T.BRANCH)
+
+
+def _trunks(site: SiteConfig, rng: np.random.Generator) -> np.ndarray:
+    """Trunks ``(x m, y m, radius m)``, shape (K, 3): a Poisson disc-ish process (a candidate
+    closer than 1.2 m, bark to bark, to an earlier trunk is rejected)."""
+    n_trees = rng.poisson(site.tree_density * _area_ha(site))
+    trunks: list[tuple[float, float, float]] = []
+    for _ in range(n_trees * 3):
+        if len(trunks) >= n_trees:
+            break
+        x, y = rng.uniform(0, site.size_m, 2)
+        r = rng.uniform(*site.trunk_radius_m)
+        if trunks:
+            arr = np.asarray(trunks)
+            if np.min(np.hypot(arr[:, 0] - x, arr[:, 1] - y) - arr[:, 2]) < r + 1.2:
+                continue
+        trunks.append((x, y, r))
+    return np.asarray(trunks, dtype=np.float64).reshape(-1, 3)
