@@ -241,13 +241,20 @@ def _wheel_points(p: RobotParams) -> tuple[tuple[float, float], ...]:
     return ((hl, hw), (hl, -hw), (-hl, hw), (-hl, -hw))
 
 
-def _wheel_position(
-    body: _Body, cs: tuple[float, float], wheel: tuple[float, float]
-) -> tuple[float, float]:
-    """World position (m) of the base_link point ``wheel`` with heading ``cs`` = (cos, sin)."""
+def _under_wheels(
+    body: _Body, cs: tuple[float, float], wheels, ground: _Ground
+) -> tuple[list[float], list[tuple[int, int]]]:
+    """Ground height (m) and (terrain, obstacle) class under each of the base_link points
+    ``wheels`` with the heading ``cs`` = (cos yaw, sin yaw)."""
     cy, sy = cs
-    wx_b, wy_b = wheel
-    return body.x + cy * wx_b - sy * wy_b, body.y + sy * wx_b + cy * wy_b
+    x, y = body.x, body.y
+    hs, cells = [], []
+    for wx_b, wy_b in wheels:
+        px = x + cy * wx_b - sy * wy_b
+        py = y + sy * wx_b + cy * wy_b
+        hs.append(ground.height(px, py))
+        cells.append(ground.cell(px, py))
+    return hs, cells
 
 
 def _follow_terrain(body: _Body, hs: list[float], p: RobotParams, dt: float, first: bool) -> float:
@@ -444,9 +451,7 @@ def simulate_motion(
         if k % 40 == 0:
             near = world.trunks_near(body.x, body.y, 3.0)
         cs = (math.cos(body.yaw), math.sin(body.yaw))  # the heading at the start of the step
-        contacts = [_wheel_position(body, cs, w) for w in wheels]  # world (x, y) m
-        hs = [ground.height(px, py) for px, py in contacts]
-        cells = [ground.cell(px, py) for px, py in contacts]
+        hs, cells = _under_wheels(body, cs, wheels, ground)
         zdd = _follow_terrain(body, hs, p, dt, first=k == 0)
         _track_command(body, v_c, w_c, p, dt)
         gbx, gby, gbz = _gravity(body)

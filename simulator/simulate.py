@@ -235,7 +235,12 @@ class Signals:
     terrain_idx: np.ndarray
 
 
-def sample_signals(traj: Trajectory, world: World, times: dict[str, np.ndarray], rngs) -> Signals:
+def sample_signals(
+    traj: Trajectory,
+    world: World,
+    times: dict[str, np.ndarray],
+    rngs: dict[str, np.random.Generator],
+) -> Signals:
     """The IMU, wheel odometry and ground truth at their message ``times`` (noise from
     ``rngs["imu"]``, ``rngs["odom"]``)."""
     imu_q, imu_w, imu_f = imu_samples(traj, world, times["imu"], rngs["imu"])
@@ -292,7 +297,7 @@ class MessageWriter:
             stamp = f.stamp(sensor, i, t, stamp)
         return stamp
 
-    def _emit(self, sensor: str, i: int, topic: str, t: float, msg, latched=False) -> int:
+    def _emit(self, sensor: str, i: int, topic: str, t: float, msg, latched: bool = False) -> int:
         data = self.writer.serialize(topic, msg)
         for f in self.faults:
             data = f.serialized(sensor, i, data)

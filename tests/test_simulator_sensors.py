@@ -10,7 +10,7 @@ from forestdata.simulator import lidar as L
 from forestdata.simulator import raycast
 from forestdata.simulator import terrain as T
 from forestdata.simulator.camera import CameraSettings, pixel_rays, render
-from forestdata.simulator.faults import Window, fault_list
+from forestdata.simulator.faults import Fault, Window, fault_list
 from forestdata.simulator.rig import CAMERA, VELODYNE, sensor_pose
 from forestdata.simulator.robot import CommandSource, simulate_motion
 from forestdata.simulator.simulate import (
@@ -304,6 +304,34 @@ def test_faults_dropout_truncation_and_corruption(tmp_path):
         with AnyReader([tpath]) as reader:
             for _ in reader.messages():
                 pass
+
+
+def test_a_new_fault_is_one_small_class(tmp_path):
+    """A fault defined outside the simulator acts through its hooks alone: here the wheel
+    odometry silenced from 0.5 s and the IMU's headers stamped 1.25 s late."""
+
+    class LateImuNoOdom(Fault):
+        def drops(self, sensor: str, t: float) -> bool:
+            return sensor == "odom" and t >= 0.5
+
+        def stamp(self, sensor: str, i: int, t: float, stamp: float) -> float:
+            return stamp + 1.25 if sensor == "imu" else stamp
+
+    settings = SimSettings(
+        lidar=L.LidarSettings(column_step=12), write_camera=False, faults=[LateImuNoOdom()]
+    )
+    (path,) = simulate_site(
+        tmp_path / "f", "maple-grove", n=1, minutes=1.0 / 60, seed=0, settings=settings
+    )
+    with AnyReader([path]) as reader:
+        counts = {k: v.msgcount for k, v in reader.topics.items()}
+        late = []
+        for conn, log_ns, raw in reader.messages():
+            if conn.topic == "/imu/data":
+                stamp = reader.deserialize(raw, conn.msgtype).header.stamp
+                late.append(stamp.sec + stamp.nanosec * 1e-9 - log_ns * 1e-9)
+    assert counts["/husky_velocity_controller/odom"] == 25  # 50 Hz from 0.007 s, before 0.5 s
+    assert counts["/imu/data"] == 100 and np.allclose(late, 1.25, atol=1e-6)
 
 
 def test_kiss_icp_on_the_lidar_tracks_the_true_trajectory(maple):
