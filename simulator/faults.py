@@ -198,7 +198,7 @@ class Corrupt(Fault):
 class AbsurdStamp(Fault):
     """One lidar scan (header and packet stamps) and one IMU message stamped
     ``ABSURD_OFFSET`` s ahead, the messages before and after them on the clock: a few messages
-    after the ``Corrupt`` ones (``scan``, ``imu``: their indices, set by ``plan``)."""
+    after the ``Corrupt`` ones (``scan``, ``imu_index``: their indices, set by ``plan``)."""
 
     scan: int = -1
     imu_index: int = -1
