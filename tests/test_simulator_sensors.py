@@ -10,12 +10,11 @@ from forestdata.simulator import lidar as L
 from forestdata.simulator import raycast
 from forestdata.simulator import terrain as T
 from forestdata.simulator.camera import CameraSettings, pixel_rays, render
+from forestdata.simulator.faults import Fault, Window, fault_list
 from forestdata.simulator.rig import CAMERA, VELODYNE, sensor_pose
 from forestdata.simulator.robot import CommandSource, simulate_motion
 from forestdata.simulator.simulate import (
-    Faults,
     SimSettings,
-    Window,
     simulate_drive,
     simulate_site,
     simulate_trajectory,
@@ -263,7 +262,7 @@ def test_split_bags_and_determinism(tmp_path):
 
 
 def test_faults_dropout_truncation_and_corruption(tmp_path):
-    faults = Faults(
+    faults = fault_list(
         dropouts={"camera": [Window(0.5, 1.5)], "lidar": [Window(1.0, 1.3)]},
         night=[Window(1.6, 1.8)],
         blackout=[Window(1.8, 2.0)],
@@ -297,7 +296,7 @@ def test_faults_dropout_truncation_and_corruption(tmp_path):
         counts = {k: v.msgcount for k, v in reader.topics.items()}
     assert bad_lidar == 1 and bad_jpeg == 1
     assert counts["/velodyne_packets"] == 19 - 3
-    truncated = SimSettings(lidar=L.LidarSettings(column_step=8), faults=Faults(truncate=True))
+    truncated = SimSettings(lidar=L.LidarSettings(column_step=8), faults=fault_list(truncate=True))
     (tpath,) = simulate_site(
         tmp_path / "t", "maple-grove", n=1, minutes=1.0 / 60, seed=0, settings=truncated
     )
@@ -305,6 +304,34 @@ def test_faults_dropout_truncation_and_corruption(tmp_path):
         with AnyReader([tpath]) as reader:
             for _ in reader.messages():
                 pass
+
+
+def test_a_new_fault_is_one_small_class(tmp_path):
+    """A fault defined outside the simulator acts through its hooks alone: here the wheel
+    odometry silenced from 0.5 s and the IMU's headers stamped 1.25 s late."""
+
+    class LateImuNoOdom(Fault):
+        def drops(self, sensor: str, t: float) -> bool:
+            return sensor == "odom" and t >= 0.5
+
+        def stamp(self, sensor: str, i: int, t: float, stamp: float) -> float:
+            return stamp + 1.25 if sensor == "imu" else stamp
+
+    settings = SimSettings(
+        lidar=L.LidarSettings(column_step=12), write_camera=False, faults=[LateImuNoOdom()]
+    )
+    (path,) = simulate_site(
+        tmp_path / "f", "maple-grove", n=1, minutes=1.0 / 60, seed=0, settings=settings
+    )
+    with AnyReader([path]) as reader:
+        counts = {k: v.msgcount for k, v in reader.topics.items()}
+        late = []
+        for conn, log_ns, raw in reader.messages():
+            if conn.topic == "/imu/data":
+                stamp = reader.deserialize(raw, conn.msgtype).header.stamp
+                late.append(stamp.sec + stamp.nanosec * 1e-9 - log_ns * 1e-9)
+    assert counts["/husky_velocity_controller/odom"] == 25  # 50 Hz from 0.007 s, before 0.5 s
+    assert counts["/imu/data"] == 100 and np.allclose(late, 1.25, atol=1e-6)
 
 
 def test_kiss_icp_on_the_lidar_tracks_the_true_trajectory(maple):
