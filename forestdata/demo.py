@@ -46,7 +46,8 @@ def run_demo(
     from forestdata.conversion.convert import convert
     from forestdata.conversion.pipeline import Options
     from forestdata.info import summarize
-    from forestdata.models.evaluate import collect, results_markdown, run_folds
+    from forestdata.models.folds import run_folds
+    from forestdata.models.report import collect, results_markdown
     from forestdata.simulator import simulate_site
 
     out = Path(out)

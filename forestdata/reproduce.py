@@ -250,12 +250,14 @@ def run_study(
     out: Path, study: Study, scale: Scale, jobs: int, timings: Timings, progress: bool
 ) -> dict[str, Any]:
     """Simulate, convert and evaluate one study under ``out/<study.name>``; the collected
-    results (``models.evaluate.collect``)."""
+    results (``models.report.collect``)."""
     from forestdata.conversion.convert import convert
     from forestdata.conversion.pipeline import Options
     from forestdata.loader import load_episodes
     from forestdata.models.config import CONDITIONS
-    from forestdata.models.evaluate import HORIZONS, collect, fold_trajectories, run_folds
+    from forestdata.models.folds import fold_trajectories, run_folds
+    from forestdata.models.metrics import HORIZONS
+    from forestdata.models.report import collect
 
     work = out / study.name
     dataset, results = work / "dataset", work / "eval"

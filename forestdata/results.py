@@ -228,8 +228,8 @@ def _model_figures(work: Path, figures: Path) -> list[str]:
     ``mrssm-newelbo`` on its held-out trajectory."""
     from forestdata.loader import load_episodes
     from forestdata.models.data import episode_window
-    from forestdata.models.evaluate import plot_decoded_images, plot_velocity_predictions
     from forestdata.models.predictor import is_model_folder, load_model
+    from forestdata.models.report import plot_decoded_images, plot_velocity_predictions
 
     folders = sorted((work / "eval" / "folds").glob("0-*/mrssm-newelbo"))
     if not folders or not is_model_folder(folders[0]):

@@ -1,20 +1,31 @@
 """Non-learned velocity predictors: ``control`` and ``constant-velocity``.
 
-Every predictor of the zoo answers ``predict_episode(window, condition, starts, horizon)``:
-from an episode-long window (the loader's layout, ``(N, ...)`` tensors) and start frames
-``t``, the velocity features of frames ``t+1 .. t+H`` — linear ``(S, H, 3)`` m/s in the base
-frame and relative rotation quaternions ``(S, H, 4)`` — using only the observations of the
-``condition``'s modalities up to ``t`` and the actions ``a_t .. a_{t+H-1}``.
+Like every predictor of the zoo (``models/protocol.py``), they answer
+``predict_episode(window, condition, starts, horizon)``: from an episode-long window (the
+loader's layout, ``(N, ...)`` tensors) and start frames ``t``, the velocity features of frames
+``t+1 .. t+H`` — linear ``(S, H, 3)`` m/s in the base frame and relative rotation quaternions
+``(S, H, 4)`` — using only the observations of the ``condition``'s modalities up to ``t`` and
+the actions ``a_t .. a_{t+H-1}``.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 from forestdata.models.config import MODALITY_NAMES
 from forestdata.models.distributions import yaw_quaternion
+from forestdata.models.protocol import Predictor, TrainOptions
 
+from forestdata.errors import InputError
 from forestdata.schema import DT
+
+if TYPE_CHECKING:
+    from forestdata.models.zoo import ZooEntry
+
+    from forestdata.loader import ForestDataset
 
 
 def action_windows(actions: torch.Tensor, starts: np.ndarray, horizon: int) -> torch.Tensor:
@@ -33,11 +44,28 @@ def control_velocities(actions: torch.Tensor, dt: float = DT) -> tuple[torch.Ten
     return lin, yaw_quaternion(actions[..., 1] * dt)
 
 
-class ControlBaseline:
+class Baseline(Predictor):
+    """A predictor with nothing to fit: no folder, and the same object under every fold."""
+
+    learned = False
+
+    @classmethod
+    def train_folder(
+        cls, entry: ZooEntry, data: str | Path | ForestDataset, out: Path, options: TrainOptions
+    ) -> Path:
+        raise InputError(
+            f"{entry.name!r} is a baseline with nothing to train; evaluate it directly"
+        )
+
+    @classmethod
+    def load_folder(cls, folder: str | Path | None = None, device: str = "auto") -> Baseline:
+        return cls()
+
+
+class ControlBaseline(Baseline):
     """``control``: the robot is always at its commanded velocity (the action integrated)."""
 
     name = "control"
-    required: tuple[str, ...] = ()
     ablation = False  # reads no observation: the same under every condition
 
     def predict_episode(
@@ -46,7 +74,7 @@ class ControlBaseline:
         return control_velocities(action_windows(window["action"].float(), starts, horizon))
 
 
-class ConstantVelocityBaseline:
+class ConstantVelocityBaseline(Baseline):
     """``constant-velocity``: the last measured linear and angular velocity, held for H steps.
 
     "Last measured" is the latest frame ``<= t`` where both velocity features are available

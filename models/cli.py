@@ -82,66 +82,94 @@ def eval(  # noqa: A001 - the command's name
     quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
 ) -> None:
     """Evaluate zoo models with the paper's protocol (pose error at 1 s / 3 s)."""
-    from forestdata.models import evaluate as ev
-    from forestdata.models.config import parse_overrides
+    from forestdata.models.config import CONDITIONS, parse_overrides
+    from forestdata.models.metrics import HORIZONS
 
-    conditions = _pick(ev.CONDITIONS, condition, "condition")
-    horizons = _pick(ev.HORIZONS, horizon, "horizon")
+    conditions = _pick(CONDITIONS, condition, "condition")
+    horizons = _pick(HORIZONS, horizon, "horizon")
     if loo or collect:
-        if not collect or fold is not None:
-            from forestdata.loader import load_episodes
-
-            _, trajs = ev.fold_trajectories(load_episodes(data), site)
-            folds = [fold] if fold is not None else list(range(len(trajs)))
-            paths = ev.run_folds(
-                model,
-                data,
-                out,
-                folds,
-                jobs=jobs,
-                site=site,
-                preset=preset,
-                steps=steps,
-                overrides=parse_overrides(set_),
-                conditions=conditions,
-                horizons=horizons,
-                stride=stride,
-                progress=not quiet,
-            )
-            if jobs <= 1:
-                for k, path in zip(folds, paths, strict=True):
-                    typer.echo(f"fold {k}: {path}")
-            if fold is not None and not collect:
-                return
-        results = ev.collect(out)
-        typer.echo((Path(out) / "results.md").read_text())
-        typer.echo(f"results: {Path(out) / 'results.json'}")
-        del results
+        protocol = dict(conditions=conditions, horizons=horizons, stride=stride)
+        training = dict(preset=preset, steps=steps, overrides=parse_overrides(set_))
+        _eval_folds(model, data, out, fold, collect, site, jobs, quiet, protocol, training)
         return
     if len(model) != 1:
         raise typer.BadParameter("without --loo, evaluate one --model (with --checkpoint)")
+    _eval_checkpoint(model[0], data, out, checkpoint, trajectory, conditions, horizons, stride)
+
+
+def _eval_folds(
+    models: list[str],
+    data: Path,
+    out: Path,
+    fold: int | None,
+    collect: bool,
+    site: str | None,
+    jobs: int,
+    quiet: bool,
+    protocol: dict,
+    training: dict,
+) -> None:
+    """``eval --loo`` (every fold, then ``--collect``), ``--fold K`` (that fold only, unless
+    ``--collect`` too) or ``--collect`` alone (merge the fold files in ``out``)."""
+    from forestdata.models.folds import fold_trajectories, run_folds
+    from forestdata.models.report import collect as collect_folds
+
+    if not collect or fold is not None:
+        from forestdata.loader import load_episodes
+
+        _, trajs = fold_trajectories(load_episodes(data), site)
+        folds = [fold] if fold is not None else list(range(len(trajs)))
+        paths = run_folds(
+            models, data, out, folds, jobs=jobs, site=site, progress=not quiet,
+            **training, **protocol,
+        )  # fmt: skip
+        if jobs <= 1:
+            for k, path in zip(folds, paths, strict=True):
+                typer.echo(f"fold {k}: {path}")
+        if fold is not None and not collect:
+            return
+    collect_folds(out)
+    typer.echo((Path(out) / "results.md").read_text())
+    typer.echo(f"results: {Path(out) / 'results.json'}")
+
+
+def _eval_checkpoint(
+    name: str,
+    data: Path,
+    out: Path,
+    checkpoint: Path | None,
+    trajectory: list[str] | None,
+    conditions: dict,
+    horizons: dict,
+    stride: int,
+) -> None:
+    """``eval`` without ``--loo``: one entry (a learned one from ``checkpoint``) on the
+    ``trajectory`` episodes; writes ``<name>.json``, ``<name>.md``, ``velocity_<name>.png``
+    and the table into a local checkpoint's model card."""
+    from forestdata.models.data import episode_window
+    from forestdata.models.evaluate import evaluate_predictor, get_predictor
+    from forestdata.models.report import plot_velocity_predictions, summary_markdown
+    from forestdata.models.zoo import get_entry
+
     from forestdata.loader import load_episodes
 
     ds = load_episodes(data)
     episodes = ds.select(trajectories=trajectory or None)
-    predictor = ev.get_predictor(model[0], checkpoint)
-    res = ev.evaluate_predictor(predictor, ds, episodes, conditions, horizons, stride)
+    predictor = get_predictor(name, checkpoint)
+    res = evaluate_predictor(predictor, ds, episodes, conditions, horizons, stride)
     out.mkdir(parents=True, exist_ok=True)
     summary = {
         c: {h: {k: v for k, v in r.items() if k != "pose_error"} for h, r in hs.items()}
         for c, hs in res.items()
     }
-    (out / f"{model[0]}.json").write_text(json.dumps({"summary": summary, "errors": res}))
-    table = ev.summary_markdown(model[0], summary)
-    (out / f"{model[0]}.md").write_text(table)
+    (out / f"{name}.json").write_text(json.dumps({"summary": summary, "errors": res}))
+    table = summary_markdown(name, summary)
+    (out / f"{name}.md").write_text(table)
     if episodes:
-        ev.plot_velocity_predictions(
-            predictor, ev.episode_window(ds, episodes[0]), out / f"velocity_{model[0]}.png"
-        )
-    if checkpoint is not None and checkpoint.is_dir() and getattr(predictor, "folder", None):
-        from forestdata.models.train import write_model_card
-
-        write_model_card(checkpoint, results=table)
+        window = episode_window(ds, episodes[0])
+        plot_velocity_predictions(predictor, window, out / f"velocity_{name}.png")
+    if checkpoint is not None and checkpoint.is_dir():
+        get_entry(name).model.write_results(checkpoint, table)
     typer.echo(table)
 
 

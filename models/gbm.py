@@ -49,16 +49,16 @@ One fit with every present modality: no ablation (evaluated under ``all`` only).
 
 from __future__ import annotations
 
-import json
 import pickle
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import torch
 from forestdata.models.config import MODALITY_NAMES
 from forestdata.models.data import episode_window
+from forestdata.models.fitted import FittedModel
 from forestdata.models.ridge import (
     RidgeModel,
     command_plus_residual,
@@ -67,7 +67,6 @@ from forestdata.models.ridge import (
     rates,
     targets,
     training_starts,
-    write_atomically,
 )
 
 from forestdata.errors import InputError
@@ -162,18 +161,19 @@ def truth_features(window: dict, starts: np.ndarray, horizon: int, classes: int)
     return np.concatenate([*cols, lin, yaw_rate[:, None]], 1)
 
 
-class GBMModel:
-    """The ``gbm`` / ``gbm-truth`` zoo entries: command + boosted residual (module docstring)."""
+class GBMModel(FittedModel):
+    """The ``gbm`` / ``gbm-truth`` zoo entries: command + boosted residual (module docstring).
+    ``fits``: per horizon the residual basis and its regressors; ``base``: the ridge fit whose
+    residual the trees correct (``None`` with ``base = "none"``)."""
 
-    required: tuple[str, ...] = ()
     ablation = False  # one fit with every present modality: evaluated under ``all`` only
+    stem, fits_suffix = "gbm", ".pkl"
 
     def __init__(self, fits: dict, meta: dict, base: RidgeModel | None):
-        self.fits, self.meta, self.base = fits, meta, base
+        super().__init__(fits, meta)
+        self.base = base
         self.settings = GBMSettings.from_dict(meta["settings"])
         self.name = meta["name"]
-        self.modalities: tuple[str, ...] = tuple(meta["modalities"])
-        self.horizons: tuple[int, ...] = tuple(meta["horizons"])
 
     def window_extras(self, ds, episode: int) -> dict[str, torch.Tensor]:
         """What this predictor reads beyond ``episode_window``: the truth for ``gbm-truth``."""
@@ -305,24 +305,20 @@ class GBMModel:
         return command_plus_residual(window, starts, horizon, res)
 
     def save(self, folder: Path) -> Path:
-        """Write ``folder/gbm.pkl`` and ``folder/gbm.json`` (and the base's files), atomically."""
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
+        """Write the base's files, then ``folder/gbm.pkl`` and ``folder/gbm.json``, atomically."""
         if self.base is not None:
             self.base.save(folder)
-        path = folder / "gbm.pkl"
-        fits, meta = pickle.dumps(self.fits), json.dumps(self.meta, indent=1).encode()
-        write_atomically(path, lambda fh: fh.write(fits))
-        write_atomically(folder / "gbm.json", lambda fh: fh.write(meta))
-        return path
+        return super().save(folder)
+
+    def write_fits(self, fh: IO[bytes]) -> None:
+        """``gbm.pkl``: the fits, pickled (load only model folders you made)."""
+        fh.write(pickle.dumps(self.fits))
 
     @classmethod
-    def load(cls, folder: Path) -> GBMModel:
-        """The model saved in ``folder`` by ``save``."""
-        folder = Path(folder)
-        if not (folder / "gbm.pkl").is_file() or not (folder / "gbm.json").is_file():
-            raise FileNotFoundError(f"{folder}: no gbm model (gbm.pkl / gbm.json missing)")
-        meta = json.loads((folder / "gbm.json").read_text())
+    def read_fits(cls, path: Path) -> dict:
+        return {int(h): f for h, f in pickle.loads(path.read_bytes()).items()}
+
+    @classmethod
+    def from_saved(cls, folder: Path, fits: dict, meta: dict[str, Any]) -> GBMModel:
         base = RidgeModel.load(folder) if meta["settings"]["base"] == "ridge" else None
-        fits = {int(h): f for h, f in pickle.loads((folder / "gbm.pkl").read_bytes()).items()}
         return cls(fits, meta, base)

@@ -24,7 +24,7 @@ import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -32,6 +32,7 @@ from forestdata.models.baselines import action_windows
 from forestdata.models.config import Config
 from forestdata.models.data import ModelInputs, Normalizer, collate, prepare_inputs
 from forestdata.models.distributions import integrate_poses, quaternion_normalize
+from forestdata.models.protocol import META_FILE, Predictor, TrainOptions
 from forestdata.models.rssm import MRSSM, Filtered
 from huggingface_hub import ModelHubMixin
 
@@ -39,13 +40,17 @@ from forestdata import hub
 from forestdata.errors import InputError
 from forestdata.schema import DT
 
+if TYPE_CHECKING:
+    from forestdata.models.zoo import ZooEntry
+
+    from forestdata.loader import ForestDataset
+
 CONFIG_FILE = "config.json"
 STATS_FILE = "normalization.json"
 WEIGHTS_FILE = "model.safetensors"
 #: The weights as a torch state dict, the folder format before safetensors: still written by
 #: ``forestdata train`` beside ``model.safetensors`` and read when that is missing; not published.
 LEGACY_WEIGHTS_FILE = "model.pt"
-META_FILE = "meta.json"
 CARD_FILE = "README.md"
 #: Files of a trained folder that ``save_pretrained`` / ``push_to_hub`` copy as they are.
 PUBLISHED_FILES = (META_FILE, CARD_FILE, "curves.csv", "curves.png")
@@ -90,12 +95,14 @@ def load_weights(model: MRSSM, folder: Path, device: torch.device) -> None:
 
 class DynamicsModel(
     ModelHubMixin,
+    Predictor,
     library_name=LIBRARY_NAME,
     license=MODEL_LICENSE,
     pipeline_tag=PIPELINE_TAG,
     tags=list(HUB_TAGS),
 ):
-    """A trained RSSM / MRSSM with its normalisation, ready for filtering and prediction.
+    """A trained RSSM / MRSSM with its normalisation, ready for filtering and prediction: the
+    zoo's ``Predictor`` of every ``MRSSM`` entry (trained by ``train.train_rssm``).
 
     ``folder``: the trained folder it was loaded from, whose card, meta and curves
     ``save_pretrained`` publishes with it."""
@@ -237,6 +244,44 @@ class DynamicsModel(
             lins.append(out["linear_velocity"].cpu())
             rots.append(out["angular_velocity"].cpu())
         return torch.cat(lins), torch.cat(rots)
+
+    # -- the zoo protocol (class side) --------------------------------------------------------
+    @classmethod
+    def train_folder(
+        cls, entry: ZooEntry, data: str | Path | ForestDataset, out: Path, options: TrainOptions
+    ) -> Path:
+        """Train ``entry``'s ``MRSSM`` (``train.train_rssm``: checkpoints, resume, curves, card)."""
+        from forestdata.models.train import train_rssm
+
+        return train_rssm(entry, data, out, options)
+
+    @classmethod
+    def load_folder(cls, folder: str | Path | None, device: str = "auto") -> DynamicsModel:
+        """A trained folder, or a hub repo id (``load_model``)."""
+        if folder is None:
+            raise FileNotFoundError("an RSSM entry needs its trained folder")
+        return load_model(folder, device)
+
+    @classmethod
+    def is_trained(cls, folder: Path, steps: int | None = None) -> bool:
+        """A finished run (``meta.json``) with at least ``steps`` steps when given."""
+        meta = Path(folder) / META_FILE
+        return meta.is_file() and (
+            steps is None or json.loads(meta.read_text())["steps_done"] >= steps
+        )
+
+    @classmethod
+    def training_cost(cls, settings: dict[str, Any]) -> int:
+        """The objectives with a sub-sampled filter (``mvae``, ``newelbo``: two filters a batch,
+        about 0.6 s a step on one core with the study preset) above a single filter (0.4 s)."""
+        return 2 if settings.get("model.objective") in ("mvae", "newelbo") else 1
+
+    @classmethod
+    def write_results(cls, folder: Path, markdown: str) -> None:
+        """Into the results section of the folder's model card (``train.write_model_card``)."""
+        from forestdata.models.train import write_model_card
+
+        write_model_card(folder, results=markdown)
 
     # -- loading and saving ------------------------------------------------------------------
     @classmethod

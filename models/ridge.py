@@ -36,15 +36,15 @@ residual (``command_plus_residual``) are shared with the nonlinear ``gbm`` (``mo
 
 from __future__ import annotations
 
-import json
-import os
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 import torch
 from forestdata.models.config import CONDITIONS, MODALITY_NAMES
 from forestdata.models.data import episode_window
 from forestdata.models.distributions import yaw_quaternion
+from forestdata.models.fitted import FittedModel
 
 from forestdata.errors import InputError
 from forestdata.schema import DT
@@ -254,26 +254,13 @@ def _subset_key(horizon: int, subset: frozenset) -> str:
     return f"h{horizon}:" + ("+".join(m for m in MODALITY_NAMES if m in subset) or "commands")
 
 
-def write_atomically(target: Path, write) -> None:
-    """Write ``target`` through ``write(fh)`` on a binary file beside it, then rename it into
-    place: an interrupted save leaves the old file or none, never half of one."""
-    tmp = target.with_suffix(target.suffix + ".tmp")
-    with open(tmp, "wb") as fh:
-        write(fh)
-    os.replace(tmp, target)
-
-
-class RidgeModel:
-    """The ``ridge`` zoo baseline: command + linear residual (see the module docstring)."""
+class RidgeModel(FittedModel):
+    """The ``ridge`` zoo baseline: command + linear residual (see the module docstring).
+    ``fits``: per ``_subset_key`` the standardisation and weights of one regression."""
 
     name = "ridge"
-    required: tuple[str, ...] = ()
     ablation = True
-
-    def __init__(self, fits: dict[str, dict[str, np.ndarray]], meta: dict):
-        self.fits, self.meta = fits, meta
-        self.modalities: tuple[str, ...] = tuple(meta["modalities"])
-        self.horizons: tuple[int, ...] = tuple(meta["horizons"])
+    stem, fits_suffix = "ridge", ".npz"
 
     @classmethod
     def fit(
@@ -358,27 +345,15 @@ class RidgeModel:
         x = design_matrix(window, starts, horizon, groups_for(sub))
         return f["bias"] + ((x - f["mean"]) / f["std"]) @ f["weight"]
 
-    def save(self, folder: Path) -> Path:
-        """Write ``folder/ridge.npz`` (the fits) and ``folder/ridge.json``, each atomically."""
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        arrays = {f"{k}/{p}": v for k, fit in self.fits.items() for p, v in fit.items()}
-        path = folder / "ridge.npz"
-        write_atomically(path, lambda fh: np.savez(fh, **arrays))
-        meta = json.dumps(self.meta, indent=1).encode()
-        write_atomically(folder / "ridge.json", lambda fh: fh.write(meta))
-        return path
+    def write_fits(self, fh: IO[bytes]) -> None:
+        """``ridge.npz``: one array per ``<subset key>/<part>``."""
+        np.savez(fh, **{f"{k}/{p}": v for k, fit in self.fits.items() for p, v in fit.items()})
 
     @classmethod
-    def load(cls, folder: Path) -> RidgeModel:
-        """The model saved in ``folder`` by ``save``."""
-        folder = Path(folder)
-        if not (folder / "ridge.npz").is_file() or not (folder / "ridge.json").is_file():
-            raise FileNotFoundError(f"{folder}: no ridge model (ridge.npz / ridge.json missing)")
-        meta = json.loads((folder / "ridge.json").read_text())
+    def read_fits(cls, path: Path) -> dict[str, dict[str, np.ndarray]]:
         fits: dict[str, dict[str, np.ndarray]] = {}
-        with np.load(folder / "ridge.npz") as z:
+        with np.load(path) as z:
             for name in z.files:
                 key, part = name.rsplit("/", 1)
                 fits.setdefault(key, {})[part] = z[name]
-        return cls(fits, meta)
+        return fits

@@ -20,9 +20,9 @@ import math
 import platform
 import re
 import time
-from datetime import UTC, datetime
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -34,6 +34,7 @@ from forestdata.models.data import (
     pool_arrays,
     prepare_inputs,
 )
+from forestdata.models.fitting import data_meta, loaded_dataset, training_episodes
 from forestdata.models.objectives import compute_losses
 from forestdata.models.predictor import (
     CARD_FILE,
@@ -48,13 +49,17 @@ from forestdata.models.predictor import (
     pick_device,
     save_weights,
 )
+from forestdata.models.protocol import TrainOptions
 from forestdata.models.rssm import MRSSM
-from forestdata.models.zoo import REGRESSION_KINDS, get_entry, regression_class
+from forestdata.models.zoo import get_entry
 
 from forestdata.card import template
 from forestdata.errors import InputError
 from forestdata.hub import is_local_id
-from forestdata.loader import ForestDataset, WindowDataset, load_episodes
+from forestdata.loader import ForestDataset, WindowDataset
+
+if TYPE_CHECKING:
+    from forestdata.models.zoo import ZooEntry
 
 CHECKPOINT_FILE = "checkpoint.pt"
 CURVES_CSV = "curves.csv"
@@ -129,7 +134,7 @@ def plot_curves(out: Path, rows: list[dict]) -> None:
 
 
 def _card_metrics(results: str) -> list[tuple[str, str, float]]:
-    """``(condition, horizon, median m)`` of the rows of ``evaluate.summary_markdown`` tables
+    """``(condition, horizon, median m)`` of the rows of ``report.summary_markdown`` tables
     in a card's results section."""
     rows = re.findall(r"^\| ([\w-]+) \| (\d+s) \| ([\d.]+|nan) \|", results, flags=re.M)
     return [(c, h, float(v)) for c, h, v in rows if v != "nan"]
@@ -277,62 +282,6 @@ def heldout_openloop_errors(
     return out
 
 
-def _data_meta(
-    model_name: str,
-    ds: ForestDataset,
-    episodes: list[int],
-    sites: list[str] | None,
-    exclude_trajectories: list[str] | None,
-) -> dict[str, Any]:
-    """The part of ``meta.json`` that says what a model was fitted on."""
-    return {
-        "model": model_name,
-        "description": get_entry(model_name).description,
-        "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "data_root": str(Path(ds.root).resolve()),
-        "dataset": ds.repo_id,
-        "license": MODEL_LICENSE,
-        "sites": sorted({ds.episodes[e]["site"] for e in episodes}),
-        "site_filter": sites,
-        "train_trajectories": [ds.episodes[e]["trajectory"] for e in episodes],
-        "excluded_trajectories": list(exclude_trajectories or []),
-        "train_frames": int(sum(len(ds.arrays(e)["action"]) for e in episodes)),
-    }
-
-
-def _loaded(data: str | Path | ForestDataset) -> ForestDataset:
-    """``data`` itself when already loaded (its arrays are reused), else the dataset at it."""
-    return data if isinstance(data, ForestDataset) else load_episodes(data)
-
-
-def fit_ridge(
-    model_name: str,
-    data_root: str | Path | ForestDataset,
-    out_dir: str | Path,
-    exclude_trajectories: list[str] | None = None,
-    sites: list[str] | None = None,
-) -> Path:
-    """Fit a regression entry (``ridge``, ``gbm``: ``REGRESSION_KINDS``) on the selected
-    episodes of ``data_root`` (a dataset root, or a loaded ``ForestDataset``); write ``out_dir``
-    with its fit and ``meta.json`` (written last: its presence marks a finished fit)."""
-    entry = get_entry(model_name)
-    ds, out = _loaded(data_root), Path(out_dir)
-    episodes = ds.select(sites=sites, exclude_trajectories=exclude_trajectories)
-    if not episodes:
-        raise InputError(f"{ds.root}: no training episodes left after the selection")
-    t0 = time.perf_counter()
-    model = regression_class(entry.kind).fit(ds, episodes, **entry.settings)
-    out.mkdir(parents=True, exist_ok=True)
-    model.save(out)
-    meta = {
-        **_data_meta(model_name, ds, episodes, sites, exclude_trajectories),
-        "steps_done": 0,
-        "wall_time_s": time.perf_counter() - t0,
-    }
-    (out / META_FILE).write_text(json.dumps(meta, indent=1))
-    return out
-
-
 def learning_rate(tc: TrainConfig, step: int) -> float:
     """The learning rate of gradient step ``step`` (0-based) under ``tc.lr_schedule``."""
     if tc.lr_schedule == "constant":
@@ -359,46 +308,199 @@ def train(
     progress: bool = True,
 ) -> Path:
     """Train zoo entry ``model_name`` on the episodes of ``data_root`` (minus the excluded
-    trajectories; only ``sites`` when given) and write the model folder ``out_dir``.
+    trajectories; only ``sites`` when given) and write the model folder ``out_dir``, through
+    the entry's ``Predictor.train_folder`` (an ``MRSSM`` entry: ``train_rssm``).
 
     ``data_root``: a dataset root, or a ``ForestDataset`` already loaded (``load_episodes``):
     its preloaded arrays are used as they are, so that callers training several models on one
-    dataset (``evaluate.run_fold``) read and decode it once."""
+    dataset (``folds.run_fold``) read and decode it once."""
     entry = get_entry(model_name)
-    if not entry.learned:
-        raise InputError(
-            f"{model_name!r} is a baseline with nothing to train; evaluate it directly"
-        )
-    if entry.kind in REGRESSION_KINDS:
-        return fit_ridge(model_name, data_root, out_dir, exclude_trajectories, sites)
-    out = Path(out_dir)
-    ckpt_path = out / CHECKPOINT_FILE
-    if resume and ckpt_path.is_file():
-        cfg = Config.from_dict(json.loads((out / CONFIG_FILE).read_text()))
-        if steps is not None:
-            cfg.train.steps = steps
-        # meta.json is written when a run ends; a run interrupted after a checkpoint resumes
-        # with the selection it is given (its elapsed time is the checkpoint's last row)
-        meta_path = out / META_FILE
-        old_meta = json.loads(meta_path.read_text()) if meta_path.is_file() else None
-        if old_meta is None:
-            old_meta = {
-                "excluded_trajectories": list(exclude_trajectories or []),
-                "site_filter": sites,
-                "preset": preset,
-                "wall_time_s": None,
+    options = TrainOptions(
+        preset=preset,
+        exclude_trajectories=exclude_trajectories,
+        sites=sites,
+        steps=steps,
+        resume=resume,
+        config_file=config_file,
+        overrides=overrides,
+        progress=progress,
+    )
+    return entry.model.train_folder(entry, data_root, Path(out_dir), options)
+
+
+def _run_config(
+    entry: ZooEntry, out: Path, options: TrainOptions
+) -> tuple[Config, dict[str, Any] | None, TrainOptions]:
+    """The run's config, the earlier run's meta (``None`` for a new run) and the options, whose
+    episode selection a resumed run takes from its earlier run.
+
+    A new run: the preset, the entry's settings, the config file and the overrides. A resumed
+    run (``options.resume`` and a checkpoint in ``out``): the folder's config. meta.json is
+    written when a run ends; a run interrupted after a checkpoint resumes with the selection
+    it is given (its elapsed time is then the checkpoint's last row)."""
+    if not (options.resume and (out / CHECKPOINT_FILE).is_file()):
+        cfg = make_config(options.preset, entry.settings, options.config_file, options.overrides)
+        if options.steps is not None:
+            cfg.train.steps = options.steps
+        return cfg, None, options
+    cfg = Config.from_dict(json.loads((out / CONFIG_FILE).read_text()))
+    if options.steps is not None:
+        cfg.train.steps = options.steps
+    meta_path = out / META_FILE
+    old_meta = json.loads(meta_path.read_text()) if meta_path.is_file() else None
+    if old_meta is None:
+        old_meta = {
+            "excluded_trajectories": list(options.exclude_trajectories or []),
+            "site_filter": options.sites,
+            "preset": options.preset,
+            "wall_time_s": None,
+        }
+    selection = replace(
+        options,
+        exclude_trajectories=old_meta["excluded_trajectories"],
+        sites=old_meta["site_filter"],
+    )
+    return cfg, old_meta, selection
+
+
+@dataclass
+class _Run:
+    """One training run's state: the model, its optimiser, the batch generator (numpy, seeded
+    by ``train.seed``), the step count and the logged rows."""
+
+    cfg: Config
+    normalizer: Normalizer
+    device: torch.device
+    model: MRSSM
+    opt: torch.optim.Optimizer
+    rng: np.random.Generator
+    step: int = 0
+    rows: list[dict] = field(default_factory=list)
+
+
+def _start_run(
+    cfg: Config, normalizer: Normalizer, device: torch.device, out: Path, old_meta: dict | None
+) -> _Run:
+    """A new model seeded by ``train.seed``, or, resuming (``old_meta``), the checkpoint's
+    weights, optimiser, step, rows and RNG states."""
+    tc = cfg.train
+    torch.manual_seed(tc.seed)
+    rng = np.random.default_rng(tc.seed)
+    model = MRSSM(cfg.model)
+    qs = normalizer.stats["angular_velocity"]
+    model.set_quaternion_statistics(torch.as_tensor(qs["mean"]), torch.as_tensor(qs["std"]))
+    model.to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=tc.lr, eps=tc.adam_eps)
+    run = _Run(cfg, normalizer, device, model, opt, rng)
+    if old_meta is not None:
+        ck = torch.load(out / CHECKPOINT_FILE, map_location=device, weights_only=False)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        run.step, run.rows = ck["step"], ck["curves"]
+        if old_meta["wall_time_s"] is None:
+            old_meta["wall_time_s"] = run.rows[-1]["time_s"] if run.rows else 0.0
+        rng.bit_generator.state = ck["numpy_rng"]
+        torch.set_rng_state(ck["torch_rng"])
+        if ck["cuda_rng"] is not None and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(ck["cuda_rng"])
+    return run
+
+
+def _diagnostic_inputs(run: _Run, heldout: WindowDataset | None) -> ModelInputs | None:
+    """``DIAG_WINDOWS`` held-out windows (a fixed pick, seeded by ``train.seed + 1``)."""
+    if heldout is None or not len(heldout):
+        return None
+    pick = np.random.default_rng(run.cfg.train.seed + 1).permutation(len(heldout))[:DIAG_WINDOWS]
+    batch = heldout.batch([int(i) for i in pick])
+    return prepare_inputs(
+        batch, run.normalizer, run.model.modalities, run.cfg.model.image_size, run.device
+    )
+
+
+def _gradient_step(run: _Run, windows: WindowDataset) -> tuple[Any, ...]:
+    """One Adam step on a batch drawn by ``run.rng``: its total loss, loss terms and metrics
+    (tensors on the device), gradient norm (before clipping) and learning rate."""
+    tc = run.cfg.train
+    idx = run.rng.integers(len(windows), size=tc.batch_size)
+    batch = windows.batch([int(i) for i in idx])
+    inputs = prepare_inputs(
+        batch, run.normalizer, run.model.modalities, run.cfg.model.image_size, run.device
+    )
+    total, terms, metrics = compute_losses(run.model, inputs)
+    lr = learning_rate(tc, run.step)
+    for group in run.opt.param_groups:
+        group["lr"] = lr
+    run.opt.zero_grad(set_to_none=True)
+    total.backward()
+    grad_norm = torch.nn.utils.clip_grad_norm_(run.model.parameters(), tc.grad_clip)
+    run.opt.step()
+    run.step += 1
+    return total, terms, metrics, grad_norm, lr
+
+
+def _optimise(
+    run: _Run,
+    windows: WindowDataset,
+    diag_inputs: ModelInputs | None,
+    out: Path,
+    name: str,
+    progress: bool,
+    wall0: float,
+) -> dict[str, float]:
+    """Gradient steps up to ``train.steps``: a row every ``log_every`` steps (with the held-out
+    diagnostics), a checkpoint, the weights and the curves every ``checkpoint_every``.
+    ``wall0``: seconds of the earlier runs. Returns the last logged loss terms."""
+    tc = run.cfg.train
+    t_start = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=tc.steps, initial=run.step, desc=name, dynamic_ncols=True)
+    run.model.train()
+    last_terms: dict[str, float] = {}
+    while run.step < tc.steps:
+        total, terms, metrics, grad_norm, lr = _gradient_step(run, windows)
+        step = run.step
+        if step % tc.log_every == 0 or step == tc.steps or step == 1:
+            last_terms = {"loss": total.item(), **{k: v.item() for k, v in terms.items()}}
+            row = {
+                "step": step,
+                "time_s": wall0 + time.perf_counter() - t_start,
+                **last_terms,
+                **{k: float(v) for k, v in metrics.items()},
+                "grad_norm": float(grad_norm),
+                "lr": lr,
             }
-        exclude_trajectories = old_meta["excluded_trajectories"]
-        sites = old_meta["site_filter"]
-    else:
-        cfg = make_config(preset, entry.settings, config_file, overrides)
-        if steps is not None:
-            cfg.train.steps = steps
-        old_meta = None
-    ds = _loaded(data_root)
-    episodes = ds.select(sites=sites, exclude_trajectories=exclude_trajectories)
-    if not episodes:
-        raise InputError(f"{ds.root}: no training episodes left after the selection")
+            if diag_inputs is not None:
+                row.update(heldout_openloop_errors(run.model, diag_inputs, run.normalizer))
+            run.rows.append(row)
+            if bar is not None:
+                short = {
+                    k.replace("recon_", "").replace("_velocity", "_v"): f"{v:.3g}"
+                    for k, v in last_terms.items()
+                }
+                bar.set_postfix(short, refresh=False)
+        if bar is not None:
+            bar.update(1)
+        if step % tc.checkpoint_every == 0 or step == tc.steps:
+            _save_checkpoint(out / CHECKPOINT_FILE, run.model, run.opt, step, run.rng, run.rows)
+            save_weights(run.model, out)
+            _write_curves(out, run.rows)
+    if bar is not None:
+        bar.close()
+    return last_terms
+
+
+def train_rssm(
+    entry: ZooEntry, data: str | Path | ForestDataset, out: Path, options: TrainOptions
+) -> Path:
+    """Train ``entry``'s ``MRSSM`` (``DynamicsModel.train_folder``): write the model folder
+    ``out`` (module docstring), resuming from its checkpoint with ``options.resume``."""
+    out = Path(out)
+    cfg, old_meta, options = _run_config(entry, out, options)
+    ds = loaded_dataset(data)
+    episodes = training_episodes(ds, options)
     if old_meta is None:
         cfg.model.modalities = _present_modalities(ds, episodes, tuple(cfg.model.modalities))
         if not cfg.model.modalities:
@@ -421,102 +523,28 @@ def train(
     normalizer.save(out / STATS_FILE)
     (out / CONFIG_FILE).write_text(json.dumps(cfg.to_dict(), indent=1))
 
-    torch.manual_seed(tc.seed)
-    rng = np.random.default_rng(tc.seed)
-    model = MRSSM(cfg.model)
-    qs = normalizer.stats["angular_velocity"]
-    model.set_quaternion_statistics(torch.as_tensor(qs["mean"]), torch.as_tensor(qs["std"]))
-    model.to(device)
-    opt = torch.optim.Adam(model.parameters(), lr=tc.lr, eps=tc.adam_eps)
-    step, rows = 0, []
-    if old_meta is not None:
-        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        step, rows = ck["step"], ck["curves"]
-        if old_meta["wall_time_s"] is None:
-            old_meta["wall_time_s"] = rows[-1]["time_s"] if rows else 0.0
-        rng.bit_generator.state = ck["numpy_rng"]
-        torch.set_rng_state(ck["torch_rng"])
-        if ck["cuda_rng"] is not None and torch.cuda.is_available():
-            torch.cuda.set_rng_state_all(ck["cuda_rng"])
-
+    run = _start_run(cfg, normalizer, device, out, old_meta)
     meta = {
-        **_data_meta(model_name, ds, episodes, sites, exclude_trajectories),
-        "preset": old_meta["preset"] if old_meta else preset,
+        **data_meta(entry, ds, episodes, options),
+        "preset": old_meta["preset"] if old_meta else options.preset,
         "device": str(device),
         "machine": f"{platform.machine()} {platform.processor()} {torch.get_num_threads()} threads",
-        "parameters": int(sum(p.numel() for p in model.parameters())),
-        "steps_done": step,
+        "parameters": int(sum(p.numel() for p in run.model.parameters())),
+        "steps_done": run.step,
         "wall_time_s": old_meta["wall_time_s"] if old_meta else 0.0,
     }
-    t_start = time.perf_counter()
-    wall0 = meta["wall_time_s"]
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=tc.steps, initial=step, desc=model_name, dynamic_ncols=True)
-    diag_inputs = None
-    if heldout is not None and len(heldout):
-        pick = np.random.default_rng(tc.seed + 1).permutation(len(heldout))[:DIAG_WINDOWS]
-        diag_batch = heldout.batch([int(i) for i in pick])
-        diag_inputs = prepare_inputs(
-            diag_batch, normalizer, model.modalities, cfg.model.image_size, device
-        )
-    model.train()
-    last_terms: dict[str, float] = {}
-    while step < tc.steps:
-        idx = rng.integers(len(windows), size=tc.batch_size)
-        batch = windows.batch([int(i) for i in idx])
-        inputs = prepare_inputs(batch, normalizer, model.modalities, cfg.model.image_size, device)
-        total, terms, metrics = compute_losses(model, inputs)
-        lr = learning_rate(tc, step)
-        for group in opt.param_groups:
-            group["lr"] = lr
-        opt.zero_grad(set_to_none=True)
-        total.backward()
-        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
-        opt.step()
-        step += 1
-        if step % tc.log_every == 0 or step == tc.steps or step == 1:
-            last_terms = {"loss": total.item(), **{k: v.item() for k, v in terms.items()}}
-            row = {
-                "step": step,
-                "time_s": wall0 + time.perf_counter() - t_start,
-                **last_terms,
-                **{k: float(v) for k, v in metrics.items()},
-                "grad_norm": float(grad_norm),
-                "lr": lr,
-            }
-            if diag_inputs is not None:
-                row.update(heldout_openloop_errors(model, diag_inputs, normalizer))
-            rows.append(row)
-            if bar is not None:
-                short = {
-                    k.replace("recon_", "").replace("_velocity", "_v"): f"{v:.3g}"
-                    for k, v in last_terms.items()
-                }
-                bar.set_postfix(short, refresh=False)
-        if bar is not None:
-            bar.update(1)
-        if step % tc.checkpoint_every == 0 or step == tc.steps:
-            _save_checkpoint(ckpt_path, model, opt, step, rng, rows)
-            save_weights(model, out)
-            _write_curves(out, rows)
-    if bar is not None:
-        bar.close()
-    if not (out / WEIGHTS_FILE).is_file() or step == 0:
-        save_weights(model, out)
-    meta["steps_done"] = step
+    t_start, wall0 = time.perf_counter(), meta["wall_time_s"]
+    diag_inputs = _diagnostic_inputs(run, heldout)
+    last_terms = _optimise(run, windows, diag_inputs, out, entry.name, options.progress, wall0)
+    if not (out / WEIGHTS_FILE).is_file() or run.step == 0:
+        save_weights(run.model, out)
+    meta["steps_done"] = run.step
     meta["wall_time_s"] = wall0 + time.perf_counter() - t_start
-    meta["final_losses"] = last_terms or (rows[-1] if rows else {})
-    meta["final_losses"] = {
-        k: v for k, v in meta["final_losses"].items() if k not in ("step", "time_s")
-    }
+    final = last_terms or (run.rows[-1] if run.rows else {})
+    meta["final_losses"] = {k: v for k, v in final.items() if k not in ("step", "time_s")}
     (out / META_FILE).write_text(json.dumps(meta, indent=1))
-    _write_curves(out, rows)
-    if rows:
-        plot_curves(out, rows)
+    _write_curves(out, run.rows)
+    if run.rows:
+        plot_curves(out, run.rows)
     write_model_card(out)
     return out

@@ -1,4 +1,6 @@
-"""The model zoo: named entries, each a baseline or a configuration of the one ``MRSSM`` class."""
+"""The model zoo: named entries, each a ``Predictor`` class (``models/protocol.py``) and its
+settings. Adding a model is one ``Predictor`` subclass and one ``ZooEntry`` line here; the
+trainer and the evaluator only call the protocol."""
 
 from __future__ import annotations
 
@@ -6,28 +8,31 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from forestdata.models.baselines import ConstantVelocityBaseline, ControlBaseline
+from forestdata.models.gbm import GBMModel
+from forestdata.models.predictor import DynamicsModel
+from forestdata.models.protocol import Predictor
+from forestdata.models.ridge import RidgeModel
 
 from forestdata.errors import UnknownNameError
 
 
 @dataclass(frozen=True)
 class ZooEntry:
-    """``learned``: fitted on training trajectories (per LOO fold). ``kind``: ``rssm`` (the one
-    ``MRSSM`` class, configured by ``settings``), ``ridge`` (closed-form residual regression,
-    ``models/ridge.py``), ``gbm`` (gradient-boosted residual regression, ``models/gbm.py``,
-    configured by ``settings``) or ``baseline`` (nothing to fit)."""
+    """``model``: the ``Predictor`` class that trains, saves and loads it: ``DynamicsModel``
+    (the one ``MRSSM`` class, configured by ``settings``), ``RidgeModel`` (closed-form residual
+    regression, ``models/ridge.py``), ``GBMModel`` (gradient-boosted residual regression,
+    ``models/gbm.py``, configured by ``settings``) or a baseline (nothing to fit)."""
 
     name: str
     description: str
-    learned: bool
-    # rssm: ModelConfig / TrainConfig overrides; gbm: GBMSettings fields
+    model: type[Predictor]
+    # DynamicsModel: ModelConfig / TrainConfig overrides; GBMModel: GBMSettings fields
     settings: dict[str, Any] = field(default_factory=dict)
-    kind: str = "rssm"
 
-
-#: Kinds fitted by ``regression_class(kind).fit(ds, episodes, **settings)`` (no training loop)
-#: and read back by its ``load(folder)``.
-REGRESSION_KINDS = ("ridge", "gbm")
+    @property
+    def learned(self) -> bool:
+        """Fitted on training trajectories (per LOO fold)."""
+        return self.model.learned
 
 
 ZOO: dict[str, ZooEntry] = {
@@ -36,59 +41,54 @@ ZOO: dict[str, ZooEntry] = {
         ZooEntry(
             "control",
             "baseline: the robot is always at its commanded velocity",
-            False,
-            kind="baseline",
+            ControlBaseline,
         ),
         ZooEntry(
             "constant-velocity",
             "baseline: the last measured velocity, held over the horizon",
-            False,
-            kind="baseline",
+            ConstantVelocityBaseline,
         ),
         ZooEntry(
             "ridge",
             "baseline: ridge regression of the command's residual on commands, recent "
             "proprioception, heightmap and camera summaries (closed form, one fit per condition)",
-            True,
-            kind="ridge",
+            RidgeModel,
         ),
         ZooEntry(
             "gbm",
             "ceiling probe: ridge + gradient-boosted trees on what it leaves of the command's "
             "residual, same features (one fit, all modalities)",
-            True,
-            kind="gbm",
+            GBMModel,
         ),
         ZooEntry(
             "gbm-truth",
             "ORACLE for the ceiling only: gbm also fed the simulator's truth (terrain class, "
             "slope, true velocity; future terrain and slope included); needs truth.*",
-            True,
+            GBMModel,
             {"truth": True},
-            kind="gbm",
         ),
         ZooEntry(
             "rssm-concat",
             "RSSM whose posterior reads the concatenated encoders (needs all modalities), ELBO",
-            True,
+            DynamicsModel,
             {"model.fusion": "concat", "model.objective": "elbo"},
         ),
         ZooEntry(
             "mrssm-mvae",
             "MRSSM (product of experts) trained with the MVAE ELBO: full set + sub-sampled set",
-            True,
+            DynamicsModel,
             {"model.fusion": "poe", "model.objective": "mvae"},
         ),
         ZooEntry(
             "mrssm-newelbo",
             "MRSSM (product of experts) trained with the paper's new ELBO (the paper's model)",
-            True,
+            DynamicsModel,
             {"model.fusion": "poe", "model.objective": "newelbo"},
         ),
         ZooEntry(
             "mrssm-newelbo-proprio",
             "mrssm-newelbo trained on proprioception alone (the simulation study's reference)",
-            True,
+            DynamicsModel,
             {
                 "model.fusion": "poe",
                 "model.objective": "newelbo",
@@ -105,26 +105,13 @@ def get_entry(name: str) -> ZooEntry:
     return ZOO[name]
 
 
-def baseline(name: str) -> ControlBaseline | ConstantVelocityBaseline:
+def baseline(name: str) -> Predictor:
     """The predictor of a non-learned entry."""
-    if name == "control":
-        return ControlBaseline()
-    if name == "constant-velocity":
-        return ConstantVelocityBaseline()
-    raise UnknownNameError(f"{name!r} is not a baseline; baselines: control, constant-velocity")
-
-
-def regression_class(kind: str):
-    """The model class of a ``REGRESSION_KINDS`` entry (``RidgeModel``, ``GBMModel``)."""
-    if kind == "ridge":
-        from forestdata.models.ridge import RidgeModel
-
-        return RidgeModel
-    if kind == "gbm":
-        from forestdata.models.gbm import GBMModel
-
-        return GBMModel
-    raise UnknownNameError(f"{kind!r} is not a regression kind; those are {REGRESSION_KINDS}")
+    entry = get_entry(name)
+    if entry.learned:
+        baselines = ", ".join(n for n, e in ZOO.items() if not e.learned)
+        raise UnknownNameError(f"{name!r} is not a baseline; baselines: {baselines}")
+    return entry.model.load_folder(None)
 
 
 def describe() -> str:

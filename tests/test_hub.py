@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 import torch
 from forestdata.models import load_model
-from forestdata.models.evaluate import summary_markdown
 from forestdata.models.predictor import DynamicsModel, is_model_folder
+from forestdata.models.report import summary_markdown
 from forestdata.models.synthetic import write_traction_dataset
 from forestdata.models.train import write_model_card
 from huggingface_hub import DatasetCard, ModelCard

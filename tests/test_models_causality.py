@@ -20,8 +20,8 @@ import copy
 import numpy as np
 import pytest
 import torch
-from forestdata.models.config import MODALITY_NAMES, make_config
-from forestdata.models.data import ModelInputs, Normalizer, collate, prepare_inputs
+from forestdata.models.config import CONDITIONS, MODALITY_NAMES, make_config
+from forestdata.models.data import ModelInputs, Normalizer, collate, episode_window, prepare_inputs
 from forestdata.models.distributions import (
     integrate_poses,
     product_of_experts,
@@ -30,7 +30,7 @@ from forestdata.models.distributions import (
     quaternion_rotate,
     yaw_quaternion,
 )
-from forestdata.models.evaluate import CONDITIONS, episode_window, pose_errors
+from forestdata.models.metrics import pose_errors
 from forestdata.models.predictor import DynamicsModel
 from forestdata.models.rssm import MRSSM, Filtered
 from forestdata.models.synthetic import TRACTION, write_traction_dataset

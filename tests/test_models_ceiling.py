@@ -8,12 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from forestdata.models.evaluate import (
-    CONDITIONS,
-    episode_window,
-    evaluate_predictor,
-    get_predictor,
-)
+from forestdata.models.config import CONDITIONS
+from forestdata.models.data import episode_window
+from forestdata.models.evaluate import evaluate_predictor, get_predictor
 from forestdata.models.gbm import GBMModel
 from forestdata.models.synthetic import write_traction_dataset
 from forestdata.models.zoo import baseline

@@ -9,14 +9,10 @@ import numpy as np
 import pytest
 import torch
 from forestdata.models.baselines import ConstantVelocityBaseline, ControlBaseline
+from forestdata.models.config import CONDITIONS
 from forestdata.models.distributions import integrate_poses, yaw_quaternion
-from forestdata.models.evaluate import (
-    CONDITIONS,
-    applicable,
-    pose_errors,
-    start_frames,
-    summarize,
-)
+from forestdata.models.evaluate import applicable
+from forestdata.models.metrics import pose_errors, start_frames, summarize
 
 N, DT = 60, 0.1
 
@@ -81,7 +77,7 @@ def test_applicability():
 
 def test_terrain_transitions():
     """A start is a transition when the terrain class changes in ``[t, t+H]``."""
-    from forestdata.models.evaluate import terrain_transitions
+    from forestdata.models.metrics import terrain_transitions
 
     np.testing.assert_array_equal(
         terrain_transitions(np.array([0, 0, 0, 1, 1, 1, 1, 0]), np.array([0, 1, 2, 3, 5]), 2),

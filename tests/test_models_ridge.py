@@ -9,7 +9,10 @@ import re
 import numpy as np
 import pytest
 import torch
-from forestdata.models.evaluate import CONDITIONS, episode_window, evaluate_predictor, pose_errors
+from forestdata.models.config import CONDITIONS
+from forestdata.models.data import episode_window
+from forestdata.models.evaluate import evaluate_predictor
+from forestdata.models.metrics import pose_errors
 from forestdata.models.ridge import RidgeModel
 from forestdata.models.synthetic import write_traction_dataset
 from forestdata.models.zoo import baseline

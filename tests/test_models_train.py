@@ -10,15 +10,11 @@ import numpy as np
 import pytest
 import torch
 from forestdata.models import load_model
-from forestdata.models.config import make_config
-from forestdata.models.evaluate import (
-    CONDITIONS,
-    episode_window,
-    evaluate_predictor,
-    fold_training_tasks,
-    pose_errors,
-    run_folds,
-)
+from forestdata.models.config import CONDITIONS, make_config
+from forestdata.models.data import episode_window
+from forestdata.models.evaluate import evaluate_predictor
+from forestdata.models.folds import fold_training_tasks, run_folds
+from forestdata.models.metrics import pose_errors
 from forestdata.models.synthetic import write_traction_dataset
 from forestdata.models.train import train
 from forestdata.models.zoo import ZOO, baseline

@@ -11,8 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from forestdata.models.baselines import ControlBaseline
+from forestdata.models.config import CONDITIONS
 from forestdata.models.data import episode_window
-from forestdata.models.evaluate import CONDITIONS, evaluate_predictor, pose_errors
+from forestdata.models.evaluate import evaluate_predictor
+from forestdata.models.metrics import pose_errors
 from synthetic import make_episode
 
 from forestdata.dataset import write_dataset

@@ -10,8 +10,8 @@ import shutil
 
 import pytest
 from forestdata.models.data import episode_window
-from forestdata.models.evaluate import plot_decoded_images
 from forestdata.models.predictor import load_model
+from forestdata.models.report import plot_decoded_images
 
 from forestdata.errors import InputError
 from forestdata.loader import load_episodes

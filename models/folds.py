@@ -1,0 +1,331 @@
+"""Leave-one-trajectory-out folds: which trajectory each fold holds out, the trainings it needs,
+their scheduling over worker processes, and resumption from the files of an earlier run.
+
+Fold ``K`` of a site holds out its ``K``-th trajectory (sorted by name), trains every learned
+entry on every other trajectory of the dataset (``train_fold_model``, into
+``out/folds/<K>-<trajectory>/<model>``), evaluates every entry on the held-out one
+(``evaluate.evaluate_predictor``) and writes ``out/folds/<K>-<trajectory>.json`` (``run_fold``);
+``report.collect`` merges the fold files. A rerun keeps finished model folders and the
+per-model results of the same protocol (site, trajectory, stride, conditions, horizons).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import torch
+from forestdata.models.config import CONDITIONS
+from forestdata.models.evaluate import evaluate_predictor, get_predictor
+from forestdata.models.fitting import loaded_dataset
+from forestdata.models.metrics import HORIZONS
+from forestdata.models.report import summary_markdown
+from forestdata.models.zoo import get_entry
+
+from forestdata.errors import UnknownNameError
+from forestdata.loader import load_episodes
+
+
+def fold_trajectories(ds, site: str | None) -> tuple[str, list[str]]:
+    """The evaluated site (the one with most frames when ``None``) and its trajectories, sorted."""
+    if site is None:
+        frames: dict[str, int] = {}
+        for e in ds.episodes:
+            frames[e["site"]] = frames.get(e["site"], 0) + int(e["num_frames"])
+        site = max(frames, key=frames.get)
+    trajs = sorted(e["trajectory"] for e in ds.episodes if e["site"] == site)
+    if not trajs:
+        raise UnknownNameError(f"{ds.root}: no trajectory at site {site!r} (sites: {ds.sites})")
+    return site, trajs
+
+
+def _fold_record(
+    ds,
+    out_dir: str | Path,
+    fold: int,
+    site: str | None,
+    conditions: dict[str, tuple[str, ...]] | None,
+    horizons: dict[str, int] | None,
+    stride: int,
+) -> tuple[dict[str, Any], Path, Path, dict[str, Any]]:
+    """Fold ``fold``'s record header, its result file, the file of its models done so far
+    (``.partial``) and the per-model results of earlier runs of the same protocol."""
+    site, trajs = fold_trajectories(ds, site)
+    if not 0 <= fold < len(trajs):
+        raise UnknownNameError(
+            f"fold {fold} out of range: site {site} has {len(trajs)} trajectories"
+        )
+    held = trajs[fold]
+    record: dict[str, Any] = {
+        "site": site,
+        "fold": fold,
+        "trajectory": held,
+        "stride": stride,
+        "conditions": sorted(conditions or CONDITIONS),
+        "horizons": sorted(horizons or HORIZONS),
+        "models": {},
+    }
+    path = Path(out_dir) / "folds" / f"{fold}-{held}.json"
+    partial = path.with_name(path.name + ".partial")  # the models done so far
+    earlier = {**_reusable_results(path, record), **_reusable_results(partial, record)}
+    return record, path, partial, earlier
+
+
+def fold_model_folder(out_dir: str | Path, fold: int, trajectory: str, name: str) -> Path:
+    """The folder of learned model ``name`` trained for fold ``fold`` (held-out ``trajectory``)."""
+    return Path(out_dir) / "folds" / f"{fold}-{trajectory}" / name
+
+
+def _trained(folder: Path, name: str, steps: int | None) -> bool:
+    """Whether ``folder`` holds a finished model of entry ``name`` (with at least ``steps``
+    steps when given, for an entry with a training loop)."""
+    return get_entry(name).model.is_trained(folder, steps)
+
+
+def train_fold_model(
+    name: str,
+    data_root: str | Path | Any,
+    out_dir: str | Path,
+    fold: int,
+    trajectory: str,
+    preset: str = "study",
+    steps: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> Path:
+    """Train (or finish training) learned entry ``name`` without the held-out ``trajectory``
+    into its fold folder; a finished model there is kept. ``data_root``: a dataset root or a
+    loaded ``ForestDataset``. Returns the folder."""
+    from forestdata.models.train import train
+
+    folder = fold_model_folder(out_dir, fold, trajectory, name)
+    if not _trained(folder, name, steps):
+        train(
+            name,
+            data_root,
+            folder,
+            preset=preset,
+            exclude_trajectories=[trajectory],
+            steps=steps,
+            resume=True,
+            overrides=overrides,
+            progress=progress,
+        )
+    return folder
+
+
+def run_fold(
+    models: list[str],
+    data_root: str | Path | Any,
+    out_dir: str | Path,
+    fold: int,
+    site: str | None = None,
+    preset: str = "study",
+    steps: int | None = None,
+    overrides: dict[str, Any] | None = None,
+    conditions: dict[str, tuple[str, ...]] | None = None,
+    horizons: dict[str, int] | None = None,
+    stride: int = 1,
+    progress: bool = True,
+) -> Path:
+    """Leave-one-trajectory-out fold ``fold``: train each learned model without the held-out
+    trajectory (reusing a finished model folder), evaluate every model on it, and write
+    ``out_dir/folds/<fold>-<trajectory>.json``. ``data_root``: a dataset root or a loaded
+    ``ForestDataset`` (its decoded arrays are reused)."""
+    ds = loaded_dataset(data_root)
+    record, path, partial, earlier = _fold_record(
+        ds, out_dir, fold, site, conditions, horizons, stride
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    held = record["trajectory"]
+    record["models"] = {m: earlier[m] for m in models if m in earlier}
+    episodes = ds.select(trajectories=[held])
+    for name in models:
+        if name in record["models"]:  # evaluated before with the same protocol: kept
+            continue
+        folder = None
+        if get_entry(name).learned:
+            folder = train_fold_model(
+                name, ds, out_dir, fold, held, preset, steps, overrides, progress
+            )
+        predictor = get_predictor(name, folder)
+        res = evaluate_predictor(
+            predictor, ds, episodes, conditions, horizons, stride, progress=progress
+        )
+        record["models"][name] = res
+        if folder is not None:  # the results into the folder's model card, where it has one
+            summary = {
+                c: {
+                    h: {k: v for k, v in r.items() if k not in ("pose_error", "transition")}
+                    for h, r in hs.items()
+                }
+                for c, hs in res.items()
+            }
+            note = f"Leave-one-trajectory-out fold {fold}: held-out trajectory `{held}`.\n\n"
+            get_entry(name).model.write_results(folder, note + summary_markdown(name, summary))
+        partial.write_text(json.dumps(record))  # after each model: a rerun keeps what is done
+    path.write_text(json.dumps(record))
+    partial.unlink(missing_ok=True)
+    return path
+
+
+def _reusable_results(path: Path, record: dict[str, Any]) -> dict[str, Any]:
+    """The per-model results of an earlier fold file ``path`` that this run would compute
+    again: same site, trajectory and stride, and its conditions and horizons include this
+    run's (cut down to them). A file that does not record them (written before they were)
+    is not reused."""
+    if not path.is_file():
+        return {}
+    old = json.loads(path.read_text())
+    if any(old.get(k) != record[k] for k in ("site", "trajectory", "stride")):
+        return {}
+    if not (set(record["conditions"]) <= set(old.get("conditions", ()))):
+        return {}
+    if not (set(record["horizons"]) <= set(old.get("horizons", ()))):
+        return {}
+    keep_c, keep_h = set(record["conditions"]), set(record["horizons"])
+    return {
+        name: {
+            c: {h: r for h, r in hs.items() if h in keep_h} for c, hs in res.items() if c in keep_c
+        }
+        for name, res in old["models"].items()
+    }
+
+
+#: The dataset a worker process loaded last (``_worker_dataset``): the training and fold
+#: tasks that a worker runs one after another decode it once.
+_WORKER_DATA: dict[str, Any] = {}
+
+
+def _worker_dataset(root: str | Path):
+    key = str(Path(root).resolve())
+    if key not in _WORKER_DATA:
+        _WORKER_DATA.clear()
+        _WORKER_DATA[key] = load_episodes(root)
+    return _WORKER_DATA[key]
+
+
+def _train_worker(kwargs: dict[str, Any]) -> str:
+    torch.set_num_threads(1)
+    kwargs = {**kwargs, "data_root": _worker_dataset(kwargs["data_root"])}
+    return str(train_fold_model(**kwargs))
+
+
+def _run_fold_worker(kwargs: dict[str, Any]) -> str:
+    torch.set_num_threads(1)
+    kwargs = {**kwargs, "data_root": _worker_dataset(kwargs["data_root"])}
+    return str(run_fold(**kwargs))
+
+
+def training_cost(name: str) -> int:
+    """Relative training cost of a zoo entry, to start the longest first
+    (``Predictor.training_cost``: a training loop above a one-pass fit; -1: nothing to train)."""
+    entry = get_entry(name)
+    return entry.model.training_cost(entry.settings)
+
+
+def fold_training_tasks(
+    models: list[str],
+    ds,
+    out_dir: str | Path,
+    folds: list[int],
+    site: str | None = None,
+    steps: int | None = None,
+    conditions: dict[str, tuple[str, ...]] | None = None,
+    horizons: dict[str, int] | None = None,
+    stride: int = 1,
+) -> list[tuple[int, str, str]]:
+    """The ``(fold, held-out trajectory, model)`` trainings that ``run_fold`` would do, costliest
+    first: learned models without results of this protocol and without a finished folder."""
+    tasks = []
+    for k in folds:
+        record, _, _, earlier = _fold_record(ds, out_dir, k, site, conditions, horizons, stride)
+        held = record["trajectory"]
+        for name in models:
+            if training_cost(name) < 0 or name in earlier:
+                continue
+            if not _trained(fold_model_folder(out_dir, k, held, name), name, steps):
+                tasks.append((k, held, name))
+    order = {name: i for i, name in enumerate(models)}
+    return sorted(tasks, key=lambda t: (-training_cost(t[2]), t[0], order[t[2]]))
+
+
+def _as_done(futures: dict, what: str) -> Iterator[tuple[Any, Any]]:
+    """``(key, result)`` of each future as it finishes; the first error cancels the tasks not
+    yet started (the pool then waits only for those running) and is raised; ``what`` and the
+    key name the task of a worker that died."""
+    from concurrent.futures import as_completed
+
+    from forestdata.workers import worker_result
+
+    try:
+        for fut in as_completed(futures):
+            yield futures[fut], worker_result(fut, f"{what} {futures[fut]}")
+    except BaseException:
+        for fut in futures:
+            fut.cancel()
+        raise
+
+
+def run_folds(
+    models: list[str],
+    data_root: str | Path,
+    out_dir: str | Path,
+    folds: list[int],
+    jobs: int = 1,
+    **kwargs: Any,
+) -> list[Path]:
+    """``run_fold`` for each of ``folds``. With ``jobs > 1``, in that many parallel processes of
+    one torch thread each (``train.threads=1``), in two phases: every (fold, learned model)
+    training as its own task, costliest first (so that one fold's models train side by side
+    too), then each fold's evaluation. Workers show no bars, the parent one bar per phase. A
+    task that fails stops the run with its error; finished models and folds keep their files
+    (a rerun reuses them)."""
+    base = dict(models=list(models), data_root=data_root, out_dir=out_dir, **kwargs)
+    if jobs <= 1:
+        return [run_fold(fold=k, **base) for k in folds]
+    from tqdm import tqdm
+
+    from forestdata.workers import worker_pool
+
+    overrides = {**(kwargs.get("overrides") or {}), "train.threads": 1}
+    base.update(overrides=overrides, progress=False)
+    show = kwargs.get("progress", True)
+    protocol = {k: kwargs[k] for k in ("site", "conditions", "horizons", "stride") if k in kwargs}
+    tasks = fold_training_tasks(
+        list(models),
+        load_episodes(data_root),
+        out_dir,
+        folds,
+        steps=kwargs.get("steps"),
+        **protocol,
+    )
+    train_kw = dict(
+        data_root=data_root,
+        out_dir=out_dir,
+        preset=kwargs.get("preset", "study"),
+        steps=kwargs.get("steps"),
+        overrides=overrides,
+        progress=False,
+    )
+    paths: dict[int, Path] = {}
+    with worker_pool(min(jobs, max(len(tasks), len(folds))), threads=1) as pool:
+        bar = tqdm(total=len(tasks), desc="trainings", unit="model", disable=not show)
+        futures = {}
+        for k, held, name in tasks:
+            task = {**train_kw, "name": name, "fold": k, "trajectory": held}
+            futures[pool.submit(_train_worker, task)] = (k, name)
+        for (k, name), result in _as_done(futures, "training (fold, model)"):
+            bar.write(f"fold {k} {name}: {result}")
+            bar.update(1)
+        bar.close()
+        bar = tqdm(total=len(folds), desc="folds", unit="fold", disable=not show)
+        futures = {pool.submit(_run_fold_worker, {**base, "fold": k}): k for k in folds}
+        for k, result in _as_done(futures, "evaluation of fold"):
+            paths[k] = Path(result)
+            bar.write(f"fold {k}: {paths[k]}")
+            bar.update(1)
+        bar.close()
+    return [paths[k] for k in folds]

@@ -1,0 +1,128 @@
+"""The zoo protocol: what every model of the zoo implements, and what the trainer passes it.
+
+A zoo entry (``models/zoo.py``) names one ``Predictor`` class. The evaluator (``evaluate``,
+``folds``) and the trainer (``train.train``) call only what is declared here, so adding a model
+is one ``Predictor`` subclass and one ``ZooEntry`` line.
+
+Two sides:
+
+- the trained predictor, an instance (what the evaluator calls): ``predict_episode``, the
+  modalities it cannot do without (``required``), the ones it reads (``modalities``), whether
+  it is evaluated under modality ablation (``ablation``) and any dataset keys it reads beyond
+  the loader's window (``window_extras``);
+- the entry's class (what the trainer and the fold scheduler call): ``learned``,
+  ``train_folder`` (fit on the selected episodes and save the model folder, ``meta.json``
+  last), ``load_folder`` (the predictor saved there), ``is_trained``, ``training_cost`` and
+  ``write_results`` (an evaluation's table into the folder's model card, where it has one).
+
+Time indices of ``predict_episode`` (the same for every predictor): from an episode-long
+window (the loader's layout, ``(N, ...)`` tensors) and start frames ``t``, the velocity features
+of frames ``t+1 .. t+H`` (linear ``(S, H, 3)`` m/s in the base frame, relative rotation
+quaternions ``(S, H, 4)``), using only the observations of the ``condition``'s modalities up to
+``t`` and the actions ``a_t .. a_{t+H-1}``.
+"""
+
+from __future__ import annotations
+
+import json
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+import torch
+
+if TYPE_CHECKING:
+    from forestdata.models.zoo import ZooEntry
+
+    from forestdata.loader import ForestDataset
+
+#: The file of a model folder whose presence marks a finished fit (written last).
+META_FILE = "meta.json"
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    """What ``forestdata train`` asks of an entry's ``train_folder``: the episode selection
+    (``sites``, ``exclude_trajectories``) and, for a training loop, its preset, step count,
+    resumption, config file and ``--set`` overrides; ``progress``: a bar on stderr. An entry
+    fitted in one pass ignores the loop's options."""
+
+    preset: str = "study"
+    exclude_trajectories: list[str] | None = None
+    sites: list[str] | None = None
+    steps: int | None = None
+    resume: bool = False
+    config_file: Path | None = None
+    overrides: dict[str, Any] | None = None
+    progress: bool = True
+
+
+class Predictor(ABC):
+    """A model of the zoo (see the module docstring). Subclasses set ``name`` (the zoo entry's
+    name), and override ``required``, ``ablation`` and ``modalities`` where the defaults do
+    not hold."""
+
+    #: Fitted on training trajectories (per LOO fold); False: nothing to fit (baselines).
+    learned: ClassVar[bool] = True
+    name: str = ""
+    #: Modalities without which it cannot predict: evaluated only under conditions holding them.
+    required: tuple[str, ...] = ()
+    #: Evaluated under every modality condition (True) or under ``all`` only (False: one fit
+    #: of every modality, or predictions that are the same under every condition).
+    ablation: bool = False
+    #: The modalities it reads (those of its training data); ``None``: it reads no observation
+    #: beyond ``required``. A condition keeping none of them is not evaluated.
+    modalities: tuple[str, ...] | None = None
+
+    # -- what the evaluator calls -----------------------------------------------------------
+    @abstractmethod
+    def predict_episode(
+        self, window: dict, condition: tuple[str, ...], starts: np.ndarray, horizon: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Velocities ``(S, H, 3)`` m/s and rotations ``(S, H, 4)`` of frames ``t+1..t+H``
+        for every start ``t`` (module docstring)."""
+
+    def window_extras(self, ds: ForestDataset, episode: int) -> dict[str, torch.Tensor]:
+        """Keys it reads beyond ``episode_window`` (the evaluator adds them to the window)."""
+        return {}
+
+    # -- what the trainer and the fold scheduler call --------------------------------------
+    @classmethod
+    @abstractmethod
+    def train_folder(
+        cls, entry: ZooEntry, data: str | Path | ForestDataset, out: Path, options: TrainOptions
+    ) -> Path:
+        """Fit ``entry`` (this class, configured by ``entry.settings``) on the episodes of
+        ``data`` that ``options`` select and write its model folder ``out``, ``meta.json``
+        last. Returns ``out``."""
+
+    @classmethod
+    @abstractmethod
+    def load_folder(cls, folder: str | Path | None, device: str = "auto") -> Predictor:
+        """The predictor that ``train_folder`` wrote into ``folder`` (``None`` for a class
+        with nothing to fit)."""
+
+    @classmethod
+    def is_trained(cls, folder: Path, steps: int | None = None) -> bool:
+        """Whether ``folder`` holds a finished fit (``steps``: the training steps asked for,
+        for a class with a training loop)."""
+        return (Path(folder) / META_FILE).is_file()
+
+    @classmethod
+    def training_cost(cls, settings: dict[str, Any]) -> int:
+        """Relative training cost of an entry of this class (the fold scheduler starts the
+        costliest first): -1 nothing to train, 0 a one-pass fit, more for a training loop."""
+        return 0 if cls.learned else -1
+
+    @classmethod
+    def write_results(cls, folder: Path, markdown: str) -> None:
+        """Record an evaluation's table (``report.summary_markdown``) in the model folder;
+        nothing for a class whose folder has no model card."""
+        return None
+
+
+def read_meta(folder: Path) -> dict[str, Any]:
+    """``folder/meta.json``."""
+    return json.loads((Path(folder) / META_FILE).read_text())
