@@ -24,7 +24,6 @@ quaternions ``(S, H, 4)``), using only the observations of the ``condition``'s m
 
 from __future__ import annotations
 
-import json
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
@@ -121,8 +120,3 @@ class Predictor(ABC):
         """Record an evaluation's table (``report.summary_markdown``) in the model folder;
         nothing for a class whose folder has no model card."""
         return None
-
-
-def read_meta(folder: Path) -> dict[str, Any]:
-    """``folder/meta.json``."""
-    return json.loads((Path(folder) / META_FILE).read_text())

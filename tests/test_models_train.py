@@ -175,7 +175,7 @@ def test_train_given_a_loaded_dataset_equals_train_given_its_root(
 ):
     """``train`` reuses a loaded ``ForestDataset`` (``run_fold`` passes its own): no reload,
     and the same model folder as from the root (``fast_model``)."""
-    import forestdata.models.train as train_module
+    import forestdata.models.fitting as fitting_module  # where every entry loads its data
     from forestdata.models.ridge import RidgeModel
 
     ds = load_episodes(toy_root)
@@ -183,7 +183,7 @@ def test_train_given_a_loaded_dataset_equals_train_given_its_root(
     def no_reload(root):
         raise AssertionError(f"train reloaded {root}")
 
-    monkeypatch.setattr(train_module, "load_episodes", no_reload)
+    monkeypatch.setattr(fitting_module, "load_episodes", no_reload)
     kw = dict(preset="tiny", exclude_trajectories=["toy-3"], overrides=FAST, progress=False)
     out = train("mrssm-newelbo", ds, tmp_path / "loaded", steps=6, **kw)
     a = load_file(fast_model / "model.safetensors")
