@@ -124,7 +124,8 @@ def _evaluate(
 ) -> str:
     """Stage 3: train and score ``models`` on the folds ``todo`` (the others kept), then the
     results table of all folds (markdown; also written with the JSON and violins)."""
-    from forestdata.models.evaluate import collect, results_markdown, run_folds
+    from forestdata.models.folds import run_folds
+    from forestdata.models.report import collect, results_markdown
 
     run_folds(
         list(models),

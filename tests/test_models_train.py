@@ -10,15 +10,11 @@ import numpy as np
 import pytest
 import torch
 from forestdata.models import load_model
-from forestdata.models.config import make_config
-from forestdata.models.evaluate import (
-    CONDITIONS,
-    episode_window,
-    evaluate_predictor,
-    fold_training_tasks,
-    pose_errors,
-    run_folds,
-)
+from forestdata.models.config import CONDITIONS, make_config
+from forestdata.models.data import episode_window
+from forestdata.models.evaluate import evaluate_predictor
+from forestdata.models.folds import fold_training_tasks, run_folds
+from forestdata.models.metrics import pose_errors
 from forestdata.models.synthetic import write_traction_dataset
 from forestdata.models.train import train
 from forestdata.models.zoo import ZOO, baseline
@@ -179,7 +175,7 @@ def test_train_given_a_loaded_dataset_equals_train_given_its_root(
 ):
     """``train`` reuses a loaded ``ForestDataset`` (``run_fold`` passes its own): no reload,
     and the same model folder as from the root (``fast_model``)."""
-    import forestdata.models.train as train_module
+    import forestdata.models.fitting as fitting_module  # where every entry loads its data
     from forestdata.models.ridge import RidgeModel
 
     ds = load_episodes(toy_root)
@@ -187,7 +183,7 @@ def test_train_given_a_loaded_dataset_equals_train_given_its_root(
     def no_reload(root):
         raise AssertionError(f"train reloaded {root}")
 
-    monkeypatch.setattr(train_module, "load_episodes", no_reload)
+    monkeypatch.setattr(fitting_module, "load_episodes", no_reload)
     kw = dict(preset="tiny", exclude_trajectories=["toy-3"], overrides=FAST, progress=False)
     out = train("mrssm-newelbo", ds, tmp_path / "loaded", steps=6, **kw)
     a = load_file(fast_model / "model.safetensors")
