@@ -1,5 +1,5 @@
 """Cards from the templates in ``cards/`` (installed as ``forestdata.cards``): ``template``
-loads one (the dataset card here, the model card in ``forestdata.models.train``);
+loads one (the dataset card here, the model card in ``forestdata.models.rssm_train``);
 ``dataset_card`` renders the ``README.md`` of a dataset root.
 
 The dataset card holds what lerobot's own card helper

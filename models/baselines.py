@@ -23,7 +23,7 @@ from forestdata.errors import InputError
 from forestdata.schema import DT
 
 if TYPE_CHECKING:
-    from forestdata.models.zoo import ZooEntry
+    from forestdata.models.protocol import ZooEntry
 
     from forestdata.loader import ForestDataset
 

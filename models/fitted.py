@@ -16,7 +16,7 @@ from forestdata.models.fitting import data_meta, loaded_dataset, training_episod
 from forestdata.models.protocol import META_FILE, Predictor, TrainOptions
 
 if TYPE_CHECKING:
-    from forestdata.models.zoo import ZooEntry
+    from forestdata.models.protocol import ZooEntry
 
     from forestdata.loader import ForestDataset
 

@@ -7,14 +7,14 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from forestdata.models.predictor import MODEL_LICENSE
+from forestdata.models.folder import MODEL_LICENSE
 from forestdata.models.protocol import TrainOptions
 
 from forestdata.errors import InputError
 from forestdata.loader import ForestDataset, load_episodes
 
 if TYPE_CHECKING:
-    from forestdata.models.zoo import ZooEntry
+    from forestdata.models.protocol import ZooEntry
 
 
 def loaded_dataset(data: str | Path | ForestDataset) -> ForestDataset:

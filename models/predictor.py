@@ -32,6 +32,20 @@ from forestdata.models.baselines import action_windows
 from forestdata.models.config import Config
 from forestdata.models.data import ModelInputs, Normalizer, collate, prepare_inputs
 from forestdata.models.distributions import integrate_poses, quaternion_normalize
+from forestdata.models.folder import (
+    CONFIG_FILE,
+    HUB_TAGS,
+    LEGACY_WEIGHTS_FILE,
+    LIBRARY_NAME,
+    MODEL_LICENSE,
+    PIPELINE_TAG,
+    PUBLISHED_FILES,
+    STATS_FILE,
+    WEIGHTS_FILE,
+    load_weights,
+    pick_device,
+    save_weights,
+)
 from forestdata.models.protocol import META_FILE, Predictor, TrainOptions
 from forestdata.models.rssm import MRSSM, Filtered
 from huggingface_hub import ModelHubMixin
@@ -41,29 +55,9 @@ from forestdata.errors import InputError
 from forestdata.schema import DT
 
 if TYPE_CHECKING:
-    from forestdata.models.zoo import ZooEntry
+    from forestdata.models.protocol import ZooEntry
 
     from forestdata.loader import ForestDataset
-
-CONFIG_FILE = "config.json"
-STATS_FILE = "normalization.json"
-WEIGHTS_FILE = "model.safetensors"
-#: The weights as a torch state dict, the folder format before safetensors: still written by
-#: ``forestdata train`` beside ``model.safetensors`` and read when that is missing; not published.
-LEGACY_WEIGHTS_FILE = "model.pt"
-CARD_FILE = "README.md"
-#: Files of a trained folder that ``save_pretrained`` / ``push_to_hub`` copy as they are.
-PUBLISHED_FILES = (META_FILE, CARD_FILE, "curves.csv", "curves.png")
-#: The hub metadata of every forestdata model: ``ModelHubMixin``'s and the model card's.
-LIBRARY_NAME, MODEL_LICENSE, PIPELINE_TAG = "forestdata", "apache-2.0", "robotics"
-HUB_TAGS = ("robotics", "dynamics-model", "rssm", "forestdata")
-
-
-def pick_device(name: str = "auto") -> torch.device:
-    """``auto``: CUDA when present, CPU otherwise."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 @dataclass
@@ -72,25 +66,6 @@ class LatentState:
 
     belief: torch.Tensor
     state: torch.Tensor
-
-
-def save_weights(model: MRSSM, folder: Path) -> None:
-    """Write ``folder/model.safetensors``."""
-    from safetensors.torch import save_model
-
-    save_model(model, str(Path(folder) / WEIGHTS_FILE))
-
-
-def load_weights(model: MRSSM, folder: Path, device: torch.device) -> None:
-    """Load ``folder/model.safetensors`` (``model.pt`` in folders older than safetensors)."""
-    folder = Path(folder)
-    if (folder / WEIGHTS_FILE).is_file():
-        from safetensors.torch import load_model as load_safetensors
-
-        load_safetensors(model, str(folder / WEIGHTS_FILE), strict=True, device=str(device))
-    else:
-        state = torch.load(folder / LEGACY_WEIGHTS_FILE, map_location=device, weights_only=True)
-        model.load_state_dict(state)
 
 
 class DynamicsModel(
@@ -102,7 +77,7 @@ class DynamicsModel(
     tags=list(HUB_TAGS),
 ):
     """A trained RSSM / MRSSM with its normalisation, ready for filtering and prediction: the
-    zoo's ``Predictor`` of every ``MRSSM`` entry (trained by ``train.train_rssm``).
+    zoo's ``Predictor`` of every ``MRSSM`` entry (trained by ``rssm_train.train_rssm``).
 
     ``folder``: the trained folder it was loaded from, whose card, meta and curves
     ``save_pretrained`` publishes with it."""
@@ -250,8 +225,9 @@ class DynamicsModel(
     def train_folder(
         cls, entry: ZooEntry, data: str | Path | ForestDataset, out: Path, options: TrainOptions
     ) -> Path:
-        """Train ``entry``'s ``MRSSM`` (``train.train_rssm``: checkpoints, resume, curves, card)."""
-        from forestdata.models.train import train_rssm
+        """Train ``entry``'s ``MRSSM`` (``rssm_train.train_rssm``: checkpoints, resume, curves,
+        card)."""
+        from forestdata.models.rssm_train import train_rssm
 
         return train_rssm(entry, data, out, options)
 
@@ -278,8 +254,8 @@ class DynamicsModel(
 
     @classmethod
     def write_results(cls, folder: Path, markdown: str) -> None:
-        """Into the results section of the folder's model card (``train.write_model_card``)."""
-        from forestdata.models.train import write_model_card
+        """Into the results section of the folder's model card (``rssm_train.write_model_card``)."""
+        from forestdata.models.rssm_train import write_model_card
 
         write_model_card(folder, results=markdown)
 

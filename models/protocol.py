@@ -25,7 +25,7 @@ quaternions ``(S, H, 4)``), using only the observations of the ``condition``'s m
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -33,8 +33,6 @@ import numpy as np
 import torch
 
 if TYPE_CHECKING:
-    from forestdata.models.zoo import ZooEntry
-
     from forestdata.loader import ForestDataset
 
 #: The file of a model folder whose presence marks a finished fit (written last).
@@ -120,3 +118,22 @@ class Predictor(ABC):
         """Record an evaluation's table (``report.summary_markdown``) in the model folder;
         nothing for a class whose folder has no model card."""
         return None
+
+
+@dataclass(frozen=True)
+class ZooEntry:
+    """``model``: the ``Predictor`` class that trains, saves and loads it: ``DynamicsModel``
+    (the one ``MRSSM`` class, configured by ``settings``), ``RidgeModel`` (closed-form residual
+    regression, ``models/ridge.py``), ``GBMModel`` (gradient-boosted residual regression,
+    ``models/gbm.py``, configured by ``settings``) or a baseline (nothing to fit)."""
+
+    name: str
+    description: str
+    model: type[Predictor]
+    # DynamicsModel: ModelConfig / TrainConfig overrides; GBMModel: GBMSettings fields
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def learned(self) -> bool:
+        """Fitted on training trajectories (per LOO fold)."""
+        return self.model.learned

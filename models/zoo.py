@@ -4,36 +4,13 @@ trainer and the evaluator only call the protocol."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Any
-
 from forestdata.models.baselines import ConstantVelocityBaseline, ControlBaseline
 from forestdata.models.gbm import GBMModel
 from forestdata.models.predictor import DynamicsModel
-from forestdata.models.protocol import Predictor
+from forestdata.models.protocol import Predictor, ZooEntry
 from forestdata.models.ridge import RidgeModel
 
 from forestdata.errors import UnknownNameError
-
-
-@dataclass(frozen=True)
-class ZooEntry:
-    """``model``: the ``Predictor`` class that trains, saves and loads it: ``DynamicsModel``
-    (the one ``MRSSM`` class, configured by ``settings``), ``RidgeModel`` (closed-form residual
-    regression, ``models/ridge.py``), ``GBMModel`` (gradient-boosted residual regression,
-    ``models/gbm.py``, configured by ``settings``) or a baseline (nothing to fit)."""
-
-    name: str
-    description: str
-    model: type[Predictor]
-    # DynamicsModel: ModelConfig / TrainConfig overrides; GBMModel: GBMSettings fields
-    settings: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def learned(self) -> bool:
-        """Fitted on training trajectories (per LOO fold)."""
-        return self.model.learned
-
 
 ZOO: dict[str, ZooEntry] = {
     e.name: e

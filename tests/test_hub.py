@@ -16,8 +16,8 @@ import torch
 from forestdata.models import load_model
 from forestdata.models.predictor import DynamicsModel, is_model_folder
 from forestdata.models.report import summary_markdown
+from forestdata.models.rssm_train import write_model_card
 from forestdata.models.synthetic import write_traction_dataset
-from forestdata.models.train import write_model_card
 from huggingface_hub import DatasetCard, ModelCard
 from synthetic import make_episode
 from test_models_train import FAST  # the quick training settings

@@ -139,7 +139,7 @@ def test_config_presets_and_overrides():
 
 
 def test_learning_rate_schedules():
-    from forestdata.models.train import learning_rate
+    from forestdata.models.rssm_train import learning_rate
 
     cfg = make_config("tiny", overrides={"train.steps": 100, "train.lr": 1e-3})
     assert all(learning_rate(cfg.train, s) == 1e-3 for s in (0, 50, 99))

@@ -161,3 +161,28 @@ def test_no_import_cycles():
     for m in modules:
         if m not in state:
             visit(m, [m])
+
+
+#: The longest a function in conversion/, models/ or simulator/ may be (lines, decorators and
+#: docstring included). Declarative tables are listed by name where one grows past it.
+MAX_FUNCTION_LINES = 80
+DECLARATIVE_TABLES: set[str] = set()
+
+
+def test_functions_are_short():
+    """No function in the three wings is longer than ``MAX_FUNCTION_LINES``: a long function is
+    split into named steps (the pipeline reads like its data flow)."""
+    import ast
+
+    long = []
+    for folder in ("conversion", "models", "simulator"):
+        for f in sorted((REPO / folder).rglob("*.py")):
+            for node in ast.walk(ast.parse(f.read_text())):
+                if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                    continue
+                start = min([node.lineno] + [d.lineno for d in node.decorator_list])
+                n = node.end_lineno - start + 1
+                name = f"{f.relative_to(REPO)}:{node.name}"
+                if n > MAX_FUNCTION_LINES and name not in DECLARATIVE_TABLES:
+                    long.append(f"{name} ({n} lines)")
+    assert not long, "functions over the limit: " + ", ".join(long)
