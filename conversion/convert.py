@@ -103,8 +103,19 @@ def _plan(trajs, names, profile, options, work: Path, resume: bool, jobs: int):
     return todo, done
 
 
-def _process(todo: list, jobs: int, progress) -> dict[str, Path]:
-    """Run ``process_trajectory`` for each of ``todo``, in ``jobs`` processes; name -> cache."""
+def _process(todo: list, jobs: int, total: int, options: Options) -> dict[str, Path]:
+    """Run ``process_trajectory`` for each of ``todo``, in ``jobs`` processes; name -> cache.
+    The progress bar counts ``total`` trajectories, those not in ``todo`` already done."""
+    from tqdm import tqdm
+
+    progress = tqdm(
+        total=total,
+        initial=total - len(todo),
+        desc="bags",
+        unit="bag",
+        position=0,
+        disable=not options.progress,
+    )
     done = {}
     if jobs > 1 and len(todo) > 1:
         with worker_pool(jobs) as ex:  # spawned, the cores shared out (no oversubscription)
@@ -118,6 +129,7 @@ def _process(todo: list, jobs: int, progress) -> dict[str, Path]:
             name, folder = _run_one(a)
             done[name] = Path(folder)
             progress.update(1)
+    progress.close()
     return done
 
 
@@ -139,6 +151,14 @@ def _schema(caches: list[Path], profile: Profile, with_truth: bool | None):
         with_truth=truth,
         terrain_names=tuple(profile.terrain_classes),
     )
+
+
+def _report_figures(caches: list[tuple[str, Path]], report_dir: Path) -> None:
+    """One figure per ``(trajectory name, cache folder)``: ``report_dir/<name>.png``."""
+    from forestdata.conversion.report import episode_figure
+
+    for name, folder in caches:
+        episode_figure(folder, report_dir / f"{name}.png")
 
 
 def _write_dataset(out_root, schema, caches: list[Path], desc, options, writer_options) -> None:
@@ -198,8 +218,6 @@ def convert(
     and of the dataset writing (``write_s``)."""
     import time
 
-    from tqdm import tqdm
-
     options = options or Options()
     profile = profile if isinstance(profile, Profile) else load_profile(profile)
     out_root = Path(out_root).absolute()
@@ -212,25 +230,13 @@ def convert(
     try:
         todo, done = _plan(trajs, names, profile, options, work, resume, jobs)
         t_start = time.perf_counter()
-        bar = tqdm(
-            total=len(trajs),
-            initial=len(done),
-            desc="bags",
-            unit="bag",
-            position=0,
-            disable=not options.progress,
-        )
-        done.update(_process(todo, jobs, bar))
-        bar.close()
+        done.update(_process(todo, jobs, len(trajs), options))
         t_processed = time.perf_counter()
         caches = [(names[t.name][1], done[names[t.name][1]]) for t in trajs]  # trajectory order
         schema = _schema([folder for _, folder in caches], profile, with_truth)
         report_dir = work / "reports"
         if report:
-            from forestdata.conversion.report import episode_figure
-
-            for name, folder in caches:
-                episode_figure(folder, report_dir / f"{name}.png")
+            _report_figures(caches, report_dir)
         writer_options = {
             "repo_id": repo_id,
             "overwrite": overwrite,

@@ -19,6 +19,8 @@ gravity-aligned, z up; base-frame IMU data):
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from forestdata.geometry import invert_transform, so3_exp, so3_log
@@ -102,6 +104,41 @@ def smooth_positions_imu(
     wanders while the robot stands does not become motion (its positions are averaged).
     ``None``: no such update (the output is what it was without the argument).
     """
+    dp, dv = _imu_increments(stamps, imu_t, acc_base, R_scans)
+    noise = _Noise(sigma_lidar, sigma_acc, sigma_bias, gate, sigma_still)
+    filtered = _filter(stamps, positions, dp, dv, noise, still)
+    xs = _rts_smooth(filtered)
+    return xs[:, :, 0], xs[:, :, 1], filtered.rejected
+
+
+@dataclass
+class _Noise:
+    """The smoother's noise model (see ``smooth_positions_imu``)."""
+
+    sigma_lidar: float  # m, per lidar position
+    sigma_acc: float  # m/s^2 per sqrt(Hz), white acceleration
+    sigma_bias: float  # m/s^2 per sqrt(s), accelerometer bias walk
+    gate: float  # sigmas: a larger innovation rejects the lidar position
+    sigma_still: float  # m/s, std of a zero-velocity update
+
+
+@dataclass
+class _Filtered:
+    """The forward Kalman pass, per scan and map axis; state ``(p m, v m/s, b m/s^2)``."""
+
+    x: np.ndarray  # (K, 3 axes, 3) filtered state
+    P: np.ndarray  # (K, 3 axes, 3, 3) its covariance
+    xp: np.ndarray  # (K, 3, 3) predicted state (before the lidar update)
+    Pp: np.ndarray  # (K, 3, 3, 3) its covariance
+    Fs: np.ndarray  # (K, 3, 3) transition into each scan from the one before
+    rejected: np.ndarray  # (K,) bool, lidar position left out (gate, non-finite, before start)
+
+
+def _imu_increments(stamps, imu_t, acc_base, R_scans) -> tuple[np.ndarray, np.ndarray]:
+    """``(dp, dv)`` (K-1, 3) per scan interval, map frame: the position (m) and velocity
+    (m/s) change of the IMU acceleration ``R(t) f(t) - g`` integrated over the interval from
+    zero velocity at its start (trapezoid over the IMU samples inside the span and the
+    stamps; ``R(t)`` on the rotation vector between the scans' attitudes)."""
     k = len(stamps)
     # IMU samples inside the span, plus the stamps themselves
     sel = (imu_t > stamps[0]) & (imu_t < stamps[-1])
@@ -115,10 +152,34 @@ def smooth_positions_imu(
     V = _cumulative(t, a_map)  # velocity change since stamps[0]
     D = _cumulative(t, V)  # position change with zero initial velocity
     Vs, Ds = interp_rows(stamps, t, V), interp_rows(stamps, t, D)
-    dt_all = np.diff(stamps)
     dv = np.diff(Vs, axis=0)
-    dp = np.diff(Ds, axis=0) - Vs[:-1] * dt_all[:, None]
+    dp = np.diff(Ds, axis=0) - Vs[:-1] * np.diff(stamps)[:, None]
+    return dp, dv
 
+
+def _transition(dt: float, noise: _Noise, still: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``(F, Q)`` of one scan interval of ``dt`` s, state ``(p, v, b)`` of one axis; standing
+    still: no acceleration noise over the interval."""
+    F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
+    q = noise.sigma_acc**2 * dt
+    Q = np.array(
+        [
+            [q * dt * dt / 3, q * dt / 2, 0.0],
+            [q * dt / 2, q, 0.0],
+            [0.0, 0.0, noise.sigma_bias**2 * dt],
+        ]
+    )
+    if still:
+        Q[:2, :2] = 0.0
+    return F, Q
+
+
+def _filter(stamps, positions, dp, dv, noise: _Noise, still) -> _Filtered:
+    """The forward pass: predict each scan from the previous one with the IMU increments,
+    then update with its lidar position (m, map frame) unless the gate rejects it, then a
+    zero-velocity update where ``still``."""
+    k = len(stamps)
+    dt_all = np.diff(stamps)
     x = np.zeros((k, 3, 3))  # [scan, axis, (p, v, b)]
     P = np.zeros((k, 3, 3, 3))
     xp, Pp = np.zeros_like(x), np.zeros_like(P)
@@ -130,44 +191,39 @@ def smooth_positions_imu(
     if len(usable) == 0:
         raise ValueError(f"smooth_positions_imu: no finite lidar position in {k} scans")
     x[0, :, 0] = positions[usable[0]]
-    sigma_p0 = sigma_lidar if usable[0] == 0 else START_SIGMA_M
+    sigma_p0 = noise.sigma_lidar if usable[0] == 0 else START_SIGMA_M
     P[0] = np.diag([sigma_p0**2, 0.5**2, 0.3**2])
     rejected = np.zeros(k, dtype=bool)
     rejected[: usable[0]] = True
     for i in range(1, k):
-        dt = dt_all[i - 1]
-        F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
-        q = sigma_acc**2 * dt
-        Q = np.array(
-            [
-                [q * dt * dt / 3, q * dt / 2, 0.0],
-                [q * dt / 2, q, 0.0],
-                [0.0, 0.0, sigma_bias**2 * dt],
-            ]
-        )
-        if still is not None and still[i]:  # standing still: no acceleration over the interval
-            Q[:2, :2] = 0.0
+        is_still = still is not None and bool(still[i])
+        F, Q = _transition(dt_all[i - 1], noise, is_still)
         Fs[i] = F
         xp[i] = x[i - 1] @ F.T + np.stack([dp[i - 1], dv[i - 1], np.zeros(3)], axis=1)
         Pp[i] = F @ P[i - 1] @ F.T + Q
-        S = Pp[i][:, 0, 0] + sigma_lidar**2
+        S = Pp[i][:, 0, 0] + noise.sigma_lidar**2
         innov = positions[i] - xp[i][:, 0]
-        if not np.isfinite(innov).all() or np.any(np.abs(innov) > gate * np.sqrt(S)):
+        if not np.isfinite(innov).all() or np.any(np.abs(innov) > noise.gate * np.sqrt(S)):
             rejected[i] = True
             x[i], P[i] = xp[i], Pp[i]
         else:
             K = Pp[i][:, :, 0] / S[:, None]  # (axis, state)
             x[i] = xp[i] + K * innov[:, None]
             P[i] = Pp[i] - K[:, :, None] * Pp[i][:, None, 0, :]
-        if still is not None and still[i]:  # zero-velocity update: v = 0 m/s, std sigma_still
-            S_v = P[i][:, 1, 1] + sigma_still**2
+        if is_still:  # zero-velocity update: v = 0 m/s, std sigma_still
+            S_v = P[i][:, 1, 1] + noise.sigma_still**2
             K_v = P[i][:, :, 1] / S_v[:, None]  # (axis, state)
             x[i] = x[i] - K_v * x[i][:, 1:2]
             P[i] = P[i] - K_v[:, :, None] * P[i][:, None, 1, :]
-    xs = x.copy()
-    Ps = P.copy()
-    for i in range(k - 2, -1, -1):
-        C = P[i] @ Fs[i + 1].T @ np.linalg.inv(Pp[i + 1])
-        xs[i] = x[i] + np.einsum("aij,aj->ai", C, xs[i + 1] - xp[i + 1])
-        Ps[i] = P[i] + C @ (Ps[i + 1] - Pp[i + 1]) @ np.swapaxes(C, 1, 2)
-    return xs[:, :, 0], xs[:, :, 1], rejected
+    return _Filtered(x, P, xp, Pp, Fs, rejected)
+
+
+def _rts_smooth(f: _Filtered) -> np.ndarray:
+    """The Rauch-Tung-Striebel backward pass: the smoothed states ``(K, 3 axes, 3)``."""
+    xs = f.x.copy()
+    Ps = f.P.copy()
+    for i in range(len(xs) - 2, -1, -1):
+        C = f.P[i] @ f.Fs[i + 1].T @ np.linalg.inv(f.Pp[i + 1])
+        xs[i] = f.x[i] + np.einsum("aij,aj->ai", C, xs[i + 1] - f.xp[i + 1])
+        Ps[i] = f.P[i] + C @ (Ps[i + 1] - f.Pp[i + 1]) @ np.swapaxes(C, 1, 2)
+    return xs

@@ -104,6 +104,16 @@ class Fit:
 KISS_FIT_DISTANCE = 0.5
 
 
+def _check_priors(scan: Scan, gap: GapPrediction | None, rotation: np.ndarray | None) -> None:
+    """A motion prior (the gap's predictions, the gyro's rotation) that is not finite (a NaN
+    IMU sample got through) makes the scan a failed one: ``OdometryError``."""
+    priors = [] if gap is None else [gap.motion, gap.scan_motion]
+    if rotation is not None:
+        priors.append(rotation)
+    if not all(np.isfinite(m).all() for m in priors):
+        raise OdometryError(f"scan at {scan.stamp:.3f} s: its motion prior is not finite")
+
+
 class LidarOdometry:
     """Point-to-plane refinement seeded by constant velocity or kiss-icp, or kiss-icp alone;
     one scan at a time."""
@@ -159,67 +169,92 @@ class LidarOdometry:
         constant-velocity motion (the last interval's) that deskews the scan and predicts its
         pose; the translation stays the last interval's.
         """
-        priors = [] if gap is None else [gap.motion, gap.scan_motion]
-        if rotation is not None:
-            priors.append(rotation)
-        if not all(np.isfinite(m).all() for m in priors):
-            raise OdometryError(f"scan at {scan.stamp:.3f} s: its motion prior is not finite")
-        hi = self.max_range if self.kiss else self.refinement.max_range
-        r2 = np.einsum("ij,ij->i", scan.points, scan.points)
-        keep = np.flatnonzero((r2 >= self.min_range**2) & (r2 <= hi**2))[:: self.subsample]
-        pts = np.ascontiguousarray(scan.points[keep], dtype=np.float64)
-        t = scan.times[keep]
-        if pts.shape[0] < 10:
-            raise OdometryError(f"scan at {scan.stamp:.3f} s has {pts.shape[0]} points in range")
+        _check_priors(scan, gap, rotation)
+        pts, t = self._points_in_range(scan)
         # all-equal per-point times cannot be deskewed (and abort the whole process inside
         # kiss-icp, SOPHUS_ENSURE): that scan is registered as is
         self._skewed = bool(self.deskew and np.ptp(scan.times) > 0)
         if self.deskew and not self._skewed:
             self.equal_time_scans += 1
-        t_range = (float(scan.times.min()), float(scan.times.max()))
-        # constant velocity: the last interval's motion deskews the scan and predicts it;
-        # after a gap, the motion predicted across it does
+        t_range = (float(scan.times.min()), float(scan.times.max()))  # s
+        sweep_motion, predicted = self._prediction(gap, rotation)
+        if self.kiss is None:
+            frame = self._deskew(pts, t, t_range, sweep_motion) if self._skewed else pts
+            pose, fit = self._refine(frame, predicted, wide=gap is not None)
+        else:
+            frame, pose, fit = self._register_kiss(pts, t, t_range, gap, rotation)
+        if gap is not None:
+            pose = self._reacquire(frame, predicted, pose, fit, gap)
+        if not np.isfinite(pose).all():  # kept from the map and the state (the last scan's)
+            raise OdometryError(f"scan at {scan.stamp:.3f} s registered to a non-finite pose")
+        self._accept(frame, pose, t_range, gap)
+        return pose
+
+    def _points_in_range(self, scan: Scan) -> tuple[np.ndarray, np.ndarray]:
+        """``(points (P, 3) m lidar frame, times (P,) s)``: every ``subsample``-th point of
+        the scan between ``min_range`` and the registration's maximum range (refinement's
+        when seeded by constant velocity, else ``odometry.max_range``); fewer than 10 is an
+        ``OdometryError``."""
+        hi = self.max_range if self.kiss else self.refinement.max_range
+        r2 = np.einsum("ij,ij->i", scan.points, scan.points)
+        keep = np.flatnonzero((r2 >= self.min_range**2) & (r2 <= hi**2))[:: self.subsample]
+        pts = np.ascontiguousarray(scan.points[keep], dtype=np.float64)
+        if pts.shape[0] < 10:
+            raise OdometryError(f"scan at {scan.stamp:.3f} s has {pts.shape[0]} points in range")
+        return pts, scan.times[keep]
+
+    def _prediction(
+        self, gap: GapPrediction | None, rotation: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(sweep motion, predicted pose)``, 4x4 in the lidar frame: the motion that deskews
+        the scan and the pose ``T_lidar0_lidar`` its registration starts from. Constant
+        velocity: the last interval's motion (its rotation the gyro's, ``rotation``, where
+        given); after a gap, the motion predicted across it and over its sweep."""
         motion = np.linalg.inv(self._prev_pose) @ self.pose
         if rotation is not None and gap is None:
             motion = make_transform(rotation, motion[:3, 3])
         sweep_motion = motion if gap is None else gap.scan_motion
         predicted = self.pose @ (motion if gap is None else gap.motion)
+        return sweep_motion, predicted
+
+    def _register_kiss(self, pts, t, t_range, gap: GapPrediction | None, rotation):
+        """Kiss-icp seeding (or kiss-icp alone): ``(frame, pose, fit)``, the deskewed frame
+        (lidar, within the refinement's range when refining), the pose ``T_lidar0_lidar``:
+        the refined one started from the previous refined pose times kiss-icp's relative
+        motion, or kiss-icp's own without refinement; the fit only where it was measured
+        (refinement, or kiss-icp alone after a gap, against its map)."""
+        kiss_map = self._kiss_map_points() if gap is not None and not self.refinement else None
+        if rotation is not None and gap is None:  # kiss-icp predicts with last_delta
+            self.kiss.last_delta = make_transform(rotation, self.kiss.last_delta[:3, 3])
+        frame, kiss_pose = self._kiss_register(pts, t, t_range, gap)
+        if self.refinement:
+            r2 = np.einsum("ij,ij->i", frame, frame)
+            frame = frame[r2 <= self.refinement.max_range**2]
         fit = None
-        if self.kiss is None:
-            frame = self._deskew(pts, t, t_range, sweep_motion) if self._skewed else pts
-            pose, fit = self._refine(frame, predicted, wide=gap is not None)
+        if self._kiss_prev is None:
+            pose = kiss_pose
         else:
-            kiss_map = self._kiss_map_points() if gap is not None and not self.refinement else None
-            if rotation is not None and gap is None:  # kiss-icp predicts with last_delta
-                self.kiss.last_delta = make_transform(rotation, self.kiss.last_delta[:3, 3])
-            frame, kiss_pose = self._kiss_register(pts, t, t_range, gap)
+            guess = self.pose @ np.linalg.inv(self._kiss_prev) @ kiss_pose
             if self.refinement:
-                r2 = np.einsum("ij,ij->i", frame, frame)
-                frame = frame[r2 <= self.refinement.max_range**2]
-            if self._kiss_prev is None:
-                pose = kiss_pose
+                pose, fit = self._refine(frame, guess, wide=gap is not None)
             else:
-                guess = self.pose @ np.linalg.inv(self._kiss_prev) @ kiss_pose
-                if self.refinement:
-                    pose, fit = self._refine(frame, guess, wide=gap is not None)
-                else:
-                    pose = guess
-                    if kiss_map is not None:
-                        fit = _fit(frame @ pose[:3, :3].T + pose[:3, 3], kiss_map)
-            self._kiss_prev = kiss_pose
+                pose = guess
+                if kiss_map is not None:
+                    fit = _fit(frame @ pose[:3, :3].T + pose[:3, 3], kiss_map)
+        self._kiss_prev = kiss_pose
+        return frame, pose, fit
+
+    def _accept(self, frame, pose, t_range, gap: GapPrediction | None) -> None:
+        """The scan's pose becomes the state (the next scan's constant-velocity motion: this
+        interval's, or after a gap the predicted motion of this sweep); the scan joins the
+        local map when refining."""
         if gap is not None:
-            pose = self._reacquire(frame, predicted, pose, fit, gap)
-        if not np.isfinite(pose).all():  # kept from the map and the state (the last scan's)
-            raise OdometryError(f"scan at {scan.stamp:.3f} s registered to a non-finite pose")
-        if gap is not None:
-            # the next scan's constant-velocity motion: the predicted motion of this sweep
             self._prev_pose, self.pose = pose @ np.linalg.inv(gap.scan_motion), pose
         else:
             self._prev_pose, self.pose = self.pose, pose
         self._t_range = t_range
         if self.refinement:
             self._add_to_map(frame, pose)
-        return pose
 
     def _kiss_register(self, pts, t, t_range, gap: GapPrediction | None):
         """kiss-icp's deskewed frame and pose for a scan. After a gap its own prediction (the

@@ -64,7 +64,7 @@ from forestdata.conversion.odometry import (
 )
 from forestdata.conversion.profile import SENSORS, Profile
 from forestdata.conversion.resample import drop_isolated_stamps, grid_index, grid_length
-from forestdata.conversion.streams import Imu, read_small_streams
+from forestdata.conversion.streams import Imu, Streams, read_small_streams
 from forestdata.conversion.truth import label_errors, truth_frames
 
 from forestdata.errors import UserError
@@ -481,6 +481,23 @@ def _shifted_scan(item: tuple, shift: float) -> tuple:
 # --- one trajectory ------------------------------------------------------------------------------
 
 
+@dataclass
+class BagPasses:
+    """What the three passes over a trajectory's bags hand to the labelling (times in s)."""
+
+    roles: dict  # role -> topic
+    role_notes: dict  # how each role was matched (``BagSet.resolve_roles``)
+    extrinsics: dict  # sensor -> (4, 4) T_base_sensor
+    extrinsics_how: dict  # sensor -> where its extrinsics came from
+    streams: Streams  # pass 1: the small streams, the IMU in base, on the reference clock
+    lidar: LidarResult  # pass 2: scan poses, the grid, heightmap availability
+    camera_ok: np.ndarray  # pass 3: (N,) bool, a grid frame holds an image
+    camera_counts: dict  # pass 3: images used, corrupt, ...
+    camera_clock: StreamClock | None  # the camera's clock (None: no camera)
+    start_time: float  # s, the bag's first log time
+    damage: dict  # truncated, recovered seconds, damaged files (``BagSet.damage``)
+
+
 def process_trajectory(
     traj: Trajectory,
     profile: Profile,
@@ -490,10 +507,46 @@ def process_trajectory(
     options: Options | None = None,
     progress_position: int = 0,
 ) -> Path:
-    """Convert one trajectory to its cache folder ``work_dir/<trajectory>`` and return it."""
+    """Convert one trajectory to its cache folder ``work_dir/<trajectory>`` and return it:
+    three passes over its bags, the labels on the grid, the episode's record."""
     options = options or Options()
     cache, timer = CacheWriter(work_dir, trajectory), StageTimer()
-    image_size = options.image_size or profile.camera.image_size
+    passes = _read_bags(traj, profile, options, cache, timer, trajectory, progress_position)
+    lidar, streams = passes.lidar, passes.streams
+    with timer("labels"):  # labels, IMU, command, availability on the grid
+        frames, available, quality = label_frames(
+            lidar.stamps,
+            lidar.poses,
+            lidar.segments,
+            lidar.grid,
+            streams,
+            lidar.heightmap_ok,
+            passes.camera_ok,
+            profile,
+        )
+    quality.update(_pass_quality(passes, profile))
+    if streams.has_truth:  # simulator bags: truth.* and the labels' error
+        classes = profile.terrain_classes
+        frames.update(truth_frames(streams.ground_truth, streams.terrain, lidar.grid, classes))
+        quality["truth"] = label_errors(frames, available)
+    timer.seconds["total"] = sum(timer.seconds.values())
+    quality["timing_s"] = {k: round(v, 3) for k, v in timer.seconds.items()}
+    quality["lidar_scans"] = int(len(lidar.stamps))
+    meta = _episode_meta(traj, profile, options, site, trajectory, passes, quality, timer)
+    return cache.commit(frames, len(lidar.grid), meta, lidar.stamps, lidar.poses)
+
+
+def _read_bags(
+    traj: Trajectory,
+    profile: Profile,
+    options: Options,
+    cache: CacheWriter,
+    timer: StageTimer,
+    trajectory: str,
+    progress_position: int,
+) -> BagPasses:
+    """The three streaming passes over the trajectory's bags: small streams (pass 1), lidar
+    (pass 2, its heightmaps appended to ``cache``), camera (pass 3, into ``cache``)."""
     with BagSet(traj.paths, options.assume_serialization) as bag:
         roles, role_notes = bag.resolve_roles(profile)
         t_end = bag.start_time + options.max_seconds if options.max_seconds else None
@@ -517,63 +570,86 @@ def process_trajectory(
             MotionSources.of(streams, profile.command_timeout),
         )
         lidar = lidar_pass.run(bag, roles["lidar"], t_end, bar)
-        camera_clock = None
-        if "camera" in roles:
-            camera_clock = StreamClock(
-                traj.paths[0],
-                roles["camera"],
-                "camera",
-                streams.reference_offset,
-                profile.clock.max_offset_s,
-            )
         with timer("camera"):  # pass 3: images on the grid
-            camera_ok, camera_counts = camera_pass(
-                bag,
-                roles.get("camera"),
-                cache.path(IMAGES),
-                lidar.grid,
-                image_size,
-                t_end,
-                profile.odometry.max_gap_s,
-                camera_clock,
+            camera_ok, camera_counts, camera_clock = _camera_pass(
+                bag, roles, profile, options, cache, lidar.grid, t_end, traj.paths[0], streams
             )
-        start_time = bag.start_time
-        damage = bag.damage()  # truncated, recovered seconds, damaged files
-    with timer("labels"):  # labels, IMU, command, availability on the grid
-        frames, available, quality = label_frames(
-            lidar.stamps,
-            lidar.poses,
-            lidar.segments,
-            lidar.grid,
+        return BagPasses(
+            roles,
+            role_notes,
+            extrinsics,
+            extrinsics_how,
             streams,
-            lidar.heightmap_ok,
+            lidar,
             camera_ok,
-            profile,
+            camera_counts,
+            camera_clock,
+            bag.start_time,
+            bag.damage(),
         )
-    quality["gravity_method"] = lidar.gravity_method
-    quality["lidar_gaps"] = lidar.gaps
-    quality["input"] = {
-        "lidar": lidar.counts,
-        "camera": camera_counts,
-        **streams.counts,
-        **damage,
-        "clock": _clock_quality(
-            profile, roles, [*streams.clocks.values(), lidar.clock, camera_clock]
-        ),
+
+
+def _camera_pass(bag, roles, profile, options, cache, grid, t_end, source, streams):
+    """Pass 3: ``(camera_ok (N,) bool, counts, the camera's StreamClock or None)``, each image
+    on the grid frame whose window holds its stamp (s, put on the reference clock)."""
+    camera_clock = None
+    if "camera" in roles:
+        camera_clock = StreamClock(
+            source,
+            roles["camera"],
+            "camera",
+            streams.reference_offset,
+            profile.clock.max_offset_s,
+        )
+    camera_ok, camera_counts = camera_pass(
+        bag,
+        roles.get("camera"),
+        cache.path(IMAGES),
+        grid,
+        options.image_size or profile.camera.image_size,
+        t_end,
+        profile.odometry.max_gap_s,
+        camera_clock,
+    )
+    return camera_ok, camera_counts, camera_clock
+
+
+def _pass_quality(passes: BagPasses, profile: Profile) -> dict:
+    """The quality entries of the passes: gravity, lidar gaps, ``input`` (per-stream counts,
+    damage, clocks)."""
+    lidar, streams = passes.lidar, passes.streams
+    clocks = [*streams.clocks.values(), lidar.clock, passes.camera_clock]
+    return {
+        "gravity_method": lidar.gravity_method,
+        "lidar_gaps": lidar.gaps,
+        "input": {
+            "lidar": lidar.counts,
+            "camera": passes.camera_counts,
+            **streams.counts,
+            **passes.damage,
+            "clock": _clock_quality(profile, passes.roles, clocks),
+        },
     }
-    if streams.has_truth:  # simulator bags: truth.* and the labels' error
-        classes = profile.terrain_classes
-        frames.update(truth_frames(streams.ground_truth, streams.terrain, lidar.grid, classes))
-        quality["truth"] = label_errors(frames, available)
-    timer.seconds["total"] = sum(timer.seconds.values())
-    quality["timing_s"] = {k: round(v, 3) for k, v in timer.seconds.items()}
-    quality["lidar_scans"] = int(len(lidar.stamps))
-    settings = _settings(traj, profile, options, roles, role_notes, extrinsics, extrinsics_how)
-    meta = {
+
+
+def _episode_meta(traj, profile, options, site, trajectory, passes, quality, timer) -> dict:
+    """``episode.json``: where the episode came from, its grid, settings and quality."""
+    lidar = passes.lidar
+    image_size = options.image_size or profile.camera.image_size
+    settings = _settings(
+        traj,
+        profile,
+        options,
+        passes.roles,
+        passes.role_notes,
+        passes.extrinsics,
+        passes.extrinsics_how,
+    )
+    return {
         "trajectory": trajectory,
         "site": site,
         "sources": [{"file": p.name, "sha256": sha256(p)} for p in traj.paths],
-        "start_time": float(start_time),
+        "start_time": float(passes.start_time),
         "grid_start": float(lidar.grid[0]),
         "num_frames": len(lidar.grid),
         "profile": profile.name,
@@ -581,10 +657,9 @@ def process_trajectory(
         "quality": quality,
         "timing_s": timer.seconds,
         "lidar_scans": int(len(lidar.stamps)),
-        "has_truth": streams.has_truth,
+        "has_truth": passes.streams.has_truth,
         "terrain_classes": list(profile.terrain_classes),
     }
-    return cache.commit(frames, len(lidar.grid), meta, lidar.stamps, lidar.poses)
 
 
 def _clock_quality(profile: Profile, roles: dict, clocks: list) -> dict:

@@ -382,15 +382,46 @@ def rebuild_metadata(folder: Path, out_dir: Path) -> Recovered:
     storage file, or one that cannot be read as it is (cut short or damaged: ``recover``
     reads what it holds)."""
     import yaml
-    from rosbags.rosbag2.metadata import dump_qos_v9
-    from rosbags.rosbag2.storage_mcap import McapReader
-    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
 
     folder = Path(folder)
     files = storage_files(folder)
     if not files:
         raise _no_storage_files(folder)
-    topics: dict[tuple[str, str], dict] = {}  # (topic, type) -> topic_with_message_count
+    topics, entries = _read_storage_summaries(files)
+    if not entries:
+        raise RecoveryError("no message in its storage files")
+    info = _metadata_v9(files, topics, entries)
+    out = Path(out_dir) / folder.name
+    out.mkdir(parents=True)
+    for f in files:
+        (out / f.name).symlink_to(f.absolute())
+    text = yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
+    (out / "metadata.yaml").write_text(text)
+    start = info["starting_time"]["nanoseconds_since_epoch"]  # ns since the epoch
+    end = start + info["duration"]["nanoseconds"]  # ns, the last message
+    return Recovered(
+        folder,
+        out,
+        info["message_count"],
+        False,
+        0,
+        start * 1e-9,
+        end * 1e-9,
+        metadata_rebuilt=True,
+        rewritten=False,
+    )
+
+
+def _read_storage_summaries(files: list[Path]) -> tuple[dict, list[tuple]]:
+    """What the storage files hold, by rosbags' storage readers: ``(topics, entries)``,
+    ``topics`` (topic, type) -> the metadata's ``topic_with_message_count`` (counts summed
+    over the files), ``entries`` per file with messages ``(name, first ns, last ns, count)``
+    (ns since the epoch, log time)."""
+    from rosbags.rosbag2.metadata import dump_qos_v9
+    from rosbags.rosbag2.storage_mcap import McapReader
+    from rosbags.rosbag2.storage_sqlite3 import Sqlite3Reader
+
+    topics: dict[tuple[str, str], dict] = {}
     entries = []  # the metadata's "files"
     for f in files:
         reader = McapReader(f) if f.suffix == ".mcap" else Sqlite3Reader(f)
@@ -419,18 +450,21 @@ def rebuild_metadata(folder: Path, out_dir: Path) -> Recovered:
             reader.close()
         if meta.message_count:  # end_time is one past the last message
             entries.append((f.name, meta.start_time, meta.end_time - 1, meta.message_count))
-    if not entries:
-        raise RecoveryError("no message in its storage files")
+    return topics, entries
+
+
+def _metadata_v9(files: list[Path], topics: dict, entries: list[tuple]) -> dict:
+    """The ``rosbag2_bagfile_information`` (version 9) of the storage files, from
+    ``_read_storage_summaries``'s topics and per-file entries."""
     start = min(e[1] for e in entries)
     end = max(e[2] for e in entries)
-    count = sum(e[3] for e in entries)
-    info = {
+    return {
         "version": 9,
         "storage_identifier": "mcap" if files[0].suffix == ".mcap" else "sqlite3",
         "relative_file_paths": [f.name for f in files],
         "duration": {"nanoseconds": end - start},
         "starting_time": {"nanoseconds_since_epoch": start},
-        "message_count": count,
+        "message_count": sum(e[3] for e in entries),
         "topics_with_message_count": list(topics.values()),
         "compression_format": "",
         "compression_mode": "",
@@ -446,23 +480,6 @@ def rebuild_metadata(folder: Path, out_dir: Path) -> Recovered:
         "custom_data": None,
         "ros_distro": None,
     }
-    out = Path(out_dir) / folder.name
-    out.mkdir(parents=True)
-    for f in files:
-        (out / f.name).symlink_to(f.absolute())
-    text = yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False)
-    (out / "metadata.yaml").write_text(text)
-    return Recovered(
-        folder,
-        out,
-        count,
-        False,
-        0,
-        start * 1e-9,
-        end * 1e-9,
-        metadata_rebuilt=True,
-        rewritten=False,
-    )
 
 
 def _recover_ros2(folder: Path, out: Path, store: object) -> Recovered:
