@@ -61,6 +61,7 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
     from forestdata.conversion.labels import (
         _label_trajectory_checked,
         label_frames,
+        trajectory_limits,
         velocity_available,
     )
     from forestdata.conversion.odometry import scan_failures
@@ -110,8 +111,13 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
     # the scans left out of the smoother (by a rule or the gate): every one masked with
     # bridge_s 0; with the profile's bridge_s the short runs keep their labels
     no_bridge = dataclasses.replace(profile, labels=dataclasses.replace(profile.labels, bridge_s=0))
-    _, failed, _, _ = _label_trajectory_checked(stamps, poses, segments, imu, wheel, no_bridge)
-    _, masked, _, _ = _label_trajectory_checked(stamps, poses, segments, imu, wheel, profile)
+    limits = trajectory_limits(profile, streams)  # the failure detector's, as the converter's
+    masks = scan_failures(
+        stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry, limits
+    )
+    checked = (stamps, poses, segments, imu, wheel)
+    _, failed, _, _ = _label_trajectory_checked(*checked, no_bridge, dict(masks))
+    _, masked, _, _ = _label_trajectory_checked(*checked, profile, dict(masks))
 
     def wrong(err: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
         return (np.abs(err[0]) > WRONG * FORWARD_TARGET) | (np.abs(err[1]) > WRONG * YAW_TARGET)
@@ -119,9 +125,6 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
     timeout = profile.lidar_timeout
     none = np.zeros(len(stamps), dtype=bool)
     labellable = velocity_available(stamps, none, grid, timeout)  # with no failure flagged
-    masks = scan_failures(
-        stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry
-    )
     masks["gate"] = failed & ~np.logical_or.reduce(list(masks.values()))
     is_wrong = wrong(errors)  # the label as computed, written and marked unavailable if masked
     out = {"frames": int(labellable.sum()), "reasons": {}}
@@ -173,7 +176,8 @@ def main() -> None:
         profile = dataclasses.replace(profile, odometry=odometry)
     o = profile.odometry
     print(
-        f"rules: max_speed {o.max_speed} m/s, max_rate {o.max_rate} rad/s, "
+        f"rules: max_speed {o.max_speed or 'from the bag'} m/s, "
+        f"max_rate {o.max_rate or 'from the bag'} rad/s, "
         f"max_gyro_disagreement {o.max_gyro_disagreement} rad/s, "
         f"max_wheel_disagreement {o.max_wheel_disagreement} m/s, gate {profile.labels.gate} sigma"
         f"; gyro_prior {o.gyro_prior}"

@@ -87,11 +87,15 @@ def convert(
     license: str = typer.Option(
         "apache-2.0", help="Licence of the dataset card (a hub licence id, e.g. cc-by-4.0)."
     ),
+    strict: bool = typer.Option(
+        False, "--strict", help="Under 90 % of a bag's velocity labels kept: an error, no warning."
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
 ) -> None:
     """Convert bags to a forestdata (LeRobot v3.0) dataset: one episode per trajectory."""
     from forestdata.conversion.convert import convert as run
     from forestdata.conversion.pipeline import Options
+    from forestdata.conversion.summary import format_summary
 
     opts = Options(
         refine=refine,
@@ -101,6 +105,7 @@ def convert(
         progress=not quiet,
     )
     # errors (a bad bag or profile, an existing OUT_ROOT) end in forestdata.cli.run: one line
+    labels = []  # per trajectory, what its episode holds: the table printed at the end
     root = run(
         bag_dir,
         out_root,
@@ -116,7 +121,10 @@ def convert(
         use_videos=video,
         max_episode_frames=max_episode_frames or None,
         license=license,
+        strict=strict,
+        summary=labels,
     )
+    typer.echo(format_summary(labels))
     if report:
         typer.echo(f"reports: {root / 'reports'}")
     typer.echo(f"wrote {root}")

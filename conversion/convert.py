@@ -10,7 +10,7 @@ settings). The work dir is removed after a successful write unless ``keep_work``
 
 ``convert`` runs: find the trajectories and their sites -> plan (which caches to make, which
 to reuse) -> process (``process_trajectory`` per trajectory, in ``jobs`` processes) -> the
-schema of the caches -> report figures -> write the dataset.
+schema of the caches -> the label check (``summary``) -> report figures -> write the dataset.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from forestdata.conversion.bag import BagError, find_trajectories, read_sites_fi
 from forestdata.conversion.cache import EPISODE_FILE, FINGERPRINT_FILE, load_cache, read_meta
 from forestdata.conversion.pipeline import Options, process_trajectory
 from forestdata.conversion.profile import Profile, load_profile
+from forestdata.conversion.summary import check_labels, trajectory_labels
 
 from forestdata.dataset import MAX_EPISODE_FRAMES
 from forestdata.workers import worker_pool, worker_result
@@ -209,13 +210,18 @@ def convert(
     use_videos: bool = False,
     max_episode_frames: int | None = MAX_EPISODE_FRAMES,
     license: str = "apache-2.0",
+    strict: bool = False,
+    summary: list | None = None,
 ) -> Path:
     """Convert every trajectory in ``bag_dir`` and write the dataset at ``out_root``.
 
     ``max_episode_frames``: a longer trajectory is written as consecutive LeRobot episodes
     (``forestdata.dataset.MAX_EPISODE_FRAMES``; ``None``: never split).
     ``timings``, when given, receives the wall seconds of the per-bag stage (``process_s``)
-    and of the dataset writing (``write_s``)."""
+    and of the dataset writing (``write_s``). Before writing, each trajectory's labels are
+    checked (``summary.check_labels``): under 90 % of its velocity labels kept is a
+    ``LabelLossWarning``, with ``strict`` a ``LabelLossError`` (nothing written); ``summary``,
+    when given, receives one ``summary.TrajectoryLabels`` per trajectory."""
     import time
 
     options = options or Options()
@@ -234,6 +240,8 @@ def convert(
         t_processed = time.perf_counter()
         caches = [(names[t.name][1], done[names[t.name][1]]) for t in trajs]  # trajectory order
         schema = _schema([folder for _, folder in caches], profile, with_truth)
+        labels = [trajectory_labels(read_meta(folder)) for _, folder in caches]
+        check_labels(labels, profile, strict)
         report_dir = work / "reports"
         if report:
             _report_figures(caches, report_dir)
@@ -251,6 +259,8 @@ def convert(
             timings.update(
                 process_s=t_processed - t_start, write_s=time.perf_counter() - t_processed
             )
+        if summary is not None:
+            summary.extend(labels)
         if report:
             shutil.move(str(report_dir), str(out_root / "reports"))
         if not keep_work:

@@ -2,7 +2,8 @@
 
 ``label_frames`` runs, in order:
 
-1. failures: ``odometry.scan_failures`` flags implausible scan intervals (jumps, gyro or wheel
+1. failures: ``odometry.scan_failures`` flags implausible scan intervals (jumps beyond the
+   limits of ``limits.detector_limits``: the profile's, else measured in the bag; gyro or wheel
    disagreement);
 2. the label trajectory: ``label_trajectory`` smooths the scan poses (lidar-IMU smoother of
    ``fusion``, else ``smooth_positions``); scans its innovation gate rejects count as failed;
@@ -12,7 +13,9 @@
 3. velocity labels: the label poses interpolated on SE(3) at the grid times (with
    ``labels.gyro_grid_attitude`` the attitude carried by the gyro from the last scan stamp
    instead, ``gyro_grid_attitude``), base-frame velocity over ``(t - dt, t]``
-   (``forestdata.geometry.velocity_labels``), valid where ``velocity_available``;
+   (``forestdata.geometry.velocity_labels``), valid where ``velocity_available``; the frames
+   that lost them, per reason (``velocity_lost``), and where a failed scan interval took
+   them, ``pose.valid`` is false too;
 4. the IMU mean over ``(t - dt, t]`` (base frame) and the command held over ``[t, t + dt)``;
 5. the availability flags, one column per ``schema.MODALITIES``.
 """
@@ -28,6 +31,7 @@ from forestdata.conversion.fusion import (
     smooth_positions_imu,
 )
 from forestdata.conversion.gaps import pose_validity
+from forestdata.conversion.limits import DetectorLimits, detector_limits
 from forestdata.conversion.odometry import scan_failures
 from forestdata.conversion.profile import LabelsConfig, Profile
 from forestdata.conversion.resample import hold_command, window_mean
@@ -52,34 +56,34 @@ def label_frames(
     lidar_ok: np.ndarray,
     camera_ok: np.ndarray,
     profile: Profile,
+    limits: DetectorLimits | None = None,
 ) -> tuple[dict[str, np.ndarray], np.ndarray, dict]:
     """The grid's label, pose, IMU and command features, the availability flags (N, 5) and
     the label-quality figures.
 
     ``scan_stamps`` (K,) s, ``scan_poses`` (K, 4, 4) ``T_map_base`` and ``scan_segments``
     (K,) the odometry's map segment of each scan, from the lidar pass; ``grid`` (N,) s;
-    ``lidar_ok`` / ``camera_ok`` (N,) the flags of those passes."""
+    ``lidar_ok`` / ``camera_ok`` (N,) the flags of those passes; ``limits`` the failure
+    detector's (``conversion.limits``; ``None``: from the profile and ``streams``)."""
     imu = streams.imu.finite()  # the NaN samples: the dynamics interpolate over them
-    label_poses, bad_scan, quality, gyro_bias = _label_trajectory_checked(
-        scan_stamps, scan_poses, scan_segments, imu, streams.wheel_odometry, profile
+    if limits is None:
+        limits = trajectory_limits(profile, streams)
+    wheel = streams.wheel_odometry
+    reasons = scan_failures(
+        scan_stamps, scan_poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry, limits
     )
-    if not np.isfinite(label_poses).all():  # a bug, not an input fault: say where
-        bad = np.flatnonzero(~np.isfinite(label_poses).all(axis=(1, 2)))
-        raise ValueError(
-            f"label poses not finite at {len(bad)} scans (first at {scan_stamps[bad[0]]:.3f} s; "
-            f"registered poses finite there: {np.isfinite(scan_poses[bad]).all()})"
-        )
-    P = interpolate_poses(scan_stamps, label_poses, grid)  # T_map_base at the grid times
-    if profile.labels.gyro_grid_attitude:
-        R_grid, carried = gyro_grid_attitude(
-            grid, scan_stamps, label_poses[:, :3, :3], gyro_bias, imu.t, imu.gyro, profile
-        )
-        P[carried, :3, :3] = R_grid[carried]
+    label_poses, bad_scan, quality, gyro_bias = _label_trajectory_checked(
+        scan_stamps, scan_poses, scan_segments, imu, wheel, profile, reasons
+    )
+    P = _grid_poses(scan_stamps, scan_poses, label_poses, gyro_bias, grid, imu, profile)
     pose_valid, pose_segment = pose_validity(
         scan_stamps, scan_segments, grid, profile.lidar_timeout
     )
     linear, angular = velocity_labels(P, DT)
     velocity_ok = velocity_available(scan_stamps, bad_scan, grid, profile.lidar_timeout)
+    lost, failed = velocity_lost(scan_stamps, reasons, bad_scan, grid, profile.lidar_timeout)
+    # a frame that lost its velocity label to a failed scan interval has no trusted pose either
+    pose_valid[:, 0] &= ~failed
     imu_mean, imu_ok = window_mean(streams.imu.t, streams.imu.acc, grid, DT)  # NaN: not ok
     imu_ok &= np.isfinite(imu_mean).all(axis=1)
     command = streams.command
@@ -103,16 +107,93 @@ def label_frames(
         "pose.valid": pose_valid,
         "pose.segment": pose_segment,
     }
-    quality["pose_valid_fraction"] = float(pose_valid.mean())
-    quality["pose_segments"] = int(pose_segment[-1, 0]) + 1
-    quality["odometry_failed_frames"] = int((~velocity_ok[1:]).sum())
-    quality["duration_s"] = float(grid[-1] - grid[0])
-    quality["distance_m"] = float(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1).sum())
+    quality.update(_frame_quality(grid, P, available, pose_valid, pose_segment, lost))
     return frames, available, quality
 
 
+def trajectory_limits(profile: Profile, streams: Streams) -> DetectorLimits:
+    """The failure detector's limits for a trajectory: the profile's, else from its commands,
+    wheel odometry and gyro, else the defaults (``conversion.limits``)."""
+    odometry = profile.odometry
+    return detector_limits(
+        odometry.max_speed,
+        odometry.max_rate,
+        streams.command,
+        streams.wheel_odometry,
+        streams.imu.finite().gyro,
+    )
+
+
+def _grid_poses(stamps, scan_poses, label_poses, gyro_bias, grid, imu: Imu, profile) -> np.ndarray:
+    """``T_map_base`` (N, 4, 4) at the grid times: the label poses interpolated on SE(3), the
+    attitude carried by the gyro from the last scan where ``labels.gyro_grid_attitude``."""
+    if not np.isfinite(label_poses).all():  # a bug, not an input fault: say where
+        bad = np.flatnonzero(~np.isfinite(label_poses).all(axis=(1, 2)))
+        raise ValueError(
+            f"label poses not finite at {len(bad)} scans (first at {stamps[bad[0]]:.3f} s; "
+            f"registered poses finite there: {np.isfinite(scan_poses[bad]).all()})"
+        )
+    P = interpolate_poses(stamps, label_poses, grid)  # T_map_base at the grid times
+    if profile.labels.gyro_grid_attitude:
+        R_grid, carried = gyro_grid_attitude(
+            grid, stamps, label_poses[:, :3, :3], gyro_bias, imu.t, imu.gyro, profile
+        )
+        P[carried, :3, :3] = R_grid[carried]
+    return P
+
+
+def _frame_quality(grid, P, available, pose_valid, pose_segment, lost: dict) -> dict:
+    """The per-frame figures of ``quality``: availability per modality, the velocity labels
+    kept and lost (per reason, ``velocity_lost``), pose validity and segments, duration (s),
+    distance (m), speed (m/s, median and 95th percentile over the frames)."""
+    velocity_ok = available[:, MODALITIES.index("velocity_linear")]
+    speed = np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1) / DT  # m/s, per frame
+    return {
+        "pose_valid_fraction": float(pose_valid.mean()),
+        "pose_segments": int(pose_segment[-1, 0]) + 1,
+        "odometry_failed_frames": int((~velocity_ok[1:]).sum()),
+        "duration_s": float(grid[-1] - grid[0]),
+        "distance_m": float(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1).sum()),
+        "available_fraction": {m: float(available[:, i].mean()) for i, m in enumerate(MODALITIES)},
+        # of the frames that can hold one (all but the first)
+        "velocity_kept_fraction": float(velocity_ok[1:].mean()) if len(grid) > 1 else 0.0,
+        "velocity_lost": lost,
+        # the label trajectory's speed: what the failure detector's max_speed has to exceed
+        "speed_m_s": {
+            "median": float(np.median(speed)) if len(speed) else 0.0,
+            "p95": float(np.percentile(speed, 95)) if len(speed) else 0.0,
+        },
+    }
+
+
+def velocity_lost(
+    stamps: np.ndarray,
+    reasons: dict[str, np.ndarray],
+    masked: np.ndarray,
+    grid: np.ndarray,
+    lidar_timeout: float,
+) -> tuple[dict[str, int], np.ndarray]:
+    """The frames that lost their velocity label: per reason ``{jump, gyro, wheel, gate,
+    gap}`` -> count (a frame may count under several), and ``(N,)`` bool the frames lost to
+    a failed scan interval (any reason but ``gap``).
+
+    ``reasons``: ``scan_failures``' masks (K,); ``masked`` (K,) the scans whose intervals lose
+    their labels (failed by a rule or the smoother's gate, not bridged); ``gate`` counts those
+    the gate alone failed; ``gap``: frames (but the first, which never has one) outside the
+    scan intervals of at most ``lidar_timeout`` s (lidar gaps)."""
+    none = np.zeros(len(stamps), dtype=bool)
+    could = velocity_available(stamps, none, grid, lidar_timeout)  # no scan failed
+    by_rule = np.logical_or.reduce(list(reasons.values())) if reasons else none
+    lost = {}
+    for name, mask in {**reasons, "gate": masked & ~by_rule}.items():
+        kept = velocity_available(stamps, mask & masked, grid, lidar_timeout)
+        lost[name] = int((could & ~kept).sum())
+    lost["gap"] = int((~could[1:]).sum())
+    return lost, could & ~velocity_available(stamps, masked, grid, lidar_timeout)
+
+
 def _label_trajectory_checked(
-    stamps, poses, segments, imu: Imu, wheel: np.ndarray, profile: Profile
+    stamps, poses, segments, imu: Imu, wheel: np.ndarray, profile: Profile, reasons=None
 ):
     """The label poses at the scan stamps, the scans whose intervals lose their labels
     (``bad[k]``: the interval ``(stamps[k-1], stamps[k]]``, failed by ``scan_failures`` or the
@@ -126,10 +207,12 @@ def _label_trajectory_checked(
     segment (an interval over ``lidar_timeout``): across it the smoother would integrate the
     accelerometer over seconds with the attitude interpolated between the gap's ends, not
     along the gyro's path (a 9.6 s gap: tens of metres off, its gate then rejected the next
-    ~100 scans; BENCHMARKS.md "Lidar gaps")."""
-    reasons = scan_failures(
-        stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry
-    )
+    ~100 scans; BENCHMARKS.md "Lidar gaps"). ``reasons``: ``scan_failures``' masks (``None``:
+    computed with the profile's limits, else the defaults)."""
+    if reasons is None:
+        reasons = scan_failures(
+            stamps, poses, imu.t, imu.gyro, wheel[:, 0], wheel[:, 1], profile.odometry
+        )
     bad_scan = np.logical_or.reduce(list(reasons.values()))
     failure_counts = {name: int(mask.sum()) for name, mask in reasons.items()}
     label_poses = poses.copy()

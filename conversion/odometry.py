@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from forestdata.conversion.lidar import Scan
+from forestdata.conversion.limits import DetectorLimits, detector_limits
 from forestdata.conversion.profile import OdometryConfig, RefinementConfig
 
 from forestdata.errors import UserError
@@ -554,11 +555,13 @@ def scan_failures(
     wheel_t: np.ndarray,
     wheel_v: np.ndarray,
     settings: OdometryConfig,
+    limits: DetectorLimits | None = None,
 ) -> dict[str, np.ndarray]:
     """The failed scan intervals ``(stamps[k-1], stamps[k]]`` per reason, each a bool array
     (K,) (entry 0 False).
 
-    ``jump``: speed above ``max_speed`` or rotation rate above ``max_rate``; ``gyro``: mean
+    ``jump``: speed above ``limits.max_speed`` or rotation rate above ``limits.max_rate``
+    (``conversion.limits``; ``None``: the profile's limits, else the defaults); ``gyro``: mean
     disagreement between the odometry yaw rate (about base z) and the gyro's above
     ``max_gyro_disagreement`` rad/s; ``wheel``: odometry forward speed above the wheel
     odometry's by more than ``max_wheel_disagreement`` m/s (when wheel odometry exists;
@@ -575,7 +578,9 @@ def scan_failures(
     speed = np.linalg.norm(rel[:, :3, 3], axis=1) / dt
     rotvec = so3_log(rel[:, :3, :3])
     rate = np.linalg.norm(rotvec, axis=1) / dt
-    reasons["jump"][1:] = (speed > settings.max_speed) | (rate > settings.max_rate)
+    if limits is None:  # no bag to measure: the profile's limits, else the defaults
+        limits = detector_limits(settings.max_speed, settings.max_rate)
+    reasons["jump"][1:] = (speed > limits.max_speed) | (rate > limits.max_rate)
     if len(gyro_t) > 1:
         inc = 0.5 * (gyro_base[1:] + gyro_base[:-1]) * np.diff(gyro_t)[:, None]
         c = np.concatenate([np.zeros((1, 3)), np.cumsum(inc, axis=0)])

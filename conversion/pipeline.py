@@ -34,8 +34,9 @@ restarted (a new ``pose.segment``), its frames unavailable and ``pose.valid`` fa
 the other streams leave their frames unavailable (staleness); corrupt messages are skipped
 and counted per stream; empty / all-NaN scans are missing lidar frames; scans with all-equal
 point times are registered without deskewing (kiss-icp would abort the process); odometry
-failures leave velocity labels unavailable; a robot that never moves gets zero velocities
-(valid labels).
+failures leave velocity labels unavailable and ``pose.valid`` false (the failure detector's
+limits from the profile, else the bag: ``limits``); a robot that never moves gets zero
+velocities (valid labels).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ from forestdata.conversion.camera import camera_pass
 from forestdata.conversion.clocks import StreamClock
 from forestdata.conversion.gaps import MotionSources, gyro_rotation, predict_motion
 from forestdata.conversion.heightmap import RollingMap
-from forestdata.conversion.labels import label_frames
+from forestdata.conversion.labels import label_frames, trajectory_limits
 from forestdata.conversion.lidar import LidarError, Scan, make_decoder
 from forestdata.conversion.odometry import (
     GapPrediction,
@@ -513,6 +514,7 @@ def process_trajectory(
     cache, timer = CacheWriter(work_dir, trajectory), StageTimer()
     passes = _read_bags(traj, profile, options, cache, timer, trajectory, progress_position)
     lidar, streams = passes.lidar, passes.streams
+    limits = trajectory_limits(profile, streams)  # the failure detector's, recorded in settings
     with timer("labels"):  # labels, IMU, command, availability on the grid
         frames, available, quality = label_frames(
             lidar.stamps,
@@ -523,6 +525,7 @@ def process_trajectory(
             lidar.heightmap_ok,
             passes.camera_ok,
             profile,
+            limits,
         )
     quality.update(_pass_quality(passes, profile))
     if streams.has_truth:  # simulator bags: truth.* and the labels' error
@@ -533,6 +536,7 @@ def process_trajectory(
     quality["timing_s"] = {k: round(v, 3) for k, v in timer.seconds.items()}
     quality["lidar_scans"] = int(len(lidar.stamps))
     meta = _episode_meta(traj, profile, options, site, trajectory, passes, quality, timer)
+    meta["settings"]["failure_detector"] = limits.record()  # the limits used (odometry: given)
     return cache.commit(frames, len(lidar.grid), meta, lidar.stamps, lidar.poses)
 
 

@@ -164,15 +164,27 @@ class OdometryConfig:
     # starts the registration up to 5 degrees off (0.9 rad/s), which in a sparse scene can
     # converge to a wrong heading that the local map then keeps (BENCHMARKS.md "Field classes")
     gyro_prior: bool = True
-    # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed
-    max_speed: float = bounded(3.0, gt=0)  # m/s: faster motion between scans is a jump
-    max_rate: float = bounded(3.0, gt=0)  # rad/s: so is faster rotation
+    # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed.
+    # m/s: faster motion between scans is a jump; rad/s: so is faster rotation. null (the
+    # default): from the bag, 1.5 x the fastest commanded or wheel-odometry speed (commanded
+    # or gyro rate), at least 3 m/s (3 rad/s); without those streams 3 (``conversion/limits.py``)
+    max_speed: float | None = None
+    max_rate: float | None = None
     # rad/s between the scan's yaw rate (about base z) and the integrated gyro's. Measured on
     # clean simulated bags (benchmarks/bench_failure_detector.py, BENCHMARKS.md "Failure
     # detector"): the 3-D disagreement > 0.35 flagged 45 frames of 1852, 1 of them a wrong label;
     # the yaw disagreement reaches 0.39 there (6 s bag, every 4th column), 0.15 over 3 min
     max_gyro_disagreement: float = bounded(0.6, gt=0)
     max_wheel_disagreement: float = bounded(1.5, gt=0)  # m/s of scan speed above the wheel odometry
+
+    def __post_init__(self) -> None:
+        # the limits are optional (null: from the bag), so not ``bounded``: checked here
+        for key in ("max_speed", "max_rate"):
+            value = getattr(self, key)
+            if value is not None and not value > 0:
+                raise _Invalid(
+                    f"odometry.{key}", f"must be > 0 or null (from the bag), got {value!r}"
+                )
 
 
 @dataclass(frozen=True)

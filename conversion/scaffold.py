@@ -5,21 +5,26 @@ converter reads for it (``ROLE_TYPES``): the first accepted type first, then a t
 holds one of the role's hints (``NAME_HINTS``), then the one with the most messages. Ground
 truth, terrain and the static transforms are taken by name only (``/tf`` has the type of
 ``/tf_static``, a SLAM output that of the ground truth). The TF frames come from the sensors'
-message headers and the bag's ``/tf_static``; as in the shipped profiles, only what differs
-from the defaults is written, with comments saying what to check (the robot, the extrinsics
-the bag lacks, the lidar model, the sites).
+message headers and the bag's ``/tf_static``; the failure detector's speed and rate limits
+from its command, wheel odometry and IMU (``measured_limits``); as in the shipped profiles,
+only what differs from the defaults is written, with comments saying what to check (the
+robot, the extrinsics the bag lacks, the lidar model, limits it cannot measure, the sites).
 """
 
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import yaml
 from forestdata.conversion.bag import BagError, BagSet, TopicSummary, static_transforms
+from forestdata.conversion.limits import DetectorLimits, detector_limits
 from forestdata.conversion.profile import SENSORS, FramesConfig, LidarConfig, profile_from_dict
+from forestdata.conversion.streams import read_small_streams
 
 #: role -> the message types the converter reads for it, preferred first
 ROLE_TYPES: dict[str, tuple[str, ...]] = {
@@ -256,6 +261,45 @@ def _lidar_lines(bag: BagSet, lidar: RoleMatch) -> list[str]:
     return lines
 
 
+def measured_limits(bag: BagSet, matches: dict[str, RoleMatch]) -> DetectorLimits:
+    """The failure detector's limits this bag's command, wheel odometry and IMU give
+    (``limits.detector_limits`` with nothing set in a profile)."""
+    roles = {r: matches[r].topic for r in ("imu", "command", "wheel_odometry") if r in matches}
+    streams = read_small_streams(bag, roles, None, np.eye(4))  # |gyro|: any frame will do
+    return detector_limits(
+        None, None, streams.command, streams.wheel_odometry, streams.imu.finite().gyro
+    )
+
+
+def _limits_lines(limits: DetectorLimits) -> list[str]:
+    """The ``odometry`` limits of the failure detector measured in the bag (the converter
+    measures each bag the same way where the profile leaves them out), or what to check."""
+    lines = [
+        "# The failure detector: lidar odometry faster than odometry.max_speed (m/s) or turning",
+        "# faster than odometry.max_rate (rad/s) between scans is a registration jump, its labels",
+        "# dropped. Left out (null), each bag's are measured: 1.5 x its fastest command or wheel",
+        "# odometry speed (command or gyro rate), at least 3 (conversion/limits.py).",
+    ]
+    values, unknown = {}, []
+    for key, unit in (("max_speed", "m/s"), ("max_rate", "rad/s")):
+        measured = getattr(limits, key.replace("max_", "measured_"))
+        by = " / ".join(getattr(limits, key.replace("max_", "measured_") + "_by"))
+        if measured is None:
+            unknown.append(key)
+            continue
+        values[key] = math.ceil(10 * getattr(limits, key)) / 10
+        lines.append(f"# {key}: this bag's fastest {by}: {measured:.2f} {unit}")
+    if values:
+        lines.append(f"odometry: {{{', '.join(f'{k}: {v:g}' for k, v in values.items())}}}")
+    for key in unknown:
+        what = "command or wheel odometry" if key == "max_speed" else "command or IMU"
+        lines.append(
+            f"# CHECK odometry.{key}: no {what} in the bag to measure it by, so the default 3 "
+            "holds; set about 1.5 x the robot's top value (a limit under it drops the labels)"
+        )
+    return lines
+
+
 def _settings_lines(matches: dict[str, RoleMatch]) -> list[str]:
     """Comments on the other settings to check: terrain classes, sites."""
     lines = []
@@ -286,6 +330,7 @@ def scaffold_profile(bag: BagSet, topics: list[TopicSummary], name: str) -> str:
         *_topics_lines(matches),
         *_frames_lines(found),
         *_lidar_lines(bag, matches["lidar"]),
+        *_limits_lines(measured_limits(bag, matches)),
         *_settings_lines(matches),
     ]
     text = "\n".join(lines) + "\n"
