@@ -10,7 +10,7 @@ settings). The work dir is removed after a successful write unless ``keep_work``
 
 ``convert`` runs: find the trajectories and their sites -> plan (which caches to make, which
 to reuse) -> process (``process_trajectory`` per trajectory, in ``jobs`` processes) -> the
-schema of the caches -> report figures -> write the dataset.
+schema of the caches -> the label check (``summary``) -> report figures -> write the dataset.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from forestdata.conversion.bag import BagError, find_trajectories, read_sites_fi
 from forestdata.conversion.cache import EPISODE_FILE, FINGERPRINT_FILE, load_cache, read_meta
 from forestdata.conversion.pipeline import Options, process_trajectory
 from forestdata.conversion.profile import Profile, load_profile
+from forestdata.conversion.summary import check_labels, trajectory_labels
 
 from forestdata.dataset import MAX_EPISODE_FRAMES
 from forestdata.workers import worker_pool, worker_result
@@ -103,8 +104,19 @@ def _plan(trajs, names, profile, options, work: Path, resume: bool, jobs: int):
     return todo, done
 
 
-def _process(todo: list, jobs: int, progress) -> dict[str, Path]:
-    """Run ``process_trajectory`` for each of ``todo``, in ``jobs`` processes; name -> cache."""
+def _process(todo: list, jobs: int, total: int, options: Options) -> dict[str, Path]:
+    """Run ``process_trajectory`` for each of ``todo``, in ``jobs`` processes; name -> cache.
+    The progress bar counts ``total`` trajectories, those not in ``todo`` already done."""
+    from tqdm import tqdm
+
+    progress = tqdm(
+        total=total,
+        initial=total - len(todo),
+        desc="bags",
+        unit="bag",
+        position=0,
+        disable=not options.progress,
+    )
     done = {}
     if jobs > 1 and len(todo) > 1:
         with worker_pool(jobs) as ex:  # spawned, the cores shared out (no oversubscription)
@@ -118,6 +130,7 @@ def _process(todo: list, jobs: int, progress) -> dict[str, Path]:
             name, folder = _run_one(a)
             done[name] = Path(folder)
             progress.update(1)
+    progress.close()
     return done
 
 
@@ -139,6 +152,14 @@ def _schema(caches: list[Path], profile: Profile, with_truth: bool | None):
         with_truth=truth,
         terrain_names=tuple(profile.terrain_classes),
     )
+
+
+def _report_figures(caches: list[tuple[str, Path]], report_dir: Path) -> None:
+    """One figure per ``(trajectory name, cache folder)``: ``report_dir/<name>.png``."""
+    from forestdata.conversion.report import episode_figure
+
+    for name, folder in caches:
+        episode_figure(folder, report_dir / f"{name}.png")
 
 
 def _write_dataset(out_root, schema, caches: list[Path], desc, options, writer_options) -> None:
@@ -189,16 +210,19 @@ def convert(
     use_videos: bool = False,
     max_episode_frames: int | None = MAX_EPISODE_FRAMES,
     license: str = "apache-2.0",
+    strict: bool = False,
+    summary: list | None = None,
 ) -> Path:
     """Convert every trajectory in ``bag_dir`` and write the dataset at ``out_root``.
 
     ``max_episode_frames``: a longer trajectory is written as consecutive LeRobot episodes
     (``forestdata.dataset.MAX_EPISODE_FRAMES``; ``None``: never split).
     ``timings``, when given, receives the wall seconds of the per-bag stage (``process_s``)
-    and of the dataset writing (``write_s``)."""
+    and of the dataset writing (``write_s``). Before writing, each trajectory's labels are
+    checked (``summary.check_labels``): under 90 % of its velocity labels kept is a
+    ``LabelLossWarning``, with ``strict`` a ``LabelLossError`` (nothing written); ``summary``,
+    when given, receives one ``summary.TrajectoryLabels`` per trajectory."""
     import time
-
-    from tqdm import tqdm
 
     options = options or Options()
     profile = profile if isinstance(profile, Profile) else load_profile(profile)
@@ -212,25 +236,15 @@ def convert(
     try:
         todo, done = _plan(trajs, names, profile, options, work, resume, jobs)
         t_start = time.perf_counter()
-        bar = tqdm(
-            total=len(trajs),
-            initial=len(done),
-            desc="bags",
-            unit="bag",
-            position=0,
-            disable=not options.progress,
-        )
-        done.update(_process(todo, jobs, bar))
-        bar.close()
+        done.update(_process(todo, jobs, len(trajs), options))
         t_processed = time.perf_counter()
         caches = [(names[t.name][1], done[names[t.name][1]]) for t in trajs]  # trajectory order
         schema = _schema([folder for _, folder in caches], profile, with_truth)
+        labels = [trajectory_labels(read_meta(folder)) for _, folder in caches]
+        check_labels(labels, profile, strict)
         report_dir = work / "reports"
         if report:
-            from forestdata.conversion.report import episode_figure
-
-            for name, folder in caches:
-                episode_figure(folder, report_dir / f"{name}.png")
+            _report_figures(caches, report_dir)
         writer_options = {
             "repo_id": repo_id,
             "overwrite": overwrite,
@@ -245,6 +259,8 @@ def convert(
             timings.update(
                 process_s=t_processed - t_start, write_s=time.perf_counter() - t_processed
             )
+        if summary is not None:
+            summary.extend(labels)
         if report:
             shutil.move(str(report_dir), str(out_root / "reports"))
         if not keep_work:

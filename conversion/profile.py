@@ -148,9 +148,12 @@ class OdometryConfig:
     # starts the registration off by the turn rate's change times the scan interval, which in
     # a sparse scene can converge to a wrong heading that the local map then keeps
     gyro_prior: bool = True
-    # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed
-    max_speed: float = bounded(3.0, gt=0)  # m/s: faster motion between scans is a jump
-    max_rate: float = bounded(3.0, gt=0)  # rad/s: so is faster rotation
+    # failure detection (``odometry.scan_failures``): a scan interval beyond these has failed.
+    # m/s: faster motion between scans is a jump; rad/s: so is faster rotation. null (the
+    # default): from the bag, 1.5 x the fastest commanded or wheel-odometry speed (commanded
+    # or gyro rate), at least 3 m/s (3 rad/s); without those streams 3 (``conversion/limits.py``)
+    max_speed: float | None = bounded(None, gt=0)
+    max_rate: float | None = bounded(None, gt=0)
     # rad/s between the scan's yaw rate (about base z) and the integrated gyro's
     max_gyro_disagreement: float = bounded(0.6, gt=0)
     max_wheel_disagreement: float = bounded(1.5, gt=0)  # m/s of scan speed above the wheel odometry

@@ -284,6 +284,8 @@ def check(obj: Any, root: Any = None, path: str = "") -> None:
         if typing.get_origin(hints[f.name]) is Literal:
             _literal(typing.get_args(hints[f.name]), value, key)
         for op, bound in f.metadata.get("bounds", {}).items():
+            if value is None:  # an optional field left unset (``X | None``)
+                break
             compare, sign = BOUND_OPS[op]
             limit, text = bound_value(root, bound)
             if not compare(value, limit):
