@@ -43,6 +43,8 @@ VELODYNE_TYPES = {
     "velodyne_msgs/msg/VelodyneScan": (
         "std_msgs/Header header\nvelodyne_msgs/VelodynePacket[] packets\n"
     ),
+    # ouster-ros' raw packets (lidar and IMU alike)
+    "ouster_ros/msg/PacketMsg": "uint8[] buf\n",
 }
 
 
@@ -59,7 +61,7 @@ class MissingTopicError(BagError):
 
 
 def typestore():
-    """rosbags' latest ROS 2 typestore plus the velodyne_msgs types."""
+    """rosbags' latest ROS 2 typestore plus the velodyne_msgs and ouster_ros packet types."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     ts = get_typestore(Stores.LATEST)

@@ -1,12 +1,16 @@
-"""Lidar decoding: raw Velodyne packets (velodyne-decoder) or PointCloud2 (numpy) to ``Scan``s.
+"""Lidar decoding: raw Velodyne packets (velodyne-decoder), PointCloud2 (numpy) or Ouster
+packets (ouster-sdk, ``conversion/ouster.py``) to ``Scan``s.
 
-Every decoder returns a ``Scan`` in the lidar frame with absolute per-point times, or ``None``
-for a message with no usable point (empty, all NaN, all out of range); the caller counts those
-as missing lidar frames.
+Every decoder has ``frames(messages)``, the bag's ``(role, log time s, msg)`` lidar messages
+as ``(log time s, frame)`` with one frame per scan (a VelodyneScan or PointCloud2 message is
+one; Ouster packets are grouped), and ``decode(frame)``, which returns a ``Scan`` in the
+lidar frame with absolute per-point times, or ``None`` for a frame with no usable point
+(empty, all NaN, all out of range); the caller counts those as missing lidar frames.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,7 +44,10 @@ class Scan:
     stamp: float
 
 
-def _finish(xyz, intensity, times, stamp_fallback, min_range, max_range) -> Scan | None:
+def finish_scan(xyz, intensity, times, stamp_fallback, min_range, max_range) -> Scan | None:
+    """The ``Scan`` of the points (N, 3) m within ``min_range`` .. ``max_range`` with finite
+    times (s); its stamp their latest time (``stamp_fallback`` s without one); ``None``
+    if no point is left."""
     xyz, times = np.asarray(xyz), np.asarray(times, dtype=np.float64)
     if xyz.dtype not in (np.float32, np.float64):  # big-endian or integer fields
         xyz = xyz.astype(np.float64)
@@ -63,7 +70,16 @@ def _bytes(data) -> bytes:
     return data.tobytes() if isinstance(data, np.ndarray) else bytes(data)
 
 
-class PacketDecoder:
+class MessageFrames:
+    """For decoders whose every message is one scan."""
+
+    def frames(self, messages) -> Iterator[tuple[float, object]]:
+        """``(log time s, msg)`` of ``(role, log time s, msg)``: each message is a frame."""
+        for _, log_time, msg in messages:
+            yield log_time, msg
+
+
+class PacketDecoder(MessageFrames):
     """Raw ``velodyne_msgs/VelodyneScan`` messages to scans, for a velodyne-decoder model name
     (``HDL32E``, ``VLP16``, ``VLP32C``, ``VLS128``, ...). Keeps all returns of dual-return data."""
 
@@ -94,7 +110,7 @@ class PacketDecoder:
         if pts is None or len(pts) == 0:
             return None
         # columns: x y z intensity time(relative to stamp.host) column ring return_type
-        return _finish(
+        return finish_scan(
             pts[:, :3],
             pts[:, 3],
             stamp.host + pts[:, 4].astype(np.float64),
@@ -133,7 +149,7 @@ def pointcloud2_array(msg) -> np.ndarray:
     return np.frombuffer(np.ascontiguousarray(data).tobytes()[: n * msg.point_step], dtype=dtype)
 
 
-class PointCloud2Decoder:
+class PointCloud2Decoder(MessageFrames):
     """``sensor_msgs/PointCloud2`` to scans.
 
     Per-point times: the first field named one of ``TIME_FIELDS``. Values above 1e15 are
@@ -171,14 +187,22 @@ class PointCloud2Decoder:
                 times = stamp + raw * 1e-9
             else:
                 times = stamp + raw
-        return _finish(xyz, intensity, times, stamp, self.min_range, self.max_range)
+        return finish_scan(xyz, intensity, times, stamp, self.min_range, self.max_range)
 
 
-def make_decoder(msgtype: str, lidar_settings: LidarConfig):
-    """The decoder for a lidar topic's message type."""
+def make_decoder(bag, topic: str, lidar_settings: LidarConfig):
+    """The decoder for the lidar topic ``topic`` of ``bag`` (a ``bag.BagSet``), by its
+    message type; Ouster packets read the sensor metadata (``ouster.read_metadata``)."""
+    msgtype = bag.reader.topics[topic].msgtype
     lo, hi = lidar_settings.min_range, lidar_settings.max_range
     if msgtype == "velodyne_msgs/msg/VelodyneScan":
         return PacketDecoder(lidar_settings.model, lo, hi)
     if msgtype == "sensor_msgs/msg/PointCloud2":
         return PointCloud2Decoder(lo, hi)
+    if msgtype == "ouster_ros/msg/PacketMsg":
+        from forestdata.conversion.ouster import OusterPacketDecoder, read_metadata
+
+        source = lidar_settings.metadata or topic
+        metadata = read_metadata(bag, topic, lidar_settings.metadata)
+        return OusterPacketDecoder(metadata, source, lo, hi)
     raise LidarError(f"no lidar decoder for message type {msgtype}")

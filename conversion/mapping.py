@@ -62,7 +62,7 @@ def export_map(
     grid_t = float(settings.get("grid_start", grid or 0.0)) + DT * np.arange(len(pos))
     with BagSet(paths, settings.get("assume_serialization")) as bag:
         topic = settings["roles"]["lidar"]
-        decoder = make_decoder(bag.reader.topics[topic].msgtype, prof.lidar)
+        decoder = make_decoder(bag, topic, prof.lidar)
         scans = tqdm(
             bag.messages({"lidar": topic}),
             total=bag.count(topic),
@@ -89,8 +89,8 @@ def _placed_scans(messages, decoder, grid_t, T_map_base, T_base_lidar, voxel, o3
     ``T_map_base`` (N, 4, 4) at the grid times ``grid_t`` interpolated at each point's own
     time, then the lidar's ``T_base_lidar``; voxel-downsampled per scan. A list of (K, 3)."""
     clouds = []
-    for _, _, msg in messages:
-        scan = decoder.decode(msg)
+    for _, frame in decoder.frames(messages):
+        scan = decoder.decode(frame)
         if scan is None:
             continue
         inside = (scan.times >= grid_t[0]) & (scan.times <= grid_t[-1])

@@ -146,7 +146,15 @@ def _read_extrinsics_and_streams(bag: BagSet, roles: dict, profile: Profile, t_e
     extrinsics, how = _extrinsics(profile, tf)
     max_jump = profile.odometry.max_gap_s  # s: a corrupt stamp jumps further than this
     streams = read_small_streams(
-        bag, roles, t_end, extrinsics["imu"], corrupt, max_jump, profile.clock, source
+        bag,
+        roles,
+        t_end,
+        extrinsics["imu"],
+        corrupt,
+        max_jump,
+        profile.clock,
+        source,
+        profile.lidar.metadata,
     )
     if "tf_static" in roles:
         streams.counts["tf_static"] = {"transforms": len(tf), "corrupt": corrupt["tf_static"]}
@@ -234,7 +242,7 @@ class LidarPass:
         A scan whose stamp jumps more than ``odometry.max_gap_s`` while the scans after it
         stay on the clock is corrupt (``resample.drop_isolated_stamps``): dropped, counted.
         Then the scans are put on the reference clock (``clocks.StreamClock.align``)."""
-        decoder = make_decoder(bag.reader.topics[topic].msgtype, self.lidar_settings)
+        decoder = make_decoder(bag, topic, self.lidar_settings)
         corrupt = Counter()  # undecodable messages of this pass
         clock = StreamClock(
             self.source, topic, "lidar", self.reference_offset, self.max_clock_offset
@@ -254,22 +262,22 @@ class LidarPass:
 
     def _scans(self, messages, decoder, t_end: float | None, bar) -> Iterator[tuple]:
         """``(log time s, scan)`` of the lidar messages up to log time ``t_end`` (s)."""
-        for _, log_time, msg in messages:
-            bar.update(1)
+        for log_time, frame in decoder.frames(_counted(messages, bar)):
             if t_end is not None and log_time > t_end:
                 break
-            scan = self._decode(decoder, msg)
+            scan = self._decode(decoder, frame)
             if scan is not None:
                 yield log_time, scan
 
     def _corrupt_scan(self, item: tuple) -> None:
         self.counts["corrupt"] += 1
 
-    def _decode(self, decoder, msg) -> Scan | None:
-        """The scan of a message (lidar frame); ``None`` (counted) if corrupt or empty."""
+    def _decode(self, decoder, frame) -> Scan | None:
+        """The scan of a frame (``decoder.frames``; in the lidar frame); ``None`` (counted)
+        if corrupt or empty."""
         try:
             with self.timer("decode"):
-                scan = decoder.decode(msg)
+                scan = decoder.decode(frame)
         except LidarError:
             self.counts["corrupt"] += 1
             return None
@@ -466,6 +474,13 @@ class LidarPass:
 
 def _log_time(item: tuple) -> float:
     return item[0]
+
+
+def _counted(messages, bar) -> Iterator[tuple]:
+    """``messages`` as they are, each counted on the progress ``bar``."""
+    for item in messages:
+        bar.update(1)
+        yield item
 
 
 def _scan_stamp(item: tuple) -> float:

@@ -122,6 +122,8 @@ class LidarConfig:
     min_range: float = bounded(1.0, ge=0)  # m, nearer points are dropped when decoding
     # m, farther points are dropped when decoding
     max_range: float = bounded(60.0, gt="lidar.min_range")
+    # Ouster packet bags: the sensor's JSON metadata file ('': the bag's metadata topic)
+    metadata: str = ""
 
 
 @dataclass(frozen=True)

@@ -19,12 +19,18 @@ from pathlib import Path
 
 import yaml
 from forestdata.conversion.bag import BagError, BagSet, TopicSummary, static_transforms
+from forestdata.conversion.ouster import PACKET_TYPE as OUSTER_PACKET
+from forestdata.conversion.ouster import metadata_topic
 from forestdata.conversion.profile import SENSORS, FramesConfig, LidarConfig, profile_from_dict
 
 #: role -> the message types the converter reads for it, preferred first
 ROLE_TYPES: dict[str, tuple[str, ...]] = {
-    "lidar": ("velodyne_msgs/msg/VelodyneScan", "sensor_msgs/msg/PointCloud2"),
-    "imu": ("sensor_msgs/msg/Imu",),
+    "lidar": (
+        "velodyne_msgs/msg/VelodyneScan",
+        "sensor_msgs/msg/PointCloud2",
+        OUSTER_PACKET,
+    ),
+    "imu": ("sensor_msgs/msg/Imu", OUSTER_PACKET),
     "camera": ("sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Image"),
     "command": ("geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped"),
     "wheel_odometry": ("nav_msgs/msg/Odometry",),
@@ -32,6 +38,8 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "terrain": ("std_msgs/msg/String",),
     "tf_static": ("tf2_msgs/msg/TFMessage",),
 }
+#: the frames ouster-ros gives its sensors (its packets have no header)
+OUSTER_FRAMES: dict[str, str] = {"lidar": "os_sensor", "imu": "os_imu"}
 #: role -> words of a topic name that suggest the role
 NAME_HINTS: dict[str, tuple[str, ...]] = {
     "lidar": ("velodyne", "lidar", "points", "ouster", "hesai", "cloud"),
@@ -167,6 +175,8 @@ def find_frames(bag: BagSet, matches: dict[str, RoleMatch]) -> FrameFindings:
         if sensor not in matches:
             continue
         header = _header_frame(bag, matches[sensor].topic)
+        if matches[sensor].msgtype == OUSTER_PACKET:
+            header = OUSTER_FRAMES.get(sensor, header)
         if header:
             found.header_frames[sensor] = header
         for frame in dict.fromkeys([getattr(defaults, sensor), header]):
@@ -234,6 +244,8 @@ def _lidar_lines(bag: BagSet, lidar: RoleMatch) -> list[str]:
         "# The range kept when decoding: lidar.min_range / max_range "
         f"(default {default.min_range:g} .. {default.max_range:g} m)."
     )
+    if lidar.msgtype == OUSTER_PACKET:
+        return [*_ouster_lines(bag, lidar.topic), ranges]
     if lidar.msgtype != "velodyne_msgs/msg/VelodyneScan":
         return ["# PointCloud2 points: lidar.model is not used.", ranges]
     model, product = velodyne_model(bag, lidar.topic)
@@ -254,6 +266,21 @@ def _lidar_lines(bag: BagSet, lidar: RoleMatch) -> list[str]:
     if model != default.model:
         lines.append(f"lidar: {{model: {model}}}")
     return lines
+
+
+def _ouster_lines(bag: BagSet, topic: str) -> list[str]:
+    """What the profile says about Ouster packets: where their sensor metadata comes from."""
+    meta = metadata_topic(topic)
+    if meta in bag.reader.topics:
+        return [
+            f"# Ouster packets, decoded with the sensor metadata of {meta} "
+            "(lidar.metadata: a JSON file instead)."
+        ]
+    return [
+        f"# CHECK: Ouster packets without their metadata topic ({meta}): name the",
+        "# sensor's JSON metadata file (it cannot convert without it):",
+        'lidar: {metadata: "CHECK.json"}',
+    ]
 
 
 def _settings_lines(matches: dict[str, RoleMatch]) -> list[str]:

@@ -18,6 +18,8 @@ from pathlib import Path
 import numpy as np
 from forestdata.conversion.bag import BagSet, stamp_of
 from forestdata.conversion.clocks import StreamClock
+from forestdata.conversion.ouster import PACKET_TYPE as OUSTER_PACKET
+from forestdata.conversion.ouster import imu_rows, read_metadata
 from forestdata.conversion.profile import ClockConfig
 from forestdata.conversion.resample import clean_stamps, drop_isolated_stamps
 
@@ -128,6 +130,7 @@ def read_small_streams(
     max_jump: float | None = None,
     clock: ClockConfig | None = None,
     source: Path | None = None,
+    ouster_metadata: str = "",
 ) -> Streams:
     """One pass over the small streams' topics (up to log time ``t_end`` s); undecodable
     messages are counted in ``corrupt`` (per role) as well as in ``Streams.counts``, and so
@@ -137,16 +140,29 @@ def read_small_streams(
     With ``clock`` (the profile's settings; ``source`` names the bag in messages), each
     stream's header clock is estimated (``Streams.clocks``), the reference offset taken from
     ``clock.reference`` (0 without it: the log time), and a stream on another clock shifted
-    onto it; a drifting clock is a ``clocks.ClockError``."""
+    onto it; a drifting clock is a ``clocks.ClockError``.
+
+    An IMU topic of Ouster packets (``ouster_ros/msg/PacketMsg``) is decoded with its sensor
+    metadata (``ouster.read_metadata``: the JSON file ``ouster_metadata``, else the bag's
+    metadata topic beside it)."""
     corrupt = Counter() if corrupt is None else corrupt
     read: dict[str, list] = {r: [] for r in SMALL_ROLES}  # (log time s, row) per role
     topics = {r: roles[r] for r in SMALL_ROLES if r in roles}
+    imu_packets = "imu" in topics and bag.reader.topics[topics["imu"]].msgtype == OUSTER_PACKET
+    packets = []  # (log time s, msg) of an Ouster IMU topic
     for role, log_time, msg in bag.messages(topics, corrupt):
         if t_end is not None and log_time > t_end:
             break
+        if role == "imu" and imu_packets:
+            packets.append((log_time, msg))
+            continue
         t = stamp_of(msg, log_time)
         row = (t, str(msg.data)) if role == "terrain" else _ROWS[role][0](msg, t)
         read[role].append((log_time, row))
+    if imu_packets:
+        metadata = read_metadata(bag, topics["imu"], ouster_metadata)
+        rows = imu_rows(metadata, ouster_metadata or topics["imu"], packets)
+        read["imu"] = [(row[0], row) for row in rows]
     if max_jump is not None:
         for role in SMALL_ROLES:
             dropped = []
