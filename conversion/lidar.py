@@ -202,7 +202,7 @@ def make_decoder(bag, topic: str, lidar_settings: LidarConfig):
     if msgtype == "ouster_ros/msg/PacketMsg":
         from forestdata.conversion.ouster import OusterPacketDecoder, read_metadata
 
-        source = lidar_settings.metadata or topic
+        source = f"{', '.join(str(p) for p in bag.paths)}: {topic}"
         metadata = read_metadata(bag, topic, lidar_settings.metadata)
         return OusterPacketDecoder(metadata, source, lo, hi)
     raise LidarError(f"no lidar decoder for message type {msgtype}")

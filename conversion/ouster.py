@@ -61,8 +61,9 @@ def read_metadata(bag, topic: str, json_file: str = "") -> str:
         for _, _, msg in bag.messages({"metadata": meta_topic}):
             text = str(msg.data)
     if not text:
+        bags = ", ".join(str(p) for p in bag.paths)
         raise LidarError(
-            f"{topic}: Ouster packets without sensor metadata: the bag has no {meta_topic} "
+            f"{bags}: {topic}: Ouster packets without sensor metadata: no {meta_topic} "
             "message (std_msgs/String, as ouster-ros publishes it); name the sensor's JSON "
             "file in the profile as lidar.metadata"
         )
