@@ -17,7 +17,7 @@ IMU rows, decoded with ouster-sdk from the sensor's metadata.
   stamps follow the log time.
 - IMU: ``imu_rows`` turns ``PacketMsg`` IMU packets into rows ``[t, acc (3) m/s^2, gyro (3)
   rad/s, orientation (4, NaN: the packets carry none)]`` in the IMU frame (``os_imu``), on the
-  log time the same way.
+  log time the same way (the smallest receive delay of each second of packets).
 """
 
 from __future__ import annotations
@@ -176,19 +176,24 @@ class OusterPacketDecoder:
         )
 
 
-def imu_rows(metadata: str, source: str, packets: list[tuple[float, object]]) -> list[list]:
+def imu_rows(
+    metadata: str, source: str, packets: list[tuple[float, object]], window_s: float = 1.0
+) -> tuple[list[list], int]:
     """Rows ``[t, acc (3), gyro (3), orientation (4)]`` (IMU frame ``os_imu``; m/s^2, rad/s,
-    orientation NaN) of ``(log time s, PacketMsg)`` IMU packets, one per measurement; ``t`` is
-    the measurement's sensor time put on the log time by the smallest receive delay of all
-    packets. Packets of the wrong size are skipped."""
+    orientation NaN) of ``(log time s, PacketMsg)`` IMU packets, one per measurement, and how
+    many packets were of the wrong size (skipped). ``t`` is the measurement's sensor time put
+    on the log time by the smallest receive delay of the packets of its ``window_s`` of log
+    time (windows, so that a sensor clock drifting against the log's stays on it)."""
     from ouster.sdk import core
 
     info = sensor_info(metadata, source)
     fmt = core.PacketFormat(info)
     read = []  # (log time s, sensor time s, acc m/s^2 (3), gyro rad/s (3))
+    skipped = 0
     for log_time, msg in packets:
         buf = np.asarray(msg.buf, dtype=np.uint8)
         if buf.size != fmt.imu_packet_size:
+            skipped += 1
             continue
         packet = core.ImuPacket(fmt)
         packet.buf[:] = buf
@@ -196,7 +201,11 @@ def imu_rows(metadata: str, source: str, packets: list[tuple[float, object]]) ->
         for t, a, g in zip(stamps, packet.accel(), packet.gyro(), strict=True):
             read.append((log_time, 1e-9 * t, a.astype(np.float64), g.astype(np.float64)))
     if not read:
-        return []
-    offset = min(log_time - t for log_time, t, _, _ in read)
+        return [], skipped
+    log_times = np.array([r[0] for r in read])
+    window = np.floor((log_times - log_times[0]) / window_s).astype(np.int64)
+    delay = log_times - np.array([r[1] for r in read])
+    offset = {w: delay[window == w].min() for w in np.unique(window)}
     nan = [math.nan] * 4
-    return [[t + offset, *a, *g, *nan] for _, t, a, g in read]
+    rows = [[t + offset[w], *a, *g, *nan] for (_, t, a, g), w in zip(read, window, strict=True)]
+    return rows, skipped

@@ -161,8 +161,9 @@ def read_small_streams(
         read[role].append((log_time, row))
     if imu_packets:
         metadata = read_metadata(bag, topics["imu"], ouster_metadata)
-        rows = imu_rows(metadata, f"{source or bag.paths[0]}: {topics['imu']}", packets)
+        rows, skipped = imu_rows(metadata, f"{source or bag.paths[0]}: {topics['imu']}", packets)
         read["imu"] = [(row[0], row) for row in rows]
+        corrupt["imu"] += skipped
     if max_jump is not None:
         for role in SMALL_ROLES:
             dropped = []

@@ -115,8 +115,10 @@ def test_ouster_imu_packets_are_decoded_into_base_frame_rows():
     with BagSet([OUSTER_BAG]) as bag:
         streams = read_small_streams(bag, {"imu": IMU_TOPIC}, None, np.eye(4))
         packets = [(t, m) for _, t, m in bag.messages({"imu": IMU_TOPIC})]
-        rows = imu_rows(read_metadata(bag, IMU_TOPIC), IMU_TOPIC, packets)
-    assert len(streams.imu.t) == len(rows) == 10  # 100 Hz for 0.1 s
+        rows, skipped = imu_rows(read_metadata(bag, IMU_TOPIC), IMU_TOPIC, packets)
+        cut = [*packets[:3], (packets[3][0], type(packets[3][1])(buf=packets[3][1].buf[:20]))]
+        assert len(imu_rows(read_metadata(bag, IMU_TOPIC), IMU_TOPIC, cut)[0]) == 3
+    assert len(streams.imu.t) == len(rows) == 10 and skipped == 0  # 100 Hz for 0.1 s
     assert np.all(np.diff(streams.imu.t) > 0.009)
     g = np.linalg.norm(streams.imu.acc, axis=1)
     assert np.all(np.abs(g - 9.81) < 0.6)  # m/s^2: standing still
