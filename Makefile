@@ -8,6 +8,10 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Ouster packet decoding (conversion/ouster.py). Not a package dependency: every ouster-sdk
+# release for numpy 2 (0.15 - 1.0.1) pins rosbags==0.9.23 (this project needs rosbags 0.11) and the packages of
+# its CLI and viewer; its decoding needs only numpy and rosbags, so it is installed without them.
+OUSTER_SDK := ouster-sdk==1.0.1
 
 .PHONY: demo reproduce test test-slow lint format bench system-deps clean
 
@@ -16,6 +20,7 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip uv
 	$(BIN)/uv pip install --python $(BIN)/python --no-cache --compile-bytecode -e '.[dev,open3d]'
+	$(BIN)/uv pip install --python $(BIN)/python --no-cache --compile-bytecode --no-deps '$(OUSTER_SDK)'
 	touch $(STAMP)
 
 # open3d needs the system library libusb-1.0-0 (Debian); installed when missing and root.

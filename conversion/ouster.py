@@ -37,6 +37,8 @@ METADATA_TYPE = "std_msgs/msg/String"
 PACKET_MSG = "uint8[] buf\n"
 #: the lidar-frame range fields ouster-sdk decodes, first and second return
 RANGE_FIELDS = ("RANGE", "RANGE2")
+#: installed without its dependencies (its decoding needs only numpy and rosbags): Makefile
+OUSTER_SDK = "ouster-sdk==1.0.1"
 INTENSITY_FIELDS = ("REFLECTIVITY", "SIGNAL", "REFLECTIVITY2", "SIGNAL2")
 
 
@@ -70,10 +72,22 @@ def read_metadata(bag, topic: str, json_file: str = "") -> str:
     return text
 
 
+def ouster_core(source: str):
+    """The ``ouster.sdk.core`` module; ``LidarError`` naming ``source`` (the bag and topic)
+    when ouster-sdk is not installed."""
+    try:
+        from ouster.sdk import core
+    except ImportError as e:
+        raise LidarError(
+            f"{source}: Ouster packets need ouster-sdk: pip install --no-deps '{OUSTER_SDK}' "
+            f"(without its dependencies: it pins rosbags 0.9; {e})"
+        ) from e
+    return core
+
+
 def sensor_info(text: str, source: str):
     """``ouster.sdk.core.SensorInfo`` of a metadata JSON text; ``LidarError`` if unreadable."""
-    from ouster.sdk import core
-
+    core = ouster_core(source)
     try:
         json.loads(text)
         return core.SensorInfo(text)
@@ -97,9 +111,7 @@ class OusterPacketDecoder:
     def __init__(
         self, metadata: str, source: str, min_range: float = 1.0, max_range: float = 100.0
     ) -> None:
-        from ouster.sdk import core
-
-        self.core = core
+        self.core = core = ouster_core(source)
         self.info = sensor_info(metadata, source)
         self.format = core.PacketFormat(self.info)
         self.size = self.format.lidar_packet_size
@@ -184,8 +196,7 @@ def imu_rows(
     many packets were of the wrong size (skipped). ``t`` is the measurement's sensor time put
     on the log time by the smallest receive delay of the packets of its ``window_s`` of log
     time (windows, so that a sensor clock drifting against the log's stays on it)."""
-    from ouster.sdk import core
-
+    core = ouster_core(source)
     info = sensor_info(metadata, source)
     fmt = core.PacketFormat(info)
     read = []  # (log time s, sensor time s, acc m/s^2 (3), gyro rad/s (3))

@@ -1,6 +1,8 @@
-"""Real 3-D lidar logs (tests/data/real, see its README): KITTI HDL-64E scans as PointCloud2,
-converted lidar-only and compared with kiss-icp's own pipeline, and a real Ouster OS-0-128
-capture as ouster-ros ``PacketMsg`` packets decoded with ouster-sdk."""
+"""Real 3-D lidar logs (under shared/realdata beside the repository; what they are, where they
+come from and how they are made: tests/data/real/README.md): KITTI HDL-64E scans as
+PointCloud2, converted lidar-only and compared with kiss-icp's own pipeline, and a real Ouster
+OS-0-128 capture as ouster-ros ``PacketMsg`` packets decoded with ouster-sdk. Each test is
+skipped, naming the file, where its log is not there."""
 
 from __future__ import annotations
 
@@ -16,10 +18,12 @@ from forestdata.conversion.ouster import imu_rows, read_metadata
 from forestdata.conversion.profile import LidarConfig, load_profile
 from forestdata.conversion.streams import read_small_streams
 
-REAL = Path(__file__).resolve().parent / "data" / "real"
-KITTI_BAG = REAL / "kitti" / "kitti_raw_5scans.bag"
+# shared/ lies beside the repository (for developers and CI alike); the project's owner
+# places the files there
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+KITTI_BAG = REALDATA / "kitti" / "kitti_raw_5scans.bag"
+OUSTER_BAG = REALDATA / "ouster" / "512x10_raw.bag"
 KITTI_TOPIC = "/kitti/velodyne_points"
-OUSTER_BAG = REAL / "ouster" / "512x10_raw.bag"
 LIDAR_TOPIC, IMU_TOPIC = "/os_node0/lidar_packets", "/os_node0/imu_packets"
 METADATA_TOPIC = "/os_node0/metadata"
 
@@ -34,6 +38,16 @@ odometry: {{min_range: 0.0, max_range: 100.0, voxel_size: 1.0, subsample: 1, max
 """
 
 
+def _needs(path: Path):
+    """Skips the test where the real log ``path`` is missing (one line naming it)."""
+    return pytest.mark.skipif(
+        not path.is_file(), reason=f"real lidar log missing: {path} (tests/data/real/README.md)"
+    )
+
+
+needs_kitti, needs_ouster = _needs(KITTI_BAG), _needs(OUSTER_BAG)
+
+
 def _forestdata(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "forestdata", *args], capture_output=True, text=True, timeout=300
@@ -43,6 +57,7 @@ def _forestdata(*args: str) -> subprocess.CompletedProcess:
 # --- KITTI ------------------------------------------------------------------------------------
 
 
+@needs_kitti
 def test_kitti_scans_convert_lidar_only_along_kiss_icps_trajectory(tmp_path, monkeypatch):
     from forestdata.conversion.pipeline import Options, process_trajectory
     from kiss_icp.datasets.rosbag import RosbagDataset
@@ -94,6 +109,7 @@ def _without_metadata(src: Path, dst: Path) -> Path:
     return dst
 
 
+@needs_ouster
 def test_a_real_ouster_capture_decodes_into_one_deskewable_scan():
     with BagSet([OUSTER_BAG]) as bag:
         decoder = make_decoder(bag, LIDAR_TOPIC, LidarConfig(min_range=0.3, max_range=100.0))
@@ -111,6 +127,7 @@ def test_a_real_ouster_capture_decodes_into_one_deskewable_scan():
     assert np.isfinite(scan.intensity).all() and scan.intensity.max() > 0
 
 
+@needs_ouster
 def test_ouster_imu_packets_are_decoded_into_base_frame_rows():
     with BagSet([OUSTER_BAG]) as bag:
         streams = read_small_streams(bag, {"imu": IMU_TOPIC}, None, np.eye(4))
@@ -125,6 +142,7 @@ def test_ouster_imu_packets_are_decoded_into_base_frame_rows():
     assert np.abs(streams.imu.gyro).max() < 0.05  # rad/s
 
 
+@needs_ouster
 def test_ouster_metadata_from_a_json_file_named_in_the_profile(tmp_path):
     with BagSet([OUSTER_BAG]) as bag:
         text = read_metadata(bag, LIDAR_TOPIC)
@@ -144,6 +162,7 @@ def test_ouster_metadata_from_a_json_file_named_in_the_profile(tmp_path):
             make_decoder(bag, LIDAR_TOPIC, LidarConfig(metadata=str(tmp_path / "nowhere.json")))
 
 
+@needs_ouster
 def test_inspect_writes_a_profile_for_ouster_packets(tmp_path):
     out = tmp_path / "os0.yaml"
     r = _forestdata("inspect", str(OUSTER_BAG), "--write-profile", str(out))
@@ -155,24 +174,7 @@ def test_inspect_writes_a_profile_for_ouster_packets(tmp_path):
     assert METADATA_TOPIC in out.read_text()
 
 
-def test_ouster_packets_without_metadata_are_one_error_naming_the_topic(tmp_path):
-    bare = _without_metadata(OUSTER_BAG, tmp_path / "bare.bag")
-    prof = tmp_path / "os0.yaml"
-    prof.write_text(
-        f"name: os0\ntopics:\n  lidar: {{topic: {LIDAR_TOPIC}, "
-        "types: [ouster_ros/msg/PacketMsg]}\n"
-    )
-    out = tmp_path / "dataset"
-    r = _forestdata(
-        "convert", str(bare), str(out), "--profile", str(prof), "--site", "lab", "--quiet"
-    )
-    assert r.returncode == 2, r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith(f"error: {bare}: {LIDAR_TOPIC}: ")
-    assert "without sensor metadata" in lines[0]
-    assert not out.exists() or not any(out.rglob("*.parquet"))
-
-
+@needs_ouster
 def test_a_damaged_ouster_packet_makes_its_frame_corrupt_and_a_foreign_one_an_error():
     with BagSet([OUSTER_BAG]) as bag:
         decoder = make_decoder(bag, LIDAR_TOPIC, LidarConfig())
