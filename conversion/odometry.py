@@ -15,10 +15,7 @@ drifts less (measured: end-point drift 1.7 % -> 0.24 % on a 2-minute simulated b
 height) and the map and its normals are rebuilt less often. Its seed (``refinement.seed``):
 
 - ``constant_velocity`` (default): the motion of the last scan interval deskews the scan and
-  predicts its pose (as kiss-icp itself does, but with the refined motion); the scan is then
-  deskewed again by the motion it registered with and registered again (deskewed by the last
-  interval's motion alone, a scan keeps about half that motion's error, and the error swings
-  on from scan to scan instead of dying out: tests/test_conversion_ouster.py). No kiss-icp: it
+  predicts its pose (as kiss-icp itself does, but with the refined motion). No kiss-icp: it
   cost half the odometry time, and its relative motions (point-to-point ICP that locks onto
   ring lines on smooth, pitching ground, kiss-icp issue 151) were a worse seed than the
   refined trajectory's own (measured: lower drift and heightmap error).
@@ -191,12 +188,6 @@ class LidarOdometry:
         if self.kiss is None:
             frame = self._deskew(pts, t, t_range, sweep_motion) if self._skewed else pts
             pose, fit = self._refine(frame, predicted, wide=gap is not None)
-            if self._skewed and fit is not None and gap is None:
-                # deskewed again by the motion it registered with, and registered again: a
-                # scan deskewed by the last interval's motion alone leaves about half that
-                # motion's error in its pose, an error that then never dies out
-                frame = self._deskew(pts, t, t_range, np.linalg.inv(self.pose) @ pose)
-                pose, fit = self._refine(frame, pose)
         else:
             kiss_map = self._kiss_map_points() if gap is not None and not self.refinement else None
             if rotation is not None and gap is None:  # kiss-icp predicts with last_delta

@@ -5,9 +5,8 @@ the gyro measured over the scan interval, not the last interval's.
 The bag is the first 90 s of the 20-minute maple-grove drive of BENCHMARKS.md "Field classes"
 (seed 21, every 4th firing column). At 79-83 s the robot turns at 0.9 rad/s near the site's
 border, where half the scan sees no trunks, and the turn stops within one scan. Started from the
-last interval's rotation, 5 degrees off, a single registration of the scan deskewed by that
-rotation converged to a heading 18-23 degrees wrong (7 % drift); the second registration, of
-the scan deskewed by the motion of the first, keeps the heading without the prior as well.
+last interval's rotation, 5 degrees off, the registration converges to a heading 18-23 degrees
+wrong, and the local map keeps it: 7 % drift, forward labels 0.11 m/s RMSE.
 """
 
 from __future__ import annotations
@@ -90,6 +89,6 @@ def test_a_sharp_turn_in_a_sparse_scene_keeps_its_heading_with_the_gyro_prior(
         assert abs(heading) < 2.0, heading
         assert truth["endpoint_drift_pct"] < 1.0, truth
         assert truth["forward_velocity_rmse"] < 0.03, truth
-    else:  # without the prior, the scan deskewed again by its registered motion and
-        # registered again (conversion/odometry.py) keeps the heading through the turn too
-        assert abs(heading) < 2.0, heading
+    else:  # the scene still makes the failure the prior is for (else this test proves nothing)
+        assert abs(heading) > 10.0, heading
+        assert truth["endpoint_drift_pct"] > 3.0, truth
