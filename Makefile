@@ -9,7 +9,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo reproduce test test-slow lint format bench system-deps clean
+.PHONY: demo reproduce reproduce-evidence test test-slow lint format bench system-deps clean
 
 $(STAMP): pyproject.toml
 	@$(MAKE) --no-print-directory system-deps
@@ -32,6 +32,10 @@ demo: $(STAMP)
 # the paper's two experiments at the issue's sizes (hours; resumable) -> docs/results.md
 reproduce: $(STAMP)
 	$(BIN)/forestdata reproduce reproduce-output --scale paper --results docs/results.md
+
+# the verdicts with intervals on test seeds, 2 training seeds (about 75 min on 2 cores; resumable)
+reproduce-evidence: $(STAMP)
+	$(BIN)/forestdata reproduce reproduce-evidence --scale evidence --results docs/results.md
 
 lint: $(STAMP)
 	$(BIN)/ruff format --check .

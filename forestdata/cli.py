@@ -100,7 +100,7 @@ app.command("push")(models_cli.push)
 def reproduce(
     out: Path = typer.Argument(Path("reproduce-output"), help="Work folder (resumable)."),
     scale: str = typer.Option(
-        "paper", "--scale", help="Data and training sizes: paper, session or small."
+        "paper", "--scale", help="Data and training sizes: paper, evidence, session or small."
     ),
     results: Path = typer.Option(
         Path("docs/results.md"), "--results", help="Markdown written at the end."

@@ -21,8 +21,24 @@ odometry labels, never the simulator's truth as labels), each stage resumable:
    zoo, horizons 1 s and 3 s, the paper's conditions. The paper: ``mrssm-newelbo`` 0.48x
    ``control`` at 3 s (11.3 against 23.6 cm). ``gbm`` and ``gbm-truth`` give the ceiling.
 
-``SCALES`` sizes the runs: ``paper`` is the issue's (60 minutes of maple-grove), ``session``
-what fits beside other work in an afternoon on 2 cores, ``small`` the test suite's. Where a
+``SCALES`` sizes the runs: ``paper`` is the issue's (60 minutes of maple-grove), ``evidence``
+the verdicts with two training seeds in about 75 minutes on 2 cores, ``session`` what fits
+beside other work in an afternoon on 2 cores, ``small`` the test suite's.
+
+Data roles (``forestdata/roles.py``): a study's evaluated site is simulated at its ``seed``,
+the sites it only trains on at ``train_seed`` (development data). ``paper`` and ``evidence``
+evaluate on test seeds (never tuned on: their verdicts go to docs/results.md); ``session`` and
+``small`` on development seed 0 (their tables are not verdicts).
+
+The ``evidence`` scale's wall time on 2 cores, estimated from BENCHMARKS.md (a ``study`` step
+0.47 s per process with two side by side: ``mrssm-newelbo`` 374 s and ``rssm-concat`` 274 s per
+800 steps with ``--jobs 2``): per fold and seed at 400 steps ``mrssm-newelbo`` and
+``mrssm-mvae`` about 185 s, ``rssm-concat`` 137 s, ``mrssm-newelbo-proprio`` about 90 s (no
+image networks); forest 4 folds x 2 seeds = 4,800 process-seconds, 40 min on two processes,
+plus simulation and conversion of 8 minutes (about 4 min) and scoring (about 3 min): about
+47 min. Simulation study: ``mrssm-newelbo`` and ``-proprio`` 2 seeds x 4 folds, ``gbm`` and
+``gbm-truth`` once a fold: about 21 min, plus 4 min simulation and conversion and 2 min scoring:
+about 27 min. In all about 75 min (65-85). ``--study forest`` alone: about 47 min. Where a
 CUDA device trains the learned models, a scale trains them for ``gpu_steps`` (``paper``: 1600,
 twice the CPU's 800: at 1600 steps ``mrssm-newelbo`` was 0.52x ``control`` against 0.58x on
 the 24-minute study, BENCHMARKS.md "Training twice as long"); the data are the same, since
@@ -44,6 +60,7 @@ import yaml
 from forestdata.errors import InputError, UnknownNameError
 from forestdata.models.zoo import ZOO
 from forestdata.results import write_results
+from forestdata.roles import TEST_USE, TRAINING_SITES_SEED, role_of
 
 
 @dataclass(frozen=True)
@@ -57,11 +74,22 @@ class Study:
     conditions: tuple[str, ...]
     horizons: tuple[str, ...]
     folds: int | None = None  # the first N trajectories of eval_site held out; None: all
-    seed: int = 0
+    seed: int = 0  # simulation seed of eval_site (forestdata/roles.py: its data role)
+    train_seed: int = TRAINING_SITES_SEED  # simulation seed of the other sites (training only)
 
     @property
     def minutes(self) -> float:
         return sum(n * m for n, m in self.data.values())
+
+    def seed_of(self, site: str) -> int:
+        """The simulation seed of ``site``: ``seed`` for the evaluated site, ``train_seed``
+        for a site the folds only train on."""
+        return self.seed if site == self.eval_site else self.train_seed
+
+    @property
+    def role(self) -> str:
+        """The data role of what the study is scored on (``roles.role_of`` of ``seed``)."""
+        return role_of(self.seed)
 
 
 @dataclass(frozen=True)
@@ -73,6 +101,7 @@ class Scale:
     stride: int = 5  # evaluated start frames: every k-th
     lidar_column_step: int = 2  # HDL-32E columns cast (2: half the azimuth resolution)
     gpu_steps: int | None = None  # training steps where a CUDA device trains (None: steps)
+    seeds: int = 1  # training seeds per fold of each seeded model (models/folds.py)
 
     def on(self, cuda: bool) -> Scale:
         """This scale as run on a machine with (``cuda``) or without a CUDA device."""
@@ -88,17 +117,28 @@ FOREST_MODELS = tuple(name for name in ZOO if name != "mrssm-newelbo-proprio")
 FOREST_CONDITIONS = ("all", "vision", "proprioception", "lidar", "no-camera")
 
 
-def simulation_study(data: dict[str, tuple[int, float]], folds: int | None = None) -> Study:
-    """The terrain-transitions study on ``data`` (site -> trajectories, minutes)."""
+#: The evidence scale's forest models (issue 24): the paper's comparisons and their references
+EVIDENCE_MODELS = ("control", "constant-velocity", "ridge", "rssm-concat", "mrssm-mvae",
+                   "mrssm-newelbo", "mrssm-newelbo-proprio")  # fmt: skip
+EVIDENCE_CONDITIONS = ("all", "vision", "proprioception", "lidar")
+
+
+def simulation_study(
+    data: dict[str, tuple[int, float]], folds: int | None = None, seed: int = 0
+) -> Study:
+    """The terrain-transitions study on ``data`` (site -> trajectories, minutes), the
+    evaluated site simulated at ``seed``."""
     return Study("simulation", data, "terrain-transitions", SIM_MODELS, SIM_CONDITIONS, ("1s",),
-                 folds)  # fmt: skip
+                 folds, seed)  # fmt: skip
 
 
-def _studies(sim: dict, forest: dict, folds: int | None, sim_folds: int | None) -> tuple:
+def _studies(scale: str, sim: dict, forest: dict) -> tuple:
+    """The two studies of a test-data ``scale``: every trajectory a fold, the test seeds of
+    ``roles.TEST_USE``."""
     return (
-        simulation_study(sim, sim_folds),
+        simulation_study(sim, None, TEST_USE[(scale, "simulation")]),
         Study("forest", forest, "maple-grove", FOREST_MODELS, FOREST_CONDITIONS, ("1s", "3s"),
-              folds),
+              None, TEST_USE[(scale, "forest")]),
     )  # fmt: skip
 
 
@@ -107,13 +147,31 @@ SCALES: dict[str, Scale] = {
     # training, 6 x 4 min of terrain-transitions
     "paper": Scale(
         *_studies(
+            "paper",
             {"terrain-transitions": (6, 4.0)},
             {"maple-grove": (8, 7.5), "hemlock-ridge": (2, 5.0), "spruce-bog": (2, 5.0)},
-            None,
-            None,
         ),
         gpu_steps=1600,
     ),
+    # the verdicts with intervals in about 75 min on 2 cores (the estimate: the module
+    # docstring): 4 folds of 4 x 2 min on test seeds, 2 training seeds, 400 steps
+    "evidence": Scale(
+        simulation_study(
+            {"terrain-transitions": (4, 2.0)}, 4, TEST_USE[("evidence", "simulation")]
+        ),
+        Study(
+            "forest",
+            {"maple-grove": (4, 2.0)},
+            "maple-grove",
+            EVIDENCE_MODELS,
+            EVIDENCE_CONDITIONS,
+            ("1s", "3s"),
+            4,
+            TEST_USE[("evidence", "forest")],
+        ),
+        steps=400,
+        seeds=2,
+    ),  # fmt: skip
     # about an hour on 2 cores: 4 x 1.5 min of terrain-transitions (4 folds), 6 x 1.5 min of
     # maple-grove (2 folds, without the oracle and rssm-concat), 400 steps
     "session": Scale(
@@ -189,8 +247,8 @@ def simulate_study(
             shutil.rmtree(tmp, ignore_errors=True)
             settings = SimSettings(lidar=LidarSettings(column_step=scale.lidar_column_step))
             t = time.perf_counter()
-            simulate_site(tmp, site, n=n, minutes=minutes, seed=study.seed, settings=settings,
-                          jobs=jobs, progress=progress)  # fmt: skip
+            simulate_site(tmp, site, n=n, minutes=minutes, seed=study.seed_of(site),
+                          settings=settings, jobs=jobs, progress=progress)  # fmt: skip
             tmp.rename(done)
             print(f"   {site}: {n} x {minutes} min in {time.perf_counter() - t:.0f} s")
         else:
@@ -255,7 +313,7 @@ def run_study(
     from forestdata.conversion.pipeline import Options
     from forestdata.loader import load_episodes
     from forestdata.models.config import CONDITIONS
-    from forestdata.models.folds import fold_trajectories, run_folds
+    from forestdata.models.folds import fold_keys, fold_trajectories, run_folds
     from forestdata.models.metrics import HORIZONS
     from forestdata.models.report import collect
 
@@ -281,15 +339,18 @@ def run_study(
     ds = load_episodes(dataset)
     _, trajs = fold_trajectories(ds, study.eval_site)
     n_folds = len(trajs) if study.folds is None else min(study.folds, len(trajs))
-    todo = [k for k in range(n_folds) if not _fold_done(results / "folds", k, study.models)]
+    keys = fold_keys(study.models, scale.seeds)
+    todo = [k for k in range(n_folds) if not _fold_done(results / "folds", k, keys)]
     t = _stage(
-        f"{study.name}: leave-one-trajectory-out over {study.eval_site}, folds 0-{n_folds - 1} "
-        f"of {len(trajs)} ({len(todo)} to run): {', '.join(study.models)}"
+        f"{study.name}: leave-one-trajectory-out over {study.eval_site} ({study.role} data, "
+        f"seed {study.seed}), folds 0-{n_folds - 1} of {len(trajs)} ({len(todo)} to run), "
+        f"{scale.seeds} training seed(s): {', '.join(study.models)}"
     )
     if todo:
         run_folds(
             list(study.models), dataset, results, todo, jobs=jobs, site=study.eval_site,
             preset=scale.preset, steps=scale.steps, stride=scale.stride, progress=progress,
+            seeds=scale.seeds,
             conditions={c: CONDITIONS[c] for c in study.conditions},
             horizons={h: HORIZONS[h] for h in study.horizons},
         )  # fmt: skip
@@ -297,11 +358,29 @@ def run_study(
     return collect(results)
 
 
-def _fold_done(folds: Path, k: int, models: tuple[str, ...]) -> bool:
-    """Fold ``k`` has a results file with every one of ``models`` (a study that gained a model
-    runs its folds again: ``run_fold`` keeps the trained models and the results it has)."""
+def _fold_done(folds: Path, k: int, keys: list[str]) -> bool:
+    """Fold ``k`` has a results file with every one of ``keys`` (``folds.fold_keys``: the
+    models and their training seeds; a study that gained one runs its folds again:
+    ``run_fold`` keeps the trained models and the results it has)."""
     files = list(folds.glob(f"{k}-*.json"))
-    return bool(files) and set(models) <= set(json.loads(files[0].read_text())["models"])
+    return bool(files) and set(keys) <= set(json.loads(files[0].read_text())["models"])
+
+
+def _check_seeds(out: Path, before: dict[str, Any], sc: Scale) -> None:
+    """A work folder holds the data of the seeds it was started with (a scale whose seeds
+    changed since, such as ``paper`` moved to test seeds, needs another folder). A plan
+    without a study's record says nothing about its seeds."""
+    for study in (sc.simulation, sc.forest):
+        old = before.get(study.name)
+        if old is None:
+            continue
+        was = (old.get("seed", 0), old.get("train_seed", TRAINING_SITES_SEED))
+        if was != (study.seed, study.train_seed):
+            raise InputError(
+                f"{out} holds {study.name} data simulated at seed {was[0]} ({role_of(was[0])} "
+                f"data), and this scale's is seed {study.seed} ({study.role} data): use "
+                "another folder"
+            )
 
 
 def run_reproduce(
@@ -337,6 +416,7 @@ def run_reproduce(
             raise InputError(
                 f"{out} holds a run of scale {before['scale']!r}, not {scale!r}: use another folder"
             )
+        _check_seeds(out, before, sc)
         if before.get("steps") != sc.steps:
             raise InputError(
                 f"{out} holds a run trained {before.get('steps')} steps a model, not {sc.steps}"

@@ -252,6 +252,35 @@ def _model_figures(work: Path, figures: Path) -> list[str]:
     return out
 
 
+def roles_section(sc) -> list[str]:
+    """The data roles (``forestdata/roles.py``) and the role of each study's data at this
+    scale: the verdicts below stand only where the evaluated data are test data."""
+    from forestdata.roles import DEVELOPMENT_SEEDS, TEST_SEEDS, TEST_USE
+
+    dev = f"{DEVELOPMENT_SEEDS.start}-{DEVELOPMENT_SEEDS.stop - 1}"
+    lines = [
+        f"- **Development data**: every simulated data set at seeds {dev}. Every preset knob "
+        "was chosen on development data: the `study` preset on maple-grove seed 0 (8 x 3 min, "
+        "fold 0 and 8-fold runs), the terrain-transitions site on seed 0, the conversion "
+        "profile on the benchmarks' bags (seeds 1, 3-6, 11, 21); the knob-by-knob list with "
+        "its data is [presets.md](presets.md). The sites a study only trains on (hemlock-ridge, "
+        "spruce-bog) are development data too: they never enter a verdict.",
+        f"- **Test data**: seeds {TEST_SEEDS[0]}-{TEST_SEEDS[-1]}, chosen on 2026-12-24 before "
+        "any run on them; no knob is chosen on them. Spent: "
+        + ", ".join(f"{s} (`{sc_}` scale, {st} study)" for (sc_, st), s in TEST_USE.items())
+        + ".",
+        "",
+        "| study | evaluated site | seed | data role |",
+        "|---|---|---|---|",
+    ]
+    for study in (sc.simulation, sc.forest):
+        lines.append(f"| {study.name} | {study.eval_site} | {study.seed} | {study.role} |")
+    if any(s.role != "test" for s in (sc.simulation, sc.forest)):
+        lines += ["", "A study on development data shows what the code does; its targets are "
+                  "not verdicts (a knob was chosen on those data)."]  # fmt: skip
+    return lines
+
+
 def _data_lines(out: Path, sc) -> list[str]:
     from forestdata.info import read_metadata
 
@@ -290,6 +319,10 @@ def write_results(
         f"learned model and fold, a start every {sc.stride} frames scored, lidar column step "
         f"{sc.lidar_column_step}. Numbers are headlines: the average over "
         "leave-one-trajectory-out folds of the median final translation error (m).",
+        "",
+        "## Data roles",
+        "",
+        *roles_section(sc),
         "",
         "## Data and wall time",
         "",

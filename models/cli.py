@@ -64,6 +64,13 @@ def eval(  # noqa: A001 - the command's name
     site: str = typer.Option(None, "--site", help="Evaluated site (default: the largest)."),
     preset: str = typer.Option("study", "--preset", help="Preset of the models trained per fold."),
     steps: int = typer.Option(None, "--steps", help="Training steps per fold."),
+    seeds: int = typer.Option(
+        1,
+        "--seeds",
+        min=1,
+        help="LOO: training seeds per fold of each seeded model (train.seed = S + k, k < N; "
+        "S from --set train.seed, default 0); baselines and one-pass fits once per fold.",
+    ),
     checkpoint: Path = typer.Option(
         None,
         "--checkpoint",
@@ -89,7 +96,7 @@ def eval(  # noqa: A001 - the command's name
     horizons = _pick(HORIZONS, horizon, "horizon")
     if loo or collect:
         protocol = dict(conditions=conditions, horizons=horizons, stride=stride)
-        training = dict(preset=preset, steps=steps, overrides=parse_overrides(set_))
+        training = dict(preset=preset, steps=steps, overrides=parse_overrides(set_), seeds=seeds)
         _eval_folds(model, data, out, fold, collect, site, jobs, quiet, protocol, training)
         return
     if len(model) != 1:

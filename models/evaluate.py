@@ -21,6 +21,9 @@ from forestdata.models.zoo import get_entry
 
 from forestdata.errors import InputError
 
+#: The per-start lists of a result (one entry per scored start); the rest is its summary.
+PER_START = ("pose_error", "transition", "terrain_window")
+
 
 def applicable(predictor: Predictor, condition: tuple[str, ...]) -> bool:
     """A predictor is evaluated under a condition if it has the modalities it requires; the

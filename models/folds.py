@@ -7,6 +7,13 @@ entry on every other trajectory of the dataset (``train_fold_model``, into
 (``evaluate.evaluate_predictor``) and writes ``out/folds/<K>-<trajectory>.json`` (``run_fold``);
 ``report.collect`` merges the fold files. A rerun keeps finished model folders and the
 per-model results of the same protocol (site, trajectory, stride, conditions, horizons).
+
+Training seeds (``seeds`` = N): an entry whose training draws from ``train.seed`` (``Predictor.
+seeded``: the RSSM entries) trains N times per fold, the k-th with ``train.seed`` = S + k (S:
+``--set train.seed``, 0 when not given), each its own task, folder and result: ``<model>`` for
+k = 0 (the layout of a one-seed run, so its folders resume) and ``<model>.seed<k>`` for k >= 1,
+in the fold's folder and as the key of the fold file's ``models`` (``seed_key``). A baseline or
+a one-pass fit (``ridge``, ``gbm``: no seed drawn) is trained and scored once per fold.
 """
 
 from __future__ import annotations
@@ -18,7 +25,7 @@ from typing import Any
 
 import torch
 from forestdata.models.config import CONDITIONS
-from forestdata.models.evaluate import evaluate_predictor, get_predictor
+from forestdata.models.evaluate import PER_START, evaluate_predictor, get_predictor
 from forestdata.models.fitting import loaded_dataset
 from forestdata.models.metrics import HORIZONS
 from forestdata.models.report import summary_markdown
@@ -74,8 +81,47 @@ def _fold_record(
 
 
 def fold_model_folder(out_dir: str | Path, fold: int, trajectory: str, name: str) -> Path:
-    """The folder of learned model ``name`` trained for fold ``fold`` (held-out ``trajectory``)."""
+    """The folder of learned model ``name`` (or a ``seed_key``) trained for fold ``fold``
+    (held-out ``trajectory``)."""
     return Path(out_dir) / "folds" / f"{fold}-{trajectory}" / name
+
+
+#: Between a model's name and its seed index in a ``seed_key``.
+SEED_MARK = ".seed"
+
+
+def seed_key(name: str, k: int) -> str:
+    """The name of model ``name``'s ``k``-th training seed in a fold file and in the fold's
+    folder: ``name`` itself for ``k`` = 0, ``<name>.seed<k>`` after (module docstring)."""
+    return name if k == 0 else f"{name}{SEED_MARK}{k}"
+
+
+def split_seed_key(key: str) -> tuple[str, int]:
+    """``(model, k)`` of a ``seed_key``."""
+    name, mark, k = key.rpartition(SEED_MARK)
+    return (name, int(k)) if mark and k.isdigit() else (key, 0)
+
+
+def model_seeds(name: str, seeds: int) -> range:
+    """The seed indices entry ``name`` trains per fold: ``range(seeds)`` for an entry whose
+    training draws from ``train.seed``, ``range(1)`` otherwise."""
+    return range(max(seeds, 1) if get_entry(name).model.seeded else 1)
+
+
+def fold_keys(models: list[str] | tuple[str, ...], seeds: int = 1) -> list[str]:
+    """Every ``seed_key`` a fold of ``models`` with ``seeds`` training seeds has."""
+    return [seed_key(m, k) for m in models for k in model_seeds(m, seeds)]
+
+
+def seed_overrides(overrides: dict[str, Any] | None, k: int) -> dict[str, Any]:
+    """The training overrides of the ``k``-th seed: ``train.seed`` = S + k, S the overrides'
+    ``train.seed`` (or bare ``seed``), 0 when absent (no preset sets it); unchanged for k = 0."""
+    out = dict(overrides or {})
+    if k == 0:
+        return out
+    base = out.pop("seed", out.pop("train.seed", 0))
+    out["train.seed"] = int(base) + k
+    return out
 
 
 def _trained(folder: Path, name: str, steps: int | None) -> bool:
@@ -94,13 +140,14 @@ def train_fold_model(
     steps: int | None = None,
     overrides: dict[str, Any] | None = None,
     progress: bool = True,
+    seed: int = 0,
 ) -> Path:
     """Train (or finish training) learned entry ``name`` without the held-out ``trajectory``
-    into its fold folder; a finished model there is kept. ``data_root``: a dataset root or a
-    loaded ``ForestDataset``. Returns the folder."""
+    into its fold folder (``seed``: the seed index k, ``seed_key``); a finished model there is
+    kept. ``data_root``: a dataset root or a loaded ``ForestDataset``. Returns the folder."""
     from forestdata.models.train import train
 
-    folder = fold_model_folder(out_dir, fold, trajectory, name)
+    folder = fold_model_folder(out_dir, fold, trajectory, seed_key(name, seed))
     if not _trained(folder, name, steps):
         train(
             name,
@@ -110,7 +157,7 @@ def train_fold_model(
             exclude_trajectories=[trajectory],
             steps=steps,
             resume=True,
-            overrides=overrides,
+            overrides=seed_overrides(overrides, seed),
             progress=progress,
         )
     return folder
@@ -129,9 +176,11 @@ def run_fold(
     horizons: dict[str, int] | None = None,
     stride: int = 1,
     progress: bool = True,
+    seeds: int = 1,
 ) -> Path:
-    """Leave-one-trajectory-out fold ``fold``: train each learned model without the held-out
-    trajectory (reusing a finished model folder), evaluate every model on it, and write
+    """Leave-one-trajectory-out fold ``fold``: train each learned model (``seeds`` training
+    seeds where its training draws one) without the held-out trajectory (reusing a finished
+    model folder), evaluate every (model, seed) on it, and write
     ``out_dir/folds/<fold>-<trajectory>.json``. ``data_root``: a dataset root or a loaded
     ``ForestDataset`` (its decoded arrays are reused)."""
     ds = loaded_dataset(data_root)
@@ -140,35 +189,36 @@ def run_fold(
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     held = record["trajectory"]
-    record["models"] = {m: earlier[m] for m in models if m in earlier}
+    record["models"] = {key: earlier[key] for key in fold_keys(models, seeds) if key in earlier}
     episodes = ds.select(trajectories=[held])
     for name in models:
-        if name in record["models"]:  # evaluated before with the same protocol: kept
-            continue
-        folder = None
-        if get_entry(name).learned:
-            folder = train_fold_model(
-                name, ds, out_dir, fold, held, preset, steps, overrides, progress
-            )
-        predictor = get_predictor(name, folder)
-        res = evaluate_predictor(
-            predictor, ds, episodes, conditions, horizons, stride, progress=progress
-        )
-        record["models"][name] = res
-        if folder is not None:  # the results into the folder's model card, where it has one
-            summary = {
-                c: {
-                    h: {k: v for k, v in r.items() if k not in ("pose_error", "transition")}
-                    for h, r in hs.items()
-                }
-                for c, hs in res.items()
-            }
-            note = f"Leave-one-trajectory-out fold {fold}: held-out trajectory `{held}`.\n\n"
-            get_entry(name).model.write_results(folder, note + summary_markdown(name, summary))
-        partial.write_text(json.dumps(record))  # after each model: a rerun keeps what is done
+        for k in model_seeds(name, seeds):
+            if seed_key(name, k) in record["models"]:  # evaluated before, same protocol: kept
+                continue
+            folder = None
+            if get_entry(name).learned:
+                folder = train_fold_model(
+                    name, ds, out_dir, fold, held, preset, steps, overrides, progress, seed=k
+                )
+            res = evaluate_predictor(get_predictor(name, folder), ds, episodes, conditions,
+                                     horizons, stride, progress=progress)  # fmt: skip
+            record["models"][seed_key(name, k)] = res
+            if folder is not None:
+                _write_card(name, folder, res, f"fold {fold}: held-out trajectory `{held}`")
+            partial.write_text(json.dumps(record))  # after each model: a rerun keeps it
     path.write_text(json.dumps(record))
     partial.unlink(missing_ok=True)
     return path
+
+
+def _write_card(name: str, folder: Path, res: dict[str, Any], what: str) -> None:
+    """A fold's results (``res``) into the model folder's card, where it has one."""
+    summary = {
+        c: {h: {k: v for k, v in r.items() if k not in PER_START} for h, r in hs.items()}
+        for c, hs in res.items()
+    }
+    note = f"Leave-one-trajectory-out {what}.\n\n"
+    get_entry(name).model.write_results(folder, note + summary_markdown(name, summary))
 
 
 def _reusable_results(path: Path, record: dict[str, Any]) -> dict[str, Any]:
@@ -236,20 +286,30 @@ def fold_training_tasks(
     conditions: dict[str, tuple[str, ...]] | None = None,
     horizons: dict[str, int] | None = None,
     stride: int = 1,
+    seeds: int = 1,
 ) -> list[tuple[int, str, str]]:
-    """The ``(fold, held-out trajectory, model)`` trainings that ``run_fold`` would do, costliest
-    first: learned models without results of this protocol and without a finished folder."""
+    """The ``(fold, held-out trajectory, seed_key)`` trainings that ``run_fold`` would do,
+    costliest first: learned (model, seed) pairs without results of this protocol and without
+    a finished folder (``split_seed_key`` gives the model and the seed index of a key)."""
     tasks = []
     for k in folds:
         record, _, _, earlier = _fold_record(ds, out_dir, k, site, conditions, horizons, stride)
         held = record["trajectory"]
         for name in models:
-            if training_cost(name) < 0 or name in earlier:
+            if training_cost(name) < 0:
                 continue
-            if not _trained(fold_model_folder(out_dir, k, held, name), name, steps):
-                tasks.append((k, held, name))
+            for key in fold_keys([name], seeds):
+                if key not in earlier and not _trained(
+                    fold_model_folder(out_dir, k, held, key), name, steps
+                ):
+                    tasks.append((k, held, key))
     order = {name: i for i, name in enumerate(models)}
-    return sorted(tasks, key=lambda t: (-training_cost(t[2]), t[0], order[t[2]]))
+
+    def rank(task: tuple[int, str, str]) -> tuple:
+        name, s = split_seed_key(task[2])
+        return (-training_cost(name), task[0], order[name], s)
+
+    return sorted(tasks, key=rank)
 
 
 def _as_done(futures: dict, what: str) -> Iterator[tuple[Any, Any]]:
@@ -278,8 +338,8 @@ def run_folds(
     **kwargs: Any,
 ) -> list[Path]:
     """``run_fold`` for each of ``folds``. With ``jobs > 1``, in that many parallel processes of
-    one torch thread each (``train.threads=1``), in two phases: every (fold, learned model)
-    training as its own task, costliest first (so that one fold's models train side by side
+    one torch thread each (``train.threads=1``), in two phases: every (fold, learned model,
+    seed) training as its own task, costliest first (so that one fold's models train side by side
     too), then each fold's evaluation. Workers show no bars, the parent one bar per phase. A
     task that fails stops the run with its error; finished models and folds keep their files
     (a rerun reuses them)."""
@@ -300,6 +360,7 @@ def run_folds(
         out_dir,
         folds,
         steps=kwargs.get("steps"),
+        seeds=kwargs.get("seeds", 1),
         **protocol,
     )
     train_kw = dict(
@@ -314,9 +375,10 @@ def run_folds(
     with worker_pool(min(jobs, max(len(tasks), len(folds))), threads=1) as pool:
         bar = tqdm(total=len(tasks), desc="trainings", unit="model", disable=not show)
         futures = {}
-        for k, held, name in tasks:
-            task = {**train_kw, "name": name, "fold": k, "trajectory": held}
-            futures[pool.submit(_train_worker, task)] = (k, name)
+        for k, held, key in tasks:
+            name, s = split_seed_key(key)
+            task = {**train_kw, "name": name, "fold": k, "trajectory": held, "seed": s}
+            futures[pool.submit(_train_worker, task)] = (k, key)
         for (k, name), result in _as_done(futures, "training (fold, model)"):
             bar.write(f"fold {k} {name}: {result}")
             bar.update(1)

@@ -24,7 +24,7 @@ import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import torch
@@ -81,6 +81,8 @@ class DynamicsModel(
 
     ``folder``: the trained folder it was loaded from, whose card, meta and curves
     ``save_pretrained`` publishes with it."""
+
+    seeded: ClassVar[bool] = True  # weights and batches drawn from ``train.seed``
 
     def __init__(
         self,

@@ -12,8 +12,9 @@ Two sides:
   the loader's window (``window_extras``);
 - the entry's class (what the trainer and the fold scheduler call): ``learned``,
   ``train_folder`` (fit on the selected episodes and save the model folder, ``meta.json``
-  last), ``load_folder`` (the predictor saved there), ``is_trained``, ``training_cost`` and
-  ``write_results`` (an evaluation's table into the folder's model card, where it has one).
+  last), ``load_folder`` (the predictor saved there), ``is_trained``, ``training_cost``,
+  ``seeded`` (trained once per training seed) and ``write_results`` (an evaluation's table
+  into the folder's model card, where it has one).
 
 Time indices of ``predict_episode`` (the same for every predictor): from an episode-long
 window (the loader's layout, ``(N, ...)`` tensors) and start frames ``t``, the velocity features
@@ -72,6 +73,10 @@ class Predictor(ABC):
     #: The modalities it reads (those of its training data); ``None``: it reads no observation
     #: beyond ``required``. A condition keeping none of them is not evaluated.
     modalities: tuple[str, ...] | None = None
+    #: Its training draws from ``train.seed`` (a training loop from random weights and
+    #: batches): the fold scheduler trains it once per training seed; False: one fit per fold
+    #: (a baseline, a closed-form or otherwise seed-fixed fit).
+    seeded: ClassVar[bool] = False
 
     # -- what the evaluator calls -----------------------------------------------------------
     @abstractmethod
