@@ -16,6 +16,18 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from forestdata.models.aggregate import fmt_interval
+from forestdata.models.metrics import SPLITS
+from forestdata.verdicts import (
+    ANTICIPATION_GAIN,
+    WORST_FOLD_TARGET,
+    anticipation_met,
+    anticipation_rows,
+    entry,
+    forest_rows,
+    worst_learned_fold,
+)
+
 #: The paper's anchors (``shared/design/method.md``, results): median final translation error.
 PAPER = {
     "forest_3s_newelbo_m": 0.113,
@@ -45,14 +57,6 @@ def _verdict(ok: bool | None) -> str:
     return "not measured" if ok is None else ("**met**" if ok else "**missed**")
 
 
-def _cmp(a: float, b: float, op) -> bool | None:
-    return None if math.isnan(a) or math.isnan(b) else bool(op(a, b))
-
-
-def _lt(a: float, b: float) -> bool | None:
-    return _cmp(a, b, lambda x, y: x < y)
-
-
 def _lower(gain: float) -> str:
     """A relative gain (1 - ours / reference) in words: "12 % lower" or "3 % higher"."""
     if math.isnan(gain):
@@ -60,118 +64,164 @@ def _lower(gain: float) -> str:
     return f"{_f(100 * gain, 0)} % lower" if gain >= 0 else f"{_f(-100 * gain, 0)} % higher"
 
 
-def simulation_section(res: dict) -> list[str]:
-    h = "1s"
-    rows = [
-        ("mrssm-newelbo", "all", "all modalities"),
-        ("mrssm-newelbo", "proprioception", "proprioception only (removed at test time)"),
-        ("mrssm-newelbo-proprio", "all", "proprioception only (trained on it)"),
-        ("control", "all", "the commands"),
-        ("ridge", "all", "all modalities"),
-        ("ridge", "proprioception", "proprioception only"),
-        ("gbm", "all", "all modalities"),
-        ("gbm-truth", "all", "all modalities and the true terrain ahead (an oracle)"),
-    ]
+def _interval(e: dict | None) -> str:
+    """``0.087 [0.080, 0.095]`` of a results entry; ``-`` when not evaluated."""
+    return "-" if e is None else fmt_interval(e)
+
+
+def _estimate(est, unit: str = "mm") -> str:
+    """A difference in mm (``+9.0 [+5.1, +12.3] mm``) or a ratio (``0.48x [0.44, 0.52]``)."""
+    if math.isnan(est.value):
+        return "-"
+    if unit == "x":
+        span = "" if math.isnan(est.low) else f" [{est.low:.2f}, {est.high:.2f}]"
+        return f"{est.value:.2f}x{span}"
+    span = "" if math.isnan(est.low) else f" [{1e3 * est.low:+.1f}, {1e3 * est.high:+.1f}]"
+    return f"{1e3 * est.value:+.1f}{span} mm"
+
+
+def _gain(est) -> str:
+    """A ratio A / B as the gain ``1 - A / B`` in % with its interval."""
+    if math.isnan(est.value):
+        return "-"
+    span = (
+        "" if math.isnan(est.low) else f" [{100 * (1 - est.high):.0f}, {100 * (1 - est.low):.0f}]"
+    )
+    return f"{100 * (1 - est.value):.0f} %{span}"
+
+
+#: The simulation study's rows: (model, condition, what it is).
+SIM_ROWS = (
+    ("mrssm-newelbo", "all", "all modalities"),
+    ("mrssm-newelbo", "proprioception", "proprioception only (removed at test time)"),
+    ("mrssm-newelbo-proprio", "all", "proprioception only (trained on it)"),
+    ("control", "all", "the commands"),
+    ("ridge", "all", "all modalities"),
+    ("ridge", "proprioception", "proprioception only"),
+    ("gbm", "all", "all modalities"),
+    ("gbm-truth", "all", "all modalities and the true terrain ahead (an oracle)"),
+)
+
+
+def _anticipation_table(res: dict, h: str, split: str, target: bool) -> list[str]:
     lines = [
-        "| model | condition | transitions | n | steady | n |",
-        "|---|---|---|---|---|---|",
+        f"| {split} windows | lower by [95 % interval] | difference [95 % interval] | verdict "
+        + ("| target |" if target else "|"),
+        "|---|---|---|---|" + ("---|" if target else ""),
     ]
-    for model, cond, label in rows:
-        if model not in res["models"]:
+    for ratio_row, diff_row in anticipation_rows(res, h, split):
+        cells = [ratio_row.label, _gain(ratio_row.estimate), _estimate(diff_row.estimate),
+                 f"**{diff_row.verdict}**"]  # fmt: skip
+        if target:
+            cells.append(_verdict(anticipation_met(ratio_row, diff_row)))
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
+
+
+def simulation_section(res: dict) -> list[str]:
+    """The terrain windows of every row, and the anticipation verdicts (issue 24 item 5)."""
+    h = "1s"
+    lines = [
+        "| model | condition | " + " | ".join(f"{s} [95 % interval] | n" for s in SPLITS) + " |",
+        "|---|---|" + "---|---|" * len(SPLITS),
+    ]
+    for model, cond, label in SIM_ROWS:
+        if model not in res["models"] or cond not in res["models"][model]:
             continue
-        r = res["models"][model][cond][h].get("splits", {})
-        cells = [
-            f"{_f(r[s]['headline_median'])} | {r[s]['pooled']['n']}" if s in r else "- | 0"
-            for s in ("transition", "steady")
-        ]
+        cells = []
+        for s in SPLITS:
+            e = entry(res, model, cond, h, s)
+            cells.append("- | 0" if e is None else f"{_interval(e)} | {e['pooled']['n']}")
         lines.append(f"| {model} | {label} | " + " | ".join(cells) + " |")
-    all_tr = headline(res, "mrssm-newelbo", "all", h, "transition")
-    all_st = headline(res, "mrssm-newelbo", "all", h, "steady")
-    lines += ["", "| target (the paper) | reference | measured | verdict |", "|---|---|---|---|"]
-    for model, cond, label in rows[1:3]:
-        ref_tr = headline(res, model, cond, h, "transition")
-        ref_st = headline(res, model, cond, h, "steady")
-        gain = 1 - all_tr / ref_tr if ref_tr else math.nan
-        ok = None if math.isnan(gain) else gain >= PAPER["transition_gain"]
-        lines.append(
-            f"| transitions: all modalities >= 40 % below proprioception | {label} "
-            f"| {_lower(gain)} | {_verdict(ok)} |"
-        )
-        lines.append(
-            f"| steady windows: all modalities no worse | {label} | {_f(all_st)} vs "
-            f"{_f(ref_st)} m | {_verdict(_cmp(all_st, ref_st, lambda a, b: a <= b))} |"
-        )
-    oracle = headline(res, "gbm-truth", "all", h, "transition")
-    proprio = headline(res, "ridge", "proprioception", h, "transition")
+    gain = f"{100 * ANTICIPATION_GAIN:.0f} %"
+    lines += [
+        "",
+        f"**Anticipation** (windows `ahead`): all modalities at least {gain} lower than "
+        "proprioception, the difference's 95 % interval below 0 (issue 24 item 5; the paper: "
+        f"{100 * PAPER['transition_gain']:.0f} %). Lower by: 1 - A / B over the folds; "
+        "difference: A - B.",
+        "",
+        *_anticipation_table(res, h, "ahead", target=True),
+        "",
+        "Where the change already happened (windows `behind`), and on `steady` windows "
+        "(target: all modalities no worse):",
+        "",
+        *_anticipation_table(res, h, "behind", target=False),
+        "",
+        *_anticipation_table(res, h, "steady", target=False),
+    ]
+    oracle = headline(res, "gbm-truth", "all", h, "ahead")
+    proprio = headline(res, "ridge", "proprioception", h, "ahead")
     if not (math.isnan(oracle) or math.isnan(proprio)):
-        gain = 1 - oracle / proprio
         lines += [
             "",
             f"The ceiling at transitions: `gbm-truth`, fed the true terrain class under the robot "
-            f"and ahead, is {_f(oracle)} m against {_f(proprio)} m for `ridge` on "
-            f"proprioception only: {_lower(gain)}, "
-            + (
-                "so the data allow the paper's 40 %."
-                if gain >= PAPER["transition_gain"]
-                else "short of the paper's 40 % even with the terrain known: on these data "
-                "the terrain ahead does not explain enough of the motion at transitions."
-            ),
+            f"and ahead, is {_f(oracle)} m on the windows ahead against {_f(proprio)} m for "
+            f"`ridge` on proprioception only: {_lower(1 - oracle / proprio)}.",
         ]
     return lines
 
 
+def _forest_table(res: dict, h: str, models: list[str], conds: list[str]) -> list[str]:
+    control = headline(res, "control", "all", h)
+    lines = [
+        "",
+        f"Horizon {h}: headline (m) [95 % interval], its ratio to `control` ({_f(control)} m), "
+        "and the worst fold's ratio to `control` on that fold.",
+        "",
+        "| model | " + " | ".join(conds) + " |",
+        "|---|" + "---|" * len(conds),
+    ]
+    for m in models:
+        cells = []
+        for c in conds:
+            e = entry(res, m, c, h)
+            if e is None:
+                cells.append("")
+                continue
+            worst = e.get("worst_fold_ratio")
+            cells.append(
+                f"{_interval(e)} ({_f(e['headline_median'] / control, 2)}x"
+                + ("" if worst is None else f"; worst {worst:.2f}x")
+                + ")"
+            )
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def forest_section(res: dict) -> list[str]:
+    """The headlines with intervals per horizon, the paper's comparisons decided by their
+    intervals (issue 24 item 3) and the worst fold of the learned entries (item 6)."""
+    from forestdata.models.zoo import ZOO
+
     models = list(res["models"])
     conds = list(dict.fromkeys(c for m in res["models"].values() for c in m))
     evaluated = {h for m in res["models"].values() for c in m.values() for h in c}
     lines: list[str] = []
     for h in [h for h in ("3s", "1s") if h in evaluated]:
-        control = headline(res, "control", "all", h)
-        lines += [
-            "",
-            f"Horizon {h}: headline (m), and its ratio to `control` ({_f(control)} m).",
-            "",
-            "| model | " + " | ".join(conds) + " |",
-            "|---|" + "---|" * len(conds),
-        ]
-        for m in models:
-            cells = []
-            for c in conds:
-                v = headline(res, m, c, h)
-                cells.append("" if math.isnan(v) else f"{_f(v)} ({_f(v / control, 2)}x)")
-            lines.append(f"| {m} | " + " | ".join(cells) + " |")
+        lines += _forest_table(res, h, models, conds)
     h = "3s"
     if h not in evaluated:
         return [*lines, "", "The paper's targets are at 3 s, which this run did not evaluate."]
-    control = headline(res, "control", "all", h)
-    new_all = headline(res, "mrssm-newelbo", "all", h)
-    lines += ["", "| target (the paper, 3 s) | measured | verdict |", "|---|---|---|"]
-    ratio = new_all / control
-    lines.append(
-        f"| `mrssm-newelbo` all <= 0.5x `control` (paper {PAPER['forest_ratio']}x: "
-        f"{100 * PAPER['forest_3s_newelbo_m']:.1f} vs {100 * PAPER['forest_3s_control_m']:.1f} "
-        f"cm) | {_f(ratio, 2)}x ({_f(new_all)} vs {_f(control)} m) "
-        f"| {_verdict(None if math.isnan(ratio) else ratio <= 0.5)} |"
-    )
-    for c in ("vision", "proprioception"):
-        v = headline(res, "mrssm-newelbo", c, h)
-        for ref, rc in (("control", "all"), ("constant-velocity", "all"), ("ridge", c)):
-            r = headline(res, ref, rc, h)
-            lines.append(
-                f"| `mrssm-newelbo` {c} only below `{ref}` ({rc}) | {_f(v)} vs {_f(r)} m "
-                f"| {_verdict(_lt(v, r))} |"
-            )
-    for c in conds:
-        a, b = headline(res, "mrssm-newelbo", c, h), headline(res, "mrssm-mvae", c, h)
+    lines += [
+        "",
+        "The paper's comparisons at 3 s, decided by the 95 % interval of the paired difference "
+        "over folds (**better**: below 0, **worse**: above, **tie**: it holds 0; the ratio "
+        "against its target the same way):",
+        "",
+        "| comparison (the paper's) | measured [95 % interval] | verdict |",
+        "|---|---|---|",
+    ]
+    for row in forest_rows(res, h):
+        unit = "x" if row.ratio else "mm"
+        lines.append(f"| {row.label} | {_estimate(row.estimate, unit)} | **{row.verdict}** |")
+    worst = worst_learned_fold(res, {n for n, e in ZOO.items() if e.learned})
+    if worst is not None:
+        ok = worst[0] <= WORST_FOLD_TARGET
         lines.append(
-            f"| {c}: `mrssm-newelbo` below `mrssm-mvae` | {_f(a)} vs {_f(b)} m "
-            f"| {_verdict(_lt(a, b))} |"
+            f"| every learned entry <= {WORST_FOLD_TARGET:.1f}x `control` on every fold, "
+            f"every condition | worst {worst[0]:.2f}x ({worst[1]}) | {_verdict(ok)} |"
         )
-    concat = headline(res, "rssm-concat", "all", h)
-    lines.append(
-        f"| `rssm-concat` beside the MRSSM, all modalities (no target) | {_f(concat)} vs "
-        f"{_f(new_all)} m | - |"
-    )
     return lines
 
 
@@ -317,8 +367,11 @@ def write_results(
         f"`--scale paper`) at commit `{commit()}`, {datetime.now(UTC):%Y-%m-%d %H:%M} UTC, on "
         f"{machine()}. Preset `{sc.preset}`, {sc.steps or 'the preset'} training steps per "
         f"learned model and fold, a start every {sc.stride} frames scored, lidar column step "
-        f"{sc.lidar_column_step}. Numbers are headlines: the average over "
-        "leave-one-trajectory-out folds of the median final translation error (m).",
+        f"{sc.lidar_column_step}, {sc.seeds} training seed(s) per learned model and fold. "
+        "Numbers are headlines: the average over leave-one-trajectory-out folds of the median "
+        "final translation error (m; a fold's seeds averaged), with 95 % intervals (an "
+        "expanded percentile bootstrap over folds, the seeds inside: `models/stats.py`). With "
+        "F folds no bootstrap interval covers more than 1 - 2^(1-F) (4 folds: 87.5 %).",
         "",
         "## Data roles",
         "",
@@ -339,14 +392,16 @@ def write_results(
             "",
             "## 1. Simulation study: terrain transitions (horizon 1 s)",
             "",
-            f"Site `{sc.simulation.eval_site}`, folds: "
+            f"Site `{sc.simulation.eval_site}`, {_role(sc.simulation)}, folds: "
             + ", ".join(f["trajectory"] for f in res["folds"])
-            + ". A window is a transition when the terrain class under the robot "
-            "(`truth.terrain`) changes inside its horizon.",
+            + ". A window is `ahead` when the terrain class under the robot (`truth.terrain`) "
+            "changes inside its horizon (proprioception up to the start cannot know the class "
+            "ahead), `behind` when it changed within the horizon before the start, `steady` "
+            "otherwise.",
             "",
             *simulation_section(res),
         ]
-        for split in ("transition", "steady"):
+        for split in SPLITS:
             ref = _copy_figure(
                 out / "simulation" / "eval" / f"violin_1s_{split}.png",
                 figures,
@@ -360,7 +415,9 @@ def write_results(
             "",
             "## 2. Forest study (maple-grove, leave-one-trajectory-out)",
             "",
-            "Folds: " + ", ".join(f["trajectory"] for f in res["folds"]) + ".",
+            f"{_role(sc.forest).capitalize()}. Folds: "
+            + ", ".join(f["trajectory"] for f in res["folds"])
+            + ".",
             *forest_section(res),
         ]
         for h in ("3s", "1s"):
@@ -373,7 +430,56 @@ def write_results(
         lines += ["", "## 3. The ceiling", "", *ceiling_section(res)]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
+    summary = path.with_name(path.stem + "-summary.md")
+    summary.write_text("\n".join(summary_lines(scale, sc, found, path)) + "\n")
     return path
+
+
+def _role(study) -> str:
+    """``test data (seed 1000)`` or ``development data (seed 0: not a verdict)``."""
+    note = "" if study.role == "test" else ": not a verdict"
+    return f"{study.role} data (seed {study.seed}{note})"
+
+
+#: The most lines of the README's results summary.
+SUMMARY_LINES = 30
+
+
+def summary_lines(scale: str, sc, found: dict[str, dict[str, Any]], path: Path) -> list[str]:
+    """The README's results (at most ``SUMMARY_LINES`` lines): the forest headline with its
+    interval, the paper's comparisons' verdicts, the anticipation verdict; a link to
+    ``path``."""
+    lines = [
+        f"Results of `forestdata reproduce --scale {scale}` ({sc.seeds} training seed(s), "
+        f"95 % intervals over folds); the tables: [{path.name}]({path.as_posix()}).",
+    ]
+    if "forest" in found:
+        res, h = found["forest"], "3s"
+        lines += ["", f"Forest, maple-grove, {_role(sc.forest)}, 3 s:", "",
+                  "| model | all modalities (m) | ratio to `control` | worst fold |",
+                  "|---|---|---|---|"]  # fmt: skip
+        control = headline(res, "control", "all", h)
+        for m in ("control", "ridge", "rssm-concat", "mrssm-mvae", "mrssm-newelbo"):
+            e = entry(res, m, "all", h)
+            if e is not None:
+                worst = e.get("worst_fold_ratio")
+                lines.append(f"| {m} | {_interval(e)} | {e['headline_median'] / control:.2f}x "
+                             f"| {'-' if worst is None else f'{worst:.2f}x'} |")  # fmt: skip
+        rows = forest_rows(res, h) if math.isfinite(control) else []
+        if rows:
+            lines += ["", "| the paper's comparison | measured | verdict |", "|---|---|---|"]
+            lines += [f"| {r.label} | {_estimate(r.estimate, 'x' if r.ratio else 'mm')} "
+                      f"| {r.verdict} |" for r in rows]  # fmt: skip
+    if "simulation" in found:
+        for ratio_row, diff_row in anticipation_rows(found["simulation"], "1s", "ahead")[:1]:
+            lines += ["", f"Anticipation at 1 s where the terrain changes ahead, "
+                      f"{_role(sc.simulation)}: "
+                      f"{ratio_row.label} lower by {_gain(ratio_row.estimate)} "
+                      f"({diff_row.verdict}; target {100 * ANTICIPATION_GAIN:.0f} %: "
+                      f"{_verdict(anticipation_met(ratio_row, diff_row))})."]  # fmt: skip
+    if len(lines) > SUMMARY_LINES:
+        lines = [*lines[: SUMMARY_LINES - 1], f"(more in [{path.name}]({path.as_posix()}))"]
+    return lines
 
 
 def machine() -> str:

@@ -71,6 +71,13 @@ def eval(  # noqa: A001 - the command's name
         help="LOO: training seeds per fold of each seeded model (train.seed = S + k, k < N; "
         "S from --set train.seed, default 0); baselines and one-pass fits once per fold.",
     ),
+    compare: list[str] = typer.Option(
+        None,
+        "--compare",
+        help="LOO results: the paired difference A - B per horizon with its 95 % interval and "
+        "better|worse|tie (repeatable); A and B are MODEL or MODEL/CONDITION "
+        "(e.g. mrssm-newelbo/proprioception:ridge/proprioception).",
+    ),
     checkpoint: Path = typer.Option(
         None,
         "--checkpoint",
@@ -97,7 +104,8 @@ def eval(  # noqa: A001 - the command's name
     if loo or collect:
         protocol = dict(conditions=conditions, horizons=horizons, stride=stride)
         training = dict(preset=preset, steps=steps, overrides=parse_overrides(set_), seeds=seeds)
-        _eval_folds(model, data, out, fold, collect, site, jobs, quiet, protocol, training)
+        _eval_folds(model, data, out, fold, collect, site, jobs, quiet, protocol, training,
+                    compare or [])  # fmt: skip
         return
     if len(model) != 1:
         raise typer.BadParameter("without --loo, evaluate one --model (with --checkpoint)")
@@ -115,12 +123,17 @@ def _eval_folds(
     quiet: bool,
     protocol: dict,
     training: dict,
+    compare: list[str],
 ) -> None:
     """``eval --loo`` (every fold, then ``--collect``), ``--fold K`` (that fold only, unless
-    ``--collect`` too) or ``--collect`` alone (merge the fold files in ``out``)."""
+    ``--collect`` too) or ``--collect`` alone (merge the fold files in ``out``, with the
+    ``compare`` pairs)."""
+    from forestdata.models.aggregate import parse_comparison
     from forestdata.models.folds import fold_trajectories, run_folds
     from forestdata.models.report import collect as collect_folds
 
+    for spec in compare:  # a malformed pair fails before any training
+        parse_comparison(spec)
     if not collect or fold is not None:
         from forestdata.loader import load_episodes
 
@@ -135,7 +148,7 @@ def _eval_folds(
                 typer.echo(f"fold {k}: {path}")
         if fold is not None and not collect:
             return
-    collect_folds(out)
+    collect_folds(out, compare)
     typer.echo((Path(out) / "results.md").read_text())
     typer.echo(f"results: {Path(out) / 'results.json'}")
 

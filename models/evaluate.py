@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from forestdata.models.config import CONDITIONS
 from forestdata.models.data import episode_window
-from forestdata.models.metrics import HORIZONS, pose_errors, summarize, terrain_transitions
+from forestdata.models.metrics import HORIZONS, SPLITS, pose_errors, summarize, terrain_windows
 from forestdata.models.protocol import Predictor
 from forestdata.models.zoo import get_entry
 
@@ -85,7 +85,7 @@ def evaluate_predictor(
                 pe.append(r["pose_error"])
                 ve.append(r["velocity_error"])
                 if split:
-                    tr.append(terrain_transitions(terrain[e], r["starts"], h))
+                    tr.append(terrain_windows(terrain[e], r["starts"], h))
                 skipped += r["skipped"]
                 bar.update(1)
             pe_all, ve_all = np.concatenate(pe), np.concatenate(ve)
@@ -96,13 +96,10 @@ def evaluate_predictor(
                 "skipped_starts": skipped,
                 **summarize(pe_all),
             }
-            if split:  # per scored start: does the terrain class change inside its horizon
-                transition = np.concatenate(tr).astype(bool)
-                res["transition"] = transition.tolist()
-                res["splits"] = {
-                    "transition": summarize(pe_all[transition]),
-                    "steady": summarize(pe_all[~transition]),
-                }
+            if split:  # per scored start: its terrain window (metrics.SPLITS)
+                window = np.concatenate(tr)
+                res["terrain_window"] = window.tolist()
+                res["splits"] = {s: summarize(pe_all[window == i]) for i, s in enumerate(SPLITS)}
             out[cname][hname] = res
     bar.close()
     return out

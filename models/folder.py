@@ -1,5 +1,6 @@
 """A trained model folder: its file names, the hub metadata every forestdata model carries, and
-the weights' format (``model.safetensors``). Shared by the trainer (``rssm_train``), the
+the weights' format (``model.safetensors``), the name of a model's folder per training seed
+(``seed_key``). Shared by the trainer (``rssm_train``), the
 inference API (``predictor``) and the one-pass fits (``fitting``)."""
 
 from __future__ import annotations
@@ -51,3 +52,19 @@ def load_weights(model: MRSSM, folder: Path, device: torch.device) -> None:
     else:
         state = torch.load(folder / LEGACY_WEIGHTS_FILE, map_location=device, weights_only=True)
         model.load_state_dict(state)
+
+
+#: Between a model's name and its seed index in a ``seed_key``.
+SEED_MARK = ".seed"
+
+
+def seed_key(name: str, k: int) -> str:
+    """The name of model ``name``'s ``k``-th training seed in a fold file and in the fold's
+    folder: ``name`` itself for ``k`` = 0, ``<name>.seed<k>`` after (``models/folds.py``)."""
+    return name if k == 0 else f"{name}{SEED_MARK}{k}"
+
+
+def split_seed_key(key: str) -> tuple[str, int]:
+    """``(model, k)`` of a ``seed_key``."""
+    name, mark, k = key.rpartition(SEED_MARK)
+    return (name, int(k)) if mark and k.isdigit() else (key, 0)

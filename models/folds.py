@@ -12,8 +12,9 @@ Training seeds (``seeds`` = N): an entry whose training draws from ``train.seed`
 seeded``: the RSSM entries) trains N times per fold, the k-th with ``train.seed`` = S + k (S:
 ``--set train.seed``, 0 when not given), each its own task, folder and result: ``<model>`` for
 k = 0 (the layout of a one-seed run, so its folders resume) and ``<model>.seed<k>`` for k >= 1,
-in the fold's folder and as the key of the fold file's ``models`` (``seed_key``). A baseline or
-a one-pass fit (``ridge``, ``gbm``: no seed drawn) is trained and scored once per fold.
+in the fold's folder and as the key of the fold file's ``models`` (``folder.seed_key``). A
+baseline or a one-pass fit (``ridge``, ``gbm``: no seed drawn) is trained and scored once per
+fold.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import torch
 from forestdata.models.config import CONDITIONS
 from forestdata.models.evaluate import PER_START, evaluate_predictor, get_predictor
 from forestdata.models.fitting import loaded_dataset
+from forestdata.models.folder import seed_key, split_seed_key
 from forestdata.models.metrics import HORIZONS
 from forestdata.models.report import summary_markdown
 from forestdata.models.zoo import get_entry
@@ -84,22 +86,6 @@ def fold_model_folder(out_dir: str | Path, fold: int, trajectory: str, name: str
     """The folder of learned model ``name`` (or a ``seed_key``) trained for fold ``fold``
     (held-out ``trajectory``)."""
     return Path(out_dir) / "folds" / f"{fold}-{trajectory}" / name
-
-
-#: Between a model's name and its seed index in a ``seed_key``.
-SEED_MARK = ".seed"
-
-
-def seed_key(name: str, k: int) -> str:
-    """The name of model ``name``'s ``k``-th training seed in a fold file and in the fold's
-    folder: ``name`` itself for ``k`` = 0, ``<name>.seed<k>`` after (module docstring)."""
-    return name if k == 0 else f"{name}{SEED_MARK}{k}"
-
-
-def split_seed_key(key: str) -> tuple[str, int]:
-    """``(model, k)`` of a ``seed_key``."""
-    name, mark, k = key.rpartition(SEED_MARK)
-    return (name, int(k)) if mark and k.isdigit() else (key, 0)
 
 
 def model_seeds(name: str, seeds: int) -> range:
@@ -225,7 +211,7 @@ def _reusable_results(path: Path, record: dict[str, Any]) -> dict[str, Any]:
     """The per-model results of an earlier fold file ``path`` that this run would compute
     again: same site, trajectory and stride, and its conditions and horizons include this
     run's (cut down to them). A file that does not record them (written before they were)
-    is not reused."""
+    is not reused, nor a result split by terrain the old way (``_old_terrain_split``)."""
     if not path.is_file():
         return {}
     old = json.loads(path.read_text())
@@ -241,7 +227,15 @@ def _reusable_results(path: Path, record: dict[str, Any]) -> dict[str, Any]:
             c: {h: r for h, r in hs.items() if h in keep_h} for c, hs in res.items() if c in keep_c
         }
         for name, res in old["models"].items()
+        if not _old_terrain_split(res)
     }
+
+
+def _old_terrain_split(res: dict[str, Any]) -> bool:
+    """Results split by terrain before the ``ahead`` / ``behind`` / ``steady`` windows
+    (``transition`` only): scored again from the kept model folder."""
+    return any("transition" in r and "terrain_window" not in r for hs in res.values()
+               for r in hs.values())  # fmt: skip
 
 
 #: The dataset a worker process loaded last (``_worker_dataset``): the training and fold

@@ -7,9 +7,11 @@ actions ``a_t..a_{t+H-1}``; they are integrated from the TRUE pose at ``t`` (``p
 of the translation error of the pose at ``t+H`` (metres). Only starts whose horizon stays on
 valid poses of one pose segment are scored.
 
-Terrain transitions: with the simulator's ``truth.terrain`` (the class under the robot), a
-scored start is ``transition`` (the class changes somewhere in frames ``t..t+H``) or
-``steady``.
+Terrain windows: with the simulator's ``truth.terrain`` (the class under the robot), a scored
+start ``t`` is ``ahead`` (the class changes in frames ``t+1..t+H``: the class ahead differs from
+the one under the robot at ``t``, which proprioception up to ``t`` cannot know), ``behind``
+(no change ahead, but one in frames ``t-H+1..t``: the robot is on the new class already and
+has felt it for less than a horizon) or ``steady`` (neither).
 """
 
 from __future__ import annotations
@@ -25,8 +27,9 @@ from forestdata.schema import DT
 
 HORIZONS: dict[str, int] = {"1s": 10, "3s": 30}
 
-#: The window splits by terrain change inside the horizon (datasets with ``truth.terrain``).
-SPLITS = ("transition", "steady")
+#: The window splits by terrain change (datasets with ``truth.terrain``), in the order of the
+#: codes ``terrain_windows`` returns: 0 ahead, 1 behind, 2 steady.
+SPLITS = ("ahead", "behind", "steady")
 
 #: Frames of context before the first evaluated start (the filter's warm-up), 1 s.
 MIN_CONTEXT = 10
@@ -59,6 +62,18 @@ def terrain_transitions(terrain: np.ndarray, starts: np.ndarray, horizon: int) -
     changes = np.concatenate([[0], np.cumsum(terrain[1:] != terrain[:-1])])  # changes in [0, k]
     starts = np.asarray(starts, dtype=np.int64)
     return changes[starts + horizon] != changes[starts]
+
+
+def terrain_windows(terrain: np.ndarray, starts: np.ndarray, horizon: int) -> np.ndarray:
+    """Per start ``t``, the index in ``SPLITS`` of its window (module docstring): 0 ``ahead``
+    (a change in frames ``t+1..t+H``), 1 ``behind`` (none ahead, one in ``t-H+1..t``), 2
+    ``steady``. ``terrain`` (N,): the class index per frame."""
+    terrain = np.asarray(terrain).reshape(-1)
+    starts = np.asarray(starts, dtype=np.int64)
+    ahead = terrain_transitions(terrain, starts, horizon)
+    changes = np.concatenate([[0], np.cumsum(terrain[1:] != terrain[:-1])])
+    behind = ~ahead & (changes[starts] != changes[np.maximum(starts - horizon, 0)])
+    return np.where(ahead, 0, np.where(behind, 1, 2)).astype(np.int8)
 
 
 def pose_errors(

@@ -1,6 +1,7 @@
-"""Reporting: the fold files merged into per-fold and pooled statistics (median, quartiles,
-mean, RMSE; headline = average over folds of the median) with ``results.json``, markdown
-tables and violin plots (``collect``); one model's table (``summary_markdown``); plots of
+"""Reporting: the fold files merged (``aggregate``: per-fold and pooled statistics, the
+headline = average over folds of the median with its 95 % interval, the worst fold's ratio to
+``control``, comparisons) into ``results.json``, markdown tables and violin plots
+(``collect``); one model's table (``summary_markdown``); plots of
 predicted velocities and of what a filtered state decodes to."""
 
 from __future__ import annotations
@@ -11,8 +12,9 @@ from typing import Any
 
 import numpy as np
 import torch
+from forestdata.models.aggregate import fmt_interval, gather, merge
 from forestdata.models.config import MODALITY_NAMES
-from forestdata.models.metrics import MIN_CONTEXT, SPLITS, summarize
+from forestdata.models.metrics import MIN_CONTEXT, SPLITS
 from forestdata.models.predictor import DynamicsModel
 from forestdata.models.protocol import Predictor
 
@@ -20,138 +22,141 @@ from forestdata.errors import InputError
 from forestdata.schema import DT
 
 
-def collect(out_dir: str | Path) -> dict[str, Any]:
-    """Merge the fold files of ``out_dir/folds``: per-fold and pooled statistics, the headline
-    (average over folds of the median), ``results.json``, ``results.md`` and violin plots."""
+def collect(out_dir: str | Path, compare: list[str] | None = None) -> dict[str, Any]:
+    """Merge the fold files of ``out_dir/folds`` (``aggregate.merge``: per-fold statistics
+    over the training seeds, headlines with 95 % intervals, the worst fold's ratio to
+    ``control``, the ``compare`` pairs ``A:B``) into ``results.json`` and ``results.md``, and
+    draw the violin plots."""
     out = Path(out_dir)
     files = sorted((out / "folds").glob("*.json"), key=lambda p: int(p.stem.split("-", 1)[0]))
     if not files:
         raise FileNotFoundError(f"{out}/folds: no fold results to collect")
     folds = [json.loads(f.read_text()) for f in files]
-    results: dict[str, Any] = {"site": folds[0]["site"], "folds": [], "models": {}}
-    pooled: dict[tuple[str, str, str], list[float]] = {}
-    per_fold: dict[tuple[str, str, str], list[dict]] = {}
-    # the same, per terrain split, for fold files that have one (key + (split,))
-    split_pooled: dict[tuple[str, str, str, str], list[float]] = {}
-    split_folds: dict[tuple[str, str, str, str], list[dict]] = {}
-    for f in folds:
-        results["folds"].append({"fold": f["fold"], "trajectory": f["trajectory"]})
-        fold = {"fold": f["fold"], "trajectory": f["trajectory"]}
-        for model, conds in f["models"].items():
-            for cname, hs in conds.items():
-                for hname, r in hs.items():
-                    key = (model, cname, hname)
-                    pooled.setdefault(key, []).extend(r["pose_error"])
-                    stats = {k: r[k] for k in ("n", "median", "q1", "q3", "mean", "rmse")}
-                    stats["skipped_starts"] = r.get("skipped_starts", 0)  # older fold files: 0
-                    per_fold.setdefault(key, []).append({**fold, **stats})
-                    if "transition" not in r:
-                        continue
-                    transition = np.asarray(r["transition"], dtype=bool)
-                    errors = np.asarray(r["pose_error"])
-                    for name, sel in (("transition", transition), ("steady", ~transition)):
-                        split_pooled.setdefault(key + (name,), []).extend(errors[sel].tolist())
-                        split_folds.setdefault(key + (name,), []).append(
-                            {**fold, **summarize(errors[sel])}
-                        )
-    for (model, cname, hname), errs in pooled.items():
-        folds_stats = per_fold[(model, cname, hname)]
-        skipped = sum(s["skipped_starts"] for s in folds_stats)
-        entry = {
-            "pooled": {**summarize(np.asarray(errs)), "skipped_starts": skipped},
-            "per_fold": folds_stats,
-            "headline_median": _headline(folds_stats),
-        }
-        splits = {
-            name: {
-                "pooled": summarize(np.asarray(split_pooled[(model, cname, hname, name)])),
-                "per_fold": split_folds[(model, cname, hname, name)],
-                "headline_median": _headline(split_folds[(model, cname, hname, name)]),
-            }
-            for name in SPLITS
-            if (model, cname, hname, name) in split_pooled
-        }
-        if splits:
-            entry["splits"] = splits
-        results["models"].setdefault(model, {}).setdefault(cname, {})[hname] = entry
+    results = merge(folds, compare)
     (out / "results.json").write_text(json.dumps(results, indent=1))
     (out / "results.md").write_text(results_markdown(results))
-    plot_violins(out, pooled)
-    for name in SPLITS:
-        part = {k[:3]: v for k, v in split_pooled.items() if k[3] == name}
-        plot_violins(out, part, suffix=f"_{name}", title=f"windows: {name}")
+    samples = gather(folds)
+    for split in (None, *SPLITS):
+        pooled = {
+            k[:3]: np.concatenate([e for seeds in by_fold.values() for e, _ in seeds]).tolist()
+            for k, by_fold in samples.items()
+            if k[3] == split
+        }
+        if split is None:
+            plot_violins(out, pooled)
+        elif pooled:
+            plot_violins(out, pooled, suffix=f"_{split}", title=f"windows: {split}")
     return results
 
 
-def _headline(folds_stats: list[dict]) -> float:
-    """The average over folds of the median (folds with no scored start left out)."""
-    medians = [s["median"] for s in folds_stats if s["n"]]
-    return float(np.mean(medians)) if medians else float("nan")
+def _ratio(e: dict[str, Any]) -> str:
+    w = e.get("worst_fold_ratio")
+    return "-" if w is None else f"{w:.2f}x (fold {e['worst_fold']})"
+
+
+def _horizon_table(results: dict[str, Any], h: str) -> list[str]:
+    lines = [
+        "",
+        f"## Horizon {h}: final translation error (m)",
+        "",
+        "Headline: the mean over folds of the fold median (a fold's seeds averaged), with its "
+        "95 % interval (bootstrap over folds); worst fold: the highest fold median over "
+        "`control`'s on the same fold.",
+        "",
+        "| model | condition | headline [95 % interval] | worst fold / control | seeds "
+        "| pooled median | q1 | q3 | mean | RMSE | n | skipped (pose break) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for model, conds in results["models"].items():
+        for cname, hs in conds.items():
+            if h not in hs:
+                continue
+            r, p = hs[h], hs[h]["pooled"]
+            lines.append(
+                f"| {model} | {cname} | {fmt_interval(r)} | {_ratio(r)} | {r['seeds']} "
+                f"| {p['median']:.3f} | {p['q1']:.3f} | {p['q3']:.3f} | {p['mean']:.3f} "
+                f"| {p['rmse']:.3f} | {p['n']} | {p['skipped_starts']} |"
+            )
+    return lines
+
+
+def _split_table(results: dict[str, Any], h: str) -> list[str]:
+    rows = [
+        (model, cname, hs[h]["splits"])
+        for model, conds in results["models"].items()
+        for cname, hs in conds.items()
+        if h in hs and "splits" in hs[h]
+    ]
+    if not rows:
+        return []
+    lines = [
+        "",
+        f"### Horizon {h} by terrain window (`truth.terrain`): ahead, the class changes inside "
+        "the horizon; behind, it changed in the horizon before the start; steady, neither",
+        "",
+        "| model | condition | "
+        + " | ".join(f"{s}: headline [95 % interval] | n" for s in SPLITS)
+        + " |",
+        "|---|---|" + "---|---|" * len(SPLITS),
+    ]
+    for model, cname, sp in rows:
+        cells = [f"{fmt_interval(sp[s])} | {sp[s]['pooled']['n']}" if s in sp else "- | 0"
+                 for s in SPLITS]  # fmt: skip
+        lines.append(f"| {model} | {cname} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _fold_table(results: dict[str, Any], h: str) -> list[str]:
+    fold_names = [f"{f['fold']}:{f['trajectory']}" for f in results["folds"]]
+    lines = [
+        "",
+        f"### Per fold, horizon {h} (median m, the mean of the seeds')",
+        "",
+        "| model | condition | " + " | ".join(fold_names) + " |",
+        "|---|---|" + "---|" * len(fold_names),
+    ]
+    for model, conds in results["models"].items():
+        for cname, hs in conds.items():
+            if h not in hs:
+                continue
+            by_fold = {s["fold"]: s["median"] for s in hs[h]["per_fold"]}
+            cells = [f"{by_fold[f['fold']]:.3f}" if f["fold"] in by_fold else "-"
+                     for f in results["folds"]]  # fmt: skip
+            lines.append(f"| {model} | {cname} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _comparison_table(results: dict[str, Any]) -> list[str]:
+    rows = results.get("comparisons") or []
+    if not rows:
+        return []
+    lines = [
+        "",
+        "## Comparisons (`--compare A:B`)",
+        "",
+        "A - B: the mean over folds of the difference of the fold medians (each the mean of "
+        "its seeds'), with its 95 % interval (paired bootstrap over folds); better: the "
+        "interval below 0 (A lower), worse: above 0, tie: it holds 0.",
+        "",
+        "| A | B | horizon | A - B (m) [95 % interval] | folds | verdict |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lo, hi = r["interval"]
+        lines.append(f"| {r['a']} | {r['b']} | {r['horizon']} | {r['value']:+.4f} "
+                     f"[{lo:+.4f}, {hi:+.4f}] | {r['folds']} | {r['verdict']} |")  # fmt: skip
+    return lines
 
 
 def results_markdown(results: dict[str, Any]) -> str:
-    """Markdown tables: headline and pooled statistics per horizon, then per fold."""
+    """Markdown tables: per horizon the headlines with intervals and pooled statistics, the
+    terrain windows, per fold; then the comparisons."""
     lines = [f"# Leave-one-trajectory-out results, site {results['site']}", ""]
     lines.append("Folds: " + ", ".join(f"{f['fold']}={f['trajectory']}" for f in results["folds"]))
     hnames = sorted({h for m in results["models"].values() for c in m.values() for h in c})
     for h in hnames:
-        lines += [
-            "",
-            f"## Horizon {h}: final translation error (m)",
-            "",
-            "| model | condition | headline (mean of fold medians) | pooled median | q1 "
-            "| q3 | mean | RMSE | n | skipped (pose break) |",
-            "|---|---|---|---|---|---|---|---|---|---|",
-        ]
-        for model, conds in results["models"].items():
-            for cname, hs in conds.items():
-                if h not in hs:
-                    continue
-                r, p = hs[h], hs[h]["pooled"]
-                lines.append(
-                    f"| {model} | {cname} | {r['headline_median']:.3f} | {p['median']:.3f} | "
-                    f"{p['q1']:.3f} | {p['q3']:.3f} | {p['mean']:.3f} | {p['rmse']:.3f} | "
-                    f"{p['n']} | {p['skipped_starts']} |"
-                )
-        split_rows = [
-            (model, cname, hs[h]["splits"])
-            for model, conds in results["models"].items()
-            for cname, hs in conds.items()
-            if h in hs and "splits" in hs[h]
-        ]
-        if split_rows:
-            lines += [
-                "",
-                f"### Horizon {h} by terrain transition (the class under the robot changes "
-                "inside the horizon, `truth.terrain`)",
-                "",
-                "| model | condition | transition: headline | pooled median | n "
-                "| steady: headline | pooled median | n |",
-                "|---|---|---|---|---|---|---|---|",
-            ]
-            for model, cname, sp in split_rows:
-                cells = []
-                for name in SPLITS:
-                    r = sp.get(name, {"headline_median": float("nan"), "pooled": summarize([])})
-                    p = r["pooled"]
-                    cells.append(f"{r['headline_median']:.3f} | {p['median']:.3f} | {p['n']}")
-                lines.append(f"| {model} | {cname} | " + " | ".join(cells) + " |")
-        lines += ["", f"### Per fold, horizon {h} (median m)", ""]
-        fold_names = [f"{f['fold']}:{f['trajectory']}" for f in results["folds"]]
-        lines += [
-            "| model | condition | " + " | ".join(fold_names) + " |",
-            "|---|---|" + "---|" * len(fold_names),
-        ]
-        for model, conds in results["models"].items():
-            for cname, hs in conds.items():
-                if h not in hs:
-                    continue
-                by_fold = {s["fold"]: s["median"] for s in hs[h]["per_fold"]}
-                cells = [
-                    f"{by_fold[f['fold']]:.3f}" if f["fold"] in by_fold else "-"
-                    for f in results["folds"]
-                ]
-                lines.append(f"| {model} | {cname} | " + " | ".join(cells) + " |")
+        lines += _horizon_table(results, h) + _split_table(results, h) + _fold_table(results, h)
+    lines += _comparison_table(results)
     return "\n".join(lines) + "\n"
 
 

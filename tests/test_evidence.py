@@ -4,17 +4,23 @@ verdicts on test seeds only, and training seeds as their own fold tasks and fold
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
 from forestdata.models.config import CONDITIONS
 from forestdata.models.folds import fold_keys, fold_model_folder, fold_training_tasks, run_folds
+from forestdata.models.report import collect
 from forestdata.models.synthetic import write_traction_dataset
+from typer.testing import CliRunner
 
+from forestdata.cli import app
 from forestdata.errors import InputError
 from forestdata.loader import load_episodes
 from forestdata.reproduce import SCALES, run_reproduce
+from forestdata.results import forest_section, summary_lines
 from forestdata.roles import DEVELOPMENT_SEEDS, TEST_SEEDS, TEST_USE, role_of
+from forestdata.verdicts import forest_rows
 
 torch.set_num_threads(1)
 FAST = {"train.batch_size": 4, "train.seq_len": 8, "train.log_every": 1, "train.threads": 1}
@@ -101,3 +107,82 @@ def test_seeds_are_their_own_tasks_folders_and_results(toy_root, tmp_path):
     kept = json.loads(again.read_text())["models"]
     assert set(kept) == set(models) and again.stat().st_mtime_ns > stamp
     assert kept["mrssm-newelbo"] == record["models"]["mrssm-newelbo"]
+
+
+def _fold_file(folds: Path, k: int, models: dict[str, list[float]], windows: list[int]) -> None:
+    record = {"site": "toy-site", "fold": k, "trajectory": f"toy-{k}", "stride": 1,
+              "conditions": ["all"], "horizons": ["3s"], "models": {}}  # fmt: skip
+    for key, errors in models.items():
+        record["models"][key] = {"all": {"3s": {"pose_error": errors, "skipped_starts": 1,
+                                                "terrain_window": windows}}}  # fmt: skip
+    folds.mkdir(parents=True, exist_ok=True)
+    (folds / f"{k}-toy-{k}.json").write_text(json.dumps(record))
+
+
+@pytest.fixture
+def constructed(tmp_path):
+    """Four folds with known errors: ``control`` c_f on every start; ``model`` (two seeds,
+    ``model`` and ``model.seed1``) 0.5 c_f and 0.7 c_f, except 2 c_f on the starts ahead of
+    a terrain change in fold 3; starts 0-1 ahead, 2 behind, 3-4 steady."""
+    windows = [0, 0, 1, 2, 2]
+    for k, c in enumerate([0.1, 0.2, 0.15, 0.25]):
+        ahead = 2.0 if k == 3 else 0.5
+        _fold_file(tmp_path / "folds", k, {
+            "control": [c] * 5,
+            "model": [ahead * c] * 2 + [0.5 * c] * 3,
+            "model.seed1": [ahead * c if k == 3 else 0.7 * c] * 2 + [0.7 * c] * 3,
+        }, windows)  # fmt: skip
+    return tmp_path
+
+
+def test_collect_averages_seeds_and_gives_intervals_worst_folds_and_comparisons(constructed):
+    res = collect(constructed, compare=["model:control", "model/all:model"])
+    m = res["models"]["model"]["all"]["3s"]
+    assert m["seeds"] == 2 and m["per_fold"][0]["seed_medians"] == pytest.approx([0.05, 0.07])
+    assert m["per_fold"][0]["median"] == pytest.approx(0.06)
+    assert m["headline_median"] == pytest.approx(0.6 * 0.175)
+    lo, hi = m["interval"]
+    assert lo < m["headline_median"] < hi and m["pooled"]["n"] == 40
+    assert m["pooled"]["skipped_starts"] == 4  # the first seed's, summed over folds
+    assert m["worst_fold_ratio"] == pytest.approx(0.6) and m["worst_fold"] in (0, 1, 2, 3)
+    ahead = m["splits"]["ahead"]
+    assert ahead["worst_fold_ratio"] == pytest.approx(2.0) and ahead["worst_fold"] == 3
+    assert m["splits"]["behind"]["pooled"]["n"] == 8 and m["splits"]["steady"]["pooled"]["n"] == 16
+    first, same = res["comparisons"]
+    assert first["a"] == "model/all" and first["b"] == "control/all" and first["horizon"] == "3s"
+    assert first["value"] == pytest.approx(-0.4 * 0.175) and first["verdict"] == "better"
+    assert same["value"] == 0 and same["verdict"] == "tie"
+    md = (constructed / "results.md").read_text()
+    assert "0.60x (fold" in md and "| model/all | control/all | 3s |" in md
+    assert "by terrain window" in md and (constructed / "violin_3s_ahead.png").is_file()
+    with pytest.raises(InputError, match="no results for ridge/all"):
+        collect(constructed, compare=["model:ridge"])
+
+
+def test_the_verdicts_and_the_summary_from_constructed_results(constructed, tmp_path):
+    """The forest verdicts of results.md and the README summary from known numbers: a model
+    0.6x ``control`` on every fold is ``worse`` than the 0.45x target."""
+    res = collect(constructed)
+    res["models"]["mrssm-newelbo"] = res["models"].pop("model")
+    rows = forest_rows(res, "3s")
+    assert rows[0].ratio and rows[0].estimate.value == pytest.approx(0.6)
+    assert rows[0].verdict == "worse"  # 0.6x on every fold: the interval above 0.45
+    text = "\n".join(forest_section(res))
+    assert "| all: `mrssm-newelbo` <= 0.45x `control` | 0.60x [0.60, 0.60] | **worse** |" in text
+    # every fold 0.6x under every condition (the 2.0x of fold 3 is a terrain window, not one)
+    worst = "| every learned entry <= 1.0x `control` on every fold, every condition | worst 0.60x"
+    assert worst in text
+    sc = SCALES["evidence"]
+    summary = summary_lines("evidence", sc, {"forest": res}, tmp_path / "results.md")
+    assert len(summary) <= 30 and "test data (seed 1000)" in "\n".join(summary)
+    assert any("| mrssm-newelbo | 0.105 [" in line for line in summary)
+
+
+def test_eval_collect_compare_through_the_cli(constructed, toy_root):
+    runner = CliRunner()
+    base = ["eval", "--model", "control", "--data", str(toy_root), "--out", str(constructed)]
+    r = runner.invoke(app, [*base, "--collect", "--compare", "model:control"])
+    assert r.exit_code == 0, r.output
+    assert "## Comparisons (`--compare A:B`)" in r.output and "| better |" in r.output
+    r = runner.invoke(app, [*base, "--collect", "--compare", "model-control"])
+    assert r.exit_code != 0 and "expected A:B" in str(r.exception)

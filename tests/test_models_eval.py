@@ -83,3 +83,14 @@ def test_terrain_transitions():
         terrain_transitions(np.array([0, 0, 0, 1, 1, 1, 1, 0]), np.array([0, 1, 2, 3, 5]), 2),
         [False, True, True, False, True],
     )
+
+
+def test_terrain_windows():
+    """Ahead: the class changes in ``(t, t+H]``; behind: no change ahead, one in
+    ``(t-H, t]``; steady: neither (codes: the index in ``SPLITS``)."""
+    from forestdata.models.metrics import SPLITS, terrain_windows
+
+    terrain = np.array([0, 0, 0, 1, 1, 1, 1, 1, 1, 1])
+    codes = terrain_windows(terrain, np.array([0, 1, 2, 3, 4, 5, 6]), 2)
+    names = [SPLITS[c] for c in codes]
+    assert names == ["steady", "ahead", "ahead", "behind", "behind", "steady", "steady"]

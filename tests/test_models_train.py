@@ -355,20 +355,25 @@ def test_cli_zoo_train_eval_loo(toy_root, tmp_path):
     assert "mrssm-newelbo | vision" in (tmp_path / "loo" / "results.md").read_text()
     fold_card = tmp_path / "loo" / "folds" / "0-toy-0" / "mrssm-newelbo" / "README.md"
     assert "held-out trajectory `toy-0`" in fold_card.read_text()
-    # the dataset has truth.terrain: every scored start is marked transition or steady
+    # the dataset has truth.terrain: every scored start is marked ahead (the class changes
+    # inside the horizon), behind (it changed in the horizon before) or steady
     fold = json.loads((tmp_path / "loo" / "folds" / "1-toy-1.json").read_text())
     r = fold["models"]["control"]["all"]["3s"]
     terrain = load_episodes(toy_root).arrays(1)["truth.terrain"][:, 0]
-    changes = [len(set(terrain[t : t + 31])) > 1 for t in np.arange(10, 250 - 30, 10)]
-    assert r["transition"] == changes and 0 < sum(changes) < len(changes)
+    starts = np.arange(10, 250 - 30, 10)
+    ahead = np.array([len(set(terrain[t : t + 31])) > 1 for t in starts])
+    behind = ~ahead & np.array([len(set(terrain[max(t - 30, 0) : t + 1])) > 1 for t in starts])
+    window = np.asarray(r["terrain_window"])
+    assert (window == 0).tolist() == ahead.tolist() and 0 < ahead.sum() < len(ahead)
+    assert (window == 1).tolist() == behind.tolist()
     errors = np.asarray(r["pose_error"])
-    assert r["splits"]["transition"]["median"] == pytest.approx(np.median(errors[changes]))
-    assert r["splits"]["transition"]["n"] + r["splits"]["steady"]["n"] == r["n"]
+    assert r["splits"]["ahead"]["median"] == pytest.approx(np.median(errors[ahead]))
+    assert sum(r["splits"][s]["n"] for s in ("ahead", "behind", "steady")) == r["n"]
     split = res["models"]["mrssm-newelbo"]["vision"]["3s"]["splits"]
     medians = [f["median"] for f in split["steady"]["per_fold"]]
     assert split["steady"]["headline_median"] == pytest.approx(np.mean(medians))
-    assert "by terrain transition" in (tmp_path / "loo" / "results.md").read_text()
-    assert (tmp_path / "loo" / "violin_3s_transition.png").is_file()
+    assert "by terrain window" in (tmp_path / "loo" / "results.md").read_text()
+    assert (tmp_path / "loo" / "violin_3s_ahead.png").is_file()
 
 
 def test_episode_window_is_whole_episode(toy_root):

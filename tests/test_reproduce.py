@@ -33,7 +33,7 @@ def test_simulation_study_writes_results(small_run):
     assert "## 1. Simulation study: terrain transitions" in text
     assert "proprioception only (trained on it)" in text
     assert "--scale small" in text and "| simulation | terrain-transitions | 2 |" in text
-    for split in ("transition", "steady"):
+    for split in ("ahead", "behind", "steady"):
         assert (path.parent / "figures" / "results" / f"simulation_violin_1s_{split}.png").is_file()
     timings = json.loads((out / "timings.json").read_text())
     assert {"simulation.simulate", "simulation.convert", "simulation.evaluate"} <= set(timings)
