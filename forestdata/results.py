@@ -1,8 +1,11 @@
-"""``docs/results.md``: the reproduction's numbers beside the paper's, the targets met or missed.
+"""``docs/results.md``: the reproduction's numbers beside the paper's, the paper's comparisons
+decided by intervals (``forestdata/verdicts.py``), each study's data role named
+(``forestdata/roles.py``); and ``docs/results-summary.md``, the README's (<= 30 lines).
 
 Written by ``forestdata reproduce`` (``forestdata/reproduce.py``) from the collected
 leave-one-trajectory-out results of its two studies. Every number is a headline: the average
-over folds of the median final translation error (m), or its ratio to ``control``.
+over folds of the median final translation error (m; a fold's training seeds averaged), with
+its 95 % interval, or its ratio to ``control``.
 """
 
 from __future__ import annotations
@@ -40,8 +43,9 @@ FIGURES = Path("figures") / "results"
 
 
 def headline(results: dict, model: str, cond: str, h: str, split: str | None = None) -> float:
-    """The headline of ``model`` under ``cond`` at horizon ``h`` (``split``: ``transition`` or
-    ``steady`` windows only); NaN when not evaluated."""
+    """The headline of ``model`` under ``cond`` at horizon ``h`` (``split``: the ``ahead``,
+    ``behind`` or ``steady`` windows only, ``models.metrics.SPLITS``); NaN when not
+    evaluated."""
     try:
         r = results["models"][model][cond][h]
         return float(r["splits"][split]["headline_median"] if split else r["headline_median"])
