@@ -64,6 +64,20 @@ def eval(  # noqa: A001 - the command's name
     site: str = typer.Option(None, "--site", help="Evaluated site (default: the largest)."),
     preset: str = typer.Option("study", "--preset", help="Preset of the models trained per fold."),
     steps: int = typer.Option(None, "--steps", help="Training steps per fold."),
+    seeds: int = typer.Option(
+        1,
+        "--seeds",
+        min=1,
+        help="LOO: training seeds per fold of each seeded model (train.seed = S + k, k < N; "
+        "S from --set train.seed, default 0); baselines and one-pass fits once per fold.",
+    ),
+    compare: list[str] = typer.Option(
+        None,
+        "--compare",
+        help="LOO results: the paired difference A - B per horizon with its 95 % interval and "
+        "better|worse|tie (repeatable); A and B are MODEL or MODEL/CONDITION "
+        "(e.g. mrssm-newelbo/proprioception:ridge/proprioception).",
+    ),
     checkpoint: Path = typer.Option(
         None,
         "--checkpoint",
@@ -89,8 +103,9 @@ def eval(  # noqa: A001 - the command's name
     horizons = _pick(HORIZONS, horizon, "horizon")
     if loo or collect:
         protocol = dict(conditions=conditions, horizons=horizons, stride=stride)
-        training = dict(preset=preset, steps=steps, overrides=parse_overrides(set_))
-        _eval_folds(model, data, out, fold, collect, site, jobs, quiet, protocol, training)
+        training = dict(preset=preset, steps=steps, overrides=parse_overrides(set_), seeds=seeds)
+        _eval_folds(model, data, out, fold, collect, site, jobs, quiet, protocol, training,
+                    compare or [])  # fmt: skip
         return
     if len(model) != 1:
         raise typer.BadParameter("without --loo, evaluate one --model (with --checkpoint)")
@@ -108,12 +123,17 @@ def _eval_folds(
     quiet: bool,
     protocol: dict,
     training: dict,
+    compare: list[str],
 ) -> None:
     """``eval --loo`` (every fold, then ``--collect``), ``--fold K`` (that fold only, unless
-    ``--collect`` too) or ``--collect`` alone (merge the fold files in ``out``)."""
+    ``--collect`` too) or ``--collect`` alone (merge the fold files in ``out``, with the
+    ``compare`` pairs)."""
+    from forestdata.models.aggregate import parse_comparison
     from forestdata.models.folds import fold_trajectories, run_folds
     from forestdata.models.report import collect as collect_folds
 
+    for spec in compare:  # a malformed pair fails before any training
+        parse_comparison(spec)
     if not collect or fold is not None:
         from forestdata.loader import load_episodes
 
@@ -128,7 +148,7 @@ def _eval_folds(
                 typer.echo(f"fold {k}: {path}")
         if fold is not None and not collect:
             return
-    collect_folds(out)
+    collect_folds(out, compare)
     typer.echo((Path(out) / "results.md").read_text())
     typer.echo(f"results: {Path(out) / 'results.json'}")
 
