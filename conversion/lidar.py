@@ -14,7 +14,6 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
-from forestdata.conversion.profile import LidarConfig
 
 from forestdata.errors import UserError
 
@@ -188,21 +187,3 @@ class PointCloud2Decoder(MessageFrames):
             else:
                 times = stamp + raw
         return finish_scan(xyz, intensity, times, stamp, self.min_range, self.max_range)
-
-
-def make_decoder(bag, topic: str, lidar_settings: LidarConfig):
-    """The decoder for the lidar topic ``topic`` of ``bag`` (a ``bag.BagSet``), by its
-    message type; Ouster packets read the sensor metadata (``ouster.read_metadata``)."""
-    msgtype = bag.reader.topics[topic].msgtype
-    lo, hi = lidar_settings.min_range, lidar_settings.max_range
-    if msgtype == "velodyne_msgs/msg/VelodyneScan":
-        return PacketDecoder(lidar_settings.model, lo, hi)
-    if msgtype == "sensor_msgs/msg/PointCloud2":
-        return PointCloud2Decoder(lo, hi)
-    if msgtype == "ouster_ros/msg/PacketMsg":
-        from forestdata.conversion.ouster import OusterPacketDecoder, read_metadata
-
-        source = f"{', '.join(str(p) for p in bag.paths)}: {topic}"
-        metadata = read_metadata(bag, topic, lidar_settings.metadata)
-        return OusterPacketDecoder(metadata, source, lo, hi)
-    raise LidarError(f"no lidar decoder for message type {msgtype}")

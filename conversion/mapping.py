@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 from forestdata.conversion.bag import BagError, BagSet
-from forestdata.conversion.lidar import make_decoder
+from forestdata.conversion.decoders import make_decoder
 from forestdata.conversion.odometry import _open3d
 from forestdata.conversion.profile import load_profile
 

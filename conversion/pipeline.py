@@ -53,10 +53,11 @@ from forestdata.conversion.bag import BagSet, Trajectory, sha256, static_transfo
 from forestdata.conversion.cache import CacheWriter
 from forestdata.conversion.camera import camera_pass
 from forestdata.conversion.clocks import StreamClock
+from forestdata.conversion.decoders import make_decoder
 from forestdata.conversion.gaps import MotionSources, gyro_rotation, predict_motion
 from forestdata.conversion.heightmap import RollingMap
 from forestdata.conversion.labels import label_frames, trajectory_limits
-from forestdata.conversion.lidar import LidarError, Scan, make_decoder
+from forestdata.conversion.lidar import LidarError, Scan
 from forestdata.conversion.odometry import (
     GapPrediction,
     LidarOdometry,

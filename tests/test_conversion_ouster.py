@@ -14,7 +14,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from forestdata.conversion.bag import BagSet, typestore
-from forestdata.conversion.lidar import LidarError, make_decoder
+from forestdata.conversion.decoders import make_decoder
+from forestdata.conversion.lidar import LidarError
 from forestdata.conversion.ouster import METADATA_TYPE, PACKET_TYPE
 from forestdata.conversion.profile import LidarConfig
 from ouster.sdk import core

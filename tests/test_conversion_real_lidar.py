@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from forestdata.conversion.bag import BagSet, Trajectory, typestore
-from forestdata.conversion.lidar import LidarError, make_decoder
+from forestdata.conversion.decoders import make_decoder
+from forestdata.conversion.lidar import LidarError
 from forestdata.conversion.ouster import imu_rows, read_metadata
 from forestdata.conversion.profile import LidarConfig, load_profile
 from forestdata.conversion.streams import read_small_streams
