@@ -5,6 +5,18 @@ stop, short reverse; a site may change how often each is drawn (``behaviour_weig
 long a stop lasts (``stop_seconds``). The stick is rate-limited (ramps), noisy and has a dead
 band. Two overrides act on the true state: steer around trunks ahead, and steer back when near
 the site border.
+
+Un-sticking and escaping: too close to a trunk ahead, or without progress while pushing the
+stick, the operator backs off (a short reverse, turning away). Those reactive rules alone can
+loop: with a trunk between the robot and the site centre inside the border margin, the border
+rule turns the robot back toward the centre (and the trunk) after every back-off, and the robot
+rocks forward and back beside the trunk for minutes. An operator would not keep trying: after
+``ESCAPE_AFTER`` back-offs within ``ESCAPE_WINDOW`` s and ``ESCAPE_RADIUS`` m, the driver
+*escapes*: it reverses further (``ESCAPE_REVERSE`` s), turns in place to a free heading (no trunk
+in a corridor ``ESCAPE_CLEAR`` m long ahead; the free heading nearest to the site centre near
+the border, else nearest to the way it came, and at least ``ESCAPE_MIN_TURN`` rad from the
+heading that failed), and drives ``ESCAPE_DRIVE`` m along it with the border rule suspended.
+The escape draws no random numbers, so a drive that never needs it is unchanged.
 Commands are produced at ``CMD_RATE`` Hz (the ``/cmd_vel`` rate).
 """
 
@@ -20,6 +32,18 @@ MAX_LINEAR = 1.0  # m/s, Husky top speed
 MAX_ANGULAR = 1.2  # rad/s
 LINEAR_RAMP = 0.8  # m/s^2, how fast the operator moves the stick
 ANGULAR_RAMP = 2.0  # rad/s^2
+BORDER_MARGIN = 7.0  # m: inside this of the site border, steer back toward the centre
+ESCAPE_AFTER = 3  # back-offs ...
+ESCAPE_WINDOW = 30.0  # s ... within this time ...
+ESCAPE_RADIUS = 2.0  # m ... and this distance of the first of them start an escape
+ESCAPE_REVERSE = 2.0  # s of reversing at ESCAPE_REVERSE_SPEED
+ESCAPE_REVERSE_SPEED = 0.3  # m/s
+ESCAPE_CLEAR = 3.0  # m: no trunk within this ahead (and the robot's corridor) on the new heading
+ESCAPE_MIN_TURN = math.radians(60.0)  # rad from the heading that failed
+ESCAPE_DRIVE = 3.0  # m along the new heading
+ESCAPE_SPEED = 0.5  # m/s
+ESCAPE_TIMEOUT = 12.0  # s: the turn and the drive give up after this
+HEADINGS = np.radians(np.arange(0.0, 360.0, 15.0))  # candidate escape headings (world, rad)
 
 
 class TeleopDriver:
@@ -39,11 +63,80 @@ class TeleopDriver:
         self.until = 0.0
         self.behaviour = "stop"
         self._check = (0.0, 0.0, 0.0)  # (t, x, y) of the last progress check
+        self._backoffs: list[tuple[float, float, float]] = []  # (t, x, y) of recent back-offs
+        self._escape: dict | None = None  # phase, heading (rad), start time and position
+
+    def _back_off(
+        self, t: float, x: float, y: float, goal: tuple[float, float], dur: float
+    ) -> None:
+        """Start a back-off (``goal`` = (m/s, rad/s) for ``dur`` s), or an escape when it is
+        the ``ESCAPE_AFTER``-th near here recently (module docstring)."""
+        self._escape = None
+        recent = [
+            b
+            for b in self._backoffs
+            if t - b[0] < ESCAPE_WINDOW and math.hypot(x - b[1], y - b[2]) < ESCAPE_RADIUS
+        ]
+        self._backoffs = recent + [(t, x, y)]
+        if len(self._backoffs) >= ESCAPE_AFTER:
+            self._backoffs = []
+            self._escape = {"phase": "reverse", "t": t}
+            self.behaviour, self.goal, self.until = "escape", (-ESCAPE_REVERSE_SPEED, 0.0), math.inf
+            return
+        self.behaviour, self.goal, self.until = "reverse", goal, t + dur
+
+    def _free_heading(self, x: float, y: float, yaw: float) -> float:
+        """The escape heading (world, rad): free of trunks for ``ESCAPE_CLEAR`` m, at least
+        ``ESCAPE_MIN_TURN`` from ``yaw``, the nearest to the site centre inside
+        ``1.5 BORDER_MARGIN`` of the border and to ``yaw + pi`` elsewhere; ``yaw + pi`` if none."""
+        size = self.world.size
+        if min(x, y, size - x, size - y) < 1.5 * BORDER_MARGIN:
+            wanted = math.atan2(size / 2 - y, size / 2 - x)
+        else:
+            wanted = yaw + math.pi
+        near = self.world.trunks[self.world.trunks_near(x, y, ESCAPE_CLEAR + 1.0)]
+        best, best_cost = yaw + math.pi, math.inf
+        for h in HEADINGS:
+            if abs(_wrap(h - yaw)) < ESCAPE_MIN_TURN:
+                continue
+            ex, ey = x + ESCAPE_CLEAR * math.cos(h), y + ESCAPE_CLEAR * math.sin(h)
+            if min(ex, ey, size - ex, size - ey) < 1.0:
+                continue  # would leave the site
+            fwd = (near[:, 0] - x) * math.cos(h) + (near[:, 1] - y) * math.sin(h)
+            lat = -(near[:, 0] - x) * math.sin(h) + (near[:, 1] - y) * math.cos(h)
+            if np.any((fwd > -0.2) & (fwd < ESCAPE_CLEAR) & (np.abs(lat) < near[:, 2] + 0.65)):
+                continue
+            cost = abs(_wrap(h - wanted))
+            if cost < best_cost:
+                best, best_cost = float(h), cost
+        return best
+
+    def _escape_goal(self, t: float, x: float, y: float, yaw: float) -> tuple[float, float] | None:
+        """The escape's goal (m/s, rad/s) at time ``t``: reverse, turn in place, drive; ``None``
+        once it is over (a new behaviour is drawn)."""
+        e = self._escape
+        if e["phase"] == "reverse" and t - e["t"] >= ESCAPE_REVERSE:
+            e.update(phase="turn", t=t, heading=self._free_heading(x, y, yaw))
+        if e["phase"] == "turn":
+            err = _wrap(e["heading"] - yaw)
+            if abs(err) < 0.15 or t - e["t"] > ESCAPE_TIMEOUT:
+                e.update(phase="drive", t=t, x=x, y=y)
+            else:
+                return 0.0, math.copysign(0.8 * self.turn, err)
+        if e["phase"] == "drive":
+            if math.hypot(x - e["x"], y - e["y"]) >= ESCAPE_DRIVE or t - e["t"] > ESCAPE_TIMEOUT:
+                self._escape = None
+                self._draw(t)
+                return None
+            err = _wrap(e["heading"] - yaw)
+            return ESCAPE_SPEED, float(np.clip(1.5 * err, -0.5 * self.turn, 0.5 * self.turn))
+        return self.goal
 
     def _stuck(self, t: float, x: float, y: float) -> bool:
         """True when the operator sees no progress for 2 s while pushing the stick."""
         t_c, x_c, y_c = self._check
-        if abs(self.v) < 0.2 or self.behaviour == "reverse":
+        escaping = self._escape is not None and self._escape["phase"] != "drive"
+        if abs(self.v) < 0.2 or self.behaviour == "reverse" or escaping:
             self._check = (t, x, y)
             return False
         if t - t_c < 2.0:
@@ -75,37 +168,45 @@ class TeleopDriver:
             self._draw(t)
         if self._stuck(t, x, y):  # back off and turn
             sign = 1.0 if self.rng.random() < 0.5 else -1.0
-            self.behaviour, self.goal = "reverse", (-0.3, sign * 0.5 * self.turn)
-            self.until = t + 2.0
-        v_goal, w_goal = self.goal
-        # Border: turn back toward the centre of the site.
-        size = self.world.size
-        margin = 7.0
-        if min(x, y, size - x, size - y) < margin:
-            to_centre = math.atan2(size / 2 - y, size / 2 - x)
-            err = math.atan2(math.sin(to_centre - yaw), math.cos(to_centre - yaw))
-            if abs(err) > 0.5:
-                v_goal, w_goal = 0.25, math.copysign(0.8 * self.turn, err)
-        # Trunks ahead: slow down and turn away (the operator sees them).
+            self._back_off(t, x, y, (-0.3, sign * 0.5 * self.turn), 2.0)
+        goal = self._escape_goal(t, x, y, yaw) if self._escape is not None else None
+        v_goal, w_goal = goal if goal is not None else self._border_goal(x, y, yaw)
         if (v_goal > 0.05 or self.behaviour == "turn_in_place") and self.behaviour != "reverse":
-            cy, sy = math.cos(yaw), math.sin(yaw)
-            for k in self.world.trunks_near(x, y, 3.0):
-                tx, ty, tr = self.world.trunks[k]
-                fwd = (tx - x) * cy + (ty - y) * sy
-                lat = -(tx - x) * sy + (ty - y) * cy
-                if -0.2 < fwd < 2.2 and abs(lat) < tr + 0.65:
-                    away = -1.0 if lat > 0 else 1.0
-                    # too close to turn in place: back off first
-                    if fwd < tr + 0.75:  # too close to turn: commit to backing off
-                        self.behaviour, self.goal = "reverse", (-0.25, away * 0.5 * self.turn)
-                        self.until = t + 1.5
-                        v_goal, w_goal = self.goal
-                        break
-                    if self.behaviour != "turn_in_place":
-                        v_goal = 0.0 if fwd < 1.0 else 0.25
-                    w_goal = away * 0.8 * self.turn
-                    break
-        # Stick ramps, noise and dead band.
+            v_goal, w_goal = self._trunk_goal(t, x, y, yaw, v_goal, w_goal)
+        return self._stick(v_goal, w_goal)
+
+    def _border_goal(self, x: float, y: float, yaw: float) -> tuple[float, float]:
+        """Near the site border: turn back toward the centre (m/s, rad/s), else ``self.goal``."""
+        size = self.world.size
+        if min(x, y, size - x, size - y) < BORDER_MARGIN:
+            to_centre = math.atan2(size / 2 - y, size / 2 - x)
+            err = _wrap(to_centre - yaw)
+            if abs(err) > 0.5:
+                return 0.25, math.copysign(0.8 * self.turn, err)
+        return self.goal
+
+    def _trunk_goal(
+        self, t: float, x: float, y: float, yaw: float, v_goal: float, w_goal: float
+    ) -> tuple[float, float]:
+        """Trunks ahead: slow down and turn away (the operator sees them); too close to turn,
+        back off (``_back_off``). Returns the goal (m/s, rad/s)."""
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        for k in self.world.trunks_near(x, y, 3.0):
+            tx, ty, tr = self.world.trunks[k]
+            fwd = (tx - x) * cy + (ty - y) * sy
+            lat = -(tx - x) * sy + (ty - y) * cy
+            if -0.2 < fwd < 2.2 and abs(lat) < tr + 0.65:
+                away = -1.0 if lat > 0 else 1.0
+                if fwd < tr + 0.75:  # too close to turn: commit to backing off
+                    self._back_off(t, x, y, (-0.25, away * 0.5 * self.turn), 1.5)
+                    return self.goal
+                if self.behaviour != "turn_in_place":
+                    v_goal = 0.0 if fwd < 1.0 else 0.25
+                return v_goal, away * 0.8 * self.turn
+        return v_goal, w_goal
+
+    def _stick(self, v_goal: float, w_goal: float) -> tuple[float, float]:
+        """Stick ramps, noise and dead band: the command sent (m/s, rad/s)."""
         dt = 1.0 / CMD_RATE
         self.v += float(np.clip(v_goal - self.v, -LINEAR_RAMP * dt, LINEAR_RAMP * dt))
         self.w += float(np.clip(w_goal - self.w, -ANGULAR_RAMP * dt, ANGULAR_RAMP * dt))
@@ -114,3 +215,8 @@ class TeleopDriver:
         v = 0.0 if abs(v) < 0.02 else float(np.clip(v, -MAX_LINEAR, MAX_LINEAR))
         w = 0.0 if abs(w) < 0.02 else float(np.clip(w, -MAX_ANGULAR, MAX_ANGULAR))
         return v, w
+
+
+def _wrap(a: float) -> float:
+    """An angle (rad) wrapped to [-pi, pi]."""
+    return math.atan2(math.sin(a), math.cos(a))
