@@ -76,6 +76,7 @@ from forestdata.geometry import (
     transform_from_quat,
     yaw_of,
 )
+from forestdata.motion import measured_motion
 from forestdata.schema import DT
 
 HEIGHTMAP = "observation.lidar.heightmap"
@@ -528,6 +529,9 @@ def process_trajectory(
             limits,
         )
     quality.update(_pass_quality(passes, profile))
+    quality["motion"] = measured_motion(
+        frames["observation.velocity.linear"], frames["observation.velocity.angular"], available, DT
+    ).record()  # standstill and back-and-forth shares (forestdata.motion)
     if streams.has_truth:  # simulator bags: truth.* and the labels' error
         classes = profile.terrain_classes
         frames.update(truth_frames(streams.ground_truth, streams.terrain, lidar.grid, classes))

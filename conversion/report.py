@@ -1,5 +1,6 @@
 """Per-episode report figure: trajectory, commands vs measured velocity, availability timeline,
-sample camera and heightmap frames. Drawn from an episode cache folder (``cache``), one panel
+sample camera and heightmap frames; the title flags motion that is mostly standstill or
+back-and-forth (``forestdata.motion``). Drawn from an episode cache folder (``cache``), one panel
 function each."""
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import numpy as np
 from forestdata.conversion.cache import feature_path, read_meta
 
 from forestdata.geometry import yaw_rate
+from forestdata.motion import motion_warnings
 from forestdata.schema import DT, MODALITIES
 
 
@@ -39,12 +41,17 @@ def episode_figure(folder: Path, out: Path) -> Path:
         cam = np.load(folder / "camera.npy", mmap_mode="r")
     _camera_panel(fig.add_subplot(gs[2, 2]), cam, avail)
     _heightmap_panel(fig, fig.add_subplot(gs[2, 3]), load, avail)
+    title = []
     q = meta["quality"].get("truth")
     if q:
-        fig.suptitle(
+        title.append(
             f"forward v RMSE {q['forward_velocity_rmse']:.3f} m/s, yaw-rate RMSE "
             f"{q['yaw_rate_rmse']:.3f} rad/s, drift {q['endpoint_drift_pct'] or 0:.2f} %"
         )
+    flags = motion_warnings(meta["quality"].get("motion", {}))
+    title += [f"motion: {w}" for w in flags]
+    if title:
+        fig.suptitle("\n".join(title), color="darkred" if flags else "black")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=80)

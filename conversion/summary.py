@@ -18,6 +18,10 @@ A trajectory that keeps under ``MIN_VELOCITY_KEPT`` (90 %) of its velocity label
 frames that can hold one: all but the first) is a ``LabelLossWarning`` naming its bag, the
 reason that took the most and the setting to change; ``convert --strict`` makes it a
 ``LabelLossError`` before anything is written.
+
+Below the table, a line per trajectory whose measured motion is mostly standstill or
+back-and-forth manoeuvres (``quality.motion``, ``forestdata.motion.motion_warnings``): data a
+model learns little driving from.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ from dataclasses import dataclass, field
 from forestdata.conversion.profile import Profile
 
 from forestdata.errors import UserError
+from forestdata.motion import motion_warnings
 
 #: fraction of a trajectory's velocity labels under which ``convert`` warns
 MIN_VELOCITY_KEPT = 0.9
@@ -55,6 +60,7 @@ class TrajectoryLabels:
     lost: dict[str, int] = field(default_factory=dict)  # reason -> frames
     limits: dict = field(default_factory=dict)  # ``settings.failure_detector``
     speed: dict = field(default_factory=dict)  # ``quality.speed_m_s``: median, p95
+    motion: dict = field(default_factory=dict)  # ``quality.motion`` (``forestdata.motion``)
 
     @property
     def short(self) -> bool:
@@ -75,6 +81,7 @@ def trajectory_labels(meta: dict) -> TrajectoryLabels:
         lost=dict(q.get("velocity_lost", {})),
         limits=dict(settings.get("failure_detector", {})),
         speed=dict(q.get("speed_m_s", {})),
+        motion=dict(q.get("motion", {})),
     )
 
 
@@ -95,6 +102,8 @@ def format_summary(summaries: list[TrajectoryLabels]) -> str:
             f"{a.get('lidar', 0):6.3f} {a.get('camera', 0):6.3f} {s.pose_valid:6.3f}  {lost}"
             + ("  << under 90 %" if s.short else "")
         )
+    for s in summaries:
+        lines += [f"  motion: {s.trajectory}: {w}" for w in motion_warnings(s.motion)]
     return "\n".join(lines)
 
 

@@ -1,13 +1,17 @@
 """``forestdata info ROOT``: a plain-text summary of a dataset from its metadata
 (``forestdata.loader.read_metadata``: the side file, or lerobot's episode metadata where the
-side file is gone, e.g. after lerobot's dataset tools)."""
+side file is gone, e.g. after lerobot's dataset tools), and a warning line per trajectory whose
+measured motion is mostly standstill or back-and-forth manoeuvres (``forestdata.motion``, from
+the frames' velocity columns, so that it holds for any dataset, converted before the motion
+figures existed or rewritten by lerobot's tools)."""
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
 
-from forestdata.loader import read_metadata
+from forestdata.loader import join_parts, read_metadata
+from forestdata.motion import dataset_motion, motion_warnings
 from forestdata.schema import EPISODE_META_FILE, FPS, availability_fraction, part_label
 
 
@@ -41,6 +45,10 @@ def summarize(root: str | os.PathLike) -> str:
         if e.get("part_index", 0) == 0:  # the converter's figures are per trajectory
             flat = _flatten({k: v for k, v in q.items() if k not in SHOWN})
             lines += [f"       {k} = {_fmt(v)}" for k, v in flat.items()]
+    trajectories = join_parts(eps, root)
+    for i, m in dataset_motion(root, trajectories).items():
+        name = trajectories[i]["trajectory"]
+        lines += [f"warning: trajectory '{name}': motion {w}" for w in motion_warnings(m)]
     return "\n".join(lines)
 
 

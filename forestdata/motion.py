@@ -95,9 +95,12 @@ def motion_summary(
 
 
 def motion_warnings(s: MotionSummary | dict) -> list[str]:
-    """Why the motion ``s`` (a summary or its ``record()``) is flagged; empty when it is not."""
+    """Why the motion ``s`` (a summary or its ``record()``) is flagged; empty when it is not
+    (or when ``s`` is empty: a dataset converted before the figures existed)."""
     d = s.record() if isinstance(s, MotionSummary) else s
-    out = []
+    out: list[str] = []
+    if not d:
+        return out
     if d["standstill_fraction"] > STANDSTILL_WARN:
         out.append(
             f"mostly standstill ({100 * d['standstill_fraction']:.0f} % of the frames, more than "
@@ -115,29 +118,31 @@ def motion_warnings(s: MotionSummary | dict) -> list[str]:
     return out
 
 
-def frames_motion(frames: dict[str, np.ndarray], dt: float) -> MotionSummary:
-    """The motion of a converted episode's frames: measured forward velocity
-    (``observation.velocity.linear[:, 0]``, m/s) and yaw rate (from the rotation quaternions
-    ``observation.velocity.angular``) where ``observation.available`` flags linear velocity."""
+def measured_motion(
+    linear: np.ndarray, angular: np.ndarray, available: np.ndarray, dt: float
+) -> MotionSummary:
+    """The motion of a converted episode: its measured forward velocity (``linear[:, 0]`` of
+    ``observation.velocity.linear`` (N, 3), m/s) and yaw rate (from the rotation quaternions
+    ``observation.velocity.angular`` (N, 4) over ``dt`` s), on the frames whose
+    ``observation.available`` (N, 5) flags linear velocity."""
     from forestdata.geometry import yaw_rate
     from forestdata.schema import MODALITIES
 
-    valid = np.asarray(frames["observation.available"])[:, MODALITIES.index("velocity_linear")]
-    v = np.asarray(frames["observation.velocity.linear"])[:, 0]
-    w = yaw_rate(np.asarray(frames["observation.velocity.angular"]), dt)
-    return motion_summary(v, w, dt, valid)
+    valid = np.asarray(available, bool)[:, MODALITIES.index("velocity_linear")]
+    v = np.asarray(linear, dtype=np.float64)[:, 0]
+    return motion_summary(v, yaw_rate(angular, dt), dt, valid)
 
 
-#: the frame columns ``frames_motion`` reads
+#: the frame columns ``measured_motion`` reads, in its argument order
 MOTION_COLUMNS = (
-    "observation.available",
     "observation.velocity.linear",
     "observation.velocity.angular",
+    "observation.available",
 )
 
 
 def dataset_motion(root: str | Path, episodes: list[dict]) -> dict[int, MotionSummary]:
-    """``frames_motion`` of each trajectory of the dataset at ``root`` (its ``data/*/*.parquet``
+    """``measured_motion`` of each trajectory of the dataset at ``root`` (its ``data/*/*.parquet``
     files), keyed by ``episode_index``; ``episodes`` are joined metadata entries
     (``forestdata.loader.join_parts``: ``episode_index``, ``lerobot_episodes``)."""
     import pyarrow.parquet as pq
@@ -153,7 +158,7 @@ def dataset_motion(root: str | Path, episodes: list[dict]) -> dict[int, MotionSu
     out = {}
     for e in episodes:
         sel = np.isin(cols["episode_index"], e["lerobot_episodes"])
-        out[e["episode_index"]] = frames_motion({k: cols[k][sel] for k in MOTION_COLUMNS}, DT)
+        out[e["episode_index"]] = measured_motion(*(cols[k][sel] for k in MOTION_COLUMNS), DT)
     return out
 
 

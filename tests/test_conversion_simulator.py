@@ -125,3 +125,18 @@ def test_simulator_label_accuracy_loose(sim_dataset):
         assert t["yaw_rate_rmse"] < 0.02, t
         assert t["endpoint_drift_pct"] < 4.0, t
         assert ep["quality"]["heightmap_coverage"] > 0.3
+
+
+def test_motion_figures_of_the_converter_equal_those_info_reads_from_the_frames(sim_dataset):
+    """``quality.motion`` (the converter's, shown by its summary and figure) and the figures
+    ``forestdata info`` computes from the written frames are the same detector on the same
+    values; the 6 s test drives are neither standstill nor back-and-forth."""
+    from forestdata.loader import join_parts, read_metadata
+    from forestdata.motion import dataset_motion, motion_warnings
+
+    episodes = join_parts(read_metadata(sim_dataset)["episodes"], sim_dataset)
+    from_frames = dataset_motion(sim_dataset, episodes)
+    for e in episodes:
+        assert e["quality"]["motion"] == from_frames[e["episode_index"]].record()
+        assert e["quality"]["motion"]["frames"] > 50
+        assert motion_warnings(e["quality"]["motion"]) == []
