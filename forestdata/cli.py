@@ -138,7 +138,9 @@ def demo(
         help="Zoo entries, comma-separated (forestdata eval --help lists them).",
     ),
     minutes: float = typer.Option(1.0, "--minutes", help="Minutes per trajectory."),
-    preset: str = typer.Option("study", "--preset", help="Model preset (tiny, study, paper)."),
+    preset: str = typer.Option(
+        "study", "--preset", help="Model preset (tiny, study, faithful, paper)."
+    ),
     steps: int = typer.Option(400, "--steps", help="Training steps per model and fold."),
     jobs: int = typer.Option(
         2, "--jobs", help="Parallel processes (simulation, conversion, folds)."

@@ -261,6 +261,24 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # PlaNet sizes
     "paper": {"model": {}, "train": {}},
 }
+#: What the ``faithful`` preset changes in ``study``: the paper's 64 x 64 images inside the model
+#: and its ELBO terms only (no open-loop term, the paper's gradient through the sub-sampled KL,
+#: lambda_i = 1: the paper names the weights but gives no values); docs/presets.md, "faithful"
+FAITHFUL_CHANGES: dict[str, Any] = {
+    "image_size": 64,
+    "loss_weights": dict.fromkeys(MODALITY_NAMES, 1.0),
+    "openloop_steps": 0,
+    "sub_kl_posterior_grad": True,
+}
+# the study preset's sizes, steps and schedule, the paper's image size and objective: beside
+# `study` on the same folds, it shows what the project's additions buy
+PRESETS["faithful"] = {
+    "model": {
+        **{k: v for k, v in PRESETS["study"]["model"].items() if k != "openloop_weight"},
+        **FAITHFUL_CHANGES,
+    },
+    "train": dict(PRESETS["study"]["train"]),
+}
 
 
 def _qualified(key: str) -> str:
