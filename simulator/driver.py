@@ -9,14 +9,16 @@ the site border.
 Un-sticking and escaping: too close to a trunk ahead, or without progress while pushing the
 stick, the operator backs off (a short reverse, turning away). Those reactive rules alone can
 loop: with a trunk between the robot and the site centre inside the border margin, the border
-rule turns the robot back toward the centre (and the trunk) after every back-off, and the robot
-rocks forward and back beside the trunk for minutes. An operator would not keep trying: after
-``ESCAPE_AFTER`` back-offs within ``ESCAPE_WINDOW`` s and ``ESCAPE_RADIUS`` m, the driver
-*escapes*: it reverses further (``ESCAPE_REVERSE`` s), turns in place to a free heading (no trunk
-in a corridor ``ESCAPE_CLEAR`` m long ahead; the free heading nearest to the site centre near
-the border, else nearest to the way it came, and at least ``ESCAPE_MIN_TURN`` rad from the
-heading that failed), and drives ``ESCAPE_DRIVE`` m along it with the border rule suspended.
-The escape draws no random numbers, so a drive that never needs it is unchanged.
+rule turns the robot back toward the centre (and the trunk) after every back-off or turn away,
+and the robot rocks forward and back beside the trunk for minutes. An operator would not keep
+trying: after ``ESCAPE_AFTER`` back-offs within ``ESCAPE_WINDOW`` s and ``ESCAPE_RADIUS`` m, or
+after ``ESCAPE_TRYING`` s of trying to drive (a forward goal or a back-off) without getting
+``ESCAPE_RADIUS`` m away from where that started, the driver *escapes*: it reverses further
+(``ESCAPE_REVERSE`` s), turns in place to a free heading (no trunk in a corridor
+``ESCAPE_CLEAR`` m long ahead; the free heading nearest to the site centre near the border, else
+nearest to the way it came, and at least ``ESCAPE_MIN_TURN`` rad from the heading that failed),
+and drives ``ESCAPE_DRIVE`` m along it with the border rule suspended. Deciding on an escape
+draws no random numbers, so a drive that never needs one is unchanged.
 Commands are produced at ``CMD_RATE`` Hz (the ``/cmd_vel`` rate).
 """
 
@@ -36,6 +38,7 @@ BORDER_MARGIN = 7.0  # m: inside this of the site border, steer back toward the 
 ESCAPE_AFTER = 3  # back-offs ...
 ESCAPE_WINDOW = 30.0  # s ... within this time ...
 ESCAPE_RADIUS = 2.0  # m ... and this distance of the first of them start an escape
+ESCAPE_TRYING = 15.0  # s of trying to drive within ESCAPE_RADIUS of one point start one too
 ESCAPE_REVERSE = 2.0  # s of reversing at ESCAPE_REVERSE_SPEED
 ESCAPE_REVERSE_SPEED = 0.3  # m/s
 ESCAPE_CLEAR = 3.0  # m: no trunk within this ahead (and the robot's corridor) on the new heading
@@ -65,6 +68,8 @@ class TeleopDriver:
         self._check = (0.0, 0.0, 0.0)  # (t, x, y) of the last progress check
         self._backoffs: list[tuple[float, float, float]] = []  # (t, x, y) of recent back-offs
         self._escape: dict | None = None  # phase, heading (rad), start time and position
+        self._anchor = (math.nan, math.nan, 0.0)  # (x, y) m where trying began, s of trying
+        self.escapes = 0  # escapes started so far (diagnostics)
 
     def _back_off(
         self, t: float, x: float, y: float, goal: tuple[float, float], dur: float
@@ -79,11 +84,28 @@ class TeleopDriver:
         ]
         self._backoffs = recent + [(t, x, y)]
         if len(self._backoffs) >= ESCAPE_AFTER:
-            self._backoffs = []
-            self._escape = {"phase": "reverse", "t": t}
-            self.behaviour, self.goal, self.until = "escape", (-ESCAPE_REVERSE_SPEED, 0.0), math.inf
+            self._start_escape(t)
             return
         self.behaviour, self.goal, self.until = "reverse", goal, t + dur
+
+    def _no_progress(self, x: float, y: float) -> bool:
+        """True after ``ESCAPE_TRYING`` s of trying to drive (a forward goal or a back-off)
+        without getting ``ESCAPE_RADIUS`` m from where the trying began; called once a period."""
+        xa, ya, trying = self._anchor
+        if not math.hypot(x - xa, y - ya) <= ESCAPE_RADIUS:  # moved on (or the first call)
+            self._anchor = (x, y, 0.0)
+            return False
+        if self.goal[0] > 0.05 or self.behaviour == "reverse":
+            trying += 1.0 / CMD_RATE
+        self._anchor = (xa, ya, trying)
+        return trying > ESCAPE_TRYING
+
+    def _start_escape(self, t: float) -> None:
+        self._backoffs = []
+        self._anchor = (math.nan, math.nan, 0.0)
+        self.escapes += 1
+        self._escape = {"phase": "reverse", "t": t}
+        self.behaviour, self.goal, self.until = "escape", (-ESCAPE_REVERSE_SPEED, 0.0), math.inf
 
     def _free_heading(self, x: float, y: float, yaw: float) -> float:
         """The escape heading (world, rad): free of trunks for ``ESCAPE_CLEAR`` m, at least
@@ -169,6 +191,8 @@ class TeleopDriver:
         if self._stuck(t, x, y):  # back off and turn
             sign = 1.0 if self.rng.random() < 0.5 else -1.0
             self._back_off(t, x, y, (-0.3, sign * 0.5 * self.turn), 2.0)
+        if self._escape is None and self._no_progress(x, y):
+            self._start_escape(t)
         goal = self._escape_goal(t, x, y, yaw) if self._escape is not None else None
         v_goal, w_goal = goal if goal is not None else self._border_goal(x, y, yaw)
         if (v_goal > 0.05 or self.behaviour == "turn_in_place") and self.behaviour != "reverse":

@@ -114,6 +114,7 @@ def test_driver_escapes_a_trunk_straight_ahead(seed, monkeypatch):
     assert motion_warnings(summary) == []
     # without the escape the same drive loops beside the trunk (the bug of issue 24)
     monkeypatch.setattr(D, "ESCAPE_AFTER", 10**6)
+    monkeypatch.setattr(D, "ESCAPE_TRYING", float("inf"))
     looping, traj = trunk_ahead_drive(seed)
     assert looping.longest_oscillation_s > 45.0, looping
     assert np.hypot(traj.x - 7.0, traj.y - 20.0).max() < 5.0
@@ -147,3 +148,25 @@ def test_conversion_summary_names_the_flagged_trajectory():
     ]
     motion_lines = [s for s in format_summary(rows).splitlines() if "motion:" in s]
     assert motion_lines == [f"  motion: t-0: {motion_warnings(flagged)[0]}"]
+
+
+def test_driver_escapes_after_trying_without_progress(monkeypatch):
+    """Pushing forward for ``ESCAPE_TRYING`` s while circling within 1 m of one spot (fast
+    enough that the 2 s stuck rule never fires, no trunk, far from the border): an escape."""
+    world = flat_world("rock")
+
+    def first_escape(steps: int) -> float | None:
+        driver = D.TeleopDriver(world, np.random.default_rng(0))
+        driver.behaviour, driver.goal, driver.until = "cruise", (0.6, 0.0), 1e9
+        for k in range(steps):
+            t = k / D.CMD_RATE
+            a = 0.4 * t  # rad: 0.4 m/s around a circle of 1 m radius about (20, 20)
+            driver.command(t, 20.0 + np.cos(a), 20.0 + np.sin(a), a + np.pi / 2)
+            if driver.behaviour == "escape":
+                return t
+        return None
+
+    t = first_escape(int(60 * D.CMD_RATE))
+    assert t == pytest.approx(D.ESCAPE_TRYING, abs=0.2)
+    monkeypatch.setattr(D, "ESCAPE_TRYING", float("inf"))
+    assert first_escape(int(60 * D.CMD_RATE)) is None
