@@ -144,12 +144,15 @@ MOTION_COLUMNS = (
 def dataset_motion(root: str | Path, episodes: list[dict]) -> dict[int, MotionSummary]:
     """``measured_motion`` of each trajectory of the dataset at ``root`` (its ``data/*/*.parquet``
     files), keyed by ``episode_index``; ``episodes`` are joined metadata entries
-    (``forestdata.loader.join_parts``: ``episode_index``, ``lerobot_episodes``)."""
+    (``forestdata.loader.join_parts``: ``episode_index``, ``lerobot_episodes``); empty without
+    frame files."""
     import pyarrow.parquet as pq
 
     from forestdata.schema import DT
 
     files = sorted((Path(root) / "data").glob("*/*.parquet"))
+    if not files:  # metadata only (e.g. a partial hub download): nothing to judge
+        return {}
     keys = ("index", "episode_index", *MOTION_COLUMNS)
     tables = [pq.read_table(f, columns=list(keys)) for f in files]
     cols = {k: np.concatenate([_numpy(t.column(k)) for t in tables]) for k in keys}
