@@ -118,8 +118,10 @@ FOREST_CONDITIONS = ("all", "vision", "proprioception", "lidar", "no-camera")
 
 
 #: The evidence scale's forest models (issue 24): the paper's comparisons and their references
+# the forest study's comparisons (issue 24 item 3); the model trained on proprioception alone
+# is the simulation study's anticipation baseline, not a forest comparison
 EVIDENCE_MODELS = ("control", "constant-velocity", "ridge", "rssm-concat", "mrssm-mvae",
-                   "mrssm-newelbo", "mrssm-newelbo-proprio")  # fmt: skip
+                   "mrssm-newelbo")  # fmt: skip
 EVIDENCE_CONDITIONS = ("all", "vision", "proprioception", "lidar")
 
 
