@@ -67,7 +67,8 @@ def test_the_evidence_scale():
     assert sc.seeds == 2 and sc.steps == 400 and sc.preset == "study"
     assert sc.forest.data == {"maple-grove": (4, 2.0)} and sc.forest.folds == 4
     assert sc.forest.conditions == ("all", "vision", "proprioception", "lidar")
-    assert {"rssm-concat", "mrssm-mvae", "mrssm-newelbo-proprio", "ridge"} <= set(sc.forest.models)
+    assert {"rssm-concat", "mrssm-mvae", "mrssm-newelbo", "ridge"} <= set(sc.forest.models)
+    assert "mrssm-newelbo-proprio" in sc.simulation.models  # the anticipation baseline
     assert sc.simulation.folds == 4 and "gbm-truth" in sc.simulation.models
 
 
