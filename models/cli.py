@@ -21,7 +21,7 @@ def train(
     model: str = typer.Option(..., "--model", help="Zoo entry (see `forestdata zoo`)."),
     data: Path = typer.Option(..., "--data", help=DATA_HELP),
     out: Path = typer.Option(..., "--out", help="Output folder of the trained model."),
-    preset: str = typer.Option("study", "--preset", help="tiny, study or paper."),
+    preset: str = typer.Option("study", "--preset", help="tiny, study, faithful or paper."),
     exclude_trajectory: list[str] = typer.Option(
         None, "--exclude-trajectory", help="Trajectory left out of training (repeatable)."
     ),
