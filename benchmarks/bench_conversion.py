@@ -43,7 +43,7 @@ def heightmap_terrain_error(root: Path, episode: dict, bag_dir: Path, every: int
     site = next(v["site"] for v in sites.values() if v["trajectory"] == episode["trajectory"])
     world = build_world(load_site(site))
     prof = load_profile("simulator")
-    with BagSet([Path(p) for p in settings["source_paths"]]) as bag:
+    with BagSet([bag_dir / p for p in settings["source_paths"]]) as bag:  # relative to bag_dir
         roles, _ = bag.resolve_roles(prof)
         gt = read_small_streams(
             bag, {"ground_truth": roles["ground_truth"]}, None, np.eye(4)

@@ -52,7 +52,25 @@ def convert(
     bag_dir: Path = typer.Argument(..., help="Folder of bags (or one bag / ROS 2 folder)."),
     out_root: Path = typer.Argument(..., help="Dataset root to write (must not exist)."),
     profile: str = typer.Option("simulator", help="Profile name (shipped) or YAML file."),
-    jobs: int = typer.Option(1, help="Bags converted in parallel processes."),
+    jobs: int = typer.Option(
+        1, help="Bags converted in parallel processes (with --executor local: its workers)."
+    ),
+    executor: str = typer.Option(
+        None,
+        help="Convert shard by shard on datatrove (one complete dataset per trajectory, then "
+        "one merge; finished shards are kept and skipped on rerun): 'local' (--jobs workers "
+        "here) or 'slurm' (a job array, then the merge job).",
+    ),
+    retries: int = typer.Option(1, help="With --executor: tries more for a failed shard."),
+    partition: str = typer.Option("cpu", help="With --executor slurm: the SLURM partition."),
+    slurm_time: str = typer.Option(
+        "04:00:00", help="With --executor slurm: a shard task's time limit."
+    ),
+    cpus_per_task: int = typer.Option(2, help="With --executor slurm: cores per shard task."),
+    mem_per_cpu_gb: int = typer.Option(4, help="With --executor slurm: GB per core."),
+    dry_run: bool = typer.Option(
+        False, help="With --executor slurm: write the job scripts and submit.sh, submit nothing."
+    ),
     resume: bool = typer.Option(
         False,
         help="Reuse the finished per-bag caches of an interrupted run (work dir beside OUT_ROOT).",
@@ -106,24 +124,32 @@ def convert(
     )
     # errors (a bad bag or profile, an existing OUT_ROOT) end in forestdata.cli.run: one line
     labels = []  # per trajectory, what its episode holds: the table printed at the end
-    root = run(
-        bag_dir,
-        out_root,
-        profile,
-        jobs=jobs,
-        resume=resume,
-        site=site,
-        options=opts,
-        overwrite=overwrite,
-        keep_work=keep_work,
-        repo_id=repo_id,
-        report=report,
-        use_videos=video,
-        max_episode_frames=max_episode_frames or None,
-        license=license,
-        strict=strict,
-        summary=labels,
-    )
+    common = {
+        "site": site,
+        "options": opts,
+        "overwrite": overwrite,
+        "keep_work": keep_work,
+        "repo_id": repo_id,
+        "report": report,
+        "use_videos": video,
+        "max_episode_frames": max_episode_frames or None,
+        "license": license,
+        "strict": strict,
+        "summary": labels,
+    }
+    if executor is not None:
+        from forestdata.conversion.fleet import SlurmSettings, convert_sharded
+
+        slurm = SlurmSettings(partition, slurm_time, cpus_per_task, mem_per_cpu_gb, dry_run)
+        root = convert_sharded(
+            bag_dir, out_root, profile, executor=executor, workers=jobs, retries=retries,
+            slurm=slurm, **common,
+        )  # fmt: skip
+        if executor == "slurm":
+            typer.echo(f"{'wrote' if dry_run else 'submitted'} the SLURM jobs: {root}")
+            return
+    else:
+        root = run(bag_dir, out_root, profile, jobs=jobs, resume=resume, **common)
     typer.echo(format_summary(labels))
     if report:
         typer.echo(f"reports: {root / 'reports'}")

@@ -36,7 +36,9 @@ def work_dir_for(out_root: Path) -> Path:
     return out_root.parent / f".{out_root.name}.work"
 
 
-def _fingerprint(traj, profile: Profile, options: Options, site: str) -> dict:
+def fingerprint(traj, profile: Profile, options: Options, site: str) -> dict:
+    """What a cache (or a shard) was made from: the source files (path, size, mtime), the
+    profile, the options and the site; equal fingerprints, the same result."""
     files = []
     for p in traj.paths:
         st = p.stat() if p.is_file() else None
@@ -70,6 +72,16 @@ def resolve_sites(trajs, profile: Profile, sites_file: dict, site_flag: str | No
     return out
 
 
+def _select(trajs, stems: list[str], bag_dir: Path) -> list:
+    """The trajectories of ``stems``, in their order; a stem no longer found (its bags moved
+    or deleted since the run was planned) is a ``BagError`` naming it."""
+    by_name = {t.name: t for t in trajs}
+    missing = [s for s in stems if s not in by_name]
+    if missing:
+        raise BagError(f"{bag_dir}: the bag(s) of trajectory {', '.join(missing)} are gone")
+    return [by_name[s] for s in stems]
+
+
 def _run_one(args):
     traj, profile, work, site, name, options, position, fp = args
     folder = process_trajectory(traj, profile, work, site, name, options, position)
@@ -92,7 +104,7 @@ def _plan(trajs, names, profile, options, work: Path, resume: bool, jobs: int):
     todo, done = [], {}
     for i, t in enumerate(trajs):
         s, name = names[t.name]
-        fp = _fingerprint(t, profile, options, s)
+        fp = fingerprint(t, profile, options, s)
         folder = work / name
         if resume and (folder / EPISODE_FILE).is_file() and (folder / FINGERPRINT_FILE).is_file():
             if json.loads((folder / FINGERPRINT_FILE).read_text()) == json.loads(
@@ -212,6 +224,7 @@ def convert(
     license: str = "apache-2.0",
     strict: bool = False,
     summary: list | None = None,
+    trajectories: list[str] | None = None,
 ) -> Path:
     """Convert every trajectory in ``bag_dir`` and write the dataset at ``out_root``.
 
@@ -221,7 +234,9 @@ def convert(
     and of the dataset writing (``write_s``). Before writing, each trajectory's labels are
     checked (``summary.check_labels``): under 90 % of its velocity labels kept is a
     ``LabelLossWarning``, with ``strict`` a ``LabelLossError`` (nothing written); ``summary``,
-    when given, receives one ``summary.TrajectoryLabels`` per trajectory."""
+    when given, receives one ``summary.TrajectoryLabels`` per trajectory. ``trajectories``:
+    convert only the trajectories of these stems (``bag.Trajectory.name``; a shard of
+    ``conversion.fleet``); one that is not in ``bag_dir`` is a ``BagError``."""
     import time
 
     options = options or Options()
@@ -231,6 +246,8 @@ def convert(
         raise FileExistsError(f"{out_root} already exists; pass --overwrite to replace it")
     sites_file = read_sites_file(Path(bag_dir))
     trajs = find_trajectories(Path(bag_dir), sites_file)
+    if trajectories is not None:
+        trajs = _select(trajs, trajectories, Path(bag_dir))
     names = resolve_sites(trajs, profile, sites_file, site)
     work = _prepare_work_dir(out_root, resume)
     try:

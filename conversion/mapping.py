@@ -45,9 +45,14 @@ def export_map(
     ep = eps[0]
     parts = [e["episode_index"] for e in meta["episodes"] if e["trajectory"] == ep["trajectory"]]
     settings = ep["settings"]
-    paths = [Path(p) for p in settings["source_paths"]]
+    paths = [Path(p) for p in settings["source_paths"]]  # relative to the conversion's BAG_DIR
     if bag_dir is not None:
         paths = [Path(bag_dir) / p.name for p in paths]
+    elif not all(p.is_absolute() for p in paths):
+        raise BagError(
+            f"{root}: episode {episode}'s bags are recorded by name ({', '.join(map(str, paths))}):"
+            " pass --bag-dir, the folder of the source bags"
+        )
     prof = load_profile(profile or ep["profile"] or "simulator")
     cols = ["index", "pose.position", "pose.orientation"]
     table = pq.read_table(

@@ -694,7 +694,7 @@ def _settings(traj, profile, options, roles, role_notes, extrinsics, extrinsics_
     """The conversion settings recorded in ``episode.json`` (what ``map`` needs to read the
     bags again, and what the episode was made with)."""
     return {
-        "source_paths": [str(p.absolute()) for p in traj.paths],
+        "source_paths": [p.name for p in traj.paths],  # relative to BAG_DIR: no machine path
         "assume_serialization": options.assume_serialization,
         "roles": roles,
         "role_matching": role_notes,

@@ -31,6 +31,14 @@ def training_episodes(ds: ForestDataset, options: TrainOptions) -> list[int]:
     return episodes
 
 
+def training_data_name(ds: ForestDataset) -> str:
+    """The training data as ``meta.json`` names it: its hub repo id, else its folder's name
+    (never a path of this machine: ``meta.json`` is published with the model)."""
+    from forestdata.hub import is_local_id
+
+    return ds.repo_id if ds.repo_id and not is_local_id(ds.repo_id) else Path(ds.root).name
+
+
 def data_meta(
     entry: ZooEntry, ds: ForestDataset, episodes: list[int], options: TrainOptions
 ) -> dict[str, Any]:
@@ -39,7 +47,7 @@ def data_meta(
         "model": entry.name,
         "description": entry.description,
         "date": datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC"),
-        "data_root": str(Path(ds.root).resolve()),
+        "data_root": training_data_name(ds),
         "dataset": ds.repo_id,
         "license": MODEL_LICENSE,
         "sites": sorted({ds.episodes[e]["site"] for e in episodes}),

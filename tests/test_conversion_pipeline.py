@@ -281,7 +281,9 @@ def test_cli_inspect_and_convert(tmp_path, forestdata_cli):
     assert LeRobotDataset("local/forestdata", root=tmp_path / "ds").num_episodes == -(-n // 8)
     assert len(fd.arrays(0)["action"]) == n
     r = CliRunner().invoke(
-        app, ["map", str(tmp_path / "ds"), "0", str(tmp_path / "m.ply"), "--profile", str(prof)]
+        app,
+        ["map", str(tmp_path / "ds"), "0", str(tmp_path / "m.ply"), "--profile", str(prof)]
+        + ["--bag-dir", str(tmp_path)],  # the bags are recorded by name, relative to BAG_DIR
     )
     assert r.exit_code == 0, r.output
     assert Path(tmp_path / "m.ply").stat().st_size > 1000
