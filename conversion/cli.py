@@ -138,7 +138,9 @@ def convert(
         "summary": labels,
     }
     if executor is not None:
-        from forestdata.conversion.fleet import SlurmSettings, convert_sharded
+        from forestdata.conversion.fleet import convert_sharded
+
+        from forestdata.executors import SlurmSettings
 
         slurm = SlurmSettings(partition, slurm_time, cpus_per_task, mem_per_cpu_gb, dry_run)
         root = convert_sharded(

@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -40,24 +39,18 @@ from forestdata.conversion.profile import Profile, load_profile
 from forestdata.conversion.summary import TrajectoryLabels
 
 from forestdata.errors import UserError
+from forestdata.executors import (
+    SlurmSettings,
+    check_executor,
+    local_executor,
+    run_slurm,
+    slurm_executor,
+)
 from forestdata.workers import limit_threads
-
-EXECUTORS = ("local", "slurm")
 
 
 class ShardsFailedError(UserError, RuntimeError):
     """Shards that failed after their retries: each named by its bag and error."""
-
-
-@dataclass
-class SlurmSettings:
-    """The SLURM job of each shard (``sbatch`` options) and where the scripts go."""
-
-    partition: str = "cpu"
-    time: str = "04:00:00"  # a shard task's limit, HH:MM:SS
-    cpus_per_task: int = 2
-    mem_per_cpu_gb: int = 4
-    dry_run: bool = False  # write the job scripts, submit nothing
 
 
 @dataclass
@@ -225,69 +218,22 @@ def plan(
     return [names[t.name][1] for t in trajs], job
 
 
-def _slurm_executors(job: ShardJob, merge: MergeShards, logs: Path, slurm: SlurmSettings):
-    from datatrove.executor import SlurmPipelineExecutor
-
-    activate = Path(sys.prefix) / "bin" / "activate"
-    common = {
-        "time": slurm.time,
-        "partition": slurm.partition,
-        "venv_path": str(activate) if activate.is_file() else None,
-        "skip_completed": False,  # a finished shard is skipped by its fingerprint instead
-    }
-    shard_exec = SlurmPipelineExecutor(
-        [ConvertShard(job)],
-        tasks=len(job.names),
-        cpus_per_task=slurm.cpus_per_task,
-        mem_per_cpu_gb=slurm.mem_per_cpu_gb,
-        job_name="forestdata-shards",
-        logging_dir=str(logs / "shards"),
-        **common,
+def _on_slurm(job: ShardJob, merge: MergeShards, fleet: Path, slurm: SlurmSettings) -> Path:
+    """The shard array (``slurm.cpus_per_task`` cores a task), then the one-task merge job
+    after it; ``slurm.dry_run``: their scripts and ``fleet/submit.sh`` only (its path)."""
+    job.threads = slurm.cpus_per_task
+    logs, jobs = fleet / "logs", []
+    if job.names:
+        step = ConvertShard(job)
+        jobs.append(
+            slurm_executor([step], len(job.names), logs / "shards", slurm, "forestdata-shards")
+        )
+    depends = jobs[-1] if jobs else None
+    merge_job = {"cpus_per_task": 1, "mem_per_cpu_gb": 8}
+    jobs.append(
+        slurm_executor([merge], 1, logs / "merge", slurm, "forestdata-merge", depends, **merge_job)
     )
-    merge_exec = SlurmPipelineExecutor(
-        [merge],
-        tasks=1,
-        cpus_per_task=1,
-        mem_per_cpu_gb=8,
-        job_name="forestdata-merge",
-        logging_dir=str(logs / "merge"),
-        depends=shard_exec if job.names else None,
-        run_on_dependency_fail=True,  # the merge reports the failed shards
-        **common,
-    )
-    return shard_exec, merge_exec
-
-
-def write_slurm_scripts(executor, tasks: int) -> Path:
-    """What ``SlurmPipelineExecutor.launch_job`` writes, without ``sbatch``: the pickled
-    executor, the ranks to run and the job script; returns the script's path."""
-    import dill
-
-    logs = Path(executor.logging_dir.path)
-    logs.mkdir(parents=True, exist_ok=True)
-    with open(logs / "executor.pik", "wb") as f:
-        dill.dump(executor, f, fmode=dill.CONTENTS_FMODE)
-    (logs / "ranks_to_run.json").write_text(json.dumps(list(range(tasks))))
-    script = executor.get_launch_file_contents(
-        executor.get_sbatch_args(max(1, tasks)),
-        f"srun -l -n 1 launch_pickled_pipeline {logs / 'executor.pik'}",
-    )
-    (logs / "launch_script.slurm").write_text(script)
-    return logs / "launch_script.slurm"
-
-
-def _submit_script(fleet: Path, shards_script: Path | None, merge_script: Path) -> Path:
-    """``submit.sh``: the shard array, then the merge once it has ended."""
-    lines = ["#!/bin/bash", "set -e"]
-    if shards_script is not None:
-        lines.append(f"jid=$(sbatch --parsable --export=ALL,RUN_OFFSET=0 {shards_script})")
-        lines.append(f"sbatch --dependency=afterany:$jid --export=ALL,RUN_OFFSET=0 {merge_script}")
-    else:
-        lines.append(f"sbatch --export=ALL,RUN_OFFSET=0 {merge_script}")
-    path = fleet / "submit.sh"
-    path.write_text("\n".join(lines) + "\n")
-    path.chmod(0o755)
-    return path
+    return run_slurm(jobs, fleet / "submit.sh", slurm.dry_run)
 
 
 def convert_sharded(
@@ -315,12 +261,7 @@ def convert_sharded(
     ``submit.sh`` that would submit the jobs. ``convert_args``: ``convert``'s options
     (``report``, ``use_videos``, ``max_episode_frames``, ``strict``, ...), given to every
     shard. ``summary``, when given, receives the label summary of each trajectory."""
-    from datatrove.executor import LocalPipelineExecutor
-
-    if executor not in EXECUTORS:
-        from forestdata.errors import InputError
-
-        raise InputError(f"--executor: unknown executor '{executor}' (one of {EXECUTORS})")
+    check_executor(executor)
     options = options or Options()
     profile = profile if isinstance(profile, Profile) else load_profile(profile)
     bag_dir, out_root = Path(bag_dir).absolute(), Path(out_root).absolute()
@@ -339,24 +280,10 @@ def convert_sharded(
     fleet = fleet_dir_for(out_root)
     merge = MergeShards(job.shards, names, out_root, merge_args)
     if executor == "slurm":
-        slurm = slurm or SlurmSettings()
-        job.threads = slurm.cpus_per_task
-        shard_exec, merge_exec = _slurm_executors(job, merge, fleet / "logs", slurm)
-        if not slurm.dry_run:
-            merge_exec.run()  # submits the shard array first, the merge after it
-            return out_root
-        shards_script = write_slurm_scripts(shard_exec, len(job.names)) if job.names else None
-        return _submit_script(fleet, shards_script, write_slurm_scripts(merge_exec, 1))
+        return _on_slurm(job, merge, fleet, slurm or SlurmSettings())
     if job.names:
         job.threads = max(1, (os.cpu_count() or 1) // max(1, workers))
-        LocalPipelineExecutor(
-            [ConvertShard(job)],
-            tasks=len(job.names),
-            workers=min(workers, len(job.names)),
-            logging_dir=str(fleet / "logs"),
-            skip_completed=False,  # a finished shard is skipped by its fingerprint instead
-            start_method="spawn",  # never fork a process running OpenMP / Open3D threads
-        ).run()
+        local_executor([ConvertShard(job)], len(job.names), workers, fleet / "logs").run()
     labels = finish(job.shards, names, out_root, merge_args)
     if summary is not None:
         summary.extend(labels)

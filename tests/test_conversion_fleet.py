@@ -19,7 +19,6 @@ import yaml
 from forestdata.conversion.convert import convert
 from forestdata.conversion.fleet import (
     ShardsFailedError,
-    SlurmSettings,
     convert_shard,
     convert_sharded,
     finish,
@@ -30,6 +29,7 @@ from forestdata.conversion.pipeline import Options
 from forestdata.conversion.profile import load_profile
 from test_conversion_synthetic import Motion, write_bag
 
+from forestdata.executors import SlurmSettings
 from forestdata.info import summarize
 from forestdata.loader import load_episodes
 from forestdata.merge import MergeError, merge_datasets
