@@ -79,6 +79,12 @@ def eval(  # noqa: A001 - the command's name
     jobs: int = typer.Option(
         1, "--jobs", help="LOO trainings, then folds, run as parallel processes, one thread each."
     ),
+    executor: str = typer.Option(
+        None,
+        "--executor",
+        help="With --loo: each training, then each fold, a datatrove task: "
+        "'local' (--jobs workers) or 'slurm' (two job arrays).",
+    ),  # fmt: skip
     quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
 ) -> None:
     """Evaluate zoo models with the paper's protocol (pose error at 1 s / 3 s)."""
@@ -90,6 +96,14 @@ def eval(  # noqa: A001 - the command's name
     if loo or collect:
         protocol = dict(conditions=conditions, horizons=horizons, stride=stride)
         training = dict(preset=preset, steps=steps, overrides=parse_overrides(set_))
+        if executor is not None and not (collect and fold is None):  # models/executor.py
+            from forestdata.models.executor import loo_on
+
+            sent = loo_on(executor, model, data, out, fold, site, jobs, **training, **protocol)
+            if sent is not None or (fold is not None and not collect):
+                typer.echo(f"SLURM jobs: {sent}" if sent else f"fold {fold}: done")
+                return
+            fold, collect = None, True  # then --collect, as below
         _eval_folds(model, data, out, fold, collect, site, jobs, quiet, protocol, training)
         return
     if len(model) != 1:
