@@ -11,6 +11,17 @@ import typer
 
 from forestdata.dataset import MAX_EPISODE_FRAMES
 
+EXECUTOR_HELP = (
+    "Convert shard by shard on datatrove (one complete dataset per trajectory, then one merge; "
+    "finished shards are kept and skipped on rerun): 'local' (--jobs workers here) or 'slurm' "
+    "(a job array, then the merge job)."
+)
+SLURM_HELP = (
+    "With --executor slurm, KEY=VALUE (repeatable): partition, time, cpus_per_task, "
+    "mem_per_cpu_gb (default cpu, 04:00:00, 2, 4); dry_run=1: write the job scripts and "
+    "submit.sh, submit nothing."
+)
+
 
 def inspect(
     bag: Path = typer.Argument(..., help="A ROS 1 .bag, a ROS 2 bag folder, or a folder of bags."),
@@ -55,22 +66,9 @@ def convert(
     jobs: int = typer.Option(
         1, help="Bags converted in parallel processes (with --executor local: its workers)."
     ),
-    executor: str = typer.Option(
-        None,
-        help="Convert shard by shard on datatrove (one complete dataset per trajectory, then "
-        "one merge; finished shards are kept and skipped on rerun): 'local' (--jobs workers "
-        "here) or 'slurm' (a job array, then the merge job).",
-    ),
+    executor: str = typer.Option(None, help=EXECUTOR_HELP),
     retries: int = typer.Option(1, help="With --executor: tries more for a failed shard."),
-    partition: str = typer.Option("cpu", help="With --executor slurm: the SLURM partition."),
-    slurm_time: str = typer.Option(
-        "04:00:00", help="With --executor slurm: a shard task's time limit."
-    ),
-    cpus_per_task: int = typer.Option(2, help="With --executor slurm: cores per shard task."),
-    mem_per_cpu_gb: int = typer.Option(4, help="With --executor slurm: GB per core."),
-    dry_run: bool = typer.Option(
-        False, help="With --executor slurm: write the job scripts and submit.sh, submit nothing."
-    ),
+    slurm: list[str] = typer.Option(None, help=SLURM_HELP),
     resume: bool = typer.Option(
         False,
         help="Reuse the finished per-bag caches of an interrupted run (work dir beside OUT_ROOT).",
@@ -124,38 +122,39 @@ def convert(
     )
     # errors (a bad bag or profile, an existing OUT_ROOT) end in forestdata.cli.run: one line
     labels = []  # per trajectory, what its episode holds: the table printed at the end
-    common = {
-        "site": site,
-        "options": opts,
-        "overwrite": overwrite,
-        "keep_work": keep_work,
-        "repo_id": repo_id,
-        "report": report,
-        "use_videos": video,
-        "max_episode_frames": max_episode_frames or None,
-        "license": license,
-        "strict": strict,
-        "summary": labels,
-    }
-    if executor is not None:
-        from forestdata.conversion.fleet import convert_sharded
-
-        from forestdata.executors import SlurmSettings
-
-        slurm = SlurmSettings(partition, slurm_time, cpus_per_task, mem_per_cpu_gb, dry_run)
-        root = convert_sharded(
-            bag_dir, out_root, profile, executor=executor, workers=jobs, retries=retries,
-            slurm=slurm, **common,
-        )  # fmt: skip
-        if executor == "slurm":
-            typer.echo(f"{'wrote' if dry_run else 'submitted'} the SLURM jobs: {root}")
-            return
-    else:
+    common = dict(
+        site=site, options=opts, overwrite=overwrite, keep_work=keep_work, repo_id=repo_id,
+        report=report, use_videos=video, max_episode_frames=max_episode_frames or None,
+        license=license, strict=strict, summary=labels,
+    )  # fmt: skip
+    if executor is None:
         root = run(bag_dir, out_root, profile, jobs=jobs, resume=resume, **common)
+    elif (
+        root := _sharded(bag_dir, out_root, profile, executor, jobs, retries, slurm, common)
+    ) is None:
+        return
     typer.echo(format_summary(labels))
     if report:
         typer.echo(f"reports: {root / 'reports'}")
     typer.echo(f"wrote {root}")
+
+
+def _sharded(bag_dir, out_root, profile, executor, jobs, retries, slurm, common) -> Path | None:
+    """``convert --executor``: the merged dataset's root, or ``None`` once the SLURM jobs are
+    submitted (or, with ``dry_run=1``, written)."""
+    from forestdata.conversion.fleet import convert_sharded
+
+    from forestdata.executors import slurm_settings
+
+    settings = slurm_settings(slurm or [])
+    root = convert_sharded(
+        bag_dir, out_root, profile, executor=executor, workers=jobs, retries=retries,
+        slurm=settings, **common,
+    )  # fmt: skip
+    if executor == "local":
+        return root
+    typer.echo(f"SLURM jobs {'written' if settings.dry_run else 'submitted'}: {root}")
+    return None
 
 
 def map(  # noqa: A001 - the command's name

@@ -72,9 +72,11 @@ def resolve_sites(trajs, profile: Profile, sites_file: dict, site_flag: str | No
     return out
 
 
-def _select(trajs, stems: list[str], bag_dir: Path) -> list:
-    """The trajectories of ``stems``, in their order; a stem no longer found (its bags moved
-    or deleted since the run was planned) is a ``BagError`` naming it."""
+def _select(trajs, stems: list[str] | None, bag_dir: Path) -> list:
+    """The trajectories of ``stems`` (``None``: all), in their order; a stem no longer found
+    (its bags moved or deleted since the run was planned) is a ``BagError`` naming it."""
+    if stems is None:
+        return trajs
     by_name = {t.name: t for t in trajs}
     missing = [s for s in stems if s not in by_name]
     if missing:
@@ -245,9 +247,7 @@ def convert(
     if out_root.exists() and not overwrite:
         raise FileExistsError(f"{out_root} already exists; pass --overwrite to replace it")
     sites_file = read_sites_file(Path(bag_dir))
-    trajs = find_trajectories(Path(bag_dir), sites_file)
-    if trajectories is not None:
-        trajs = _select(trajs, trajectories, Path(bag_dir))
+    trajs = _select(find_trajectories(Path(bag_dir), sites_file), trajectories, Path(bag_dir))
     names = resolve_sites(trajs, profile, sites_file, site)
     work = _prepare_work_dir(out_root, resume)
     try:

@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+#: How a ``--slurm KEY=VALUE`` value is read, by its field's annotation.
+PARSE = {"str": str, "int": int}
 #: The ``--executor`` values.
 EXECUTORS = ("local", "slurm")
 
@@ -32,6 +34,27 @@ class SlurmSettings:
     cpus_per_task: int = 2
     mem_per_cpu_gb: int = 4
     dry_run: bool = False  # write the job scripts, submit nothing
+
+
+def slurm_settings(pairs: list[str]) -> SlurmSettings:
+    """``SlurmSettings`` from ``KEY=VALUE`` strings (``--slurm``): an unknown key or a value
+    of the wrong type is an ``InputError`` naming it."""
+    from dataclasses import fields
+
+    from forestdata.errors import InputError
+
+    types = {f.name: f.type for f in fields(SlurmSettings)}
+    values: dict[str, Any] = {}
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        if key not in types or not value:
+            raise InputError(f"--slurm {pair!r}: expected KEY=VALUE, KEY one of {', '.join(types)}")
+        try:  # the fields' annotations are strings (postponed evaluation)
+            kind = types[key]
+            values[key] = value in ("1", "true", "yes") if kind == "bool" else PARSE[kind](value)
+        except ValueError as e:
+            raise InputError(f"--slurm {pair!r}: {key} must be {types[key]}") from e
+    return SlurmSettings(**values)
 
 
 def check_executor(name: str) -> None:
