@@ -28,7 +28,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from datatrove.pipeline.base import PipelineStep
@@ -267,7 +267,7 @@ def convert_sharded(
     bag_dir, out_root = Path(bag_dir).absolute(), Path(out_root).absolute()
     if out_root.exists() and not overwrite:
         raise FileExistsError(f"{out_root} already exists; pass --overwrite to replace it")
-    shard_args = {"options": Options(**{**asdict(options), "progress": False}), "site": site}
+    shard_args = {"options": replace(options, progress=False), "site": site}
     shard_args |= {"repo_id": repo_id, "license": license, **convert_args}
     names, job = plan(bag_dir, out_root, profile, site, options, shard_args)
     job.retries = retries
