@@ -257,7 +257,8 @@ def convert(
         t_processed = time.perf_counter()
         caches = [(names[t.name][1], done[names[t.name][1]]) for t in trajs]  # trajectory order
         schema = _schema([folder for _, folder in caches], profile, with_truth)
-        labels = [trajectory_labels(read_meta(folder)) for _, folder in caches]
+        # the episode records its bags relative to BAG_DIR; a warning names the file itself
+        labels = [trajectory_labels(read_meta(folder), Path(bag_dir)) for _, folder in caches]
         check_labels(labels, profile, strict)
         report_dir = work / "reports"
         if report:

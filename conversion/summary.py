@@ -27,6 +27,7 @@ model learns little driving from.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from forestdata.conversion.profile import Profile
 
@@ -67,13 +68,15 @@ class TrajectoryLabels:
         return self.velocity_kept < MIN_VELOCITY_KEPT
 
 
-def trajectory_labels(meta: dict) -> TrajectoryLabels:
-    """The summary of one episode from its ``episode.json`` content."""
+def trajectory_labels(meta: dict, bag_dir: Path | None = None) -> TrajectoryLabels:
+    """The summary of one episode from its ``episode.json`` content; ``bag_dir``: the folder
+    its ``source_paths`` (relative to BAG_DIR) are in, to name the bag by its path."""
     q, settings = meta["quality"], meta["settings"]
     available = q.get("available_fraction", {})
+    source = (settings.get("source_paths") or [meta["sources"][0]["file"]])[0]
     return TrajectoryLabels(
         trajectory=meta["trajectory"],
-        source=(settings.get("source_paths") or [meta["sources"][0]["file"]])[0],
+        source=str(bag_dir.absolute() / source) if bag_dir is not None else source,
         frames=int(meta["num_frames"]),
         available=available,
         pose_valid=float(q["pose_valid_fraction"]),

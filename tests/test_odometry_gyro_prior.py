@@ -42,7 +42,11 @@ def test_gyro_rotation_integrates_the_gyro_over_the_interval():
 @pytest.fixture(scope="module")
 def turn_bag(tmp_path_factory) -> Path:
     bags = tmp_path_factory.mktemp("turn") / "bags"
-    cmd = [sys.executable, "-m", "forestdata", "simulate", str(bags), "--quiet"]
+    # the drive as the driver made it before its escape from loops (simulator/driver.py):
+    # seed 21 escapes once before 79 s, and its turn at the border is another then
+    no_escape = "import forestdata.simulator.driver as D; D.ESCAPE_AFTER = 10**6; "
+    no_escape += "D.ESCAPE_TRYING = float('inf'); from forestdata.cli import run; run()"
+    cmd = [sys.executable, "-c", no_escape, "simulate", str(bags), "--quiet", "--jobs", "1"]
     cmd += ["--site", "maple-grove", "--trajectories", "1", "--minutes", "1.5", "--seed", "21"]
     cmd += ["--lidar-column-step", "4"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
