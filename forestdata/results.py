@@ -455,7 +455,7 @@ def summary_lines(scale: str, sc, found: dict[str, dict[str, Any]], path: Path) 
     ``path``."""
     lines = [
         f"Results of `forestdata reproduce --scale {scale}` ({sc.seeds} training seed(s), "
-        f"95 % intervals over folds); the tables: [{path.name}]({path.as_posix()}).",
+        f"95 % intervals over folds); the tables: [{path.name}]({path.name}).",
     ]
     if "forest" in found:
         res, h = found["forest"], "3s"
