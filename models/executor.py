@@ -20,8 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from datatrove.pipeline.base import PipelineStep
-from forestdata.models.folder import split_seed_key
-from forestdata.models.folds import fold_training_tasks, run_fold, train_fold_model
+from forestdata.models.folds import planned_trainings, run_fold, train_fold_model
 
 from forestdata.executors import (
     SlurmSettings,
@@ -30,9 +29,6 @@ from forestdata.executors import (
     run_slurm,
     slurm_executor,
 )
-
-#: ``run_fold``'s keyword arguments that define the protocol (and so which results are kept).
-PROTOCOL = ("site", "conditions", "horizons", "stride")
 
 
 class TrainTask(PipelineStep):
@@ -84,7 +80,6 @@ def run_folds_on(
     ``seeds`` training seeds per learned model as ``run_fold`` has them. Returns
     ``None`` once the local run has ended (the fold files are written), else the SLURM run's
     ``submit.sh`` (dry run) or the logging folder of its evaluation job."""
-    from forestdata.loader import load_episodes
 
     check_executor(executor)
     data_root, out_dir = str(Path(data_root).absolute()), Path(out_dir).absolute()
@@ -93,22 +88,9 @@ def run_folds_on(
     overrides = {**(kwargs.get("overrides") or {}), "train.threads": threads}
     base = {**kwargs, "models": list(models), "data_root": data_root, "out_dir": out_dir}
     base |= {"overrides": overrides, "progress": False}
-    protocol = {k: kwargs[k] for k in PROTOCOL if k in kwargs}
-    plan = fold_training_tasks(
-        list(models),
-        load_episodes(data_root),
-        out_dir,
-        folds,
-        steps=kwargs.get("steps"),
-        seeds=kwargs.get("seeds", 1),
-        **protocol,
+    tasks = planned_trainings(
+        models, data_root, out_dir, folds, **{**kwargs, "overrides": overrides}
     )
-    train_kw = {k: base[k] for k in ("data_root", "out_dir", "overrides", "progress")}
-    train_kw |= {"preset": kwargs.get("preset", "study"), "steps": kwargs.get("steps")}
-    tasks = []
-    for k, held, key in plan:  # key: a model, or a model and its seed index (``seed_key``)
-        name, seed = split_seed_key(key)
-        tasks.append({**train_kw, "name": name, "fold": k, "trajectory": held, "seed": seed})
     steps = [([TrainTask(tasks, threads)], len(tasks), "trainings")] if tasks else []
     steps.append(([FoldTask(list(folds), base, threads)], len(folds), "folds"))
     logs = out_dir / "executor"

@@ -347,32 +347,16 @@ def run_folds(
     overrides = {**(kwargs.get("overrides") or {}), "train.threads": 1}
     base.update(overrides=overrides, progress=False)
     show = kwargs.get("progress", True)
-    protocol = {k: kwargs[k] for k in ("site", "conditions", "horizons", "stride") if k in kwargs}
-    tasks = fold_training_tasks(
-        list(models),
-        load_episodes(data_root),
-        out_dir,
-        folds,
-        steps=kwargs.get("steps"),
-        seeds=kwargs.get("seeds", 1),
-        **protocol,
-    )
-    train_kw = dict(
-        data_root=data_root,
-        out_dir=out_dir,
-        preset=kwargs.get("preset", "study"),
-        steps=kwargs.get("steps"),
-        overrides=overrides,
-        progress=False,
+    tasks = planned_trainings(
+        models, data_root, out_dir, folds, **{**kwargs, "overrides": overrides}
     )
     paths: dict[int, Path] = {}
     with worker_pool(min(jobs, max(len(tasks), len(folds))), threads=1) as pool:
         bar = tqdm(total=len(tasks), desc="trainings", unit="model", disable=not show)
         futures = {}
-        for k, held, key in tasks:
-            name, s = split_seed_key(key)
-            task = {**train_kw, "name": name, "fold": k, "trajectory": held, "seed": s}
-            futures[pool.submit(_train_worker, task)] = (k, key)
+        for task in tasks:
+            key = seed_key(task["name"], task["seed"])
+            futures[pool.submit(_train_worker, task)] = (task["fold"], key)
         for (k, name), result in _as_done(futures, "training (fold, model)"):
             bar.write(f"fold {k} {name}: {result}")
             bar.update(1)
@@ -385,3 +369,31 @@ def run_folds(
             bar.update(1)
         bar.close()
     return [paths[k] for k in folds]
+
+
+def planned_trainings(
+    models: list[str],
+    data_root: str | Path,
+    out_dir: str | Path,
+    folds: list[int],
+    **kwargs: Any,
+) -> list[dict[str, Any]]:
+    """``train_fold_model``'s keyword arguments for each training ``fold_training_tasks``
+    plans (costliest first), without progress bars; ``kwargs``: ``run_fold``'s."""
+    protocol = {k: kwargs[k] for k in ("site", "conditions", "horizons", "stride") if k in kwargs}
+    plan = fold_training_tasks(
+        list(models),
+        load_episodes(data_root),
+        out_dir,
+        folds,
+        steps=kwargs.get("steps"),
+        seeds=kwargs.get("seeds", 1),
+        **protocol,
+    )
+    common = dict(data_root=data_root, out_dir=out_dir, preset=kwargs.get("preset", "study"))
+    common |= dict(steps=kwargs.get("steps"), overrides=kwargs.get("overrides"), progress=False)
+    tasks = []
+    for k, held, key in plan:  # key: a model, or a model and its seed index (``seed_key``)
+        name, seed = split_seed_key(key)
+        tasks.append({**common, "name": name, "fold": k, "trajectory": held, "seed": seed})
+    return tasks
