@@ -158,7 +158,11 @@ def finish(
     missing = [n for n in names if not _done_file(shards, n).is_file()]
     if missing:
         what = [f"{f['trajectory']} ({f['bag']}): {f['error']}" for f in failed]
-        what += [f"{n}: no result (its task did not end)" for n in missing if n not in failed_names]
+        what += [
+            f"{n}: no result (its task process was killed, most often for lack of memory)"
+            for n in missing
+            if n not in failed_names
+        ]
         raise ShardsFailedError(
             f"{len(missing)} of {len(names)} shard(s) failed: {'; '.join(what)}; the "
             f"{len(names) - len(missing)} finished shard(s) are kept in {shards}: the same "

@@ -1,8 +1,9 @@
 """datatrove's executors for forestdata's batch work (conversion shards, leave-one-out tasks).
 
-One place builds them: ``local_executor`` (``LocalPipelineExecutor``: spawned worker processes
-on this machine) and ``slurm_executor`` (``SlurmPipelineExecutor``: a SLURM job array), from a
-list of ``PipelineStep`` and a ``SlurmSettings``. Each task ``rank`` of a step does one unit of
+One place builds them: ``local_executor`` (``TaskProcessExecutor``: datatrove's
+``LocalPipelineExecutor`` with one spawned process per task, on this machine) and
+``slurm_executor`` (``SlurmPipelineExecutor``: a SLURM job array), from a list of
+``PipelineStep`` and a ``SlurmSettings``. Each task ``rank`` of a step does one unit of
 work; the callers skip finished units themselves (by their files), so datatrove's own
 completion marks are off (``skip_completed=False``): a rank is a position in a plan that
 changes between runs, not a stable identity.
@@ -65,17 +66,16 @@ def check_executor(name: str) -> None:
 
 
 def local_executor(steps: list, tasks: int, workers: int, logs: Path):
-    """``tasks`` tasks in ``workers`` spawned processes (never forked: a fork of a process
-    running OpenMP, Open3D or torch threads can deadlock); ``workers`` 1 runs them here."""
-    from datatrove.executor import LocalPipelineExecutor
+    """``tasks`` tasks, at most ``workers`` at a time, each in its own spawned process
+    (``TaskProcessExecutor``); ``workers`` 1 runs them one after the other in this process."""
+    from forestdata.task_processes import TaskProcessExecutor
 
-    return LocalPipelineExecutor(
+    return TaskProcessExecutor(
         steps,
         tasks=tasks,
         workers=max(1, min(workers, tasks)),
         logging_dir=str(logs),
         skip_completed=False,
-        start_method="spawn",
     )
 
 

@@ -37,12 +37,17 @@ def _exit_when_orphaned(parent: int, every_s: float = 0.5) -> None:
     os._exit(3)
 
 
-def init_worker(threads: int) -> None:
-    """The pool's initializer: thread limits, and a watcher that ends the worker once its
-    parent is gone (it is then re-parented, so ``getppid`` changes)."""
-    limit_threads(threads)
+def watch_parent() -> None:
+    """A thread that ends this (spawned) process once its parent is gone (it is then
+    re-parented, so ``getppid`` changes)."""
     watcher = threading.Thread(target=_exit_when_orphaned, args=(os.getppid(),), daemon=True)
     watcher.start()
+
+
+def init_worker(threads: int) -> None:
+    """The pool's initializer: thread limits and ``watch_parent``."""
+    limit_threads(threads)
+    watch_parent()
 
 
 def worker_pool(jobs: int, threads: int | None = None) -> ProcessPoolExecutor:
