@@ -344,6 +344,20 @@ def one_segment(segment: np.ndarray, starts: np.ndarray, length: int) -> np.ndar
     return segment[starts] == segment[starts + length - 1]
 
 
+def window_of_frames(frames: list[dict[str, np.ndarray]], schema: Schema | None = None) -> dict:
+    """Dataset frames (``key -> array`` in the dataset's feature shapes, the camera uint8
+    ``(3, H, W)``; the online front end's frames) as one window in the loader's layout
+    (``(T, ...)`` tensors, ``WindowDataset``), derived features computed as the writer does."""
+    if not frames:
+        raise ValueError("a window needs at least one frame")
+    arrays = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
+    for f in (schema or Schema()).derived:
+        if f.key not in arrays and all(k in arrays for k in f.components):
+            arrays[f.key] = np.concatenate([arrays[k] for k in f.components], axis=-1)
+    windows = WindowDataset({0: arrays}, length=len(frames), across_breaks=True)
+    return windows.batch([0], squeeze=True)
+
+
 def load_episodes(root: str | os.PathLike) -> ForestDataset:
     """Open a forestdata dataset root (written by ``forestdata.dataset``)."""
     root = resolve_dataset(root)  # a folder, or a hub repo id through the hub cache

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from forestdata.models.config import MODALITY_NAMES
 from forestdata.models.distributions import yaw_quaternion
-from forestdata.models.protocol import Predictor, TrainOptions
+from forestdata.models.protocol import OnlineModel, Predictor, TrainOptions
 
 from forestdata.errors import InputError
 from forestdata.schema import DT
@@ -72,6 +72,19 @@ class ControlBaseline(Baseline):
         self, window: dict, condition: tuple[str, ...], starts: np.ndarray, horizon: int
     ) -> tuple[torch.Tensor, torch.Tensor]:
         return control_velocities(action_windows(window["action"].float(), starts, horizon))
+
+    def online(self, condition: tuple[str, ...]) -> OnlineModel:
+        return CommandsOnline()
+
+
+class CommandsOnline(OnlineModel):
+    """``control`` online: reads nothing, predicts the commands (a kinematic model)."""
+
+    def observe(self, window: dict) -> None:
+        return None
+
+    def rollout(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return control_velocities(torch.as_tensor(actions, dtype=torch.float32))
 
 
 class ConstantVelocityBaseline(Baseline):

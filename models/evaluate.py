@@ -9,6 +9,7 @@ and plotted by ``report``.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,7 @@ import numpy as np
 from forestdata.models.config import CONDITIONS
 from forestdata.models.data import episode_window
 from forestdata.models.metrics import HORIZONS, SPLITS, pose_errors, summarize, terrain_windows
-from forestdata.models.protocol import Predictor
+from forestdata.models.protocol import META_FILE, Predictor
 from forestdata.models.zoo import get_entry
 
 from forestdata.errors import InputError
@@ -45,6 +46,21 @@ def get_predictor(name: str, folder: Path | None = None, device: str = "auto") -
     if entry.learned and folder is None:
         raise InputError(f"{name} is a learned model: give its trained folder")
     return entry.model.load_folder(folder if entry.learned else None, device)
+
+
+def predictor_of(spec: str | Path, device: str = "auto") -> Predictor:
+    """A baseline by name (``control``), or the trained folder ``spec`` of any learned entry
+    (its ``meta.json`` names the entry)."""
+    folder = Path(spec)
+    if not folder.is_dir():
+        entry = get_entry(str(spec))  # an unknown name is an UnknownNameError
+        if entry.learned:
+            raise InputError(f"{spec} is a learned model: give its trained folder")
+        return entry.model.load_folder(None)
+    meta = folder / META_FILE
+    if not meta.is_file():
+        raise InputError(f"{folder}: not a trained model folder (no {META_FILE})")
+    return get_predictor(json.loads(meta.read_text())["model"], folder, device)
 
 
 def evaluate_predictor(

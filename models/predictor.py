@@ -46,7 +46,7 @@ from forestdata.models.folder import (
     pick_device,
     save_weights,
 )
-from forestdata.models.protocol import META_FILE, Predictor, TrainOptions
+from forestdata.models.protocol import META_FILE, OnlineModel, Predictor, TrainOptions
 from forestdata.models.rssm import MRSSM, Filtered
 from huggingface_hub import ModelHubMixin
 
@@ -222,6 +222,9 @@ class DynamicsModel(
             rots.append(out["angular_velocity"].cpu())
         return torch.cat(lins), torch.cat(rots)
 
+    def online(self, condition: tuple[str, ...]) -> OnlineModel:
+        return RSSMOnline(self, condition)
+
     # -- the zoo protocol (class side) --------------------------------------------------------
     @classmethod
     def train_folder(
@@ -323,6 +326,33 @@ class DynamicsModel(
             allow_patterns=[CONFIG_FILE, STATS_FILE, WEIGHTS_FILE, *PUBLISHED_FILES],
         )
         return cls.load(folder, device)
+
+
+class RSSMOnline(OnlineModel):
+    """An RSSM online: the filter runs on as frames come (its state and last action kept, so
+    observing frames in pieces gives the state of filtering them at once); a rollout is the
+    prior's mean from the newest state (``DynamicsModel.predict``)."""
+
+    def __init__(self, model: DynamicsModel, condition: tuple[str, ...]) -> None:
+        self.model, self.condition = model, condition
+        self.state: LatentState | None = None
+        self.previous_action: torch.Tensor | None = None  # normalised a_{t}, (1, 2)
+
+    @torch.no_grad()
+    def observe(self, window: dict) -> None:
+        inp = self.model.inputs(window, self.condition)
+        start = None if self.state is None else (self.state.belief, self.state.state)
+        f = self.model.model.filter(
+            inp, start=start, sample=False, previous_action=self.previous_action
+        )
+        self.state = LatentState(f.beliefs[:, -1], f.states[:, -1])
+        self.previous_action = inp.action[:, -1]
+
+    def rollout(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        if self.state is None:
+            raise InputError(f"{self.model.name}: no frame observed yet")
+        out = self.model.predict(self.state, actions)
+        return out["linear_velocity"], out["angular_velocity"]
 
 
 def load_model(folder: str | Path, device: str = "auto") -> DynamicsModel:

@@ -33,6 +33,8 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 import torch
 
+from forestdata.errors import InputError
+
 if TYPE_CHECKING:
     from forestdata.loader import ForestDataset
 
@@ -90,6 +92,11 @@ class Predictor(ABC):
         """Keys it reads beyond ``episode_window`` (the evaluator adds them to the window)."""
         return {}
 
+    # -- what a planner calls ----------------------------------------------------------------
+    def online(self, condition: tuple[str, ...]) -> OnlineModel:
+        """This model driven online under the ``condition``'s modalities (``OnlineModel``)."""
+        raise InputError(f"{self.name}: this zoo entry cannot be driven online for planning")
+
     # -- what the trainer and the fold scheduler call --------------------------------------
     @classmethod
     @abstractmethod
@@ -123,6 +130,38 @@ class Predictor(ABC):
         """Record an evaluation's table (``report.summary_markdown``) in the model folder;
         nothing for a class whose folder has no model card."""
         return None
+
+
+class OnlineModel(ABC):
+    """A predictor as a planner holds it: it ``observe``s the frames as they come and
+    predicts ``N`` candidate futures from the newest one.
+
+    ``observe(window)``: the frames since the last call, the loader's window layout
+    (``(T, ...)`` tensors, oldest first). ``rollout(actions)``: for candidate commands
+    ``a_t..a_{t+H-1}`` ``(N, H, 2)`` [m/s, rad/s] from the newest frame ``t``, the velocity
+    features of frames ``t+1..t+H`` (linear ``(N, H, 3)`` m/s in the base frame, relative
+    rotations ``(N, H, 4)``): ``predict_episode``'s layout, one start and ``N`` futures."""
+
+    @abstractmethod
+    def observe(self, window: dict) -> None: ...
+
+    @abstractmethod
+    def rollout(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]: ...
+
+
+class RecentFrames(OnlineModel):
+    """An ``OnlineModel`` whose prediction reads the last ``keep`` frames: it holds them."""
+
+    def __init__(self, keep: int) -> None:
+        self.keep = keep
+        self.window: dict[str, torch.Tensor] = {}
+
+    def observe(self, window: dict) -> None:
+        for k, v in window.items():
+            if isinstance(v, torch.Tensor) and v.dim() >= 1:
+                old = self.window.get(k)
+                joined = v if old is None else torch.cat([old, v])
+                self.window[k] = joined[-self.keep :]
 
 
 @dataclass(frozen=True)

@@ -45,6 +45,7 @@ from forestdata.models.config import CONDITIONS, MODALITY_NAMES
 from forestdata.models.data import episode_window
 from forestdata.models.distributions import yaw_quaternion
 from forestdata.models.fitted import FittedModel
+from forestdata.models.protocol import OnlineModel, RecentFrames
 
 from forestdata.errors import InputError
 from forestdata.schema import DT
@@ -218,12 +219,20 @@ def command_plus_residual(
     """The prediction of a residual model: velocities ``(S, H, 3)`` (m/s, base frame) and
     rotations ``(S, H, 4)`` of frames ``t+1..t+H`` from the commands ``a_t..a_{t+H-1}`` plus
     ``residual`` ``(S, H*3)`` in the layout of ``targets`` (forward, lateral, yaw rate)."""
-    res = np.asarray(residual, dtype=np.float64).reshape(-1, horizon, 3)
     act = window["action"].double().numpy()[np.asarray(starts)[:, None] + np.arange(horizon)]
-    lin = np.zeros((len(res), horizon, 3))
-    lin[..., 0] = act[..., 0] + res[..., 0]
+    return commands_plus_residual(act, residual)
+
+
+def commands_plus_residual(
+    actions: np.ndarray, residual: np.ndarray
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``command_plus_residual`` of the commands ``actions`` ``(S, H, 2)`` themselves."""
+    s, horizon = actions.shape[:2]
+    res = np.asarray(residual, dtype=np.float64).reshape(s, horizon, 3)
+    lin = np.zeros((s, horizon, 3))
+    lin[..., 0] = actions[..., 0] + res[..., 0]
     lin[..., 1] = res[..., 1]
-    yaw_rate = torch.as_tensor(act[..., 1] + res[..., 2], dtype=torch.float32)
+    yaw_rate = torch.as_tensor(actions[..., 1] + res[..., 2], dtype=torch.float32)
     return torch.as_tensor(lin, dtype=torch.float32), yaw_quaternion(yaw_rate * DT)
 
 
@@ -330,9 +339,26 @@ class RidgeModel(FittedModel):
         return command_plus_residual(window, starts, horizon, res)
 
     def residual(
-        self, window: dict, condition: tuple[str, ...], starts: np.ndarray, horizon: int
+        self,
+        window: dict,
+        condition: tuple[str, ...],
+        starts: np.ndarray,
+        horizon: int,
+        commands: np.ndarray | None = None,
     ) -> np.ndarray:
-        """The predicted residual ``(S, H*3)`` (the layout of ``targets``) at the starts."""
+        """The predicted residual ``(S, H*3)`` (the layout of ``targets``) at the starts;
+        ``commands`` ``(C, H, 2)``, when given, replace the window's ``a_t..a_{t+H-1}``
+        (one start and ``C`` candidates: ``(C, H*3)``)."""
+        f, sub = self.fit_for(condition, horizon)
+        x = design_matrix(window, starts, horizon, groups_for(sub))
+        if commands is not None:  # the ``commands`` group comes first (feature_names)
+            commands = np.asarray(commands, dtype=np.float64)
+            x = np.repeat(x, len(commands), 0) if len(x) == 1 else x
+            x[:, : 2 * horizon] = commands.reshape(len(x), -1)
+        return f["bias"] + ((x - f["mean"]) / f["std"]) @ f["weight"]
+
+    def fit_for(self, condition: tuple[str, ...], horizon: int) -> tuple[dict, frozenset]:
+        """The regression of ``set(condition) & self.modalities`` for ``horizon``."""
         if horizon not in self.horizons:
             raise InputError(f"ridge: not fitted for horizon {horizon} (fitted: {self.horizons})")
         sub = frozenset(set(condition) & set(self.modalities))
@@ -341,9 +367,27 @@ class RidgeModel(FittedModel):
             raise InputError(
                 f"ridge: no fit for modalities {sorted(sub)} (fitted: {list(self.fits)})"
             )
-        f = self.fits[key]
-        x = design_matrix(window, starts, horizon, groups_for(sub))
-        return f["bias"] + ((x - f["mean"]) / f["std"]) @ f["weight"]
+        return self.fits[key], sub
+
+    def online(self, condition: tuple[str, ...]) -> OnlineModel:
+        return RidgeOnline(self, condition)
+
+
+class RidgeOnline(RecentFrames):
+    """``ridge`` online: the last ``HISTORY`` + 1 frames, one design row per candidate."""
+
+    def __init__(self, model: RidgeModel, condition: tuple[str, ...]) -> None:
+        super().__init__(keep=HISTORY + 1)
+        self.model, self.condition = model, condition
+
+    def rollout(self, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        actions = np.asarray(actions, dtype=np.float64)
+        horizon = actions.shape[1]
+        t = len(self.window["action"]) - 1
+        future = torch.zeros(horizon, 2, dtype=self.window["action"].dtype)
+        window = {**self.window, "action": torch.cat([self.window["action"], future])}
+        residual = self.model.residual(window, self.condition, np.array([t]), horizon, actions)
+        return commands_plus_residual(actions, residual)
 
     def write_fits(self, fh: IO[bytes]) -> None:
         """``ridge.npz``: one array per ``<subset key>/<part>``."""

@@ -173,13 +173,16 @@ class MRSSM(nn.Module):
         embeddings: dict[str, torch.Tensor] | None = None,
         start: tuple[torch.Tensor, torch.Tensor] | None = None,
         sample: bool = True,
+        previous_action: torch.Tensor | None = None,
     ) -> Filtered:
         """Posterior filtering over a window: ``q(s_t | O_<=t, a_<t)`` for ``t = 0..T-1``.
 
         ``mask`` ``(B, T, M)`` bool says which experts are fused at each step (default: the
         inputs' availability). A masked-out expert never enters the posterior (its encoder
         output, computed in the batched pass, is discarded), so its values are never used.
-        ``start`` is ``(h_{-1}, s_{-1})`` (default zeros); ``a_{-1}`` is zero either way.
+        ``start`` is ``(h_{-1}, s_{-1})`` (default zeros) and ``previous_action`` the
+        normalised ``a_{-1}`` ``(B, 2)`` (default zero): with both, filtering a sequence in
+        pieces gives what filtering it at once gives.
         ``sample``: draw ``s_t`` from the posterior (training) or take its
         mean (evaluation).
         """
@@ -201,7 +204,7 @@ class MRSSM(nn.Module):
                 [embeddings[m] * mask[..., j : j + 1] for j, m in enumerate(self.modalities)], -1
             )
         h, s = self.initial(b, device) if start is None else start
-        a_prev = torch.zeros(b, 2, device=device)
+        a_prev = torch.zeros(b, 2, device=device) if previous_action is None else previous_action
         out: dict[str, list[torch.Tensor]] = {k: [] for k in Filtered.__dataclass_fields__}
         for k in range(t):
             h, p_mean, p_std = self.transition(h, s, a_prev)
