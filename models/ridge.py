@@ -372,6 +372,19 @@ class RidgeModel(FittedModel):
     def online(self, condition: tuple[str, ...]) -> OnlineModel:
         return RidgeOnline(self, condition)
 
+    def write_fits(self, fh: IO[bytes]) -> None:
+        """``ridge.npz``: one array per ``<subset key>/<part>``."""
+        np.savez(fh, **{f"{k}/{p}": v for k, fit in self.fits.items() for p, v in fit.items()})
+
+    @classmethod
+    def read_fits(cls, path: Path) -> dict[str, dict[str, np.ndarray]]:
+        fits: dict[str, dict[str, np.ndarray]] = {}
+        with np.load(path) as z:
+            for name in z.files:
+                key, part = name.rsplit("/", 1)
+                fits.setdefault(key, {})[part] = z[name]
+        return fits
+
 
 class RidgeOnline(RecentFrames):
     """``ridge`` online: the last ``HISTORY`` + 1 frames, one design row per candidate."""
@@ -388,16 +401,3 @@ class RidgeOnline(RecentFrames):
         window = {**self.window, "action": torch.cat([self.window["action"], future])}
         residual = self.model.residual(window, self.condition, np.array([t]), horizon, actions)
         return commands_plus_residual(actions, residual)
-
-    def write_fits(self, fh: IO[bytes]) -> None:
-        """``ridge.npz``: one array per ``<subset key>/<part>``."""
-        np.savez(fh, **{f"{k}/{p}": v for k, fit in self.fits.items() for p, v in fit.items()})
-
-    @classmethod
-    def read_fits(cls, path: Path) -> dict[str, dict[str, np.ndarray]]:
-        fits: dict[str, dict[str, np.ndarray]] = {}
-        with np.load(path) as z:
-            for name in z.files:
-                key, part = name.rsplit("/", 1)
-                fits.setdefault(key, {})[part] = z[name]
-        return fits
