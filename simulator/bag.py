@@ -180,7 +180,30 @@ class Messages:
 FORMATS = ("ros1", "ros2", "ros2-sqlite3")
 
 
-class BagWriter:
+class MessageEncoder:
+    """The messages of one bag format ``fmt`` (a name of ``FORMATS``) on ``topics`` (topic ->
+    msgtype): their factories (``msgs``, one header ``seq`` counter per topic) and their bytes
+    (``serialize``: ROS 1 or CDR, as the bag stores them)."""
+
+    def __init__(self, fmt: str, topics: dict[str, str]) -> None:
+        if fmt not in FORMATS:
+            raise ValueError(f"format must be one of {FORMATS}, not {fmt!r}")
+        self.fmt = "ros1" if fmt == "ros1" else "ros2"  # the messages' typestore
+        self.ts = make_typestore(self.fmt)
+        self.msgs = Messages(self.ts, self.fmt)
+        self.topics = topics  # topic -> msgtype
+
+    def _serialize(self, msg, msgtype: str) -> bytes:
+        if self.fmt == "ros1":
+            return self.ts.serialize_ros1(msg, msgtype)
+        return self.ts.serialize_cdr(msg, msgtype)
+
+    def serialize(self, topic: str, msg) -> bytes:
+        """The bytes of ``msg`` as written on ``topic`` (ROS 1 or CDR serialization)."""
+        return self._serialize(msg, self.topics[topic])
+
+
+class BagWriter(MessageEncoder):
     """Writes messages in time order to ``<out_dir>/<stem>.bag`` (``fmt`` ros1), split into
     ``<stem>_<k>.bag`` every ``split_seconds`` s of log time if set, or to the ROS 2 folder
     ``<out_dir>/<stem>/`` (``ros2``: MCAP, ``ros2-sqlite3``: sqlite3 ``.db3``). ``latched``
@@ -194,15 +217,10 @@ class BagWriter:
         topics: dict[str, str],
         split_seconds: float | None,
     ) -> None:
-        if fmt not in FORMATS:
-            raise ValueError(f"format must be one of {FORMATS}, not {fmt!r}")
+        super().__init__(fmt, topics)
         self.out_dir = Path(out_dir)
         self.stem = stem
-        self.fmt = "ros1" if fmt == "ros1" else "ros2"  # the messages' typestore
         self.storage = "sqlite3" if fmt == "ros2-sqlite3" else "mcap"  # of a ROS 2 bag
-        self.ts = make_typestore(self.fmt)
-        self.msgs = Messages(self.ts, self.fmt)
-        self.topics = topics  # topic -> msgtype
         self.split = split_seconds if fmt == "ros1" else None
         self.paths: list[Path] = []
         self._writer = None
@@ -214,15 +232,6 @@ class BagWriter:
     def _refuse_existing(path: Path) -> None:
         if path.exists():
             raise FileExistsError(f"{path}: exists; choose an empty output folder")
-
-    def _serialize(self, msg, msgtype: str) -> bytes:
-        if self.fmt == "ros1":
-            return self.ts.serialize_ros1(msg, msgtype)
-        return self.ts.serialize_cdr(msg, msgtype)
-
-    def serialize(self, topic: str, msg) -> bytes:
-        """The bytes of ``msg`` as written on ``topic`` (ROS 1 or CDR serialization)."""
-        return self._serialize(msg, self.topics[topic])
 
     def _open(self, t: float) -> None:
         if self._writer is not None:

@@ -28,6 +28,7 @@ check: ``simulator/README.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -384,14 +385,22 @@ def _push_out_of_trunks(
 
 
 class _Log:
-    """The stored trajectory, one row per step."""
+    """The stored trajectory, one row per step; grows as steps are recorded."""
 
     def __init__(self, n: int) -> None:
+        n = max(n, 1)
         self.a = {k: np.empty(n) for k in ("x", "y", "z", "roll", "pitch", "yaw", "wl", "wr")}
         self.terrain = np.empty(n, dtype=np.uint8)
         self.contact = np.zeros(n, dtype=bool)
 
+    def _grow(self) -> None:
+        self.a = {k: np.concatenate([v, np.empty(len(v))]) for k, v in self.a.items()}
+        self.terrain = np.concatenate([self.terrain, np.empty(len(self.terrain), np.uint8)])
+        self.contact = np.concatenate([self.contact, np.zeros(len(self.contact), bool)])
+
     def record(self, k: int, body: _Body, terrain: int, touching: bool) -> None:
+        if k >= len(self.terrain):
+            self._grow()
         a = self.a
         a["x"][k], a["y"][k], a["z"][k] = body.x, body.y, body.z
         a["roll"][k], a["pitch"][k], a["yaw"][k] = body.roll, body.pitch, body.yaw
@@ -399,25 +408,100 @@ class _Log:
         self.terrain[k] = terrain
         self.contact[k] = touching
 
-    def trajectory(self, dt: float, ctl: _Controller, p: RobotParams) -> Trajectory:
+    def trajectory(self, rows: slice, dt: float, ctl: _Controller, p: RobotParams) -> Trajectory:
+        """Rows ``rows`` (``start:stop`` of the recorded ones) with their trajectory times, and
+        every command polled so far."""
         a = self.a
         return Trajectory(
-            t=np.arange(len(self.terrain)) * dt,
-            x=a["x"],
-            y=a["y"],
-            z=a["z"],
-            roll=a["roll"],
-            pitch=a["pitch"],
-            yaw=a["yaw"],
-            wheel_left=a["wl"],
-            wheel_right=a["wr"],
-            terrain=self.terrain,
-            contact=self.contact,
+            t=np.arange(rows.start, rows.stop) * dt,
+            x=a["x"][rows],
+            y=a["y"][rows],
+            z=a["z"][rows],
+            roll=a["roll"][rows],
+            pitch=a["pitch"][rows],
+            yaw=a["yaw"][rows],
+            wheel_left=a["wl"][rows],
+            wheel_right=a["wr"][rows],
+            terrain=self.terrain[rows],
+            contact=self.contact[rows],
             cmd_t=np.asarray(ctl.t),
             cmd_v=np.asarray(ctl.v),
             cmd_w=np.asarray(ctl.w),
             params=p,
         )
+
+
+class Motion:
+    """The robot integrated one step (``1 / RATE`` s) at a time from planar pose
+    ``start = (x, y, yaw)`` (world m, rad): the physics of ``simulate_motion``, whose step ``k``
+    is trajectory time ``k / RATE`` s. ``commands(t, x, y, yaw)`` is polled at ``CMD_RATE``
+    Hz; the controller applies each command one control period later (``0.05 s`` latency).
+    ``capacity``: rows to reserve (the log grows past it)."""
+
+    def __init__(
+        self,
+        world: World,
+        start: tuple[float, float, float],
+        commands: CommandSource,
+        params: RobotParams | None = None,
+        capacity: int = 0,
+    ) -> None:
+        self.world = world
+        self.p = p = params or RobotParams()
+        self.dt = 1.0 / RATE
+        self.ground = _Ground(world)
+        self.ctl = _Controller(commands, int(round(RATE / CMD_RATE)), p.cmd_timeout)
+        self.wheels = _wheel_points(p)
+        self.forces = _WheelForces(p)
+        self.log = _Log(capacity)
+        x, y, yaw = start
+        self.body = _Body(x=x, y=y, yaw=yaw, z=self.ground.height(x, y) + p.wheel_radius)
+        self.near: np.ndarray = np.zeros(0, dtype=int)
+        self.k = 0  # steps integrated (= rows recorded)
+
+    def advance(self, n: int) -> None:
+        """Integrate ``n`` steps. Each step: the command, the body following the terrain plane
+        under the wheels, the wheel speeds, the wheel forces and gravity moving the body in
+        the plane, the trunks stopping it."""
+        p, dt, body, ground, world = self.p, self.dt, self.body, self.ground, self.world
+        for k in range(self.k, self.k + n):
+            v_c, w_c = self.ctl.step(k, k * dt, dt, body)
+            if k % 40 == 0:
+                self.near = world.trunks_near(body.x, body.y, 3.0)
+            cs = (math.cos(body.yaw), math.sin(body.yaw))  # the heading at the start of the step
+            hs, cells = _under_wheels(body, cs, self.wheels, ground)
+            zdd = _follow_terrain(body, hs, p, dt, first=k == 0)
+            _track_command(body, v_c, w_c, p, dt)
+            gbx, gby, gbz = _gravity(body)
+            n_w = max(p.mass * (gbz + zdd), 0.0) / 4.0  # normal load of each wheel (N)
+            _integrate_planar(body, self.forces(body, cells, n_w), (gbx, gby), cs, p, dt)
+            touching = _push_out_of_trunks(body, world, self.near, p, cs)
+            self.log.record(k, body, ground.cell(body.x, body.y)[0], touching)
+        self.k += n
+
+    def look_ahead(self, n: int) -> int:
+        """Integrate ``n`` steps, then return to the state before them; their rows stay
+        recorded past ``k`` (until overwritten) and are exact while ``n`` is under a control
+        period: the commands they use were all polled already. Returns the rows recorded."""
+        ctl = self.ctl
+        saved = (
+            dataclasses.replace(self.body),
+            (ctl.pending, ctl.active, ctl.age, len(ctl.t)),
+            self.near,
+            self.k,
+        )
+        self.advance(n)
+        end = self.k
+        body, (ctl.pending, ctl.active, ctl.age, n_cmd), self.near, self.k = saved
+        self.body = body
+        del ctl.t[n_cmd:], ctl.v[n_cmd:], ctl.w[n_cmd:]
+        return end
+
+    def trajectory(self, start: int = 0, stop: int | None = None) -> Trajectory:
+        """Recorded rows ``start`` to ``stop`` (default: the integrated ones) as a trajectory
+        (times ``row / RATE`` s) with every command polled so far."""
+        rows = slice(start, self.k if stop is None else stop)
+        return self.log.trajectory(rows, self.dt, self.ctl, self.p)
 
 
 def simulate_motion(
@@ -428,38 +512,12 @@ def simulate_motion(
     rng: np.random.Generator,
     params: RobotParams | None = None,
 ) -> Trajectory:
-    """Integrate the robot for ``duration`` s from planar pose ``start = (x, y, yaw)``.
-
-    ``commands(t, x, y, yaw)`` is polled at ``CMD_RATE`` Hz; the controller applies each
-    command one control period later (``0.05 s`` latency). Each step (``1 / RATE`` s): the
-    command, the body following the terrain plane under the wheels, the wheel speeds, the
-    wheel forces and gravity moving the body in the plane, the trunks stopping it.
-    """
-    p = params or RobotParams()
-    dt = 1.0 / RATE
+    """Integrate the robot for ``duration`` s from planar pose ``start = (x, y, yaw)``
+    (``Motion``: the steps, the command latency)."""
     n = int(round(duration * RATE)) + 1
-    ground = _Ground(world)
-    ctl = _Controller(commands, int(round(RATE / CMD_RATE)), p.cmd_timeout)
-    wheels = _wheel_points(p)
-    forces = _WheelForces(p)
-    log = _Log(n)
-    x, y, yaw = start
-    body = _Body(x=x, y=y, yaw=yaw, z=ground.height(x, y) + p.wheel_radius)
-    near: np.ndarray = np.zeros(0, dtype=int)
-    for k in range(n):
-        v_c, w_c = ctl.step(k, k * dt, dt, body)
-        if k % 40 == 0:
-            near = world.trunks_near(body.x, body.y, 3.0)
-        cs = (math.cos(body.yaw), math.sin(body.yaw))  # the heading at the start of the step
-        hs, cells = _under_wheels(body, cs, wheels, ground)
-        zdd = _follow_terrain(body, hs, p, dt, first=k == 0)
-        _track_command(body, v_c, w_c, p, dt)
-        gbx, gby, gbz = _gravity(body)
-        n_w = max(p.mass * (gbz + zdd), 0.0) / 4.0  # normal load of each wheel (N)
-        _integrate_planar(body, forces(body, cells, n_w), (gbx, gby), cs, p, dt)
-        touching = _push_out_of_trunks(body, world, near, p, cs)
-        log.record(k, body, ground.cell(body.x, body.y)[0], touching)
-    return log.trajectory(dt, ctl, p)
+    motion = Motion(world, start, commands, params, capacity=n)
+    motion.advance(n)
+    return motion.trajectory()
 
 
 def free_start(world: World, rng: np.random.Generator, clearance: float = 1.5) -> tuple:

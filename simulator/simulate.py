@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -116,9 +116,46 @@ def simulate_drive(
     return simulate_motion(world, duration, start, CommandSource(driver), rngs["robot"], params)
 
 
-def imu_samples(traj: Trajectory, world: World, times: np.ndarray, rng: np.random.Generator):
+@dataclass
+class ImuNoise:
+    """The IMU's random terms for ``n`` messages (drawn before the values, ``imu_noise``):
+    biases ``acc_bias`` (m/s^2) and ``gyro_bias`` (rad/s) with their random walks, white noise
+    ``acc_white``, ``gyro_white``, unit normals ``acc_vib``, ``gyro_vib`` scaled by the vibration,
+    AHRS errors ``roll``, ``pitch`` (rad) and the yaw drift ``yaw_walk`` (rad); (n, 3) or (n,)."""
+
+    acc_bias: np.ndarray
+    gyro_bias: np.ndarray
+    acc_white: np.ndarray
+    acc_vib: np.ndarray
+    gyro_white: np.ndarray
+    gyro_vib: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+    yaw_walk: np.ndarray
+
+    def rows(self, rows: slice) -> ImuNoise:
+        """The terms of messages ``rows``."""
+        return ImuNoise(*(getattr(self, f.name)[rows] for f in fields(self)))
+
+
+def imu_noise(rng: np.random.Generator, n: int) -> ImuNoise:
+    """The random terms of ``n`` IMU messages from ``rng`` (always drawn in this order)."""
+    dt = 1.0 / IMU_RATE
+    acc_bias = 0.05 * rng.standard_normal(3) + np.cumsum(rng.normal(0, 2e-4, (n, 3)), axis=0)
+    gyro_bias = 0.002 * rng.standard_normal(3) + np.cumsum(rng.normal(0, 2e-5, (n, 3)), axis=0)
+    acc_white, acc_vib = rng.normal(0, 0.03, (n, 3)), rng.standard_normal((n, 3))
+    gyro_white, gyro_vib = rng.normal(0, 0.004, (n, 3)), rng.standard_normal((n, 3))
+    roll, pitch = rng.normal(0, 0.003, n), rng.normal(0, 0.003, n)
+    yaw_walk = np.cumsum(rng.normal(0, 1e-4 * math.sqrt(dt), n))
+    return ImuNoise(acc_bias, gyro_bias, acc_white, acc_vib, gyro_white, gyro_vib, roll, pitch,
+                    yaw_walk)  # fmt: skip
+
+
+def imu_values(traj: Trajectory, world: World, times: np.ndarray, noise: ImuNoise):
     """IMU orientation (w,x,y,z), gyro (rad/s) and specific force (m/s^2) in imu_link at
-    ``times`` (s), with white noise, slowly wandering biases and vibration on rough ground."""
+    ``times`` (s) with the random terms ``noise`` (one row per time) and vibration on rough
+    ground. ``traj`` must cover ``times`` with 3 samples to spare on each side (central
+    differences of central differences)."""
     rot = traj.rotations()
     pos = traj.position() + rot @ np.asarray(IMU.translation)
     vel = np.gradient(pos, traj.t, axis=0)
@@ -132,56 +169,97 @@ def imu_samples(traj: Trajectory, world: World, times: np.ndarray, rng: np.rando
     speed = np.hypot(np.gradient(traj.x, traj.t), np.gradient(traj.y, traj.t))[idx]
     rough = world.bump.ravel()[world.cell_index(traj.x[idx], traj.y[idx])]
     vib = (0.15 + 2.0 * np.clip(rough / 0.1, 0, 1)) * speed
-    n = len(times)
-    dt = 1.0 / IMU_RATE
-    acc_bias = 0.05 * rng.standard_normal(3) + np.cumsum(rng.normal(0, 2e-4, (n, 3)), axis=0)
-    gyro_bias = 0.002 * rng.standard_normal(3) + np.cumsum(rng.normal(0, 2e-5, (n, 3)), axis=0)
-    f = f + acc_bias + rng.normal(0, 0.03, (n, 3)) + vib[:, None] * rng.standard_normal((n, 3))
-    w = (
-        w
-        + gyro_bias
-        + rng.normal(0, 0.004, (n, 3))
-        + 0.05 * vib[:, None] * rng.standard_normal((n, 3))
-    )
+    f = f + noise.acc_bias + noise.acc_white + vib[:, None] * noise.acc_vib
+    w = w + noise.gyro_bias + noise.gyro_white + 0.05 * vib[:, None] * noise.gyro_vib
     # Orientation from an AHRS: roll/pitch accurate, yaw drifts slowly.
-    roll = np.interp(times, traj.t, traj.roll) + rng.normal(0, 0.003, n)
-    pitch = np.interp(times, traj.t, traj.pitch) + rng.normal(0, 0.003, n)
-    yaw = np.interp(times, traj.t, traj.yaw) + np.cumsum(rng.normal(0, 1e-4 * math.sqrt(dt), n))
+    roll = np.interp(times, traj.t, traj.roll) + noise.roll
+    pitch = np.interp(times, traj.t, traj.pitch) + noise.pitch
+    yaw = np.interp(times, traj.t, traj.yaw) + noise.yaw_walk
     q = matrix_to_quat(euler_to_matrix(roll, pitch, yaw) @ IMU.rotation)
     return q, w, f
 
 
-def wheel_odometry(traj: Trajectory, times: np.ndarray, rng: np.random.Generator):
-    """Husky-style wheel odometry (planar dead reckoning from the wheel speeds; wrong under slip)
-    at ``times``: positions (n, 3), quaternions (n, 4), forward speed (n,), yaw rate (n,)."""
-    b_eff = traj.params.b_eff
-    scale = 1.0 + 0.01 * rng.standard_normal()  # wheel radius error
+def imu_samples(traj: Trajectory, world: World, times: np.ndarray, rng: np.random.Generator):
+    """``imu_values`` at ``times`` with random terms drawn from ``rng``."""
+    return imu_values(traj, world, times, imu_noise(rng, len(times)))
+
+
+@dataclass
+class OdomNoise:
+    """Wheel odometry's random terms: the wheel radius ``scale`` error and, per message, white
+    noise on the forward speed ``v`` (m/s) and yaw rate ``w`` (rad/s)."""
+
+    scale: float
+    v: np.ndarray
+    w: np.ndarray
+
+    def rows(self, rows: slice) -> OdomNoise:
+        return OdomNoise(self.scale, self.v[rows], self.w[rows])
+
+
+def odom_noise(rng: np.random.Generator, n: int) -> OdomNoise:
+    """The random terms of ``n`` wheel odometry messages from ``rng``."""
+    scale = 1.0 + 0.01 * rng.standard_normal()
+    return OdomNoise(scale, rng.normal(0, 0.005, n), rng.normal(0, 0.005, n))
+
+
+def _wheel_twist(traj: Trajectory, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """Forward speed (m/s) and yaw rate (rad/s) the wheel speeds say, with the radius error."""
     v = 0.5 * (traj.wheel_left + traj.wheel_right) * scale
-    w = (traj.wheel_right - traj.wheel_left) / b_eff * scale
-    dt = np.diff(traj.t, prepend=traj.t[0])
-    yaw = np.cumsum(w * dt)
-    x = np.cumsum(v * np.cos(yaw) * dt)
-    y = np.cumsum(v * np.sin(yaw) * dt)
-    xs, ys, yaws = (np.interp(times, traj.t, a) for a in (x, y, yaw))
-    vs = np.interp(times, traj.t, v) + rng.normal(0, 0.005, len(times))
-    ws = np.interp(times, traj.t, w) + rng.normal(0, 0.005, len(times))
+    w = (traj.wheel_right - traj.wheel_left) / traj.params.b_eff * scale
+    return v, w
+
+
+def dead_reckoning(traj: Trajectory, scale: float, before: np.ndarray | None = None) -> np.ndarray:
+    """Husky's odometry pose ``(x, y, yaw)`` (odom frame, m, rad) at each sample of ``traj``:
+    planar dead reckoning from the wheel speeds (wrong under slip); ``before``: ``(t, x, y,
+    yaw)`` at the sample before ``traj``'s first (None: ``traj`` starts the trajectory)."""
+    v, w = _wheel_twist(traj, scale)
+    if before is None:
+        dt = np.diff(traj.t, prepend=traj.t[0])
+        yaw = np.cumsum(w * dt)
+        x = np.cumsum(v * np.cos(yaw) * dt)
+        y = np.cumsum(v * np.sin(yaw) * dt)
+        return np.stack([x, y, yaw], axis=1)
+    dt = np.diff(traj.t, prepend=before[0])
+    yaw = np.cumsum(np.concatenate([before[3:], w * dt]))[1:]  # sequential sums, as above
+    x = np.cumsum(np.concatenate([before[1:2], v * np.cos(yaw) * dt]))[1:]
+    y = np.cumsum(np.concatenate([before[2:3], v * np.sin(yaw) * dt]))[1:]
+    return np.stack([x, y, yaw], axis=1)
+
+
+def odometry_values(traj: Trajectory, track: np.ndarray, times: np.ndarray, noise: OdomNoise):
+    """Husky-style wheel odometry at ``times`` from the dead-reckoned ``track`` (one row per
+    sample of ``traj``, ``dead_reckoning``): positions (n, 3), quaternions (n, 4), forward
+    speed (n,), yaw rate (n,)."""
+    v, w = _wheel_twist(traj, noise.scale)
+    xs, ys, yaws = (np.interp(times, traj.t, track[:, k]) for k in range(3))
+    vs = np.interp(times, traj.t, v) + noise.v
+    ws = np.interp(times, traj.t, w) + noise.w
     return np.stack([xs, ys, 0 * xs], axis=1), quat_from_yaw(yaws), vs, ws
+
+
+def wheel_odometry(traj: Trajectory, times: np.ndarray, rng: np.random.Generator):
+    """``odometry_values`` at ``times`` of the whole trajectory, random terms from ``rng``."""
+    noise = odom_noise(rng, len(times))
+    return odometry_values(traj, dead_reckoning(traj, noise.scale), times, noise)
 
 
 def _times(duration: float, rate: float, offset: float = 0.0) -> np.ndarray:
     return offset + np.arange(0.0, duration - offset + 1e-9, 1.0 / rate)
 
 
-def stream_times(duration: float, traj: Trajectory, s: SimSettings) -> dict[str, np.ndarray]:
-    """The message times (trajectory s) of each stream of ``STREAMS``: a lidar scan's is the
-    time of its start (it is logged at its end), every other message's is its log time."""
+def stream_times(duration: float, cmd_t: np.ndarray, s: SimSettings) -> dict[str, np.ndarray]:
+    """The message times (trajectory s) of each stream of ``STREAMS`` (``cmd_t``: the commands'
+    polls): a lidar scan's is the time of its start (it is logged at its end), every other
+    message's is its log time."""
     n_scans = int((duration - 1e-6) // lid.SCAN_PERIOD) if s.write_lidar else 0
     return {
         "tf": np.zeros(1),
         "lidar": np.arange(n_scans) * lid.SCAN_PERIOD,
         "camera": _times(duration, cam.CAMERA_RATE, 0.02) if s.write_camera else np.zeros(0),
         "imu": _times(duration, IMU_RATE, 0.003),
-        "cmd": traj.cmd_t,
+        "cmd": cmd_t,
         "odom": _times(duration, ODOM_RATE, 0.007),
         "truth": _times(duration, TRUTH_RATE),
         "terrain": _times(duration, TERRAIN_RATE),
@@ -218,8 +296,8 @@ class Signals:
     ``imu_q`` (n, 4) w,x,y,z, ``imu_w`` (n, 3) rad/s, ``imu_f`` (n, 3) m/s^2 in imu_link;
     wheel odometry ``od_p`` (n, 3) m, ``od_q`` (n, 4), ``od_v`` m/s, ``od_w`` rad/s in odom;
     ground truth ``gt_p`` (n, 3) m and ``gt_q`` (n, 4) in world, ``gt_v`` (n, 3) m/s and
-    ``gt_w`` (n, 3) rad/s in base_link; ``terrain_idx``: the trajectory sample of each
-    terrain message."""
+    ``gt_w`` (n, 3) rad/s in base_link; ``terrain``: the terrain class of each terrain message.
+    ``first``: the stream index of each stream's row 0 (absent: 0)."""
 
     imu_q: np.ndarray
     imu_w: np.ndarray
@@ -232,19 +310,44 @@ class Signals:
     gt_q: np.ndarray
     gt_v: np.ndarray
     gt_w: np.ndarray
-    terrain_idx: np.ndarray
+    terrain: np.ndarray
+    first: dict[str, int] = field(default_factory=dict)
+
+    def row(self, stream: str, i: int) -> int:
+        """The row of message ``i`` of ``stream``."""
+        return i - self.first.get(stream, 0)
+
+
+@dataclass
+class Noise:
+    """The random terms of a trajectory's IMU and wheel odometry messages."""
+
+    imu: ImuNoise
+    odom: OdomNoise
+
+
+def draw_noise(times: dict[str, np.ndarray], rngs: dict[str, np.random.Generator]) -> Noise:
+    """The random terms of the IMU and odometry messages at ``times`` (from ``rngs["imu"]``,
+    ``rngs["odom"]``)."""
+    return Noise(
+        imu_noise(rngs["imu"], len(times["imu"])), odom_noise(rngs["odom"], len(times["odom"]))
+    )
 
 
 def sample_signals(
     traj: Trajectory,
     world: World,
     times: dict[str, np.ndarray],
-    rngs: dict[str, np.random.Generator],
+    noise: Noise,
+    track: np.ndarray | None = None,
 ) -> Signals:
-    """The IMU, wheel odometry and ground truth at their message ``times`` (noise from
-    ``rngs["imu"]``, ``rngs["odom"]``)."""
-    imu_q, imu_w, imu_f = imu_samples(traj, world, times["imu"], rngs["imu"])
-    od_p, od_q, od_v, od_w = wheel_odometry(traj, times["odom"], rngs["odom"])
+    """The IMU, wheel odometry and ground truth at their message ``times`` (one row of
+    ``noise`` per time); ``track``: the odometry's dead reckoning at ``traj``'s samples
+    (None: ``traj`` is the whole trajectory)."""
+    imu_q, imu_w, imu_f = imu_values(traj, world, times["imu"], noise.imu)
+    if track is None:
+        track = dead_reckoning(traj, noise.odom.scale)
+    od_p, od_q, od_v, od_w = odometry_values(traj, track, times["odom"], noise.odom)
     gt_t = times["truth"]
     gt_p, gt_r = traj.interp(gt_t)
     v_world = traj.velocity_world()
@@ -263,7 +366,7 @@ def sample_signals(
         gt_q=matrix_to_quat(gt_r),
         gt_v=np.einsum("nji,nj->ni", gt_r, v_gt),  # world -> base_link
         gt_w=np.stack([np.interp(gt_t, traj.t, w_body[:, k]) for k in range(3)], axis=1),
-        terrain_idx=np.interp(ter_t, traj.t, np.arange(len(traj.t))).round().astype(int),
+        terrain=traj.terrain[np.interp(ter_t, traj.t, np.arange(len(traj.t))).round().astype(int)],
     )
 
 
@@ -343,10 +446,11 @@ class MessageWriter:
         if self._dropped("imu", t):
             return None
         header = self._stamp("imu", i, t, self.t0 + t)
-        rate, force = self.sig.imu_w[i], self.sig.imu_f[i]
+        r = self.sig.row("imu", i)
+        rate, force = self.sig.imu_w[r], self.sig.imu_f[r]
         for f in self.faults:
             rate, force = f.imu(rate, force, t)
-        msg = self.m.imu(header, self.sig.imu_q[i], rate, force, "/imu/data")
+        msg = self.m.imu(header, self.sig.imu_q[r], rate, force, "/imu/data")
         return self._emit("imu", i, "/imu/data", t, msg)
 
     def cmd(self, t: float, i: int) -> int | None:
@@ -359,24 +463,35 @@ class MessageWriter:
     def odom(self, t: float, i: int) -> int | None:
         if self._dropped("odom", t):
             return None
-        topic, sig = "/husky_velocity_controller/odom", self.sig
+        topic, sig, r = "/husky_velocity_controller/odom", self.sig, self.sig.row("odom", i)
         header = self._stamp("odom", i, t, self.t0 + t)
-        twist = ((sig.od_v[i], 0, 0), (0, 0, sig.od_w[i]))
+        twist = ((sig.od_v[r], 0, 0), (0, 0, sig.od_w[r]))
         msg = self.m.odometry(
-            header, "odom", "base_link", sig.od_p[i], sig.od_q[i], *twist, topic, 1e-3
+            header, "odom", "base_link", sig.od_p[r], sig.od_q[r], *twist, topic, 1e-3
         )
         return self._emit("odom", i, topic, t, msg)
 
     def truth(self, t: float, i: int) -> int:
-        topic, sig, stamp = "/ground_truth/odom", self.sig, self.t0 + t
+        topic, sig, stamp, r = "/ground_truth/odom", self.sig, self.t0 + t, self.sig.row("truth", i)
         msg = self.m.odometry(
-            stamp, "world", "base_link", sig.gt_p[i], sig.gt_q[i], sig.gt_v[i], sig.gt_w[i], topic
+            stamp, "world", "base_link", sig.gt_p[r], sig.gt_q[r], sig.gt_v[r], sig.gt_w[r], topic
         )
         return self._emit("truth", i, topic, t, msg)
 
     def terrain(self, t: float, i: int) -> int:
-        name = T.TERRAIN_NAMES[int(self.traj.terrain[self.sig.terrain_idx[i]])]
+        name = T.TERRAIN_NAMES[int(self.sig.terrain[self.sig.row("terrain", i)])]
         return self._emit("terrain", i, "/ground_truth/terrain", t, self.m.string(name))
+
+
+def start_time(seed: int, index: int) -> float:
+    """The unix time (s) of trajectory time 0 of trajectory ``index`` of a run with ``seed``."""
+    return START_TIME + 3600.0 * index + 1e5 * (seed % 1000)
+
+
+def bag_topics(s: SimSettings) -> dict[str, str]:
+    """The topics (topic -> msgtype) of a trajectory's bag with settings ``s``."""
+    lidar_topic, lidar_type = LIDAR_TOPICS[s.lidar_mode]
+    return {lidar_topic: lidar_type, **TOPICS_COMMON} if s.write_lidar else dict(TOPICS_COMMON)
 
 
 def _progress_bar(duration: float, desc: str, show: bool):
@@ -410,13 +525,11 @@ def simulate_trajectory(
     rngs = trajectory_rngs(seed, site.name, index)
     traj = simulate_drive(world, duration, seed, index)
     stem = f"{site.name}_{index:02d}"
-    t0 = START_TIME + 3600.0 * index + 1e5 * (seed % 1000)
-    lidar_topic, lidar_type = LIDAR_TOPICS[s.lidar_mode]
-    topics = {lidar_topic: lidar_type, **TOPICS_COMMON} if s.write_lidar else dict(TOPICS_COMMON)
-    writer = BagWriter(Path(out_dir), stem, s.fmt, topics, s.split_seconds)
-    times = stream_times(duration, traj, s)
+    t0 = start_time(seed, index)
+    writer = BagWriter(Path(out_dir), stem, s.fmt, bag_topics(s), s.split_seconds)
+    times = stream_times(duration, traj.cmd_t, s)
     faults = plan_faults(s.faults, times)
-    signals = sample_signals(traj, world, times, rngs)
+    signals = sample_signals(traj, world, times, draw_noise(times, rngs))
     out = MessageWriter(writer, world, traj, signals, rngs, s, faults, t0)
     counts: dict[str, int] = {}
     total = 0
