@@ -2,7 +2,9 @@
 
 Public API: :func:`simulate_site` (bags of a site), :func:`simulate_trajectory` (one bag),
 :func:`simulate_drive` (true motion only), :func:`load_site`, :func:`site_names`,
-:func:`build_world`, ``TERRAIN_NAMES``; faults: ``Fault``, ``Window``, :func:`fault_list`
+:func:`build_world`, ``TERRAIN_NAMES``; ``SteppedSimulation`` (the robot stepped one control
+period at a time under an external command, with ``Step`` and ``RawMessage``); faults:
+``Fault``, ``Window``, :func:`fault_list`
 (the fault classes: ``forestdata.simulator.faults``). Imports are lazy so ``import forestdata``
 stays light.
 """
@@ -12,7 +14,10 @@ from __future__ import annotations
 __all__ = [
     "TERRAIN_NAMES",
     "Fault",
+    "RawMessage",
     "SimSettings",
+    "Step",
+    "SteppedSimulation",
     "Window",
     "build_world",
     "fault_list",
@@ -34,6 +39,10 @@ def __getattr__(name: str):
         from forestdata.simulator import simulate
 
         return getattr(simulate, name)
+    if name in ("SteppedSimulation", "Step", "RawMessage"):
+        from forestdata.simulator import stepper
+
+        return getattr(stepper, name)
     if name in ("Fault", "Window", "fault_list"):
         from forestdata.simulator import faults
 

@@ -33,7 +33,7 @@ from forestdata.simulator.bag import BagWriter, MessageEncoder
 from forestdata.simulator.driver import CMD_RATE
 from forestdata.simulator.robot import RATE, CommandSource, Motion, euler_to_matrix, free_start
 from forestdata.simulator.terrain import TERRAIN_NAMES
-from forestdata.simulator.world import World, build_world, load_site
+from forestdata.simulator.world import SiteConfig, World, build_world, load_site
 
 from forestdata.errors import InputError
 from forestdata.geometry import matrix_to_quat
@@ -117,10 +117,12 @@ def _check_start(world: World, start: tuple[float, float, float], radius: float)
 
 class SteppedSimulation:
     """The simulated robot at a site, advanced one control period at a time under an external
-    command. ``site``: a preset name or a site YAML path; ``seed`` and ``index``: the random
-    streams of trajectory ``index`` of ``forestdata simulate --seed`` (its start pose when
-    ``start`` is None, its sensor noise and bag stamps); ``start``: x, y (m, map frame), yaw
-    (rad); ``settings``: formats, sensors and faults as for ``simulate`` (default:
+    command.
+
+    ``site``: a preset name, a site YAML path or a ``SiteConfig``; ``seed``, ``index``: the
+    random streams of trajectory ``index`` of ``forestdata simulate --seed`` (its start pose
+    when ``start`` is None, its sensor noise, its bag stamps); ``start``: x, y (m, map frame),
+    yaw (rad); ``settings``: formats, sensors and faults as for ``simulate`` (default:
     ``SimSettings(fmt=fmt)``); ``duration``: the most seconds that can be stepped (the noise
     and the fault plans are drawn for it)."""
 
@@ -128,7 +130,7 @@ class SteppedSimulation:
 
     def __init__(
         self,
-        site: str,
+        site: str | SiteConfig,
         seed: int = 0,
         start: tuple[float, float, float] | None = None,
         settings: sim.SimSettings | None = None,
@@ -142,7 +144,7 @@ class SteppedSimulation:
         s = settings or sim.SimSettings(fmt=fmt)
         if not (math.isfinite(duration) and duration >= PERIOD):
             raise InputError(f"duration must be at least one period ({PERIOD} s), not {duration}")
-        cfg = load_site(site)
+        cfg = site if isinstance(site, SiteConfig) else load_site(site)
         self._world = world = build_world(cfg)
         self._rngs = rngs = sim.trajectory_rngs(seed, cfg.name, index)
         motion_start = free_start(world, rngs["start"]) if start is None else tuple(start)
@@ -236,7 +238,7 @@ class SteppedSimulation:
     def _raw(self, kept: tuple[str, float, bool, bytes]) -> RawMessage:
         topic, t, _, data = kept
         stamp_ns = int(round((self._out.t0 + t) * 1e9))  # as BagWriter.write stores it
-        return RawMessage(topic, stamp_ns, self._kept.topics[topic], data)
+        return RawMessage(topic, stamp_ns, self._kept.topics[topic], bytes(data))
 
     def _truth(self, traj, r0: int, r_start: int, messages: list[RawMessage]) -> Step:
         """The step's truth at the end of the period (row ``r_start + ROWS`` of ``traj``, whose
