@@ -48,6 +48,10 @@ VELODYNE_TYPES = {
 }
 
 
+#: Types rosbags' ROS 1 Noetic typestore lacks (tf2_msgs is not in it)
+ROS1_EXTRA_TYPES = {"tf2_msgs/msg/TFMessage": "geometry_msgs/TransformStamped[] transforms\n"}
+
+
 class BagError(UserError, RuntimeError):
     """A bag cannot be read, or does not hold what the profile needs; the message says why."""
 
@@ -60,12 +64,15 @@ class MissingTopicError(BagError):
         self.roles, self.notes = roles or {}, notes or {}
 
 
-def typestore():
-    """rosbags' latest ROS 2 typestore plus the velodyne_msgs and ouster_ros packet types."""
+def typestore(ros1: bool = False):
+    """rosbags' latest ROS 2 typestore (``ros1``: ROS 1 Noetic's, whose ``std_msgs/Header``
+    has ``seq``, as ROS 1 serialized data does) plus the velodyne_msgs and ouster_ros packet
+    types."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    ts = get_typestore(Stores.LATEST)
-    for name, text in VELODYNE_TYPES.items():
+    ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.LATEST)
+    extra = VELODYNE_TYPES | (ROS1_EXTRA_TYPES if ros1 else {})
+    for name, text in extra.items():
         ts.register(get_types_from_msg(text, name))
     return ts
 
@@ -549,13 +556,20 @@ def static_transforms(
 ) -> dict[tuple[str, str], np.ndarray]:
     """``(parent, child) -> 4x4`` pose of child in parent, from a tf_static topic
     (undecodable messages counted in ``corrupt['tf_static']``)."""
-    from forestdata.geometry import transform_from_quat
-
     out: dict[tuple[str, str], np.ndarray] = {}
     for _, _, msg in bag.messages({"tf_static": topic}, corrupt):
-        for tr in msg.transforms:
-            r, p = tr.transform.rotation, tr.transform.translation
-            out[(tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))] = (
-                transform_from_quat(np.array([r.w, r.x, r.y, r.z]), np.array([p.x, p.y, p.z]))
-            )
+        out.update(transforms_of(msg))
+    return out
+
+
+def transforms_of(msg) -> dict[tuple[str, str], np.ndarray]:
+    """``(parent, child) -> 4x4`` pose of child in parent of one TFMessage."""
+    from forestdata.geometry import transform_from_quat
+
+    out = {}
+    for tr in msg.transforms:
+        r, p = tr.transform.rotation, tr.transform.translation
+        out[(tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))] = (
+            transform_from_quat(np.array([r.w, r.x, r.y, r.z]), np.array([p.x, p.y, p.z]))
+        )
     return out

@@ -44,8 +44,6 @@ def camera_pass(
     ok = np.zeros(n, dtype=bool)
     counts = {"images": 0, "corrupt": 0}
     if topic is not None:
-        import cv2
-
         undecodable = Counter()  # messages of this pass that fail to deserialise
         messages = bag.messages({"camera": topic}, undecodable)
         stamped = ((log_time, stamp_of(msg, log_time), msg) for _, log_time, msg in messages)
@@ -60,12 +58,11 @@ def camera_pass(
             k = grid_index(stamp, grid0)
             if k < 0 or k >= n:
                 continue
-            img = _decode_image(msg, cv2)
-            if img is None:
+            image = image_frame(msg, size)
+            if image is None:
                 counts["corrupt"] += 1
                 continue
-            resized = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
-            images[k] = resized.transpose(2, 0, 1)
+            images[k] = image
             ok[k] = True
             counts["images"] += 1
         counts["corrupt"] += undecodable["camera"] + len(bad_stamps)
@@ -74,6 +71,17 @@ def camera_pass(
     images.flush()
     del images
     return ok, counts
+
+
+def image_frame(msg, size: int) -> np.ndarray | None:
+    """A camera message (CompressedImage or Image) as a grid frame's image: ``(3, size,
+    size)`` uint8 RGB, resized by area interpolation; ``None`` if undecodable."""
+    import cv2
+
+    img = _decode_image(msg, cv2)
+    if img is None:
+        return None
+    return cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA).transpose(2, 0, 1)
 
 
 def _log_time(item: tuple) -> float:

@@ -14,13 +14,21 @@ def make_decoder(bag, topic: str, lidar_settings: LidarConfig):
     """The decoder for the lidar topic ``topic`` of ``bag`` (a ``bag.BagSet``), by its
     message type; Ouster packets read the sensor metadata (``ouster.read_metadata``)."""
     msgtype = bag.reader.topics[topic].msgtype
+    if msgtype == PACKET_TYPE:
+        lo, hi = lidar_settings.min_range, lidar_settings.max_range
+        source = f"{', '.join(str(p) for p in bag.paths)}: {topic}"
+        metadata = read_metadata(bag, topic, lidar_settings.metadata)
+        return OusterPacketDecoder(metadata, source, lo, hi)
+    return message_decoder(msgtype, lidar_settings)
+
+
+def message_decoder(msgtype: str, lidar_settings: LidarConfig):
+    """The decoder of a lidar message type whose every message is one scan (Velodyne scans,
+    PointCloud2); ``LidarError`` for any other type (Ouster packets need the bag's metadata
+    and are grouped over messages: ``make_decoder``)."""
     lo, hi = lidar_settings.min_range, lidar_settings.max_range
     if msgtype == "velodyne_msgs/msg/VelodyneScan":
         return PacketDecoder(lidar_settings.model, lo, hi)
     if msgtype == "sensor_msgs/msg/PointCloud2":
         return PointCloud2Decoder(lo, hi)
-    if msgtype == PACKET_TYPE:
-        source = f"{', '.join(str(p) for p in bag.paths)}: {topic}"
-        metadata = read_metadata(bag, topic, lidar_settings.metadata)
-        return OusterPacketDecoder(metadata, source, lo, hi)
     raise LidarError(f"no lidar decoder for message type {msgtype}")

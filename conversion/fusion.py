@@ -19,6 +19,7 @@ gravity-aligned, z up; base-frame IMU data):
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,19 +63,34 @@ def fuse_attitude(stamps, poses, imu_t, gyro, tau: float = 1.0):
     rv_lidar = so3_log(rel[:, :3, :3])
     rv_gyro = interval_gyro(stamps, imu_t, gyro)
     covered = (stamps[1:] <= imu_t[-1]) & (stamps[:-1] >= imu_t[0])
-    bias = (
-        np.median((rv_gyro - rv_lidar)[covered] / dt[covered, None], axis=0)
-        if covered.sum() >= 5
-        else np.zeros(3)
-    )
+    bias = gyro_bias(rv_gyro, rv_lidar, dt, covered)
     R = np.empty((len(stamps), 3, 3))
     R[0] = poses[0, :3, :3]
     for k in range(1, len(stamps)):
         step = rv_gyro[k - 1] - bias * dt[k - 1] if covered[k - 1] else rv_lidar[k - 1]
-        Rk = R[k - 1] @ so3_exp(step)
-        err = so3_log(Rk.T @ poses[k, :3, :3])
-        R[k] = Rk @ so3_exp(min(1.0, dt[k - 1] / tau) * err)
+        R[k] = attitude_step(R[k - 1], step, poses[k, :3, :3], dt[k - 1], tau)
     return R, bias
+
+
+def attitude_step(
+    R_prev: np.ndarray, step: np.ndarray, R_lidar: np.ndarray, dt: float, tau: float
+) -> np.ndarray:
+    """One scan of the complementary filter of ``fuse_attitude``: the previous fused attitude
+    ``R_prev`` (3x3, map frame) turned by ``step`` (rad, base frame: the bias-corrected
+    integrated gyro, else the lidar's rotation), pulled toward the lidar attitude ``R_lidar``
+    by ``min(1, dt / tau)`` of the difference (``dt`` s since the previous scan)."""
+    Rk = R_prev @ so3_exp(step)
+    err = so3_log(Rk.T @ R_lidar)
+    return Rk @ so3_exp(min(1.0, dt / tau) * err)
+
+
+def gyro_bias(rv_gyro: np.ndarray, rv_lidar: np.ndarray, dt: np.ndarray, covered) -> np.ndarray:
+    """The gyro bias (rad/s, base frame) of ``fuse_attitude``: the median over the scan
+    intervals the IMU covers of (integrated gyro - lidar rotation) / interval (``(K-1, 3)``
+    rad, ``(K-1,)`` s); zero with fewer than 5 such intervals."""
+    if covered.sum() < 5:
+        return np.zeros(3)
+    return np.median((rv_gyro - rv_lidar)[covered] / dt[covered, None], axis=0)
 
 
 def smooth_positions_imu(
@@ -105,14 +121,14 @@ def smooth_positions_imu(
     ``None``: no such update (the output is what it was without the argument).
     """
     dp, dv = _imu_increments(stamps, imu_t, acc_base, R_scans)
-    noise = _Noise(sigma_lidar, sigma_acc, sigma_bias, gate, sigma_still)
+    noise = Noise(sigma_lidar, sigma_acc, sigma_bias, gate, sigma_still)
     filtered = _filter(stamps, positions, dp, dv, noise, still)
     xs = _rts_smooth(filtered)
     return xs[:, :, 0], xs[:, :, 1], filtered.rejected
 
 
 @dataclass
-class _Noise:
+class Noise:
     """The smoother's noise model (see ``smooth_positions_imu``)."""
 
     sigma_lidar: float  # m, per lidar position
@@ -157,7 +173,7 @@ def _imu_increments(stamps, imu_t, acc_base, R_scans) -> tuple[np.ndarray, np.nd
     return dp, dv
 
 
-def _transition(dt: float, noise: _Noise, still: bool) -> tuple[np.ndarray, np.ndarray]:
+def _transition(dt: float, noise: Noise, still: bool) -> tuple[np.ndarray, np.ndarray]:
     """``(F, Q)`` of one scan interval of ``dt`` s, state ``(p, v, b)`` of one axis; standing
     still: no acceleration noise over the interval."""
     F = np.array([[1.0, dt, -0.5 * dt * dt], [0.0, 1.0, -dt], [0.0, 0.0, 1.0]])
@@ -174,7 +190,7 @@ def _transition(dt: float, noise: _Noise, still: bool) -> tuple[np.ndarray, np.n
     return F, Q
 
 
-def _filter(stamps, positions, dp, dv, noise: _Noise, still) -> _Filtered:
+def _filter(stamps, positions, dp, dv, noise: Noise, still) -> _Filtered:
     """The forward pass: predict each scan from the previous one with the IMU increments,
     then update with its lidar position (m, map frame) unless the gate rejects it, then a
     zero-velocity update where ``still``."""
@@ -190,32 +206,53 @@ def _filter(stamps, positions, dp, dv, noise: _Noise, still) -> _Filtered:
     usable = np.flatnonzero(np.isfinite(positions).all(axis=1))
     if len(usable) == 0:
         raise ValueError(f"smooth_positions_imu: no finite lidar position in {k} scans")
-    x[0, :, 0] = positions[usable[0]]
     sigma_p0 = noise.sigma_lidar if usable[0] == 0 else START_SIGMA_M
-    P[0] = np.diag([sigma_p0**2, 0.5**2, 0.3**2])
+    x[0], P[0] = filter_start(positions[usable[0]], noise, sigma_p0)
     rejected = np.zeros(k, dtype=bool)
     rejected[: usable[0]] = True
     for i in range(1, k):
         is_still = still is not None and bool(still[i])
-        F, Q = _transition(dt_all[i - 1], noise, is_still)
-        Fs[i] = F
-        xp[i] = x[i - 1] @ F.T + np.stack([dp[i - 1], dv[i - 1], np.zeros(3)], axis=1)
-        Pp[i] = F @ P[i - 1] @ F.T + Q
-        S = Pp[i][:, 0, 0] + noise.sigma_lidar**2
-        innov = positions[i] - xp[i][:, 0]
-        if not np.isfinite(innov).all() or np.any(np.abs(innov) > noise.gate * np.sqrt(S)):
-            rejected[i] = True
-            x[i], P[i] = xp[i], Pp[i]
-        else:
-            K = Pp[i][:, :, 0] / S[:, None]  # (axis, state)
-            x[i] = xp[i] + K * innov[:, None]
-            P[i] = Pp[i] - K[:, :, None] * Pp[i][:, None, 0, :]
-        if is_still:  # zero-velocity update: v = 0 m/s, std sigma_still
-            S_v = P[i][:, 1, 1] + noise.sigma_still**2
-            K_v = P[i][:, :, 1] / S_v[:, None]  # (axis, state)
-            x[i] = x[i] - K_v * x[i][:, 1:2]
-            P[i] = P[i] - K_v[:, :, None] * P[i][:, None, 1, :]
+        step = filter_step(
+            x[i - 1], P[i - 1], dp[i - 1], dv[i - 1], dt_all[i - 1], positions[i], noise, is_still
+        )
+        xp[i], Pp[i], x[i], P[i], Fs[i], rejected[i] = step
     return _Filtered(x, P, xp, Pp, Fs, rejected)
+
+
+def filter_start(position: np.ndarray, noise: Noise, sigma_p0: float | None = None):
+    """The forward filter's state ``(x (3 axes, 3), P (3, 3, 3))`` at its first scan: at the
+    lidar ``position`` (m, map frame), velocity 0 +- 0.5 m/s, bias 0 +- 0.3 m/s^2; position
+    std ``sigma_p0`` m (default ``noise.sigma_lidar``)."""
+    x = np.zeros((3, 3))
+    x[:, 0] = position
+    sigma = noise.sigma_lidar if sigma_p0 is None else sigma_p0
+    return x, np.broadcast_to(np.diag([sigma**2, 0.5**2, 0.3**2]), (3, 3, 3)).copy()
+
+
+def filter_step(x, P, dp, dv, dt: float, position, noise: Noise, still: bool):
+    """One scan of the forward Kalman filter (``smooth_positions_imu``), per map axis with
+    state ``(p m, v m/s, b m/s^2)``: predict from the previous scan's ``x`` (3, 3), ``P``
+    (3, 3, 3) with the IMU increments ``dp`` (3,) m and ``dv`` (3,) m/s over the ``dt`` s
+    interval, update with the lidar ``position`` (3,) m unless non-finite or gated, then the
+    zero-velocity update where ``still``. Returns ``(xp, Pp, x, P, F, rejected)``."""
+    F, Q = _transition(dt, noise, still)
+    xp = x @ F.T + np.stack([dp, dv, np.zeros(3)], axis=1)
+    Pp = F @ P @ F.T + Q
+    S = Pp[:, 0, 0] + noise.sigma_lidar**2
+    innov = position - xp[:, 0]
+    rejected = not np.isfinite(innov).all() or bool(np.any(np.abs(innov) > noise.gate * np.sqrt(S)))
+    if rejected:
+        x, P = xp, Pp
+    else:
+        K = Pp[:, :, 0] / S[:, None]  # (axis, state)
+        x = xp + K * innov[:, None]
+        P = Pp - K[:, :, None] * Pp[:, None, 0, :]
+    if still:  # zero-velocity update: v = 0 m/s, std sigma_still
+        S_v = P[:, 1, 1] + noise.sigma_still**2
+        K_v = P[:, :, 1] / S_v[:, None]  # (axis, state)
+        x = x - K_v * x[:, 1:2]
+        P = P - K_v[:, :, None] * P[:, None, 1, :]
+    return xp, Pp, x, P, F, rejected
 
 
 def _rts_smooth(f: _Filtered) -> np.ndarray:
@@ -227,3 +264,65 @@ def _rts_smooth(f: _Filtered) -> np.ndarray:
         xs[i] = f.x[i] + np.einsum("aij,aj->ai", C, xs[i + 1] - f.xp[i + 1])
         Ps[i] = f.P[i] + C @ (Ps[i + 1] - f.Pp[i + 1]) @ np.swapaxes(C, 1, 2)
     return xs
+
+
+#: scan intervals (5 min at 10 Hz) over which the forward filter takes the gyro bias's median
+BIAS_INTERVALS = 3000
+
+
+class ForwardFusion:
+    """The causal half of the lidar-IMU fusion, one scan at a time: the attitude filter of
+    ``fuse_attitude`` (its gyro bias the median over the scan intervals so far, at most
+    ``BIAS_INTERVALS``, not over the whole run) and the forward Kalman filter of ``smooth_positions_imu`` (``filter_step``),
+    without the Rauch-Tung-Striebel backward pass and without zero-velocity updates (their
+    standstill detection, ``labels.stationary_scans``, looks ahead). With ``lever_arm`` (3,)
+    m the filter runs on the IMU's mounting point, as ``labels.label_trajectory`` does.
+
+    ``update`` takes each registered scan's ``T_map_base`` (4x4) at its stamp (s) and the
+    IMU samples (base frame) up to at least the previous stamp; ``reset`` starts a new run
+    (a new pose segment, a lidar gap)."""
+
+    def __init__(self, noise: Noise, tau: float, lever_arm: np.ndarray | None = None) -> None:
+        self.noise, self.tau = noise, tau
+        self.lever_arm = np.zeros(3) if lever_arm is None else np.asarray(lever_arm, float)
+        self.reset()
+
+    def reset(self) -> None:
+        self.stamp: float | None = None  # s, the last scan's
+        self.R_lidar = self.R = np.eye(3)  # the last scan's registered and fused attitude
+        self.x, self.P = np.zeros((3, 3)), np.zeros((3, 3, 3))
+        # per scan interval of the last BIAS_INTERVALS: integrated gyro (rad), lidar rotation
+        # (rad), seconds, covered by the IMU
+        self.history: deque[tuple[np.ndarray, np.ndarray, float, bool]] = deque(
+            maxlen=BIAS_INTERVALS
+        )
+        self.bias = np.zeros(3)  # rad/s
+
+    def update(self, stamp: float, T_map_base: np.ndarray, imu_t, gyro, acc, exclude: bool):
+        """The fused ``T_map_base`` (4x4) at ``stamp`` and whether the scan's position was
+        left out (``exclude``: failed by a rule; or rejected by the innovation gate)."""
+        R_lidar = T_map_base[:3, :3]
+        if self.stamp is None:  # the run's first scan: the lidar pose
+            self.stamp, self.R_lidar, self.R = stamp, R_lidar, R_lidar
+            self.x, self.P = filter_start(T_map_base[:3, 3] + R_lidar @ self.lever_arm, self.noise)
+            return np.array(T_map_base, dtype=np.float64), False
+        dt = stamp - self.stamp
+        stamps = np.array([self.stamp, stamp])
+        rv_lidar = so3_log(self.R_lidar.T @ R_lidar)
+        rv_gyro = interval_gyro(stamps, imu_t, gyro)[0]
+        covered = bool(len(imu_t) and stamp <= imu_t[-1] and self.stamp >= imu_t[0])
+        self.history.append((rv_gyro, rv_lidar, dt, covered))
+        g, lid, dts, cov = (np.array(c) for c in zip(*self.history, strict=True))
+        self.bias = gyro_bias(g, lid, dts, cov)
+        step = rv_gyro - self.bias * dt if covered else rv_lidar
+        R = attitude_step(self.R, step, R_lidar, dt, self.tau)
+        dp, dv = _imu_increments(stamps, imu_t, acc, np.stack([self.R, R]))
+        lever = R @ self.lever_arm
+        position = np.full(3, np.nan) if exclude else T_map_base[:3, 3] + lever
+        _, _, self.x, self.P, _, rejected = filter_step(
+            self.x, self.P, dp[0], dv[0], dt, position, self.noise, False
+        )
+        self.stamp, self.R_lidar, self.R = stamp, R_lidar, R
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, self.x[:, 0] - lever
+        return T, bool(rejected)

@@ -75,7 +75,7 @@ def label_frames(
     label_poses, bad_scan, quality, gyro_bias = _label_trajectory_checked(
         scan_stamps, scan_poses, scan_segments, imu, wheel, profile, reasons
     )
-    P = _grid_poses(scan_stamps, scan_poses, label_poses, gyro_bias, grid, imu, profile)
+    P = grid_poses(scan_stamps, scan_poses, label_poses, gyro_bias, grid, imu, profile)
     pose_valid, pose_segment = pose_validity(
         scan_stamps, scan_segments, grid, profile.lidar_timeout
     )
@@ -124,7 +124,7 @@ def trajectory_limits(profile: Profile, streams: Streams) -> DetectorLimits:
     )
 
 
-def _grid_poses(stamps, scan_poses, label_poses, gyro_bias, grid, imu: Imu, profile) -> np.ndarray:
+def grid_poses(stamps, scan_poses, label_poses, gyro_bias, grid, imu: Imu, profile) -> np.ndarray:
     """``T_map_base`` (N, 4, 4) at the grid times: the label poses interpolated on SE(3), the
     attitude carried by the gyro from the last scan where ``labels.gyro_grid_attitude``."""
     if not np.isfinite(label_poses).all():  # a bug, not an input fault: say where

@@ -119,7 +119,7 @@ class StageTimer:
 # --- pass 1: static transforms and small streams -------------------------------------------------
 
 
-def _extrinsics(profile: Profile, tf: dict) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+def sensor_extrinsics(profile: Profile, tf: dict) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     """Pose of each sensor in base (4x4) from the profile, else the bag's static transforms."""
     base, out, how = profile.frames.base, {}, {}
     for sensor in SENSORS:
@@ -146,7 +146,7 @@ def _read_extrinsics_and_streams(bag: BagSet, roles: dict, profile: Profile, t_e
     clock (``clocks``; ``source`` names the bag in messages)."""
     corrupt = Counter()  # undecodable messages of this pass, per role
     tf = static_transforms(bag, roles["tf_static"], corrupt) if "tf_static" in roles else {}
-    extrinsics, how = _extrinsics(profile, tf)
+    extrinsics, how = sensor_extrinsics(profile, tf)
     max_jump = profile.odometry.max_gap_s  # s: a corrupt stamp jumps further than this
     streams = read_small_streams(
         bag,
@@ -253,15 +253,23 @@ class LidarPass:
         scans = self._scans(bag.messages({"lidar": topic}, corrupt), decoder, t_end, bar)
         scans = drop_isolated_stamps(scans, _scan_stamp, self.max_gap, self._corrupt_scan)
         for _, scan in clock.align(scans, _log_time, _scan_stamp, _shifted_scan):
-            if not self._in_order(scan):
-                continue
-            T_lidar0_lidar = self._register(scan)
-            if T_lidar0_lidar is not None:
-                self._add(scan, T_lidar0_lidar)
+            self.step(scan)
         bar.close()
         clock.check()
         self.counts["corrupt"] += corrupt["lidar"]
         return self._finish(topic, clock)
+
+    def step(self, scan: Scan) -> bool:
+        """One decoded scan (stamp on the reference clock): dropped if at or before the last
+        one, else registered, the heightmaps it closes appended, the scan into the rolling
+        map. Whether it was registered (``stamps``, ``poses`` grew by one)."""
+        if not self._in_order(scan):
+            return False
+        T_lidar0_lidar = self._register(scan)
+        if T_lidar0_lidar is None:
+            return False
+        self._add(scan, T_lidar0_lidar)
+        return True
 
     def _scans(self, messages, decoder, t_end: float | None, bar) -> Iterator[tuple]:
         """``(log time s, scan)`` of the lidar messages up to log time ``t_end`` (s)."""
@@ -444,6 +452,15 @@ class LidarPass:
         points_map = points @ T_map_lidar[:3, :3].T + T_map_lidar[:3, 3]
         self.rolling_map.add(points_map, scan.intensity[near], T_map_base[:3, 3])
 
+    def close_frames(self) -> int:
+        """The heightmaps of the grid times up to the last scan that no later scan closed
+        (the last grid time can coincide with the last scan: its heightmap is the full map);
+        returns the number of grid frames up to the last scan."""
+        n = grid_length(self.stamps[-1], self.grid0)
+        while len(self.heightmap_ok) < n:
+            self._append_query(self.poses[-1])
+        return n
+
     def _finish(self, topic: str, clock: StreamClock) -> LidarResult:
         """Checks on the whole pass, and the heightmaps of the grid times up to the last scan."""
         total = sum(self.counts.values())
@@ -458,10 +475,7 @@ class LidarPass:
             raise ConversionError(
                 f"{self.source}: fewer than 2 usable lidar scans on {topic} ({self.counts})"
             )
-        n = grid_length(self.stamps[-1], self.grid0)
-        # the last grid time can coincide with the last scan: its heightmap is the full map
-        while len(self.heightmap_ok) < n:
-            self._append_query(self.poses[-1])
+        n = self.close_frames()
         return LidarResult(
             np.asarray(self.stamps),
             np.stack(self.poses),

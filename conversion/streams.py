@@ -121,6 +121,12 @@ _ROWS = {
 }
 
 
+def stream_row(role: str, msg, t: float) -> list[float]:
+    """The row of a message of numeric stream ``role`` (imu, command, wheel_odometry,
+    ground_truth) at its stamp ``t`` (s): what ``read_small_streams`` stacks."""
+    return _ROWS[role][0](msg, t)
+
+
 def read_small_streams(
     bag: BagSet,
     roles: dict[str, str],
