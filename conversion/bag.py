@@ -569,7 +569,7 @@ def transforms_of(msg) -> dict[tuple[str, str], np.ndarray]:
     out = {}
     for tr in msg.transforms:
         r, p = tr.transform.rotation, tr.transform.translation
-        out[(tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))] = (
-            transform_from_quat(np.array([r.w, r.x, r.y, r.z]), np.array([p.x, p.y, p.z]))
+        out[(tr.header.frame_id.lstrip("/"), tr.child_frame_id.lstrip("/"))] = transform_from_quat(
+            np.array([r.w, r.x, r.y, r.z]), np.array([p.x, p.y, p.z])
         )
     return out

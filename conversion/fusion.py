@@ -240,7 +240,8 @@ def filter_step(x, P, dp, dv, dt: float, position, noise: Noise, still: bool):
     Pp = F @ P @ F.T + Q
     S = Pp[:, 0, 0] + noise.sigma_lidar**2
     innov = position - xp[:, 0]
-    rejected = not np.isfinite(innov).all() or bool(np.any(np.abs(innov) > noise.gate * np.sqrt(S)))
+    gated = bool(np.any(np.abs(innov) > noise.gate * np.sqrt(S)))
+    rejected = not np.isfinite(innov).all() or gated
     if rejected:
         x, P = xp, Pp
     else:
@@ -273,9 +274,10 @@ BIAS_INTERVALS = 3000
 class ForwardFusion:
     """The causal half of the lidar-IMU fusion, one scan at a time: the attitude filter of
     ``fuse_attitude`` (its gyro bias the median over the scan intervals so far, at most
-    ``BIAS_INTERVALS``, not over the whole run) and the forward Kalman filter of ``smooth_positions_imu`` (``filter_step``),
-    without the Rauch-Tung-Striebel backward pass and without zero-velocity updates (their
-    standstill detection, ``labels.stationary_scans``, looks ahead). With ``lever_arm`` (3,)
+    ``BIAS_INTERVALS``, not over the whole run) and the forward Kalman filter of
+    ``smooth_positions_imu`` (``filter_step``), without the Rauch-Tung-Striebel backward
+    pass and without zero-velocity updates (their standstill detection,
+    ``labels.stationary_scans``, looks ahead). With ``lever_arm`` (3,)
     m the filter runs on the IMU's mounting point, as ``labels.label_trajectory`` does.
 
     ``update`` takes each registered scan's ``T_map_base`` (4x4) at its stamp (s) and the

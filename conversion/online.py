@@ -34,7 +34,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -281,7 +281,7 @@ class OnlineFrontEnd:
         if scan is None:
             self.counts["empty_scans"] += 1
             return
-        imu = self._imu().finite()
+        imu = _held_to(self._imu().finite(), scan.stamp)
         lidar = self._lidar_pass(imu)
         wheel = np.asarray(self.wheel, dtype=np.float64).reshape(-1, 2)
         command = np.asarray(self.command, dtype=np.float64).reshape(-1, 3)
@@ -437,6 +437,21 @@ class OnlineFrontEnd:
             return None
         T = self.scans[-1].fused
         return T[:3, 3].copy(), matrix_to_quat(T[:3, :3])
+
+
+def _held_to(imu: Imu, stamp: float) -> Imu:
+    """``imu`` with its last sample repeated at ``stamp`` (s) when that is later, by less than
+    the 0.2 s hole ``gaps.gyro_rotation`` allows: the sample after a scan's stamp, which the
+    converter's gyro prior interpolates to, has not arrived when the scan does."""
+    if not len(imu.t) or imu.t[-1] >= stamp or stamp - imu.t[-1] > 0.2:
+        return imu
+    return replace(
+        imu,
+        t=np.append(imu.t, stamp),
+        acc=np.vstack([imu.acc, imu.acc[-1:]]),
+        gyro=np.vstack([imu.gyro, imu.gyro[-1:]]),
+        orientation=np.vstack([imu.orientation, imu.orientation[-1:]]),
+    )
 
 
 # --- replaying a bag -----------------------------------------------------------------------------
