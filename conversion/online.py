@@ -54,6 +54,7 @@ from forestdata.conversion.streams import Imu, stream_row
 
 from forestdata.errors import InputError
 from forestdata.geometry import matrix_to_quat, velocity_labels
+from forestdata.messages import RawMessage
 from forestdata.schema import DT, MODALITIES
 
 #: s: without a lidar scan this long after the first message, the input is wrong
@@ -64,18 +65,6 @@ SCAN_WINDOW = 8
 LIMITS_EVERY_S = 10.0
 #: roles the front end reads (ground truth and terrain are not the robot's)
 ONLINE_ROLES = ("lidar", "imu", "camera", "command", "wheel_odometry", "tf_static")
-
-
-@dataclass(frozen=True)
-class RawMessage:
-    """One sensor message as it arrives: ``stamp_ns`` its arrival (a bag's log) time in ns,
-    ``msgtype`` as rosbags names it (``sensor_msgs/msg/Imu``), ``data`` its ROS 1
-    serialization (as in a ROS 1 bag)."""
-
-    topic: str
-    stamp_ns: int
-    msgtype: str
-    data: bytes
 
 
 class _MemoryFrames:

@@ -162,3 +162,44 @@ def demo(
         folds=folds,
         progress=not quiet,
     )
+
+
+@app.command()
+def drive(
+    model: str = typer.Option(
+        ..., "--model", help="A trained model folder (any learned entry) or 'control'."
+    ),
+    site: str = typer.Option("terrain-transitions", "--site", help="Simulated site preset."),
+    out: Path = typer.Option(..., "--out", help="Output folder: bag/, drive.png, metrics.json."),
+    path: Path = typer.Option(
+        None, "--path", help="Reference path file: rows 'x, y' in m, map frame (default: seed's)."
+    ),
+    seconds: float = typer.Option(60.0, "--seconds", help="Longest drive, s of simulated time."),
+    seed: int = typer.Option(0, "--seed", help="Start, default path and the planner's noise."),
+    condition: str = typer.Option(
+        "all", "--condition", help="Modalities the model reads (all, proprioception, vision...)."
+    ),
+    candidates: int = typer.Option(512, "--candidates", help="MPPI candidates per step."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace OUT's files."),
+) -> None:
+    """Closed loop in the simulator: the model plans the robot's commands (MPPI, 3 s, 10 Hz)."""
+    from forestdata.drive import drive as run_drive
+    from forestdata.planning import PlannerSettings
+
+    result = run_drive(
+        model,
+        site,
+        out,
+        path_file=path,
+        seconds=seconds,
+        seed=seed,
+        condition=condition,
+        settings=PlannerSettings(candidates=candidates),
+        overwrite=overwrite,
+    )
+    goal = f"goal in {result.time_to_goal_s:.1f} s" if result.reached_goal else "goal not reached"
+    typer.echo(
+        f"{out}: {goal}; cross-track median {result.cross_track_median_m:.2f} m, "
+        f"p95 {result.cross_track_p95_m:.2f} m; {result.collisions} collision(s), "
+        f"{result.stalls} stall(s); planning {result.latency_median_ms:.0f} ms a step (median)"
+    )

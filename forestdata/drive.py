@@ -145,7 +145,7 @@ def drive(
 ) -> DriveResult:
     """Drive ``site``'s robot with ``model`` (a baseline name or a trained folder) along the
     path (``path_file``, else ``default_path``) for at most ``seconds``; writes ``out``:
-    ``drive.bag`` (the run, as ``forestdata simulate`` writes bags), ``drive.png`` (the
+    ``bag/`` (the run, as ``forestdata simulate`` writes it), ``drive.png`` (the
     reference and driven paths) and ``metrics.json`` (``DriveResult``)."""
     from forestdata.conversion.online import OnlineFrontEnd
     from forestdata.models.config import CONDITIONS
@@ -161,7 +161,7 @@ def drive(
     predictor = predictor_of(model)
     _check_decodes_velocities(predictor, model)
     online = predictor.online(CONDITIONS[condition])
-    sim = SteppedSimulation(site, seed=seed)
+    sim = SteppedSimulation(site, seed=seed, duration=seconds + 1.0)
     start = sim.start
     path = read_path(path_file) if path_file else default_path(sim.world, start, seed)
     check_path_on_map(path, sim.world)
@@ -170,11 +170,22 @@ def drive(
     rollout = ModelRollout(online, settings.horizon, settings.dt)
     log = _run(sim, front, online, planner, rollout, start, seconds)
     out.mkdir(parents=True, exist_ok=True)
-    sim.write_bag(out / "drive.bag")
+    write_run(sim, out / "bag", site)
     result = _score(log, path, str(model), site, seed)
     (out / "metrics.json").write_text(json.dumps(asdict(result), indent=1))
     plot_drive(out / "drive.png", path, np.asarray(result.driven), sim.world, result)
     return result
+
+
+def write_run(sim, folder: Path, site: str) -> list[Path]:
+    """The driven run as ``forestdata simulate`` writes it: the bag(s) and ``sites.yaml``
+    (so that ``forestdata convert FOLDER`` converts it)."""
+    import yaml
+
+    paths = sim.write_bag(folder)
+    entry = {sim.name: {"site": site, "trajectory": f"drive-{sim.name}"}}
+    (folder / "sites.yaml").write_text(yaml.safe_dump(entry, sort_keys=True))
+    return paths
 
 
 def _check_decodes_velocities(predictor, model) -> None:

@@ -37,6 +37,7 @@ from forestdata.simulator.world import SiteConfig, World, build_world, load_site
 
 from forestdata.errors import InputError
 from forestdata.geometry import matrix_to_quat
+from forestdata.messages import RawMessage
 
 PERIOD = 0.1  # s, the control period (the dataset's grid)
 ROWS = int(round(PERIOD * RATE))  # physics steps per period
@@ -44,18 +45,6 @@ LOOKAHEAD = 8  # steps integrated past a period (the sensors need 3; exact under
 MARGIN = 24  # steps before a period the sensors' window keeps (a lidar scan ending in it)
 STALL_WHEELS = 0.1  # m/s: wheels turning at least this ...
 STALL_RATIO = 0.25  # ... and the body moving under this fraction of it: stalled
-
-
-@dataclass(frozen=True)
-class RawMessage:
-    """One message as the bag stores it: ``topic``, log time ``stamp_ns`` (unix ns), ROS type
-    ``msgtype`` and ``data`` serialized with the bag's typestore (ROS 1: ``serialize_ros1``;
-    ROS 2: CDR)."""
-
-    topic: str
-    stamp_ns: int
-    msgtype: str
-    data: bytes
 
 
 @dataclass
@@ -150,6 +139,7 @@ class SteppedSimulation:
         motion_start = free_start(world, rngs["start"]) if start is None else tuple(start)
         self._motion = Motion(world, motion_start, CommandSource(fixed=self._held), capacity=0)
         _check_start(world, motion_start, self._motion.p.footprint_radius)
+        self._start = np.asarray(motion_start, dtype=np.float64)
         self._n_steps = int(round(duration / PERIOD))
         duration = self._n_steps * PERIOD
         n_rows = int(round(duration * RATE)) + 1  # as simulate_motion
@@ -179,6 +169,16 @@ class SteppedSimulation:
     def world(self) -> World:
         """The site's world: terrain classes, height, trunks (x, y, radius m)."""
         return self._world
+
+    @property
+    def name(self) -> str:
+        """The trajectory's name, the stem of its bag (``SITE_INDEX``, as ``simulate``)."""
+        return self._stem
+
+    @property
+    def start(self) -> np.ndarray:
+        """The start pose: x, y (m, map frame), yaw (rad)."""
+        return self._start.copy()
 
     @property
     def time(self) -> float:
