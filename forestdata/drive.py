@@ -142,11 +142,14 @@ def drive(
     condition: str = "all",
     settings: PlannerSettings | None = None,
     overwrite: bool = False,
+    sim_settings=None,
 ) -> DriveResult:
     """Drive ``site``'s robot with ``model`` (a baseline name or a trained folder) along the
     path (``path_file``, else ``default_path``) for at most ``seconds``; writes ``out``:
     ``bag/`` (the run, as ``forestdata simulate`` writes it), ``drive.png`` (the
-    reference and driven paths) and ``metrics.json`` (``DriveResult``)."""
+    reference and driven paths) and ``metrics.json`` (``DriveResult``). ``sim_settings``: the
+    simulator's ``SimSettings`` (sensors, faults; default: what ``forestdata simulate``
+    writes). Nothing is written when the drive fails."""
     from forestdata.conversion.online import OnlineFrontEnd
     from forestdata.models.config import CONDITIONS
     from forestdata.models.evaluate import predictor_of
@@ -161,7 +164,7 @@ def drive(
     predictor = predictor_of(model)
     _check_decodes_velocities(predictor, model)
     online = predictor.online(CONDITIONS[condition])
-    sim = SteppedSimulation(site, seed=seed, duration=seconds + 1.0)
+    sim = SteppedSimulation(site, seed=seed, duration=seconds + 1.0, settings=sim_settings)
     start = sim.start
     path = read_path(path_file) if path_file else default_path(sim.world, start, seed)
     check_path_on_map(path, sim.world)

@@ -81,4 +81,10 @@ def test_bad_input_is_one_clear_error(tmp_path):
         drive("no-such-model", SITE, tmp_path / "d", seconds=2)
     with pytest.raises(InputError, match="not a trained model folder"):
         drive(tmp_path, SITE, tmp_path / "e", seconds=2)
-    assert not any((tmp_path / n).exists() for n in "abcde")
+    from forestdata.simulator.faults import Dropout, Window
+    from forestdata.simulator.simulate import SimSettings
+
+    blind = SimSettings(faults=[Dropout("lidar", (Window(0.0, 5.0),))])
+    with pytest.raises(InputError, match="cannot start: no sensor frame within the first 1 s"):
+        drive("control", SITE, tmp_path / "f", seconds=3, sim_settings=blind)
+    assert not any((tmp_path / n).exists() for n in "abcdef")
