@@ -287,7 +287,8 @@ def convert_sharded(
         return _on_slurm(job, merge, fleet, slurm or SlurmSettings())
     if job.names:
         job.threads = max(1, (os.cpu_count() or 1) // max(1, workers))
-        local_executor([ConvertShard(job)], len(job.names), workers, fleet / "logs").run()
+        quiet = not options.progress
+        local_executor([ConvertShard(job)], len(job.names), workers, fleet / "logs", quiet).run()
     labels = finish(job.shards, names, out_root, merge_args)
     if summary is not None:
         summary.extend(labels)

@@ -65,18 +65,21 @@ def check_executor(name: str) -> None:
         raise InputError(f"--executor: unknown executor '{name}' (one of {', '.join(EXECUTORS)})")
 
 
-def local_executor(steps: list, tasks: int, workers: int, logs: Path):
+def local_executor(steps: list, tasks: int, workers: int, logs: Path, quiet: bool = False):
     """``tasks`` tasks, at most ``workers`` at a time, each in its own spawned process
-    (``TaskProcessExecutor``); ``workers`` 1 runs them one after the other in this process."""
+    (``TaskProcessExecutor``); ``workers`` 1 runs them one after the other in this process.
+    ``quiet``: datatrove's log lines go to the task logs only (errors still on stderr)."""
     from forestdata.task_processes import TaskProcessExecutor
 
-    return TaskProcessExecutor(
+    executor = TaskProcessExecutor(
         steps,
         tasks=tasks,
         workers=max(1, min(workers, tasks)),
         logging_dir=str(logs),
         skip_completed=False,
     )
+    executor.quiet = quiet
+    return executor
 
 
 def slurm_executor(

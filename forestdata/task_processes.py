@@ -34,7 +34,11 @@ def _run_task(payload: bytes, rank: int, slot: int) -> None:
 
 class TaskProcessExecutor(LocalPipelineExecutor):
     """``LocalPipelineExecutor`` whose tasks each run in a spawned process (module docstring);
-    ``workers`` 1 runs them one after the other in this process."""
+    ``workers`` 1 runs them one after the other in this process. ``quiet``: every task logs
+    as a non-first local rank does in datatrove (errors only on stderr; its log file holds
+    everything)."""
+
+    quiet: bool = False
 
     def run(self) -> PipelineStats:
         self._launched = True
@@ -45,7 +49,7 @@ class TaskProcessExecutor(LocalPipelineExecutor):
             pipeline = self.pipeline
             for rank in ranks:
                 self.pipeline = deepcopy(pipeline)  # as datatrove: each task a fresh pipeline
-                self._run_for_rank(rank, 0)
+                self._run_for_rank(rank, int(self.quiet))
             self.pipeline = pipeline
         else:
             self._run_in_processes(ranks)
@@ -61,7 +65,8 @@ class TaskProcessExecutor(LocalPipelineExecutor):
             while pending or running:
                 while pending and free:
                     rank, slot = pending.pop(0), free.pop(0)
-                    task = ctx.Process(target=_run_task, args=(payload, rank, slot))
+                    log_rank = slot + int(self.quiet)  # datatrove: rank 0 logs INFO to stderr
+                    task = ctx.Process(target=_run_task, args=(payload, rank, log_rank))
                     task.start()
                     running[task.sentinel] = (task, rank, slot)
                 for sentinel in wait(list(running)):

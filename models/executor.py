@@ -96,7 +96,8 @@ def run_folds_on(
     logs = out_dir / "executor"
     if executor == "local":
         for step, n, name in steps:
-            local_executor(step, n, workers, logs / name).run()
+            quiet = not kwargs.get("progress", True)
+            local_executor(step, n, workers, logs / name, quiet).run()
         return None
     jobs = []
     for step, n, name in steps:
