@@ -21,6 +21,7 @@ model card ``README.md``.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -83,6 +84,7 @@ class DynamicsModel(
     ``save_pretrained`` publishes with it."""
 
     seeded: ClassVar[bool] = True  # weights and batches drawn from ``train.seed``
+    can_sample: ClassVar[bool] = True  # prior samples (``sample_episode``)
 
     def __init__(
         self,
@@ -147,7 +149,13 @@ class DynamicsModel(
     # -- prediction --------------------------------------------------------------------------
     @torch.no_grad()
     def predict(
-        self, state: LatentState, actions: torch.Tensor, images: bool = False
+        self,
+        state: LatentState,
+        actions: torch.Tensor,
+        images: bool = False,
+        samples: int | None = None,
+        seed: int | torch.Generator | None = None,
+        observation_noise: bool = False,
     ) -> dict[str, torch.Tensor]:
         """Predict ``H`` steps for ``N`` candidate action sequences at once.
 
@@ -156,32 +164,69 @@ class DynamicsModel(
         ``angular_velocity`` ``(N, H, 4)`` unit quaternions and, with ``images``, ``camera``
         ``(N, H, 3, S, S)`` in [0, 1] and ``lidar`` ``(N, H, 3, S, S)`` in dataset units
         (for the modalities the model has).
+
+        ``samples=K``: ``K`` draws of the prior ``p(s_t | h_t)`` at every imagined step per
+        candidate (the state at ``t`` is the given one, the filter's posterior mean), every
+        output with a leading sample axis ``(K, N, H, ...)``; ``None``: the prior means (one
+        roll-out). ``seed``: an int (a fresh generator) or a ``torch.Generator``; ``None``:
+        torch's global generator. ``observation_noise``: add the decoder's learned Gaussian
+        noise (``obs_log_std``, floored at ``obs_min_std``) to ``linear_velocity``'s samples;
+        the quaternion decoder has no likelihood scale, so rotations stay decoder means.
         """
         actions = torch.as_tensor(actions, dtype=torch.float32, device=self.device)
         if actions.dim() == 2:
             actions = actions[None]
-        n = actions.shape[0]
+        if samples is not None and (int(samples) != samples or samples < 1):
+            raise ValueError(f"{self.name}: samples must be a positive integer, not {samples!r}")
+        n, horizon = actions.shape[:2]
+        k = 1 if samples is None else int(samples)
         h, s = state.belief.to(self.device), state.state.to(self.device)
         if h.shape[0] == 1 and n > 1:
             h, s = h.expand(n, -1), s.expand(n, -1)
         actions = self.normalizer.normalize("action", actions)
-        beliefs, states = self.model.imagine(h, s, actions)
-        wanted = [m for m in ("linear_velocity", "angular_velocity") if m in self.model.modalities]
-        if images:
-            wanted += [m for m in ("camera", "lidar") if m in self.model.modalities]
-        if "linear_velocity" not in wanted or "angular_velocity" not in wanted:
-            raise ValueError(f"{self.name}: the model does not decode both velocities")
-        dec = self.model.decode(beliefs, states, tuple(wanted), actions)
+        gen = torch.Generator(self.device).manual_seed(seed) if isinstance(seed, int) else seed
+        noise = None
+        if samples is not None:  # rows sample-major: row i * N + j is sample i of candidate j
+            size = (horizon, k * n, self.config.model.state_size)
+            noise = torch.randn(size, generator=gen, device=self.device)
+        wanted = self._decoded(images)
+        # one sample of every candidate per roll-out: N rows at a time stay in the CPU's caches
+        blocks = []
+        for i in range(k):
+            block_noise = None if noise is None else noise[:, i * n : (i + 1) * n]
+            vectors = tuple(m for m in wanted if m not in ("camera", "lidar"))
+            feat, dec = self.model.rollout(h, s, actions, block_noise, vectors)
+            images_ = tuple(m for m in wanted if m in ("camera", "lidar"))
+            blocks.append({**dec, **self.model.decode_features(feat, images_, actions)})
+        dec = {m: torch.cat([b[m] for b in blocks]) for m in wanted}
+        lin = dec["linear_velocity"]
+        if (
+            observation_noise
+            and samples is not None
+            and "linear_velocity" in self.model.obs_log_std
+        ):
+            floor = math.log(self.config.model.obs_min_std)
+            sigma = self.model.obs_log_std["linear_velocity"].clamp_min(floor).exp()
+            lin = lin + sigma * torch.randn(lin.shape, generator=gen, device=self.device)
         out = {
-            "linear_velocity": self.normalizer.denormalize(
-                "linear_velocity", dec["linear_velocity"]
-            ),
+            "linear_velocity": self.normalizer.denormalize("linear_velocity", lin),
             "angular_velocity": quaternion_normalize(dec["angular_velocity"]),
         }
         for m in ("camera", "lidar"):
             if m in dec:
                 out[m] = self.normalizer.denormalize(m, dec[m])
-        return out
+        if samples is None:
+            return out
+        return {m: v.view(k, n, *v.shape[1:]) for m, v in out.items()}
+
+    def _decoded(self, images: bool) -> tuple[str, ...]:
+        """The decoders ``predict`` runs: both velocities, and the images with ``images``."""
+        wanted = [m for m in ("linear_velocity", "angular_velocity") if m in self.model.modalities]
+        if images:
+            wanted += [m for m in ("camera", "lidar") if m in self.model.modalities]
+        if "linear_velocity" not in wanted or "angular_velocity" not in wanted:
+            raise ValueError(f"{self.name}: the model does not decode both velocities")
+        return tuple(wanted)
 
     @torch.no_grad()
     def predict_poses(
@@ -190,14 +235,26 @@ class DynamicsModel(
         actions: torch.Tensor,
         position: torch.Tensor,
         orientation: torch.Tensor,
+        samples: int | None = None,
+        seed: int | torch.Generator | None = None,
+        observation_noise: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Predicted map-frame poses at ``t+1..t+H`` from the pose at ``t`` (``(3,)``/``(4,)``
-        or ``(N, .)``): positions ``(N, H, 3)``, orientations ``(N, H, 4)``."""
-        out = self.predict(state, actions)
-        n = out["linear_velocity"].shape[0]
+        or ``(N, .)``): positions ``(N, H, 3)`` m, orientations ``(N, H, 4)``; with
+        ``samples=K`` (see ``predict``) ``(K, N, H, 3)`` and ``(K, N, H, 4)``."""
+        out = self.predict(state, actions, False, samples, seed, observation_noise)
+        lin, rot = out["linear_velocity"], out["angular_velocity"]
+        k = 1 if samples is None else lin.shape[0]
+        n, horizon = lin.shape[-3], lin.shape[-2]
         p = torch.as_tensor(position, dtype=torch.float32, device=self.device).expand(n, 3)
         q = torch.as_tensor(orientation, dtype=torch.float32, device=self.device).expand(n, 4)
-        return integrate_poses(p, q, out["linear_velocity"], out["angular_velocity"], DT)
+        pos, ori = integrate_poses(
+            p.repeat(k, 1), q.repeat(k, 1), lin.reshape(k * n, horizon, 3),
+            rot.reshape(k * n, horizon, 4), DT,
+        )  # fmt: skip
+        if samples is None:
+            return pos, ori
+        return pos.view(k, n, horizon, 3), ori.view(k, n, horizon, 4)
 
     @torch.no_grad()
     def predict_episode(
@@ -210,6 +267,37 @@ class DynamicsModel(
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """The evaluator's interface (see ``baselines``): filter the whole episode once with the
         condition's modalities, then roll the prior from the posterior at every start ``t``."""
+        return self._episode(window, condition, starts, horizon, chunk, None, None)
+
+    @torch.no_grad()
+    def sample_episode(
+        self,
+        window: dict,
+        condition: tuple[str, ...],
+        starts: np.ndarray,
+        horizon: int,
+        samples: int,
+        seed: int = 0,
+        chunk: int = 1024,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``predict_episode`` with ``samples`` prior draws per start (``predict``): velocities
+        ``(K, S, H, 3)`` m/s and rotations ``(K, S, H, 4)``; ``seed`` fixes the draws."""
+        gen = torch.Generator(self.device).manual_seed(seed)
+        rows = max(1, chunk // samples)
+        return self._episode(window, condition, starts, horizon, rows, samples, gen)
+
+    def _episode(
+        self,
+        window: dict,
+        condition: tuple[str, ...],
+        starts: np.ndarray,
+        horizon: int,
+        chunk: int,
+        samples: int | None,
+        gen: torch.Generator | None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Filter the episode once, then ``predict`` from the posterior at the starts, ``chunk``
+        starts per call; the results concatenated along the start axis."""
         f = self.filter_sequence(window, condition)
         starts_t = torch.as_tensor(starts, device=self.device)
         actions = action_windows(window["action"].float().to(self.device), starts, horizon)
@@ -217,10 +305,11 @@ class DynamicsModel(
         for i in range(0, len(starts), chunk):
             sl = slice(i, i + chunk)
             st = LatentState(f.beliefs[0, starts_t[sl]], f.states[0, starts_t[sl]])
-            out = self.predict(st, actions[sl])
+            out = self.predict(st, actions[sl], samples=samples, seed=gen)
             lins.append(out["linear_velocity"].cpu())
             rots.append(out["angular_velocity"].cpu())
-        return torch.cat(lins), torch.cat(rots)
+        axis = 0 if samples is None else 1
+        return torch.cat(lins, axis), torch.cat(rots, axis)
 
     # -- the zoo protocol (class side) --------------------------------------------------------
     @classmethod

@@ -6,7 +6,8 @@ is one ``Predictor`` subclass and one ``ZooEntry`` line.
 
 Two sides:
 
-- the trained predictor, an instance (what the evaluator calls): ``predict_episode``, the
+- the trained predictor, an instance (what the evaluator calls): ``predict_episode`` (and,
+  where ``can_sample``, ``sample_episode``: samples of its predictive distribution), the
   modalities it cannot do without (``required``), the ones it reads (``modalities``), whether
   it is evaluated under modality ablation (``ablation``) and any dataset keys it reads beyond
   the loader's window (``window_extras``);
@@ -77,6 +78,9 @@ class Predictor(ABC):
     #: batches): the fold scheduler trains it once per training seed; False: one fit per fold
     #: (a baseline, a closed-form or otherwise seed-fixed fit).
     seeded: ClassVar[bool] = False
+    #: It draws samples of its predictive distribution (``sample_episode``); False: a point
+    #: predictor, left out of the calibration measures (``models/calibration.py``).
+    can_sample: ClassVar[bool] = False
 
     # -- what the evaluator calls -----------------------------------------------------------
     @abstractmethod
@@ -85,6 +89,20 @@ class Predictor(ABC):
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Velocities ``(S, H, 3)`` m/s and rotations ``(S, H, 4)`` of frames ``t+1..t+H``
         for every start ``t`` (module docstring)."""
+
+    def sample_episode(
+        self,
+        window: dict,
+        condition: tuple[str, ...],
+        starts: np.ndarray,
+        horizon: int,
+        samples: int,
+        seed: int = 0,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``samples`` draws ``K`` of the predictive distribution of ``predict_episode``'s
+        outputs: velocities ``(K, S, H, 3)`` m/s and rotations ``(K, S, H, 4)``, the same
+        time indices; ``seed`` fixes the draws. Only where ``can_sample``."""
+        raise NotImplementedError(f"{self.name or type(self).__name__} does not sample")
 
     def window_extras(self, ds: ForestDataset, episode: int) -> dict[str, torch.Tensor]:
         """Keys it reads beyond ``episode_window`` (the evaluator adds them to the window)."""

@@ -41,6 +41,30 @@ class Filtered:
     post_std: torch.Tensor
 
 
+def fast_elu(x: torch.Tensor) -> torch.Tensor:
+    """ELU (alpha 1) as ``relu(x) + exp(min(x, 0)) - 1``: on this project's CPUs about twice as
+    fast as ``F.elu`` (whose ``expm1`` is not vectorised); equal to float32 rounding."""
+    return torch.clamp(x, max=0.0).exp_().sub_(1.0).add_(torch.relu(x))
+
+
+def fast_tanh(x: torch.Tensor) -> torch.Tensor:
+    """``tanh(x) = 2 sigmoid(2x) - 1``, faster than ``torch.tanh`` on one CPU thread; equal to
+    float32 rounding."""
+    return torch.sigmoid(2.0 * x).mul_(2.0).sub_(1.0)
+
+
+def fast_mlp(net: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
+    """An ``mlp`` (``Linear`` / ``ELU`` layers) evaluated with ``addmm`` and ``fast_elu``."""
+    for layer in net:
+        if isinstance(layer, nn.Linear):
+            x = torch.addmm(layer.bias, x, layer.weight.t())
+        elif isinstance(layer, nn.ELU) and layer.alpha == 1.0:
+            x = fast_elu(x)
+        else:
+            x = layer(x)
+    return x
+
+
 class MRSSM(nn.Module):
     """Multimodal recurrent state-space model.
 
@@ -238,6 +262,63 @@ class MRSSM(nn.Module):
             ss.append(s)
         return torch.stack(hs, 1), torch.stack(ss, 1)
 
+    def rollout(
+        self,
+        belief: torch.Tensor,
+        state: torch.Tensor,
+        actions: torch.Tensor,
+        noise: torch.Tensor | None = None,
+        decode: tuple[str, ...] = (),
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """``imagine`` and ``decode`` for inference (no autograd; ``fast_transition``).
+
+        Returns the features ``[h, s]`` of steps ``t+1..t+H`` ``(N, H, belief + state)``
+        (for ``decode_features``) and the ``decode`` modalities' means ``(N, H, ...)``, decoded
+        step by step (each step's ``N`` rows stay in the CPU's caches). ``noise``
+        ``(H, N, state)``: standard normal draws, ``s = mean + std * noise`` at each step (a
+        prior sample); ``None``: the prior mean."""
+        n, horizon = actions.shape[:2]
+        w_sa, b_sa = self.state_action[0].weight, self.state_action[0].bias
+        s_size = state.shape[-1]
+        # the action's share of f(s, a) for every step at once, time-major (H, N, hidden)
+        act_part = torch.addmm(b_sa, actions.transpose(0, 1).reshape(-1, 2), w_sa[:, s_size:].t())
+        act_part = act_part.view(horizon, n, -1)
+        w_s = w_sa[:, :s_size].t()
+        feat = torch.empty(n, horizon, belief.shape[-1] + s_size, device=belief.device)
+        steps: dict[str, list[torch.Tensor]] = {m: [] for m in decode}
+        h, s = belief, state
+        for k in range(horizon):
+            h, mean, std = self.fast_transition(h, torch.addmm(act_part[k], s, w_s), noise is None)
+            s = mean if noise is None else torch.addcmul(mean, std, noise[k])
+            step = torch.cat([h, s], -1)[:, None]  # (N, 1, belief + state)
+            feat[:, k : k + 1] = step
+            for m, y in self.decode_features(step, decode, actions[:, k : k + 1], True).items():
+                steps[m].append(y)
+        return feat, {m: torch.cat(v, 1) for m, v in steps.items()}
+
+    def fast_transition(
+        self, belief: torch.Tensor, pre_activation: torch.Tensor, mean_only: bool
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``transition`` from the pre-activation of ``f(s, a)`` (``W [s, a] + b``), with the
+        GRU cell written out (PyTorch's gate order r, z, n) and the CPU-fast ``fast_elu`` /
+        ``fast_tanh``. ``mean_only``: the prior's std is not computed (``None``)."""
+        x = fast_elu(pre_activation)
+        gru = self.gru
+        gi = torch.addmm(gru.bias_ih, x, gru.weight_ih.t())
+        gh = torch.addmm(gru.bias_hh, belief, gru.weight_hh.t())
+        b = belief.shape[-1]
+        rz = torch.sigmoid(gi[:, : 2 * b] + gh[:, : 2 * b])
+        r, z = rz[:, :b], rz[:, b:]
+        cand = fast_tanh(torch.addcmul(gi[:, 2 * b :], r, gh[:, 2 * b :]))
+        h = torch.addcmul(cand, z, belief - cand)  # (1 - z) * n + z * h
+        first, _, last = self.prior_net
+        hidden = fast_elu(torch.addmm(first.bias, h, first.weight.t()))
+        s = self.cfg.state_size
+        if mean_only:
+            return h, torch.addmm(last.bias[:s], hidden, last.weight[:s].t()), None
+        mean, std = self._gaussian(torch.addmm(last.bias, hidden, last.weight.t()))
+        return h, mean, std
+
     def decode(
         self,
         beliefs: torch.Tensor,
@@ -250,16 +331,28 @@ class MRSSM(nn.Module):
         normalise it to use it). ``actions`` ``(B, T, 2)``: the normalised action that entered
         each step, ``a_{t-1}`` for frame ``t`` (``previous_actions`` of a filtered window, the
         rolled actions of ``imagine``); needed by the decoders in ``action_decoders``."""
-        feat = torch.cat([beliefs, states], -1)
+        return self.decode_features(torch.cat([beliefs, states], -1), modalities, actions)
+
+    def decode_features(
+        self,
+        feat: torch.Tensor,
+        modalities: tuple[str, ...] | None = None,
+        actions: torch.Tensor | None = None,
+        fast: bool = False,
+    ) -> dict[str, torch.Tensor]:
+        """``decode`` from the features ``[h_t, s_t]`` ``(B, T, belief + state)``; ``fast``:
+        the vector decoders through ``fast_mlp`` (inference)."""
         b, t = feat.shape[:2]
         out = {}
-        for m in modalities or self.modalities:
+        for m in self.modalities if modalities is None else modalities:
             x = feat
             if m in self.action_decoders:
                 if actions is None:
                     raise ValueError(f"the {m} decoder reads a_(t-1) (model.decoder_action)")
                 x = torch.cat([feat, actions], -1)
-            y = self.decoders[m](x.reshape(b * t, -1))
+            dec = self.decoders[m]
+            x = x.reshape(b * t, -1)
+            y = fast_mlp(dec, x) if fast and isinstance(dec, nn.Sequential) else dec(x)
             if m == "angular_velocity":
                 y = self.quat_mean + self.quat_std * y
             out[m] = y.view(b, t, *y.shape[1:])
