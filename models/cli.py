@@ -89,6 +89,13 @@ def eval(  # noqa: A001 - the command's name
     horizon: list[str] = typer.Option(None, "--horizon", help="1s and/or 3s (default both)."),
     condition: list[str] = typer.Option(None, "--condition", help="Conditions (default all)."),
     stride: int = typer.Option(1, "--stride", help="Evaluate every STRIDE-th start frame."),
+    samples: int = typer.Option(
+        0,
+        "--samples",
+        min=0,
+        help="K >= 3: also the calibration of K sampled predictions (coverage of the 50/90 % "
+        "regions, energy score, reliability plot) for the entries that sample; 0: off.",
+    ),
     set_: list[str] = typer.Option(None, "--set", help="Training overrides for LOO folds."),
     jobs: int = typer.Option(
         1, "--jobs", help="LOO trainings, then folds, run as parallel processes, one thread each."
@@ -109,6 +116,8 @@ def eval(  # noqa: A001 - the command's name
     horizons = _pick(HORIZONS, horizon, "horizon")
     if loo or collect:
         protocol = dict(conditions=conditions, horizons=horizons, stride=stride)
+        if samples:
+            protocol["samples"] = samples
         training = dict(preset=preset, steps=steps, overrides=parse_overrides(set_), seeds=seeds)
         if executor is not None and not (collect and fold is None):  # models/executor.py
             from forestdata.models.executor import loo_on
@@ -123,7 +132,9 @@ def eval(  # noqa: A001 - the command's name
         return
     if len(model) != 1:
         raise typer.BadParameter("without --loo, evaluate one --model (with --checkpoint)")
-    _eval_checkpoint(model[0], data, out, checkpoint, trajectory, conditions, horizons, stride)
+    _eval_checkpoint(
+        model[0], data, out, checkpoint, trajectory, conditions, horizons, stride, samples
+    )
 
 
 def _eval_folds(
@@ -176,12 +187,15 @@ def _eval_checkpoint(
     conditions: dict,
     horizons: dict,
     stride: int,
+    samples: int = 0,
 ) -> None:
     """``eval`` without ``--loo``: one entry (a learned one from ``checkpoint``) on the
     ``trajectory`` episodes; writes ``<name>.json``, ``<name>.md``, ``velocity_<name>.png``
-    and the table into a local checkpoint's model card."""
+    and the table into a local checkpoint's model card; with ``samples``, the calibration in
+    the summary and ``reliability_<name>_<h>.png``."""
+    from forestdata.models.calibration import plot_reliability
     from forestdata.models.data import episode_window
-    from forestdata.models.evaluate import evaluate_predictor, get_predictor
+    from forestdata.models.evaluate import PER_START, evaluate_predictor, get_predictor
     from forestdata.models.report import plot_velocity_predictions, summary_markdown
     from forestdata.models.zoo import get_entry
 
@@ -190,12 +204,14 @@ def _eval_checkpoint(
     ds = load_episodes(data)
     episodes = ds.select(trajectories=trajectory or None)
     predictor = get_predictor(name, checkpoint)
-    res = evaluate_predictor(predictor, ds, episodes, conditions, horizons, stride)
+    res = evaluate_predictor(predictor, ds, episodes, conditions, horizons, stride, False, samples)
     out.mkdir(parents=True, exist_ok=True)
     summary = {
-        c: {h: {k: v for k, v in r.items() if k != "pose_error"} for h, r in hs.items()}
+        c: {h: {k: v for k, v in r.items() if k not in PER_START} for h, r in hs.items()}
         for c, hs in res.items()
     }
+    if samples and predictor.can_sample:
+        plot_reliability(out, {"models": {name: summary}}, prefix=f"reliability_{name}")
     (out / f"{name}.json").write_text(json.dumps({"summary": summary, "errors": res}))
     table = summary_markdown(name, summary)
     (out / f"{name}.md").write_text(table)

@@ -13,16 +13,24 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from forestdata.models.calibration import sampled_scores, summarize_calibration
 from forestdata.models.config import CONDITIONS
 from forestdata.models.data import episode_window
-from forestdata.models.metrics import HORIZONS, SPLITS, pose_errors, summarize, terrain_windows
+from forestdata.models.metrics import (
+    HORIZONS,
+    SPLITS,
+    pose_errors,
+    scored_starts,
+    summarize,
+    terrain_windows,
+)
 from forestdata.models.protocol import Predictor
 from forestdata.models.zoo import get_entry
 
 from forestdata.errors import InputError
 
 #: The per-start lists of a result (one entry per scored start); the rest is its summary.
-PER_START = ("pose_error", "transition", "terrain_window")
+PER_START = ("pose_error", "transition", "terrain_window", "region_level", "energy_score")
 
 
 def applicable(predictor: Predictor, condition: tuple[str, ...]) -> bool:
@@ -55,10 +63,14 @@ def evaluate_predictor(
     horizons: dict[str, int] | None = None,
     stride: int = 1,
     progress: bool = False,
+    samples: int = 0,
 ) -> dict[str, dict[str, Any]]:
     """Errors of one predictor on some episodes: ``{condition: {horizon: {...}}}`` with the
     pooled error lists and their summary. ``progress``: a bar on stderr, one step per
-    condition, horizon and episode scored."""
+    condition, horizon and episode scored. ``samples=K > 0``: for a predictor that
+    ``can_sample``, also the calibration of ``K`` samples (``models/calibration.py``):
+    per scored start ``region_level`` and ``energy_score``, and their ``calibration``
+    summary (episode ``e``'s draws seeded with ``e``)."""
     from tqdm import tqdm
 
     conditions = conditions or CONDITIONS
@@ -75,31 +87,59 @@ def evaluate_predictor(
         unit="run",
         disable=not progress,
     )
+    sampled = samples if predictor.can_sample else 0
     for cname, cond in kept.items():
         out[cname] = {}
         for hname, h in horizons.items():
-            pe, ve, tr, skipped = [], [], [], 0
+            scored = []
             for e in episodes:
                 bar.set_postfix_str(f"{cname} {hname}", refresh=False)
-                r = pose_errors(predictor, windows[e], cond, h, stride)
-                pe.append(r["pose_error"])
-                ve.append(r["velocity_error"])
+                scored.append(_score_episode(predictor, windows[e], cond, h, stride, sampled, e))
                 if split:
-                    tr.append(terrain_windows(terrain[e], r["starts"], h))
-                skipped += r["skipped"]
+                    scored[-1]["terrain_window"] = terrain_windows(
+                        terrain[e], scored[-1]["starts"], h
+                    )
                 bar.update(1)
-            pe_all, ve_all = np.concatenate(pe), np.concatenate(ve)
-            res = {
-                "pose_error": pe_all.tolist(),
-                "velocity_error_mean": float(ve_all.mean()) if ve_all.size else float("nan"),
-                # starts not scored: their horizon crosses a pose break or an invalid pose
-                "skipped_starts": skipped,
-                **summarize(pe_all),
-            }
-            if split:  # per scored start: its terrain window (metrics.SPLITS)
-                window = np.concatenate(tr)
-                res["terrain_window"] = window.tolist()
-                res["splits"] = {s: summarize(pe_all[window == i]) for i, s in enumerate(SPLITS)}
-            out[cname][hname] = res
+            out[cname][hname] = _pooled(scored, split, sampled)
     bar.close()
     return out
+
+
+def _score_episode(
+    predictor: Predictor,
+    window: dict,
+    condition: tuple[str, ...],
+    horizon: int,
+    stride: int,
+    samples: int,
+    seed: int,
+) -> dict[str, Any]:
+    """One episode's ``pose_errors`` and, with ``samples``, its ``sampled_scores``."""
+    r = pose_errors(predictor, window, condition, horizon, stride)
+    if samples:
+        starts, _ = scored_starts(window, horizon, stride)
+        r.update(sampled_scores(predictor, window, condition, starts, horizon, samples, seed))
+    return r
+
+
+def _pooled(scored: list[dict[str, Any]], split: bool, samples: int) -> dict[str, Any]:
+    """The result of one condition and horizon from its episodes' ``_score_episode``."""
+    pe_all = np.concatenate([r["pose_error"] for r in scored])
+    ve_all = np.concatenate([r["velocity_error"] for r in scored])
+    res = {
+        "pose_error": pe_all.tolist(),
+        "velocity_error_mean": float(ve_all.mean()) if ve_all.size else float("nan"),
+        # starts not scored: their horizon crosses a pose break or an invalid pose
+        "skipped_starts": sum(r["skipped"] for r in scored),
+        **summarize(pe_all),
+    }
+    if split:  # per scored start: its terrain window (metrics.SPLITS)
+        window = np.concatenate([r["terrain_window"] for r in scored])
+        res["terrain_window"] = window.tolist()
+        res["splits"] = {s: summarize(pe_all[window == i]) for i, s in enumerate(SPLITS)}
+    if samples:
+        levels = np.concatenate([r["region_level"] for r in scored])
+        scores = np.concatenate([r["energy_score"] for r in scored])
+        res["region_level"], res["energy_score"] = levels.tolist(), scores.tolist()
+        res["calibration"] = {**summarize_calibration(levels, scores), "samples": samples}
+    return res

@@ -58,6 +58,7 @@ def _fold_record(
     conditions: dict[str, tuple[str, ...]] | None,
     horizons: dict[str, int] | None,
     stride: int,
+    samples: int = 0,
 ) -> tuple[dict[str, Any], Path, Path, dict[str, Any]]:
     """Fold ``fold``'s record header, its result file, the file of its models done so far
     (``.partial``) and the per-model results of earlier runs of the same protocol."""
@@ -72,6 +73,7 @@ def _fold_record(
         "fold": fold,
         "trajectory": held,
         "stride": stride,
+        "samples": samples,  # K of the calibration (evaluate_predictor), 0: none
         "conditions": sorted(conditions or CONDITIONS),
         "horizons": sorted(horizons or HORIZONS),
         "models": {},
@@ -163,6 +165,7 @@ def run_fold(
     stride: int = 1,
     progress: bool = True,
     seeds: int = 1,
+    samples: int = 0,
 ) -> Path:
     """Leave-one-trajectory-out fold ``fold``: train each learned model (``seeds`` training
     seeds where its training draws one) without the held-out trajectory (reusing a finished
@@ -171,7 +174,7 @@ def run_fold(
     ``ForestDataset`` (its decoded arrays are reused)."""
     ds = loaded_dataset(data_root)
     record, path, partial, earlier = _fold_record(
-        ds, out_dir, fold, site, conditions, horizons, stride
+        ds, out_dir, fold, site, conditions, horizons, stride, samples
     )
     path.parent.mkdir(parents=True, exist_ok=True)
     held = record["trajectory"]
@@ -187,7 +190,7 @@ def run_fold(
                     name, ds, out_dir, fold, held, preset, steps, overrides, progress, seed=k
                 )
             res = evaluate_predictor(get_predictor(name, folder), ds, episodes, conditions,
-                                     horizons, stride, progress=progress)  # fmt: skip
+                                     horizons, stride, progress, samples)  # fmt: skip
             record["models"][seed_key(name, k)] = res
             if folder is not None:
                 _write_card(name, folder, res, f"fold {fold}: held-out trajectory `{held}`")
@@ -209,13 +212,16 @@ def _write_card(name: str, folder: Path, res: dict[str, Any], what: str) -> None
 
 def _reusable_results(path: Path, record: dict[str, Any]) -> dict[str, Any]:
     """The per-model results of an earlier fold file ``path`` that this run would compute
-    again: same site, trajectory and stride, and its conditions and horizons include this
-    run's (cut down to them). A file that does not record them (written before they were)
-    is not reused, nor a result split by terrain the old way (``_old_terrain_split``)."""
+    again: same site, trajectory, stride and calibration samples, and its conditions and
+    horizons include this run's (cut down to them). A file that does not record them
+    (written before they were) is not reused, nor a result split by terrain the old way
+    (``_old_terrain_split``)."""
     if not path.is_file():
         return {}
     old = json.loads(path.read_text())
     if any(old.get(k) != record[k] for k in ("site", "trajectory", "stride")):
+        return {}
+    if old.get("samples", 0) != record["samples"]:  # scored with another calibration
         return {}
     if not (set(record["conditions"]) <= set(old.get("conditions", ()))):
         return {}

@@ -76,6 +76,14 @@ def terrain_windows(terrain: np.ndarray, starts: np.ndarray, horizon: int) -> np
     return np.where(ahead, 0, np.where(behind, 1, 2)).astype(np.int8)
 
 
+def scored_starts(window: dict, horizon: int, stride: int = 1) -> tuple[np.ndarray, int]:
+    """The start frames scored at this horizon (``start_frames`` that are ``scorable``) and
+    how many others were skipped."""
+    starts = start_frames(len(window["action"]), horizon, stride)
+    keep = scorable(window, starts, horizon)
+    return starts[keep], int((~keep).sum())
+
+
 def pose_errors(
     predictor: Predictor, window: dict, condition: tuple[str, ...], horizon: int, stride: int = 1
 ) -> dict[str, np.ndarray]:
@@ -83,11 +91,7 @@ def pose_errors(
     mean linear-velocity error (m/s) over the horizon, for the starts whose horizon stays on
     valid poses of one segment (``scorable``; ``skipped``: how many others). Returns
     ``{"starts", "pose_error", "velocity_error", "skipped"}``."""
-    n = len(window["action"])
-    starts = start_frames(n, horizon, stride)
-    keep = scorable(window, starts, horizon)
-    skipped = int((~keep).sum())
-    starts = starts[keep]
+    starts, skipped = scored_starts(window, horizon, stride)
     if len(starts) == 0:
         out = {k: np.zeros(0) for k in ("starts", "pose_error", "velocity_error")}
         return {**out, "skipped": skipped}

@@ -1,8 +1,9 @@
 """Reporting: the fold files merged (``aggregate``: per-fold and pooled statistics, the
 headline = average over folds of the median with its 95 % interval, the worst fold's ratio to
-``control``, comparisons) into ``results.json``, markdown tables and violin plots
-(``collect``); one model's table (``summary_markdown``); plots of
-predicted velocities and of what a filtered state decodes to."""
+``control``, comparisons; the calibration of sampled entries, ``models/calibration.py``)
+into ``results.json``, markdown tables, violin and reliability plots (``collect``); one
+model's table (``summary_markdown``); plots of predicted velocities and of what a filtered
+state decodes to."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ from typing import Any
 import numpy as np
 import torch
 from forestdata.models.aggregate import fmt_interval, gather, merge
+from forestdata.models.calibration import add_calibration, calibration_markdown, plot_reliability
 from forestdata.models.config import MODALITY_NAMES
 from forestdata.models.metrics import MIN_CONTEXT, SPLITS
 from forestdata.models.predictor import DynamicsModel
@@ -33,8 +35,10 @@ def collect(out_dir: str | Path, compare: list[str] | None = None) -> dict[str, 
         raise FileNotFoundError(f"{out}/folds: no fold results to collect")
     folds = [json.loads(f.read_text()) for f in files]
     results = merge(folds, compare)
+    add_calibration(results, folds)
     (out / "results.json").write_text(json.dumps(results, indent=1))
     (out / "results.md").write_text(results_markdown(results))
+    plot_reliability(out, results)
     samples = gather(folds)
     for split in (None, *SPLITS):
         pooled = {
@@ -156,7 +160,7 @@ def results_markdown(results: dict[str, Any]) -> str:
     hnames = sorted({h for m in results["models"].values() for c in m.values() for h in c})
     for h in hnames:
         lines += _horizon_table(results, h) + _split_table(results, h) + _fold_table(results, h)
-    lines += _comparison_table(results)
+    lines += calibration_markdown(results) + _comparison_table(results)
     return "\n".join(lines) + "\n"
 
 
@@ -202,7 +206,8 @@ def plot_violins(
 
 
 def summary_markdown(model: str, summary: dict[str, dict[str, dict]]) -> str:
-    """A markdown table of one model's statistics per condition and horizon."""
+    """A markdown table of one model's statistics per condition and horizon (and its
+    calibration, where it was sampled)."""
     lines = [
         f"Final translation error (m) of `{model}`:",
         "",
@@ -215,6 +220,7 @@ def summary_markdown(model: str, summary: dict[str, dict[str, dict]]) -> str:
                 f"| {cname} | {hname} | {r['median']:.3f} | {r['q1']:.3f} | {r['q3']:.3f} "
                 f"| {r['mean']:.3f} | {r['rmse']:.3f} | {r['n']} |"
             )
+    lines += calibration_markdown({"models": {model: summary}})  # entries with --samples
     return "\n".join(lines) + "\n"
 
 

@@ -189,12 +189,18 @@ def _solve(gram: np.ndarray, nx: int, lam: float) -> dict[str, np.ndarray]:
     return {"mean": mean_x, "std": std, "weight": w, "bias": mean_y}
 
 
-def _sse(gram: np.ndarray, nx: int, fit: dict[str, np.ndarray]) -> float:
-    """Sum of squared residuals of ``fit`` on the rows summarised by ``gram``."""
+def _error_moments(gram: np.ndarray, nx: int, fit: dict[str, np.ndarray]) -> np.ndarray:
+    """``sum e e^T`` over the rows summarised by ``gram``, ``e`` = prediction - target
+    ``(3H,)`` (the layout of ``targets``)."""
     scaled = fit["weight"] / fit["std"][:, None]
     intercept = fit["bias"] - fit["mean"] @ scaled
     w = np.vstack([intercept, scaled, -np.eye(gram.shape[0] - 1 - nx)])  # maps [1, x, y] to error
-    return float(np.trace(w.T @ gram @ w))
+    return w.T @ gram @ w
+
+
+def _sse(gram: np.ndarray, nx: int, fit: dict[str, np.ndarray]) -> float:
+    """Sum of squared residuals of ``fit`` on the rows summarised by ``gram``."""
+    return float(np.trace(_error_moments(gram, nx, fit)))
 
 
 def training_starts(n_frames: int, horizon: int, stride: int = 1) -> np.ndarray:
@@ -260,6 +266,7 @@ class RidgeModel(FittedModel):
 
     name = "ridge"
     ablation = True
+    can_sample = True  # a Gaussian of its training residuals (sample_episode)
     stem, fits_suffix = "ridge", ".npz"
 
     @classmethod
@@ -307,6 +314,10 @@ class RidgeModel(FittedModel):
                 else:
                     lams[key] = float(lam)
                 fit = _solve(total[np.ix_(keep, keep)], nx, lams[key])
+                # the covariance of the training residuals (their mean is 0: the unpenalised
+                # intercept), (3H, 3H) in the layout of ``targets``: sample_episode's Gaussian
+                err = _error_moments(total[np.ix_(keep, keep)], nx, fit)
+                fit["residual_cov"] = err / total[0, 0]
                 fit["mean"] = fit["mean"] + shifts[h][keep[1 : nx + 1]]
                 fit["bias"] = fit["bias"] + shifts[h][keep[nx + 1 :]]
                 fits[key] = fit
@@ -329,10 +340,44 @@ class RidgeModel(FittedModel):
         res = self.residual(window, condition, starts, horizon)
         return command_plus_residual(window, starts, horizon, res)
 
-    def residual(
-        self, window: dict, condition: tuple[str, ...], starts: np.ndarray, horizon: int
-    ) -> np.ndarray:
-        """The predicted residual ``(S, H*3)`` (the layout of ``targets``) at the starts."""
+    def sample_episode(
+        self,
+        window: dict,
+        condition: tuple[str, ...],
+        starts: np.ndarray,
+        horizon: int,
+        samples: int,
+        seed: int = 0,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``samples`` draws ``K`` of the residual from ``N(residual, C)``, ``C`` the covariance
+        of the fit's training residuals over all ``3H`` outputs (steps correlated), as
+        ``predict_episode``'s outputs: ``(K, S, H, 3)`` and ``(K, S, H, 4)``; ``seed`` fixes
+        the draws (numpy)."""
+        fit, key = self._fit(condition, horizon)
+        if "residual_cov" not in fit:
+            where = getattr(self, "folder", None) or "this ridge model"
+            raise InputError(
+                f"{where}: fit {key} has no residual covariance (fitted before ridge stored one "
+                "in ridge.npz): retrain it (forestdata train ridge / eval --loo) to sample it"
+            )
+        res = self.residual(window, condition, starts, horizon)  # (S, 3H)
+        vals, vecs = np.linalg.eigh(fit["residual_cov"])
+        root = vecs * np.sqrt(np.clip(vals, 0.0, None))  # root @ root.T = C
+        z = np.random.default_rng(seed).standard_normal((samples, *res.shape))
+        draws = (res[None] + z @ root.T).reshape(-1, res.shape[1])
+        lin, rot = command_plus_residual(window, np.tile(starts, samples), horizon, draws)
+        return lin.view(samples, len(starts), horizon, 3), rot.view(
+            samples, len(starts), horizon, 4
+        )
+
+    @classmethod
+    def from_saved(cls, folder: Path, fits: dict, meta: dict) -> RidgeModel:
+        model = cls(fits, meta)
+        model.folder = folder
+        return model
+
+    def _fit(self, condition: tuple[str, ...], horizon: int) -> tuple[dict[str, np.ndarray], str]:
+        """The fit of ``set(condition) & self.modalities`` for this horizon, and its key."""
         if horizon not in self.horizons:
             raise InputError(f"ridge: not fitted for horizon {horizon} (fitted: {self.horizons})")
         sub = frozenset(set(condition) & set(self.modalities))
@@ -341,7 +386,14 @@ class RidgeModel(FittedModel):
             raise InputError(
                 f"ridge: no fit for modalities {sorted(sub)} (fitted: {list(self.fits)})"
             )
-        f = self.fits[key]
+        return self.fits[key], key
+
+    def residual(
+        self, window: dict, condition: tuple[str, ...], starts: np.ndarray, horizon: int
+    ) -> np.ndarray:
+        """The predicted residual ``(S, H*3)`` (the layout of ``targets``) at the starts."""
+        f, _ = self._fit(condition, horizon)
+        sub = frozenset(set(condition) & set(self.modalities))
         x = design_matrix(window, starts, horizon, groups_for(sub))
         return f["bias"] + ((x - f["mean"]) / f["std"]) @ f["weight"]
 
