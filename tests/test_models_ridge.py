@@ -13,10 +13,11 @@ from forestdata.models.config import CONDITIONS
 from forestdata.models.data import episode_window
 from forestdata.models.evaluate import evaluate_predictor
 from forestdata.models.metrics import pose_errors
-from forestdata.models.ridge import RidgeModel
+from forestdata.models.ridge import RidgeModel, rates, targets, training_starts
 from forestdata.models.synthetic import write_traction_dataset
 from forestdata.models.zoo import baseline
 
+from forestdata.errors import InputError
 from forestdata.loader import load_episodes
 
 torch.set_num_threads(1)
@@ -126,3 +127,43 @@ def test_commands_only_works_and_the_observations_help(fitted):
     # seeing the terrain (camera) beats guessing it from the commands alone
     assert np.median(vision) < 0.8 * np.median(none[10])
     assert np.median(full[10]) < 0.8 * np.median(none[10])
+
+
+def test_sampled_gaussian_reproduces_the_training_residual_spread(fitted, tmp_path):
+    """``residual_cov`` is the covariance of the fit's residuals on its training episodes, and
+    ``sample_episode`` draws its velocities with that spread around ``predict_episode``."""
+    ds, model, _, _ = fitted
+    cond, h = CONDITIONS["all"], 10
+    errors = []
+    for e in ds.select(trajectories=["toy-0", "toy-1", "toy-2"]):
+        window = episode_window(ds, e)
+        starts = training_starts(len(window["action"]), h)
+        y, ok = targets(window, starts, h)
+        errors.append((model.residual(window, cond, starts, h) - y)[ok])
+    errors = np.concatenate(errors)
+    fit, _ = model._fit(cond, h)
+    np.testing.assert_allclose(fit["residual_cov"], errors.T @ errors / len(errors), atol=1e-9)
+    window = episode_window(ds, 0)
+    starts = np.arange(10, 200, 2)
+    lin, rot = model.sample_episode(window, cond, starts, h, samples=200, seed=0)
+    assert lin.shape == (200, len(starts), h, 3) and rot.shape == (200, len(starts), h, 4)
+    mean_lin, mean_rot = model.predict_episode(window, cond, starts, h)
+    dev = np.stack(
+        [
+            (lin[..., 0] - mean_lin[..., 0]).numpy(),
+            (lin[..., 1] - mean_lin[..., 1]).numpy(),
+            rates(rot.double().numpy())[..., 2] - rates(mean_rot.double().numpy())[..., 2],
+        ],
+        -1,
+    ).reshape(-1, 3 * h)  # the layout of ``targets``
+    spread = np.sqrt(np.diag(fit["residual_cov"]))  # v_y is 0 in the toy: atol
+    np.testing.assert_allclose(dev.std(0), spread, rtol=0.05, atol=1e-6)
+    again = model.sample_episode(window, cond, starts, h, samples=200, seed=0)
+    assert torch.equal(again[0], lin)
+    # a folder written before ridge stored the covariance: a clear error
+    model.save(tmp_path / "old")
+    old = RidgeModel.load(tmp_path / "old")
+    for f in old.fits.values():
+        del f["residual_cov"]
+    with pytest.raises(InputError, match="retrain"):
+        old.sample_episode(window, cond, starts, h, samples=4)
