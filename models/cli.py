@@ -90,11 +90,7 @@ def eval(  # noqa: A001 - the command's name
     condition: list[str] = typer.Option(None, "--condition", help="Conditions (default all)."),
     stride: int = typer.Option(1, "--stride", help="Evaluate every STRIDE-th start frame."),
     samples: int = typer.Option(
-        0,
-        "--samples",
-        min=0,
-        help="K >= 3: also the calibration of K sampled predictions (coverage of the 50/90 % "
-        "regions, energy score, reliability plot) for the entries that sample; 0: off.",
+        0, "--samples", min=0, help="K >= 3: also the calibration of K sampled predictions."
     ),
     set_: list[str] = typer.Option(None, "--set", help="Training overrides for LOO folds."),
     jobs: int = typer.Option(
@@ -114,6 +110,8 @@ def eval(  # noqa: A001 - the command's name
 
     conditions = _pick(CONDITIONS, condition, "condition")
     horizons = _pick(HORIZONS, horizon, "horizon")
+    if 0 < samples < 3:  # the prediction region needs a covariance (models/calibration.py)
+        raise typer.BadParameter(f"--samples {samples}: 0 (off) or at least 3")
     if loo or collect:
         protocol = dict(conditions=conditions, horizons=horizons, stride=stride)
         if samples:
