@@ -7,6 +7,8 @@
     out = model.predict(state, actions)               # actions (N, H, 2): N candidate sequences
     out["linear_velocity"]   # (N, H, 3) m/s, base frame, frames t+1..t+H
     out["angular_velocity"]  # (N, H, 4) unit quaternions, relative rotation per step
+    draws = model.predict(state, actions, samples=8, seed=0)  # K = 8 prior samples:
+    draws["linear_velocity"]  # (8, N, H, 3); predict_poses(..., samples=8) (8, N, H, 3 / 4)
 
 Time indices: ``filter`` ends at the last frame ``t`` of the window; ``actions[:, k]`` is
 ``a_{t+k}`` (applied over ``[t+k, t+k+1)``), so ``out[..][:, k]`` is the feature of frame
