@@ -120,18 +120,7 @@ def eval(  # noqa: A001 - the command's name
         if executor is not None and not (collect and fold is None):  # models/executor.py
             from forestdata.models.executor import loo_on
 
-            sent = loo_on(
-                executor,
-                model,
-                data,
-                out,
-                fold,
-                site,
-                jobs,
-                progress=not quiet,
-                **training,
-                **protocol,
-            )
+            sent = loo_on(executor, model, data, out, fold, site, jobs, quiet, training, protocol)
             if sent is not None or (fold is not None and not collect):
                 typer.echo(f"SLURM jobs: {sent}" if sent else f"fold {fold}: done")
                 return

@@ -114,14 +114,18 @@ def loo_on(
     fold: int | None,
     site: str | None,
     workers: int,
-    **kwargs: Any,
+    quiet: bool,
+    training: dict[str, Any],
+    protocol: dict[str, Any],
 ) -> Path | None:
     """``eval --loo --executor``: every fold of ``site`` (or fold ``fold`` only) by
-    ``run_folds_on``; its return value."""
+    ``run_folds_on`` with ``training`` (``preset``, ``steps``, ``overrides``, ``seeds``) and
+    ``protocol`` (``conditions``, ``horizons``, ``stride``...); its return value."""
     from forestdata.models.folds import fold_trajectories
 
     from forestdata.loader import load_episodes
 
     _, trajectories = fold_trajectories(load_episodes(data_root), site)
     folds = [fold] if fold is not None else list(range(len(trajectories)))
-    return run_folds_on(executor, models, data_root, out_dir, folds, workers, site=site, **kwargs)
+    kwargs = {**training, **protocol, "site": site, "progress": not quiet}
+    return run_folds_on(executor, models, data_root, out_dir, folds, workers, **kwargs)
