@@ -6,11 +6,11 @@ The data flow of one control period (0.1 s, 10 Hz):
       -> the model's OnlineModel (observe) -> MPPI (Planner.plan: N candidates, rollout)
       -> the next command
 
-Time indices: the front end completes frame ``f`` once the messages of ``[f, f + dt)`` have
-arrived, so at time ``t`` its newest frame is older than ``t``. Frame ``f``'s action is
-``a_f``, the command applied over ``[f, f + dt)``; the commands already applied after ``f``
-(``pending``) are rolled out first, then the candidates, so that the candidates' poses are
-those of ``t + dt .. t + H dt``. Poses: the front end's causal odometry starts in the frame
+Time indices: the front end completes frame ``f`` once the first scan after ``f`` has been
+registered (``conversion/online.py``), so at time ``t`` its newest frame is one or two
+periods older than ``t``. Frame ``f``'s action ``a_f`` is the command in effect at ``f``; that
+command and the ones applied after it (``pending``) are rolled out first, then the
+candidates, so that the candidates' poses are those of ``t + dt ..``. Poses: the front end's causal odometry starts in the frame
 of the robot's first pose; the simulator's start pose (what a robot knows from its
 localisation when it starts) maps it to the site's map frame, where the path is.
 
@@ -203,25 +203,28 @@ def _check_decodes_velocities(predictor, model) -> None:
 def _run(sim, front, online, planner, rollout, start, seconds) -> dict:
     """The closed loop (module docstring); returns the per-step truth and latencies."""
     log = {"xy": [], "collided": [], "stalled": [], "latency": [], "time": []}
-    command = np.zeros(2)
-    newest = None
+    command, applied, n_frames = np.zeros(2), [], 0  # applied: (bag time s, command)
     while sim.time < seconds - 1e-9:
         frames = front.frames()
         if frames:
             online.observe(_window(frames))
-            newest = frames[-1]
-            rollout.pending.clear()
+            n_frames += len(frames)
+            dt = planner.settings.dt
+            newest = front.grid_start + (n_frames - 1) * dt  # the newest frame's bag time, s
+            # from a_newest (the command in effect at the newest frame) to the last one applied
+            rollout.pending = deque(u for t, u in applied if t > newest - dt + 1e-6)
             rollout.position, rollout.orientation = _pose_to_map(
-                start, newest["pose.position"], newest["pose.orientation"]
+                start, frames[-1]["pose.position"], frames[-1]["pose.orientation"]
             )
-        if newest is None and sim.time >= FIRST_FRAME_S:
+        if not n_frames and sim.time >= FIRST_FRAME_S:
             raise InputError(
                 f"the drive cannot start: no sensor frame within the first {FIRST_FRAME_S:.0f} s"
             )
         t0 = time.perf_counter()
-        if newest is not None:
+        if n_frames:
             command = planner.plan(rollout.position[:2], rollout)  # the causal pose, not truth
             log["latency"].append(time.perf_counter() - t0)
+        applied.append((sim.clock_start + sim.time, np.array(command)))
         step = sim.step((float(command[0]), float(command[1])))
         rollout.pending.append(np.array(command))
         for msg in step.messages:

@@ -176,6 +176,11 @@ class SteppedSimulation:
         return self._stem
 
     @property
+    def clock_start(self) -> float:
+        """The bag time (unix s) of time 0: a message stamped ``clock_start + t`` is of ``t``."""
+        return float(self._out.t0)
+
+    @property
     def start(self) -> np.ndarray:
         """The start pose: x, y (m, map frame), yaw (rad)."""
         return self._start.copy()
