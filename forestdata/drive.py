@@ -10,9 +10,10 @@ Time indices: the front end completes frame ``f`` once the first scan after ``f`
 registered (``conversion/online.py``), so at time ``t`` its newest frame is one or two
 periods older than ``t``. Frame ``f``'s action ``a_f`` is the command in effect at ``f``; that
 command and the ones applied after it (``pending``) are rolled out first, then the
-candidates, so that the candidates' poses are those of ``t + dt ..``. Poses: the front end's causal odometry starts in the frame
-of the robot's first pose; the simulator's start pose (what a robot knows from its
-localisation when it starts) maps it to the site's map frame, where the path is.
+candidates, so that the candidates' poses are those of ``t + dt ..``. Poses: the front end's
+causal odometry starts in the frame of the robot's first pose; the simulator's start pose
+(what a robot knows from its localisation when it starts) maps it to the site's map frame,
+where the path is.
 
 The robot is scored on the simulator's ground truth: cross-track distance to the path
 (median, 95th percentile), time to the goal, collisions with trunks, stalls, and the planning

@@ -241,3 +241,16 @@ def test_no_machine_path_in_published_metadata(both, tmp_path):
     meta = json.loads((model / "meta.json").read_text())
     assert meta["data_root"] == "ds"
     assert str(tmp) not in (model / "meta.json").read_text()
+
+
+def test_a_shard_whose_task_was_killed_is_named_and_the_finished_ones_kept(tmp_path):
+    """A task process killed by the system leaves neither done.json nor failed.json: the run's
+    end names the shard (the local executor goes on: tests/test_task_processes.py)."""
+    shards = tmp_path / "shards"
+    (shards / "oak-00" / "meta").mkdir(parents=True)
+    (shards / "oak-00" / "meta" / "info.json").write_text("{}")
+    (shards / "oak-00.done.json").write_text(json.dumps({"fingerprint": {}, "labels": []}))
+    with pytest.raises(ShardsFailedError, match=r"1 of 2 shard\(s\) failed: oak-01: no result"):
+        finish(shards, ["oak-00", "oak-01"], tmp_path / "out", {})
+    assert (shards / "oak-00" / "meta" / "info.json").is_file()
+    assert not (tmp_path / "out").exists()
