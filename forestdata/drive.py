@@ -58,6 +58,7 @@ class DriveResult:
     latency_max_ms: float
     path_length_m: float
     driven: list[list[float]] = field(default_factory=list)  # x, y per step (map frame)
+    latency_ms: list[float] = field(default_factory=list)  # per planning step
 
 
 def default_path(world, start: np.ndarray, seed: int, length: float = 20.0) -> ReferencePath:
@@ -272,6 +273,7 @@ def _score(log: dict, path: ReferencePath, model: str, site: str, seed: int) -> 
         latency_max_ms=float(lat.max()),
         path_length_m=path.length,
         driven=xy.round(3).tolist(),
+        latency_ms=lat.round(2).tolist(),
     )
 
 
