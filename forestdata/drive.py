@@ -64,7 +64,7 @@ class DriveResult:
 def default_path(world, start: np.ndarray, seed: int, length: float = 20.0) -> ReferencePath:
     """The reference path of a site chosen by ``seed``: ``length`` m from the start pose
     ``(x, y, yaw)``, a gentle curve (curvature drawn from the seed), its waypoints pushed at
-    least 0.9 m from every trunk's bark and kept 3 m inside the map."""
+    least 1.0 m from every trunk's bark and kept 3 m inside the map."""
     rng = np.random.default_rng(seed)
     curvature = rng.uniform(-0.04, 0.04)  # 1/m
     s = np.linspace(0.0, length, int(length) + 1)
@@ -75,8 +75,8 @@ def default_path(world, start: np.ndarray, seed: int, length: float = 20.0) -> R
         for x, y, r in world.trunks:
             d = xy - (x, y)
             dist = np.linalg.norm(d, axis=1)
-            close = (dist < r + 0.9) & (np.arange(len(xy)) > 0)
-            xy[close] = (x, y) + d[close] / np.maximum(dist[close, None], 1e-6) * (r + 0.9)
+            close = (dist < r + 1.0) & (np.arange(len(xy)) > 0)
+            xy[close] = (x, y) + d[close] / np.maximum(dist[close, None], 1e-6) * (r + 1.0)
     return ReferencePath(np.clip(xy, 3.0, world.size - 3.0))
 
 

@@ -44,7 +44,7 @@ class PlannerSettings:
     progress: float = 10.0  # per m of progress along the path over the horizon
     goal: float = 4.0  # per m from the goal at the horizon's end, once it is within reach
     trunk: float = 200.0  # per step closer than ``clearance`` to a trunk's bark
-    clearance: float = 0.45  # m, bark to robot centre (the robot's half width and a margin)
+    clearance: float = 0.7  # m, bark to robot centre: the simulated robot's 0.5 m footprint + 0.2
     effort: float = 0.05  # per (rad/s)^2 of turning and (m/s)^2 of speed change, per step
 
 

@@ -48,7 +48,7 @@ def test_goes_around_a_trunk_on_the_path():
     trunks = np.array([[6.0, 0.05, 0.3]])
     poses = drive(Planner(path, trunks, seed=2), np.array([0.0, 0.0, 0.0]), 220)
     gap = np.linalg.norm(poses[:, :2] - trunks[0, :2], axis=1) - trunks[0, 2]
-    assert gap.min() > 0.2
+    assert gap.min() > 0.5  # the simulated robot's footprint radius
     assert np.linalg.norm(poses[-1, :2] - path.goal) < 0.5
 
 
