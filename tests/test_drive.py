@@ -88,3 +88,26 @@ def test_bad_input_is_one_clear_error(tmp_path):
     with pytest.raises(InputError, match="cannot start: no sensor frame within the first 1 s"):
         drive("control", SITE, tmp_path / "f", seconds=3, sim_settings=blind)
     assert not any((tmp_path / n).exists() for n in "abcdef")
+
+
+def test_a_model_without_the_velocities_is_refused(tmp_path):
+    """A planner integrates decoded velocities: a model that decodes none is one line."""
+    import torch
+    from forestdata.models.config import make_config
+    from forestdata.models.data import Normalizer
+    from forestdata.models.predictor import DynamicsModel
+    from forestdata.models.rssm import MRSSM
+    from forestdata.models.synthetic import write_traction_dataset
+
+    from forestdata.loader import load_episodes
+
+    write_traction_dataset(tmp_path / "data", episodes=1, frames=20, image_size=32)
+    ds = load_episodes(tmp_path / "data")
+    cfg = make_config("tiny", {"model.modalities": "accelerometer,lidar,camera"})
+    torch.manual_seed(0)
+    model = DynamicsModel(MRSSM(cfg.model), Normalizer(ds.stats([0])), cfg, "mrssm-newelbo")
+    model.save_pretrained(tmp_path / "blind")
+    (tmp_path / "blind" / "meta.json").write_text(json.dumps({"model": "mrssm-newelbo"}))
+    with pytest.raises(InputError, match="does not decode both velocities"):
+        drive(tmp_path / "blind", SITE, tmp_path / "out", seconds=2)
+    assert not (tmp_path / "out").exists()
