@@ -111,3 +111,19 @@ def test_a_model_without_the_velocities_is_refused(tmp_path):
     with pytest.raises(InputError, match="does not decode both velocities"):
         drive(tmp_path / "blind", SITE, tmp_path / "out", seconds=2)
     assert not (tmp_path / "out").exists()
+
+
+def test_the_command_line(forestdata_cli, control_drive, tmp_path):
+    code, out, err = forestdata_cli(
+        "drive", "--model", "control", "--out", tmp_path / "x", "--path", tmp_path / "none.csv"
+    )
+    assert code == 2 and "no such path file" in err and len(err.strip().splitlines()) == 1
+    _, done = control_drive
+    code, out, err = forestdata_cli("drive", "--model", "control", "--out", done)
+    assert code == 2 and "already exists; pass --overwrite" in err
+    code, out, err = forestdata_cli(
+        "drive", "--model", "control", "--out", tmp_path / "short", "--seconds", "1.5",
+        "--candidates", "128",
+    )  # fmt: skip
+    assert code == 0 and "goal not reached; cross-track median" in out
+    assert (tmp_path / "short" / "metrics.json").is_file()
