@@ -65,10 +65,13 @@ if TYPE_CHECKING:
 
 @dataclass
 class LatentState:
-    """The filtered state at frame ``t``: ``h_t`` ``(B, belief)`` and ``s_t`` ``(B, state)``."""
+    """The filtered state at frame ``t``: ``h_t`` ``(B, belief)`` and ``s_t`` ``(B, state)``
+    (the posterior's mean); ``state_std``: the posterior's std of ``s_t``, which a sampled
+    prediction draws the start from (``None``: the start is the mean)."""
 
     belief: torch.Tensor
     state: torch.Tensor
+    state_std: torch.Tensor | None = None
 
 
 class DynamicsModel(
@@ -168,7 +171,8 @@ class DynamicsModel(
         (for the modalities the model has).
 
         ``samples=K``: ``K`` draws of the prior ``p(s_t | h_t)`` at every imagined step per
-        candidate (the state at ``t`` is the given one, the filter's posterior mean), every
+        candidate, the start ``s_t`` drawn from the posterior when ``state.state_std`` is
+        given (else the given mean; ``sample_episode`` gives it), every
         output with a leading sample axis ``(K, N, H, ...)``; ``None``: the prior means (one
         roll-out). ``seed``: an int (a fresh generator) or a ``torch.Generator``; ``None``:
         torch's global generator. ``observation_noise``: add the decoder's learned Gaussian
@@ -183,8 +187,10 @@ class DynamicsModel(
         n, horizon = actions.shape[:2]
         k = 1 if samples is None else int(samples)
         h, s = state.belief.to(self.device), state.state.to(self.device)
+        std = None if state.state_std is None else state.state_std.to(self.device)
         if h.shape[0] == 1 and n > 1:
             h, s = h.expand(n, -1), s.expand(n, -1)
+            std = None if std is None else std.expand(n, -1)
         actions = self.normalizer.normalize("action", actions)
         gen = torch.Generator(self.device).manual_seed(seed) if isinstance(seed, int) else seed
         noise = None
@@ -196,8 +202,11 @@ class DynamicsModel(
         blocks = []
         for i in range(k):
             block_noise = None if noise is None else noise[:, i * n : (i + 1) * n]
+            start = s
+            if samples is not None and std is not None:  # s_t drawn from the posterior
+                start = s + std * torch.randn(s.shape, generator=gen, device=self.device)
             vectors = tuple(m for m in wanted if m not in ("camera", "lidar"))
-            feat, dec = self.model.rollout(h, s, actions, block_noise, vectors)
+            feat, dec = self.model.rollout(h, start, actions, block_noise, vectors)
             images_ = tuple(m for m in wanted if m in ("camera", "lidar"))
             blocks.append({**dec, **self.model.decode_features(feat, images_, actions)})
         dec = {m: torch.cat([b[m] for b in blocks]) for m in wanted}
@@ -306,7 +315,9 @@ class DynamicsModel(
         lins, rots = [], []
         for i in range(0, len(starts), chunk):
             sl = slice(i, i + chunk)
-            st = LatentState(f.beliefs[0, starts_t[sl]], f.states[0, starts_t[sl]])
+            idx = starts_t[sl]
+            std = None if samples is None else f.post_std[0, idx]
+            st = LatentState(f.beliefs[0, idx], f.states[0, idx], std)
             out = self.predict(st, actions[sl], samples=samples, seed=gen)
             lins.append(out["linear_velocity"].cpu())
             rots.append(out["angular_velocity"].cpu())
