@@ -51,7 +51,7 @@ def main() -> None:
         online = predictor_of(spec, "cpu").online(CONDITIONS["all"])
         online.observe(first)
         rollout = ModelRollout(online, settings.horizon, settings.dt)
-        rollout.pending.extend([np.array([0.5, 0.0])] * 2)  # as in a drive: two in flight
+        rollout.pending.extend([(0.0, np.array([0.5, 0.0]))] * 2)  # as in a drive: two in flight
         planner = Planner(path, np.zeros((0, 3)), settings, seed=0)
         planner.plan(np.zeros(2), rollout)  # warm-up
         times = []

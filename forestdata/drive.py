@@ -97,7 +97,7 @@ class ModelRollout:
 
     def __init__(self, online, horizon: int, dt: float) -> None:
         self.online, self.horizon, self.dt = online, horizon, dt
-        self.pending: deque = deque()  # commands applied since the newest frame
+        self.pending: deque = deque()  # (bag time s, command) applied since the newest frame
         self.position = np.zeros(3)
         self.orientation = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -109,7 +109,8 @@ class ModelRollout:
         n, h = actions.shape[:2]
         lag = len(self.pending)
         if lag:
-            past = np.broadcast_to(np.asarray(self.pending)[None], (n, lag, 2))
+            commands = np.asarray([u for _, u in self.pending])
+            past = np.broadcast_to(commands[None], (n, lag, 2))
             full = np.concatenate([past, actions[:, : h - lag]], 1)
         else:
             full = actions
@@ -125,13 +126,10 @@ class ModelRollout:
 
 def _pose_to_map(start: np.ndarray, position: np.ndarray, orientation: np.ndarray):
     """A pose in the odometry frame (its origin: the start pose) in the map frame."""
-    from scipy.spatial.transform import Rotation
+    from forestdata.geometry import quat_from_yaw, quat_mul, rot_z
 
-    r0 = Rotation.from_euler("z", start[2])
-    p = np.r_[start[:2], 0.0] + r0.apply(position)
-    w, x, y, z = orientation
-    q = (r0 * Rotation.from_quat([x, y, z, w])).as_quat()
-    return p, np.array([q[3], q[0], q[1], q[2]])
+    p = np.r_[start[:2], 0.0] + rot_z(start[2]) @ np.asarray(position, dtype=np.float64)
+    return p, quat_mul(quat_from_yaw(start[2]), orientation)
 
 
 def drive(
@@ -204,17 +202,19 @@ def _check_decodes_velocities(predictor, model) -> None:
 
 def _run(sim, front, online, planner, rollout, start, seconds) -> dict:
     """The closed loop (module docstring); returns the per-step truth and latencies."""
+    from forestdata.loader import window_of_frames
+
+    dt = planner.settings.dt
     log = {"xy": [], "collided": [], "stalled": [], "latency": [], "time": []}
-    command, applied, n_frames = np.zeros(2), [], 0  # applied: (bag time s, command)
+    command, n_frames = np.zeros(2), 0
     while sim.time < seconds - 1e-9:
         frames = front.frames()
         if frames:
-            online.observe(_window(frames))
+            online.observe(window_of_frames(frames))
             n_frames += len(frames)
-            dt = planner.settings.dt
             newest = front.grid_start + (n_frames - 1) * dt  # the newest frame's bag time, s
-            # from a_newest (the command in effect at the newest frame) to the last one applied
-            rollout.pending = deque(u for t, u in applied if t > newest - dt + 1e-6)
+            while rollout.pending and rollout.pending[0][0] <= newest - dt + 1e-6:
+                rollout.pending.popleft()
             rollout.position, rollout.orientation = _pose_to_map(
                 start, frames[-1]["pose.position"], frames[-1]["pose.orientation"]
             )
@@ -226,9 +226,8 @@ def _run(sim, front, online, planner, rollout, start, seconds) -> dict:
         if n_frames:
             command = planner.plan(rollout.position[:2], rollout)  # the causal pose, not truth
             log["latency"].append(time.perf_counter() - t0)
-        applied.append((sim.clock_start + sim.time, np.array(command)))
+        rollout.pending.append((sim.clock_start + sim.time, np.array(command)))
         step = sim.step((float(command[0]), float(command[1])))
-        rollout.pending.append(np.array(command))
         for msg in step.messages:
             front.push(msg)
         log["xy"].append(step.position[:2].tolist())
@@ -238,12 +237,6 @@ def _run(sim, front, online, planner, rollout, start, seconds) -> dict:
         if np.linalg.norm(step.position[:2] - planner.path.goal) < GOAL_TOLERANCE_M:
             break
     return log
-
-
-def _window(frames: list[dict]) -> dict:
-    from forestdata.loader import window_of_frames
-
-    return window_of_frames(frames)
 
 
 def _events(flags: list[bool]) -> int:
