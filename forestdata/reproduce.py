@@ -112,16 +112,17 @@ class Scale:
 #: the true terrain ahead): what the data allow at transitions, beside the MRSSM
 SIM_MODELS = ("control", "mrssm-newelbo", "mrssm-newelbo-proprio", "ridge", "gbm", "gbm-truth")
 SIM_CONDITIONS = ("all", "proprioception")
-#: every zoo entry but the simulation study's proprioception-trained reference
-FOREST_MODELS = tuple(name for name in ZOO if name != "mrssm-newelbo-proprio")
+#: every zoo entry but the simulation study's proprioception-trained reference and the
+#: compute-matched concatenation (the evidence scale's)
+FOREST_MODELS = tuple(n for n in ZOO if n not in ("mrssm-newelbo-proprio", "rssm-concat-matched"))
 FOREST_CONDITIONS = ("all", "vision", "proprioception", "lidar", "no-camera")
 
 
 #: The evidence scale's forest models (issue 24): the paper's comparisons and their references
 # the forest study's comparisons (issue 24 item 3); the model trained on proprioception alone
 # is the simulation study's anticipation baseline, not a forest comparison
-EVIDENCE_MODELS = ("control", "constant-velocity", "ridge", "rssm-concat", "mrssm-mvae",
-                   "mrssm-newelbo")  # fmt: skip
+EVIDENCE_MODELS = ("control", "constant-velocity", "ridge", "rssm-concat",
+                   "rssm-concat-matched", "mrssm-mvae", "mrssm-newelbo")  # fmt: skip
 EVIDENCE_CONDITIONS = ("all", "vision", "proprioception", "lidar")
 
 

@@ -309,7 +309,7 @@ def _model_figures(work: Path, figures: Path) -> list[str]:
 def roles_section(sc) -> list[str]:
     """The data roles (``forestdata/roles.py``) and the role of each study's data at this
     scale: the verdicts below stand only where the evaluated data are test data."""
-    from forestdata.roles import DEVELOPMENT_SEEDS, TEST_SEEDS, TEST_USE
+    from forestdata.roles import DEVELOPMENT_SEEDS, SPENT, TEST_SEEDS, TEST_USE
 
     dev = f"{DEVELOPMENT_SEEDS.start}-{DEVELOPMENT_SEEDS.stop - 1}"
     lines = [
@@ -322,6 +322,8 @@ def roles_section(sc) -> list[str]:
         f"- **Test data**: seeds {TEST_SEEDS[0]}-{TEST_SEEDS[-1]}, chosen on 2026-12-24 before "
         "any run on them; no knob is chosen on them. Spent: "
         + ", ".join(f"{s} (`{sc_}` scale, {st} study)" for (sc_, st), s in TEST_USE.items())
+        + "; before: "
+        + ", ".join(f"{s} ({what})" for s, what in SPENT.items())
         + ".",
         "",
         "| study | evaluated site | seed | data role |",

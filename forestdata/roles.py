@@ -11,7 +11,8 @@ same world). Two roles:
   range is wider than these on purpose: a seed a session tried without writing it down is < 1000.
 - **test**: ``TEST_SEEDS``, chosen on 2026-12-24 before any run on them. No knob is chosen on
   them; ``docs/results.md``'s verdicts come from them only. A seed is spent once per study:
-  ``TEST_USE`` says which reproduction scale and study holds it.
+  ``TEST_USE`` says which reproduction scale and study holds it, ``SPENT`` which ones a scale
+  held before a preset changed.
 
 ``forestdata reproduce`` names the role of each study's data (``role_of``); the tests check that
 every seed a scale simulates is declared here and that a verdict's data are test data.
@@ -24,16 +25,24 @@ from forestdata.errors import InputError
 #: Seeds a knob was (or may have been) chosen on.
 DEVELOPMENT_SEEDS: range = range(0, 1000)
 
-#: Seeds kept for verdicts: never tuned on. 1000-1003 are spent by ``TEST_USE``; 1004-1009 are
-#: kept for later test runs (a paper-faithful preset, a repeat).
+#: Seeds kept for verdicts: never tuned on. Those in ``TEST_USE`` and ``SPENT`` are spent; the
+#: others are kept for later test runs (a paper-faithful preset, a repeat).
 TEST_SEEDS: tuple[int, ...] = tuple(range(1000, 1010))
 
 #: Which reproduction scale and study simulates its evaluated site at which test seed.
 TEST_USE: dict[tuple[str, str], int] = {
-    ("evidence", "forest"): 1000,  # maple-grove 4 x 2 min
-    ("evidence", "simulation"): 1001,  # terrain-transitions 4 x 2 min
+    ("evidence", "forest"): 1004,  # maple-grove 4 x 2 min
+    ("evidence", "simulation"): 1005,  # terrain-transitions 4 x 2 min
     ("paper", "forest"): 1002,  # maple-grove 8 x 7.5 min
     ("paper", "simulation"): 1003,  # terrain-transitions 6 x 4 min
+}
+
+#: Test seeds a scale used before and no longer does: a preset changed (on development data)
+#: after their verdicts, so the next verdicts went to fresh seeds; their results are
+#: docs/results-evidence-1.md. Never reused.
+SPENT: dict[int, str] = {
+    1000: "`evidence` scale, forest study, before `model.expert_belief`",
+    1001: "`evidence` scale, simulation study, before `model.expert_belief`",
 }
 
 #: The seed of the sites a study trains on beside its evaluated site (development data: they

@@ -97,6 +97,13 @@ def forest_rows(res: dict, h: str = "3s") -> list[Row]:
         )
     ]
     rows += [Row(label, difference(res, a, b, h)) for label, a, b in FOREST_COMPARISONS]
+    if "rssm-concat-matched" in res["models"]:  # does compute explain the concatenation's lead?
+        rows.append(
+            Row(
+                "all: `mrssm-newelbo` below `rssm-concat-matched` (the same filtering compute)",
+                difference(res, ("mrssm-newelbo", "all"), ("rssm-concat-matched", "all"), h),
+            )
+        )
     conds = res["models"].get("mrssm-newelbo", {})
     for c in [c for c in conds if c in res["models"].get("mrssm-mvae", {})]:
         rows.append(

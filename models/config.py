@@ -125,11 +125,20 @@ class ModelConfig:
     # through the GRU; the direct input makes slip (velocity as a function of command and
     # state) a product the decoder can form
     decoder_action: bool = False
+    # the velocity decoders output the residual of the command's kinematics: the decoded
+    # linear velocity is (a_lin, 0, 0) plus the decoder's output and the rotation is
+    # yaw(a_ang * dt) plus it (what `control` predicts, the residual learnt as `ridge` learns
+    # it), with a_{t-1} the command that drove the robot over (t-1, t]
+    command_residual: bool = False
     # newelbo only: the sub-sampled series' KL, KL(q(s_t | O) || p(s_t | s~_{t-1}, a_{t-1})),
     # also trains the full-set posterior q (True, the paper's estimator) or holds it fixed
     # (False: stop-gradient on q, so the term trains only the sub-sampled chain to predict the
     # most informed posterior, and q is not pulled toward what a subset can predict)
     sub_kl_posterior_grad: bool = True
+    # poe only: each modality expert reads the belief beside its observation, q_i(s_t | h_t,
+    # o^i_t) (as PlaNet's posterior and the concat baseline's read h_t), instead of the
+    # paper's q_i(s_t | o^i_t); the fusion stays the product of the prior and the experts
+    expert_belief: bool = False
 
     def validate(self, source: str = "model config") -> None:
         """The ranges and choices of the fields, the modality names and the rules across fields;
@@ -245,6 +254,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
             },
             "openloop_weight": 10.0,
             "sub_kl_posterior_grad": False,
+            "command_residual": True,
         },
         "train": {
             "batch_size": 16,
@@ -263,12 +273,14 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 #: What the ``faithful`` preset changes in ``study``: the paper's 64 x 64 images inside the model
 #: and its ELBO terms only (no open-loop term, the paper's gradient through the sub-sampled KL,
-#: lambda_i = 1: the paper names the weights but gives no values); docs/presets.md, "faithful"
+#: lambda_i = 1: the paper names the weights but gives no values) and decoders (the velocity
+#: itself, not its residual from the command); docs/presets.md, "faithful"
 FAITHFUL_CHANGES: dict[str, Any] = {
     "image_size": 64,
     "loss_weights": dict.fromkeys(MODALITY_NAMES, 1.0),
     "openloop_steps": 0,
     "sub_kl_posterior_grad": True,
+    "command_residual": False,
 }
 # the study preset's sizes, steps and schedule, the paper's image size and objective: beside
 # `study` on the same folds, it shows what the project's additions buy

@@ -341,7 +341,7 @@ def collapse_diagnostics(
     total_precision = q_std.pow(-2)
     out["share_prior"] = (p_std.pow(-2) / total_precision).mean()
     if model.cfg.fusion == "poe":
-        _, e_std = model.expert_params(embeddings)  # (M, B, T, S)
+        _, e_std = model.expert_params(embeddings, f.beliefs[:b])  # (M, B, T, S)
         for j, m in enumerate(model.modalities):
             present = full[..., j]
             if present.any():

@@ -16,8 +16,11 @@ import torch
 import torch.nn.functional as F
 from forestdata.models.config import IMAGE_MODALITIES, VECTOR_SIZES, ModelConfig
 from forestdata.models.data import ModelInputs
+from forestdata.models.distributions import yaw_quaternion
 from forestdata.models.networks import ConvDecoder, ConvEncoder, mlp
 from torch import nn
+
+from forestdata.schema import DT
 
 #: The velocity features (the predicted quantities of the evaluation).
 VELOCITY_MODALITIES: tuple[str, ...] = ("linear_velocity", "angular_velocity")
@@ -95,6 +98,11 @@ class MRSSM(nn.Module):
         self.modalities = tuple(cfg.modalities)
         #: decoders that read ``a_{t-1}`` besides ``(h_t, s_t)`` (``model.decoder_action``)
         self.action_decoders = VELOCITY_MODALITIES if cfg.decoder_action else ()
+        #: decoders that need ``a_{t-1}``: as an input, or for the command's kinematics they
+        #: add to (``model.command_residual``)
+        self.reads_action = (
+            VELOCITY_MODALITIES if cfg.decoder_action or cfg.command_residual else ()
+        )
         b, s, hid, emb = cfg.belief_size, cfg.state_size, cfg.hidden_size, cfg.embedding_size
         self.state_action = nn.Sequential(nn.Linear(s + 2, hid), nn.ELU())  # f(s, a)
         self.gru = nn.GRUCell(hid, b)
@@ -116,8 +124,9 @@ class MRSSM(nn.Module):
                 self.decoders[m] = mlp(b + s + extra, hid, VECTOR_SIZES[m], layers=2)
                 embed_sizes[m] = hid
         if cfg.fusion == "poe":
+            reads = b if cfg.expert_belief else 0  # model.expert_belief: q_i(s_t | h_t, o^i_t)
             self.experts = nn.ModuleDict(
-                {m: mlp(embed_sizes[m], hid, 2 * s, layers=1) for m in self.modalities}
+                {m: mlp(reads + embed_sizes[m], hid, 2 * s, layers=1) for m in self.modalities}
             )
         else:
             self.posterior_net = mlp(b + sum(embed_sizes.values()), hid, 2 * s, layers=1)
@@ -134,11 +143,37 @@ class MRSSM(nn.Module):
         # the quaternion decoder's output is scaled by the training statistics of the feature
         self.register_buffer("quat_mean", torch.tensor([1.0, 0.0, 0.0, 0.0]))
         self.register_buffer("quat_std", torch.ones(4))
+        if cfg.command_residual:  # the statistics that map a normalised command to m/s, rad/s
+            # and the command's linear velocity to the normalised linear velocity
+            for name, size in (("action", 2), ("linear", 3)):
+                self.register_buffer(f"{name}_mean", torch.zeros(size))
+                self.register_buffer(f"{name}_std", torch.ones(size))
 
     def set_quaternion_statistics(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         """Scale of the ``angular_velocity`` decoder: ``q = mean + std * output``."""
         self.quat_mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
         self.quat_std.copy_(torch.as_tensor(std, dtype=torch.float32))
+
+    def set_statistics(self, stats: dict[str, dict]) -> None:
+        """The training statistics the decoders scale by (a ``Normalizer``'s ``stats``):
+        the quaternion's, and with ``model.command_residual`` the action's and the linear
+        velocity's."""
+        q = stats["angular_velocity"]
+        self.set_quaternion_statistics(torch.as_tensor(q["mean"]), torch.as_tensor(q["std"]))
+        if self.cfg.command_residual:
+            for name, key in (("action", "action"), ("linear", "linear_velocity")):
+                getattr(self, f"{name}_mean").copy_(torch.as_tensor(stats[key]["mean"]))
+                getattr(self, f"{name}_std").copy_(torch.as_tensor(stats[key]["std"]))
+
+    def command_kinematics(self, modality: str, actions: torch.Tensor) -> torch.Tensor:
+        """What ``control`` predicts for ``modality`` from normalised commands ``(..., 2)``:
+        the normalised linear velocity ``(a_lin, 0, 0)`` ``(..., 3)`` or the rotation
+        quaternion ``yaw(a_ang * dt)`` ``(..., 4)`` (``model.command_residual``)."""
+        raw = actions * self.action_std + self.action_mean  # m/s, rad/s
+        if modality == "linear_velocity":
+            lin = F.pad(raw[..., :1], (0, 2))
+            return (lin - self.linear_mean) / self.linear_std
+        return yaw_quaternion(raw[..., 1] * DT)
 
     # -- pieces -----------------------------------------------------------------------------
     def _gaussian(
@@ -172,12 +207,21 @@ class MRSSM(nn.Module):
         return out
 
     def expert_params(
-        self, embeddings: dict[str, torch.Tensor]
+        self, embeddings: dict[str, torch.Tensor], beliefs: torch.Tensor | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(mu_i, sigma_i)`` of every modality expert: ``(M, B, T, state)`` each (``poe``)."""
+        """``(mu_i, sigma_i)`` of every modality expert: ``(M, ..., state)`` each (``poe``),
+        from ``(..., embedding)`` features; ``beliefs`` ``h_t`` ``(..., belief)`` are read
+        beside them when ``model.expert_belief`` (required then)."""
+        if self.cfg.expert_belief and beliefs is None:
+            raise ValueError("the experts read h_t (model.expert_belief): pass the beliefs")
         means, stds = [], []
         for m in self.modalities:
-            mu, sd = self._gaussian(self.experts[m](embeddings[m]), self.cfg.expert_min_std)
+            x = (
+                embeddings[m]
+                if not self.cfg.expert_belief
+                else torch.cat([beliefs, embeddings[m]], -1)
+            )
+            mu, sd = self._gaussian(self.experts[m](x), self.cfg.expert_min_std)
             means.append(mu)
             stds.append(sd)
         return torch.stack(means), torch.stack(stds)
@@ -215,15 +259,16 @@ class MRSSM(nn.Module):
             embeddings = self.embed(inputs.obs)
         b, t = mask.shape[:2]
         device = mask.device
-        if self.cfg.fusion == "poe":
+        presence = mask.permute(2, 0, 1).unsqueeze(-1)  # (M, B, T, 1)
+        if self.cfg.fusion == "poe" and not self.cfg.expert_belief:
             # the experts do not depend on the recurrence: their summed precision and
             # precision-weighted mean over the present modalities are computed for every frame
             # at once; each step then adds the prior expert (product_of_experts, split in two)
             e_mean, e_std = self.expert_params(embeddings)  # (M, B, T, S)
-            e_prec = e_std.pow(-2) * mask.permute(2, 0, 1).unsqueeze(-1).to(e_std.dtype)
+            e_prec = e_std.pow(-2) * presence.to(e_std.dtype)
             e_prec_sum = e_prec.sum(0)  # (B, T, S)
             e_weighted = (e_prec * e_mean).sum(0)  # (B, T, S)
-        else:
+        elif self.cfg.fusion == "concat":
             concat = torch.cat(
                 [embeddings[m] * mask[..., j : j + 1] for j, m in enumerate(self.modalities)], -1
             )
@@ -233,9 +278,16 @@ class MRSSM(nn.Module):
         for k in range(t):
             h, p_mean, p_std = self.transition(h, s, a_prev)
             if self.cfg.fusion == "poe":
+                if self.cfg.expert_belief:  # the experts of step k read h_k
+                    step_emb = {m: e[:, k] for m, e in embeddings.items()}
+                    k_mean, k_std = self.expert_params(step_emb, h)  # (M, B, S)
+                    k_prec = k_std.pow(-2) * presence[:, :, k].to(k_std.dtype)
+                    e_prec_k, e_weighted_k = k_prec.sum(0), (k_prec * k_mean).sum(0)
+                else:
+                    e_prec_k, e_weighted_k = e_prec_sum[:, k], e_weighted[:, k]
                 p_prec = p_std.pow(-2)
-                precision = p_prec + e_prec_sum[:, k]
-                q_mean = (p_prec * p_mean + e_weighted[:, k]) / precision
+                precision = p_prec + e_prec_k
+                q_mean = (p_prec * p_mean + e_weighted_k) / precision
                 q_std = precision.rsqrt()
             else:
                 q_mean, q_std = self._gaussian(self.posterior_net(torch.cat([h, concat[:, k]], -1)))
@@ -333,7 +385,7 @@ class MRSSM(nn.Module):
         (normalised; ``angular_velocity`` is a quaternion ``mean + std * output``, not unit-norm:
         normalise it to use it). ``actions`` ``(B, T, 2)``: the normalised action that entered
         each step, ``a_{t-1}`` for frame ``t`` (``previous_actions`` of a filtered window, the
-        rolled actions of ``imagine``); needed by the decoders in ``action_decoders``."""
+        rolled actions of ``imagine``); needed by the decoders in ``reads_action``."""
         return self.decode_features(torch.cat([beliefs, states], -1), modalities, actions)
 
     def decode_features(
@@ -349,14 +401,22 @@ class MRSSM(nn.Module):
         out = {}
         for m in self.modalities if modalities is None else modalities:
             x = feat
+            if m in self.reads_action and actions is None:
+                raise ValueError(
+                    f"the {m} decoder reads a_(t-1) (model.decoder_action, command_residual)"
+                )
             if m in self.action_decoders:
-                if actions is None:
-                    raise ValueError(f"the {m} decoder reads a_(t-1) (model.decoder_action)")
                 x = torch.cat([feat, actions], -1)
             dec = self.decoders[m]
             x = x.reshape(b * t, -1)
             y = fast_mlp(dec, x) if fast and isinstance(dec, nn.Sequential) else dec(x)
+            y = y.view(b, t, *y.shape[1:])
             if m == "angular_velocity":
-                y = self.quat_mean + self.quat_std * y
-            out[m] = y.view(b, t, *y.shape[1:])
+                base = self.quat_mean
+                if self.cfg.command_residual:
+                    base = self.command_kinematics(m, actions)
+                y = base + self.quat_std * y
+            elif m == "linear_velocity" and self.cfg.command_residual:
+                y = self.command_kinematics(m, actions) + y
+            out[m] = y
         return out

@@ -353,8 +353,7 @@ def _start_run(
     torch.manual_seed(tc.seed)
     rng = np.random.default_rng(tc.seed)
     model = MRSSM(cfg.model)
-    qs = normalizer.stats["angular_velocity"]
-    model.set_quaternion_statistics(torch.as_tensor(qs["mean"]), torch.as_tensor(qs["std"]))
+    model.set_statistics(normalizer.stats)
     model.to(device)
     opt = torch.optim.Adam(model.parameters(), lr=tc.lr, eps=tc.adam_eps)
     run = _Run(cfg, normalizer, device, model, opt, rng)

@@ -51,6 +51,13 @@ ZOO: dict[str, ZooEntry] = {
             {"model.fusion": "concat", "model.objective": "elbo"},
         ),
         ZooEntry(
+            "rssm-concat-matched",
+            "rssm-concat with the MRSSMs' filtering compute under the study preset: 32 windows "
+            "a step, twice its 16 (the MRSSMs filter each window twice: full and sub-sampled set)",
+            DynamicsModel,
+            {"model.fusion": "concat", "model.objective": "elbo", "train.batch_size": 32},
+        ),
+        ZooEntry(
             "mrssm-mvae",
             "MRSSM (product of experts) trained with the MVAE ELBO: full set + sub-sampled set",
             DynamicsModel,

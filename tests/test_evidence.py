@@ -19,7 +19,7 @@ from forestdata.errors import InputError
 from forestdata.loader import load_episodes
 from forestdata.reproduce import SCALES, run_reproduce
 from forestdata.results import forest_section, summary_lines
-from forestdata.roles import DEVELOPMENT_SEEDS, TEST_SEEDS, TEST_USE, role_of
+from forestdata.roles import DEVELOPMENT_SEEDS, SPENT, TEST_SEEDS, TEST_USE, role_of
 from forestdata.verdicts import forest_rows
 
 torch.set_num_threads(1)
@@ -29,7 +29,7 @@ ALL = {"all": CONDITIONS["all"]}
 
 def test_test_seeds_never_overlap_the_development_seeds():
     assert not set(TEST_SEEDS) & set(DEVELOPMENT_SEEDS)
-    used = list(TEST_USE.values())
+    used = list(TEST_USE.values()) + list(SPENT)
     assert len(used) == len(set(used)), "a test seed is spent by one study only"
     assert set(used) <= set(TEST_SEEDS)
     with pytest.raises(InputError, match="no data role"):
@@ -175,7 +175,7 @@ def test_the_verdicts_and_the_summary_from_constructed_results(constructed, tmp_
     assert worst in text
     sc = SCALES["evidence"]
     summary = summary_lines("evidence", sc, {"forest": res}, tmp_path / "results.md")
-    assert len(summary) <= 30 and "test data (seed 1000)" in "\n".join(summary)
+    assert len(summary) <= 30 and "test data (seed 1004)" in "\n".join(summary)
     assert any("| mrssm-newelbo | 0.105 [" in line for line in summary)
 
 

@@ -296,3 +296,90 @@ def test_free_nats_and_balance():
     n = 2 * 3
     torch.testing.assert_close(gp, torch.full_like(gp, 0.8 * 0.5 / n))
     torch.testing.assert_close(gq, torch.full_like(gq, -0.2 * 0.5 / n))
+
+
+def test_experts_reading_the_belief_fuse_as_a_product_with_the_prior():
+    """``model.expert_belief``: each expert is ``q_i(s_t | h_t, o^i_t)``; the posterior is still
+    the precision-weighted product of the prior and the present experts, a missing modality is
+    never read, and the objective trains the experts through ``h_t``."""
+    available = torch.ones(B, T, 5, dtype=torch.bool)
+    available[:, 2:, LIN] = False
+    batch = _batch(0, available)
+    model = _model("newelbo", **{"model.expert_belief": True})
+    inputs = _inputs(model, batch)
+    f = model.filter(inputs, sample=False)
+    e_mean, e_std = model.expert_params(model.embed(inputs.obs), f.beliefs)  # (M, B, T, S)
+    prec = e_std.pow(-2) * available.permute(2, 0, 1).unsqueeze(-1)
+    p_prec = f.prior_std.pow(-2)
+    expected = (p_prec * f.prior_mean + (prec * e_mean).sum(0)) / (p_prec + prec.sum(0))
+    torch.testing.assert_close(f.post_mean, expected)
+    torch.testing.assert_close(f.post_std, (p_prec + prec.sum(0)).rsqrt())
+    # the experts depend on h_t: another belief gives another expert
+    other, _ = model.expert_params(model.embed(inputs.obs), f.beliefs + 1.0)
+    assert not torch.allclose(other, e_mean)
+    with pytest.raises(ValueError, match="expert_belief"):
+        model.expert_params(model.embed(inputs.obs))
+    # what a missing field holds is unread
+    changed = dict(batch)
+    changed["linear_velocity"] = batch["linear_velocity"].clone()
+    changed["linear_velocity"][:, 2:] = 1e3
+    g = model.filter(_inputs(model, changed), sample=False)
+    torch.testing.assert_close(g.post_mean, f.post_mean)
+    total, _, _ = compute_losses(model, inputs)
+    assert _grad_norm(total, model.experts["linear_velocity"]) > 0
+
+
+def test_experts_reading_the_belief_filter_in_pieces_as_at_once():
+    model = _model("newelbo", **{"model.expert_belief": True})
+    inputs = _inputs(model, _batch(3))
+    whole = model.filter(inputs, sample=False)
+    first = ModelInputs(
+        obs={m: x[:, :2] for m, x in inputs.obs.items()},
+        targets={},
+        weights={},
+        available=inputs.available[:, :2],
+        action=inputs.action[:, :2],
+    )
+    rest = ModelInputs(
+        obs={m: x[:, 2:] for m, x in inputs.obs.items()},
+        targets={},
+        weights={},
+        available=inputs.available[:, 2:],
+        action=inputs.action[:, 2:],
+    )
+    a = model.filter(first, sample=False)
+    start = (a.beliefs[:, -1], a.states[:, -1])
+    b = model.filter(rest, sample=False, start=start, previous_action=inputs.action[:, 1])
+    torch.testing.assert_close(torch.cat([a.post_mean, b.post_mean], 1), whole.post_mean)
+
+
+def test_command_residual_decoders_add_the_commands_kinematics():
+    """``model.command_residual``: with a zero residual the velocity decoders give what
+    ``control`` predicts, the command ``a_{t-1}`` in physical units as ``(a_lin, 0, 0)`` and a
+    rotation by ``a_ang * dt`` about z; they need the actions."""
+    from forestdata.models.baselines import control_velocities
+
+    model = _model("newelbo", **{"model.command_residual": True})
+    stats = {
+        "action": {"mean": np.array([0.3, -0.1]), "std": np.array([0.5, 0.4])},
+        "linear_velocity": {"mean": np.array([0.2, 0.0, 0.0]), "std": np.full(3, 0.25)},
+        "angular_velocity": {"mean": np.array([1.0, 0, 0, 0]), "std": np.full(4, 0.01)},
+    }
+    model.set_statistics(stats)
+    for m in ("linear_velocity", "angular_velocity"):
+        last = model.decoders[m][-1]
+        torch.nn.init.zeros_(last.weight)
+        torch.nn.init.zeros_(last.bias)
+    g = torch.Generator().manual_seed(0)
+    h, s = torch.randn(B, T, 32, generator=g), torch.randn(B, T, 8, generator=g)
+    actions = torch.randn(B, T, 2, generator=g)  # normalised
+    out = model.decode(h, s, ("linear_velocity", "angular_velocity"), actions)
+    raw = actions * torch.tensor([0.5, 0.4]) + torch.tensor([0.3, -0.1])
+    lin, quat = control_velocities(raw)
+    torch.testing.assert_close(out["linear_velocity"] * 0.25 + torch.tensor([0.2, 0, 0]), lin)
+    torch.testing.assert_close(out["angular_velocity"], quat)
+    with pytest.raises(ValueError, match="command_residual"):
+        model.decode(h, s, ("linear_velocity",))
+    # the rolled-out prediction adds the same kinematics step by step
+    feat, dec = model.rollout(h[:, 0], s[:, 0], actions, None, ("linear_velocity",))
+    torch.testing.assert_close(dec["linear_velocity"], out["linear_velocity"])

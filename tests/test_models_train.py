@@ -256,6 +256,7 @@ def test_baseline_and_concat_entries(toy_root, tmp_path):
         "gbm",
         "gbm-truth",
         "rssm-concat",
+        "rssm-concat-matched",
         "mrssm-mvae",
         "mrssm-newelbo",
         "mrssm-newelbo-proprio",
@@ -457,4 +458,27 @@ def test_rerun_fold_keeps_results_of_the_same_protocol(toy_root, tmp_path):
     assert "marker" not in redone["control"]["all"]["1s"] and set(redone) == {"control"}
     assert len(redone["control"]["all"]["1s"]["pose_error"]) > len(
         again["control"]["all"]["1s"]["pose_error"]
+    )
+
+
+def test_a_model_of_the_commands_residual_trains_saves_and_predicts(toy_root, tmp_path):
+    """``model.command_residual`` and ``model.expert_belief`` through training, the folder
+    (the statistics buffers) and prediction: after 0 steps' worth of a zeroed residual the
+    prediction is the command's."""
+    settings = {**FAST, "model.command_residual": True, "model.expert_belief": True}
+    out = train("mrssm-newelbo", toy_root, tmp_path / "m", preset="tiny", steps=2,
+                overrides=settings, progress=False)  # fmt: skip
+    m = load_model(out, "cpu")
+    assert m.model.cfg.command_residual and m.model.cfg.expert_belief
+    stats = json.loads((out / "normalization.json").read_text())
+    torch.testing.assert_close(m.model.action_std, torch.tensor(stats["action"]["std"]))
+    for name in ("linear_velocity", "angular_velocity"):
+        last = m.model.decoders[name][-1]
+        torch.nn.init.zeros_(last.weight)
+        torch.nn.init.zeros_(last.bias)
+    ds = load_episodes(toy_root)
+    control = evaluate_predictor(baseline("control"), ds, [3], None, {"1s": 10}, stride=25)
+    res = evaluate_predictor(m, ds, [3], {"all": CONDITIONS["all"]}, {"1s": 10}, stride=25)
+    np.testing.assert_allclose(
+        res["all"]["1s"]["pose_error"], control["all"]["1s"]["pose_error"], atol=1e-5
     )
