@@ -315,7 +315,8 @@ def roles_section(sc) -> list[str]:
     lines = [
         f"- **Development data**: every simulated data set at seeds {dev}. Every preset knob "
         "was chosen on development data: the `study` preset on maple-grove seed 0 (8 x 3 min, "
-        "fold 0 and 8-fold runs), the terrain-transitions site on seed 0, the conversion "
+        "fold 0 and 8-fold runs; `model.command_residual` on seed 40, 4 x 2 min), the "
+        "terrain-transitions site on seed 0, the conversion "
         "profile on the benchmarks' bags (seeds 1, 3-6, 11, 21); the knob-by-knob list with "
         "its data is [presets.md](presets.md). The sites a study only trains on (hemlock-ridge, "
         "spruce-bog) are development data too: they never enter a verdict.",
@@ -415,6 +416,10 @@ def write_results(
             )
             if ref:
                 lines += ["", f"![1 s errors, {split} windows]({ref})"]
+    else:
+        lines += ["", "## 1. Simulation study", "",
+                  f"Not run in this folder: `forestdata reproduce {out} --scale {scale} --study "
+                  "simulation` runs it."]  # fmt: skip
     if "forest" in found:
         res = found["forest"]
         lines += [

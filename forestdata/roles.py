@@ -6,7 +6,8 @@ same world). Two roles:
 
 - **development**: every seed below 1000. Every knob of the presets (``docs/presets.md``) and of
   the conversion profile was chosen on seeds in this range: maple-grove seed 0 (the ``study``
-  preset's fold-0 probes and 8-fold runs; the first paper-scale reproduction), the other forest
+  preset's fold-0 probes and 8-fold runs; the first paper-scale reproduction), maple-grove seed
+  40 (``model.command_residual`` and ``expert_belief``, 4 x 2 min), the other forest
   sites and terrain-transitions at seed 0, and the benchmarks' bags (seeds 1, 3-6, 11, 21). The
   range is wider than these on purpose: a seed a session tried without writing it down is < 1000.
 - **test**: ``TEST_SEEDS``, chosen on 2026-12-24 before any run on them. No knob is chosen on
@@ -41,8 +42,8 @@ TEST_USE: dict[tuple[str, str], int] = {
 #: after their verdicts, so the next verdicts went to fresh seeds; their results are
 #: docs/results-evidence-1.md. Never reused.
 SPENT: dict[int, str] = {
-    1000: "`evidence` scale, forest study, before `model.expert_belief`",
-    1001: "`evidence` scale, simulation study, before `model.expert_belief`",
+    1000: "`evidence` scale, forest study, before `model.command_residual`",
+    1001: "`evidence` scale, simulation study, before `model.command_residual`",
 }
 
 #: The seed of the sites a study trains on beside its evaluated site (development data: they
