@@ -79,6 +79,7 @@ class MRSSM(nn.Module):
         q_i(s_t | o^i_t)        = N(mu_i, sigma_i)                expert of modality i
         q(s_t | O_<=t, a_<t)   ∝ p(s_t | h_t) * prod_{i present at t} q_i(s_t | o^i_t)
         p(o^i_t | h_t, s_t)                                       decoder of modality i
+        velocity mean = kinematics(a_{t-1}) + g_i(h_t, s_t)       (model.command_residual)
 
         frame:     t-1                t                  t+1
         obs:     o_{t-1} ──► s_{t-1}  o_t ──► s_t
