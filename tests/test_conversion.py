@@ -31,6 +31,8 @@ NEBULA = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "velodyne
 VLP16 = NEBULA / "vlp16" / "1673400471837873222"
 VLP32 = NEBULA / "vlp32" / "1713492677464078412"
 VLS128 = NEBULA / "vls128" / "1614315746471294674"
+#: the real Velodyne bags sit in the workspace's shared/ beside the project (CI's clone has it)
+needs_nebula = pytest.mark.skipif(not NEBULA.is_dir(), reason=f"no real Velodyne bags in {NEBULA}")
 
 
 @pytest.fixture(scope="module")
@@ -152,6 +154,7 @@ def test_find_trajectories_groups_split_bags(tmp_path):
 # --- lidar --------------------------------------------------------------------------------------
 
 
+@needs_nebula
 @pytest.mark.parametrize(
     "path, model, topic, fmt, min_points",
     [
@@ -178,6 +181,7 @@ def test_real_velodyne_packets_decode(path, model, topic, fmt, min_points):
     assert (scans[0].points[:, 2] > 0).any() and (scans[0].points[:, 2] < 0).any()
 
 
+@needs_nebula
 def test_vls128_bag_refused_with_clear_error_without_fallback():
     with pytest.raises(BagError, match="--assume-serialization cdr"):
         with BagSet([VLS128]):
@@ -381,6 +385,7 @@ def test_clean_stamps_sorts_and_drops_duplicates():
     assert c == {"out_of_order": 1, "duplicate": 1, "non_finite": 1, "clock_jumps": 1}
 
 
+@needs_nebula
 @pytest.mark.parametrize("folder, model", [(VLP16, "VLP16"), (VLP32, "VLP32C")])
 def test_real_packet_bag_converts_with_a_user_profile(tmp_path, folder, model):
     """A lidar-only profile (no IMU, no camera): the sensor stood still indoors."""

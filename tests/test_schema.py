@@ -5,9 +5,13 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
+
 from forestdata.schema import MODALITIES, STATE_KEYS, Schema
 
 DATASET_MD = Path(__file__).resolve().parents[2] / "shared" / "design" / "dataset.md"
+#: the dataset contract sits in the workspace's shared/ beside the project (CI's clone has it)
+needs_contract = pytest.mark.skipif(not DATASET_MD.is_file(), reason=f"no {DATASET_MD}")
 
 
 def _contract_rows() -> dict[str, tuple[str, str]]:
@@ -19,6 +23,7 @@ def _contract_rows() -> dict[str, tuple[str, str]]:
     return rows
 
 
+@needs_contract
 def test_features_match_dataset_md():
     rows = _contract_rows()
     schema = Schema(with_truth=True, terrain_names=("a", "b", "c"))
