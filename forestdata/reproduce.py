@@ -38,7 +38,9 @@ image networks); forest 4 folds x 2 seeds = 4,800 process-seconds, 40 min on two
 plus simulation and conversion of 8 minutes (about 4 min) and scoring (about 3 min): about
 47 min. Simulation study: ``mrssm-newelbo`` and ``-proprio`` 2 seeds x 4 folds, ``gbm`` and
 ``gbm-truth`` once a fold: about 21 min, plus 4 min simulation and conversion and 2 min scoring:
-about 27 min. In all about 75 min (65-85). ``--study forest`` alone: about 47 min. Where a
+about 27 min. In all about 75 min (65-85). ``--study forest`` alone: about 47 min; with
+``rssm-concat-matched`` (about 250 s a fold and seed) measured 46 min of training and scoring,
+54 min with simulation and conversion (BENCHMARKS.md "The paper's two studies"). Where a
 CUDA device trains the learned models, a scale trains them for ``gpu_steps`` (``paper``: 1600,
 twice the CPU's 800: at 1600 steps ``mrssm-newelbo`` was 0.52x ``control`` against 0.58x on
 the 24-minute study, BENCHMARKS.md "Training twice as long"); the data are the same, since

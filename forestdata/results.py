@@ -470,7 +470,14 @@ def summary_lines(scale: str, sc, found: dict[str, dict[str, Any]], path: Path) 
                   "| model | all modalities (m) | ratio to `control` | worst fold |",
                   "|---|---|---|---|"]  # fmt: skip
         control = headline(res, "control", "all", h)
-        for m in ("control", "ridge", "rssm-concat", "mrssm-mvae", "mrssm-newelbo"):
+        for m in (
+            "control",
+            "ridge",
+            "rssm-concat",
+            "rssm-concat-matched",
+            "mrssm-mvae",
+            "mrssm-newelbo",
+        ):
             e = entry(res, m, "all", h)
             if e is not None:
                 worst = e.get("worst_fold_ratio")
