@@ -88,7 +88,9 @@ def test_a_prefix_of_the_messages_gives_the_same_frames(sim):
                 far = np.abs(a[key][:, both] - b[key][:, both]) > 1e-4
                 assert far.mean() <= 0.01, far.mean()  # 0.2 % measured (intensity cells)
             elif a[key].dtype.kind == "f":
-                np.testing.assert_allclose(a[key], b[key], atol=1e-5, err_msg=key)
+                # 1e-4 (m/s, m/s^2, rad/s): the ICP's run-to-run differences moved a velocity
+                # by 1.6e-5 m/s on a loaded machine (a clean-clone run beside other work)
+                np.testing.assert_allclose(a[key], b[key], atol=1e-4, err_msg=key)
             else:
                 np.testing.assert_array_equal(a[key], b[key], err_msg=key)
 
