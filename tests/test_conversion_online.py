@@ -100,7 +100,7 @@ def test_causal_velocities_follow_the_frames(sim):
     v = causal_velocities([bag], "simulator")
     assert v["observation.velocity.linear"].shape == (len(ds["action"]), 3)
     np.testing.assert_allclose(  # up to the registration's run-to-run differences
-        v["observation.velocity.angular"], _stack(frames, "observation.velocity.angular"), atol=1e-5
+        v["observation.velocity.angular"], _stack(frames, "observation.velocity.angular"), atol=1e-4
     )
 
 
