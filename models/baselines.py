@@ -16,11 +16,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 from forestdata.models.config import MODALITY_NAMES
-from forestdata.models.distributions import yaw_quaternion
+from forestdata.models.distributions import control_velocities
 from forestdata.models.protocol import OnlineModel, Predictor, TrainOptions
 
 from forestdata.errors import InputError
-from forestdata.schema import DT
 
 if TYPE_CHECKING:
     from forestdata.models.protocol import ZooEntry
@@ -32,16 +31,6 @@ def action_windows(actions: torch.Tensor, starts: np.ndarray, horizon: int) -> t
     """``a_t .. a_{t+H-1}`` for every start: ``(S, H, 2)`` from ``(N, 2)`` actions."""
     idx = torch.as_tensor(starts)[:, None] + torch.arange(horizon)[None, :]
     return actions[idx]
-
-
-def control_velocities(actions: torch.Tensor, dt: float = DT) -> tuple[torch.Tensor, torch.Tensor]:
-    """The robot at its command: ``v = (a_lin, 0, 0)``, rotation by ``a_ang * dt`` about z.
-
-    ``actions`` ``(..., 2)`` ``[linear_x m/s, angular_z rad/s]`` -> ``(..., 3)``, ``(..., 4)``.
-    """
-    lin = torch.zeros(*actions.shape[:-1], 3, dtype=actions.dtype, device=actions.device)
-    lin[..., 0] = actions[..., 0]
-    return lin, yaw_quaternion(actions[..., 1] * dt)
 
 
 class Baseline(Predictor):

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import torch
 
+from forestdata.schema import DT
+
 
 def product_of_experts(
     means: torch.Tensor, stds: torch.Tensor, mask: torch.Tensor | None = None
@@ -71,6 +73,16 @@ def yaw_quaternion(angle: torch.Tensor) -> torch.Tensor:
     half = 0.5 * angle
     zero = torch.zeros_like(angle)
     return torch.stack((half.cos(), zero, zero, half.sin()), dim=-1)
+
+
+def control_velocities(actions: torch.Tensor, dt: float = DT) -> tuple[torch.Tensor, torch.Tensor]:
+    """The robot at its command: ``v = (a_lin, 0, 0)``, rotation by ``a_ang * dt`` about z.
+
+    ``actions`` ``(..., 2)`` ``[linear_x m/s, angular_z rad/s]`` -> ``(..., 3)``, ``(..., 4)``.
+    """
+    lin = torch.zeros(*actions.shape[:-1], 3, dtype=actions.dtype, device=actions.device)
+    lin[..., 0] = actions[..., 0]
+    return lin, yaw_quaternion(actions[..., 1] * dt)
 
 
 def integrate_poses(

@@ -16,11 +16,9 @@ import torch
 import torch.nn.functional as F
 from forestdata.models.config import IMAGE_MODALITIES, VECTOR_SIZES, ModelConfig
 from forestdata.models.data import ModelInputs
-from forestdata.models.distributions import yaw_quaternion
+from forestdata.models.distributions import control_velocities
 from forestdata.models.networks import ConvDecoder, ConvEncoder, mlp
 from torch import nn
-
-from forestdata.schema import DT
 
 #: The velocity features (the predicted quantities of the evaluation).
 VELOCITY_MODALITIES: tuple[str, ...] = ("linear_velocity", "angular_velocity")
@@ -170,11 +168,10 @@ class MRSSM(nn.Module):
         """What ``control`` predicts for ``modality`` from normalised commands ``(..., 2)``:
         the normalised linear velocity ``(a_lin, 0, 0)`` ``(..., 3)`` or the rotation
         quaternion ``yaw(a_ang * dt)`` ``(..., 4)`` (``model.command_residual``)."""
-        raw = actions * self.action_std + self.action_mean  # m/s, rad/s
+        lin, quat = control_velocities(actions * self.action_std + self.action_mean)
         if modality == "linear_velocity":
-            lin = F.pad(raw[..., :1], (0, 2))
             return (lin - self.linear_mean) / self.linear_std
-        return yaw_quaternion(raw[..., 1] * DT)
+        return quat
 
     # -- pieces -----------------------------------------------------------------------------
     def _gaussian(

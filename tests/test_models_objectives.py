@@ -357,7 +357,7 @@ def test_command_residual_decoders_add_the_commands_kinematics():
     """``model.command_residual``: with a zero residual the velocity decoders give what
     ``control`` predicts, the command ``a_{t-1}`` in physical units as ``(a_lin, 0, 0)`` and a
     rotation by ``a_ang * dt`` about z; they need the actions."""
-    from forestdata.models.baselines import control_velocities
+    from forestdata.models.distributions import control_velocities
 
     model = _model("newelbo", **{"model.command_residual": True})
     stats = {
