@@ -289,14 +289,15 @@ class LidarOdometry:
                 self._reacquired("registered")
                 return pose
             if s.relocalize and self.refinement and self._target is not None:
-                # RANSAC draws at random (and Open3D's is not reproducible even seeded): a
-                # failed draw is tried again
-                for _ in range(s.relocalize_attempts):
-                    pose, fit = self._relocalize(frame, predicted)
-                    self.last_fit = fit
-                    if self._accepted(fit):
-                        self._reacquired("relocalized")
-                        return pose
+                # RANSAC draws at random (and Open3D's is not reproducible even seeded): every
+                # draw is made and the best-fitting one kept: a wrong draw metres off can pass
+                # the checks too (the ground matches from anywhere), with a lower fitness
+                draws = [self._relocalize(frame, predicted) for _ in range(s.relocalize_attempts)]
+                pose, fit = max(draws, key=lambda d: (d[1].fitness, -d[1].rmse))
+                self.last_fit = fit
+                if self._accepted(fit):
+                    self._reacquired("relocalized")
+                    return pose
         self._restart(frame, predicted)
         self._reacquired("new_segment")
         return predicted

@@ -143,7 +143,7 @@ class OdometryConfig:
     # where the predicted registration fails: a global one against the local map (Open3D
     # RANSAC on FPFH features; refinement only), held to the same fitness and RMSE checks
     relocalize: bool = True
-    relocalize_attempts: int = bounded(3, ge=1)  # global registrations tried before a new segment
+    relocalize_attempts: int = bounded(3, ge=1)  # global registrations drawn; the best-fitting kept
     # each scan's rotation predicted by the gyro integrated over its interval (the translation
     # by constant velocity), instead of the last interval's rotation: the deskew and the
     # registration's initial guess. Without it a turn that starts or stops within a scan

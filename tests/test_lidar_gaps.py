@@ -127,6 +127,38 @@ def test_lidar_gap_with_a_wrong_prediction_is_relocalized(tmp_path, lidar_gap_ba
     _check_headings_follow_the_truth(folder)
 
 
+def test_the_best_fitting_global_registration_is_kept(tmp_path, lidar_gap_bag, monkeypatch):
+    """RANSAC can draw a pose metres off that passes the checks (the ground matches from
+    anywhere; seen about once in 100 draws on this bag, fitness 0.86 against 0.99): the first
+    draw is made such a one, 5 m off with fitness 0.86; every draw is made and the
+    best-fitting kept, so the poses after the gap still follow the truth."""
+    from forestdata.conversion import pipeline
+    from forestdata.conversion.odometry import Fit, LidarOdometry
+
+    predict = pipeline.predict_motion
+    error = make_transform(rot_z(np.pi / 2), np.array([1.0, 0.0, 0.0]))
+
+    def wrong_prediction(sources, t0, t1, R_map_base0, v0_base):
+        motion, how = predict(sources, t0, t1, R_map_base0, v0_base)
+        return (motion @ error if t1 - t0 > 1.0 else motion), how
+
+    relocalize, draws = LidarOdometry._relocalize, []
+
+    def first_draw_off(self, frame, predicted):
+        pose, fit = relocalize(self, frame, predicted)
+        draws.append(fit)
+        if len(draws) == 1:
+            return make_transform(np.eye(3), np.array([5.0, 0.0, 0.0])) @ pose, Fit(0.86, 0.19)
+        return pose, fit
+
+    monkeypatch.setattr(pipeline, "predict_motion", wrong_prediction)
+    monkeypatch.setattr(LidarOdometry, "_relocalize", first_draw_off)
+    folder = _convert_gap(lidar_gap_bag, tmp_path / "work", refine=True)
+    assert len(draws) == 3, draws  # odometry.relocalize_attempts
+    _check_gap_episode(folder, 1, reacquisition="relocalized")
+    _check_headings_follow_the_truth(folder)
+
+
 def test_lidar_gap_just_under_the_reacquire_limit_keeps_its_labels(tmp_path):
     """A 9.5 s dropout (9.6 s between scans, under ``reacquire_max_gap_s``, 10 s) while the
     robot turns both ways and reverses: bridged in one segment, and the labels after it are
