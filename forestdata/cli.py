@@ -106,7 +106,10 @@ def reproduce(
         Path("docs/results.md"), "--results", help="Markdown written at the end."
     ),
     study: list[str] = typer.Option(
-        ["simulation", "forest"], "--study", help="Studies run (repeat): simulation, forest."
+        ["simulation", "forest", "faithful"],
+        "--study",
+        help="Studies run (repeat): simulation, forest, faithful (the faithful preset on the "
+        "forest study's folds, where the scale runs it).",
     ),
     jobs: int = typer.Option(
         2, "--jobs", help="Parallel processes (simulation, conversion, folds)."

@@ -20,6 +20,10 @@ odometry labels, never the simulator's truth as labels), each stage resumable:
 2. ``forest``: maple-grove (the evaluated site) plus other forest sites for training, the
    zoo, horizons 1 s and 3 s, the paper's conditions. The paper: ``mrssm-newelbo`` 0.48x
    ``control`` at 3 s (11.3 against 23.6 cm). ``gbm`` and ``gbm-truth`` give the ceiling.
+3. ``faithful`` (scales with ``faithful_seeds``): ``mrssm-newelbo`` with the paper's 64 x 64
+   images and ELBO terms (``FAITHFUL_CHANGES`` on the scale's preset: the ``faithful``
+   preset) on the forest study's folds and first seeds, beside the study preset's model
+   (``run_faithful``, issue 24 item 4).
 
 ``SCALES`` sizes the runs: ``paper`` is the issue's (60 minutes of maple-grove), ``evidence``
 the verdicts with two training seeds in about 75 minutes on 2 cores, ``session`` what fits
@@ -38,7 +42,9 @@ image networks); forest 4 folds x 2 seeds = 4,800 process-seconds, 40 min on two
 plus simulation and conversion of 8 minutes (about 4 min) and scoring (about 3 min): about
 47 min. Simulation study: ``mrssm-newelbo`` and ``-proprio`` 2 seeds x 4 folds, ``gbm`` and
 ``gbm-truth`` once a fold: about 21 min, plus 4 min simulation and conversion and 2 min scoring:
-about 27 min. In all about 75 min (65-85). ``--study forest`` alone: about 47 min; with
+about 27 min. In all about 75 min (65-85). The ``faithful`` run: a 64 x 64 step is about
+6.6 s on one thread, so 4 folds x 1 seed x 400 steps on two processes about 90 min more.
+``--study forest`` alone: about 47 min; with
 ``rssm-concat-matched`` (about 250 s a fold and seed) measured 46 min of training and scoring,
 54 min with simulation and conversion (BENCHMARKS.md "The paper's two studies"). Where a
 CUDA device trains the learned models, a scale trains them for ``gpu_steps`` (``paper``: 1600,
@@ -104,6 +110,9 @@ class Scale:
     lidar_column_step: int = 2  # HDL-32E columns cast (2: half the azimuth resolution)
     gpu_steps: int | None = None  # training steps where a CUDA device trains (None: steps)
     seeds: int = 1  # training seeds per fold of each seeded model (models/folds.py)
+    # training seeds of FAITHFUL_MODEL under the `faithful` preset beside the forest study
+    # (issue 24 item 4; 0: not run at this scale)
+    faithful_seeds: int = 0
 
     def on(self, cuda: bool) -> Scale:
         """This scale as run on a machine with (``cuda``) or without a CUDA device."""
@@ -126,6 +135,8 @@ FOREST_CONDITIONS = ("all", "vision", "proprioception", "lidar", "no-camera")
 EVIDENCE_MODELS = ("control", "constant-velocity", "ridge", "rssm-concat",
                    "rssm-concat-matched", "mrssm-mvae", "mrssm-newelbo")  # fmt: skip
 EVIDENCE_CONDITIONS = ("all", "vision", "proprioception", "lidar")
+#: The model the ``faithful`` preset trains beside the forest study (``run_faithful``).
+FAITHFUL_MODEL = "mrssm-newelbo"
 
 
 def simulation_study(
@@ -176,6 +187,7 @@ SCALES: dict[str, Scale] = {
         ),
         steps=400,
         seeds=2,
+        faithful_seeds=1,
     ),  # fmt: skip
     # about an hour on 2 cores: 4 x 1.5 min of terrain-transitions (4 folds), 6 x 1.5 min of
     # maple-grove (2 folds, without the oracle and rssm-concat), 400 steps
@@ -316,10 +328,6 @@ def run_study(
     results (``models.report.collect``)."""
     from forestdata.conversion.convert import convert
     from forestdata.conversion.pipeline import Options
-    from forestdata.loader import load_episodes
-    from forestdata.models.config import CONDITIONS
-    from forestdata.models.folds import fold_keys, fold_trajectories, run_folds
-    from forestdata.models.metrics import HORIZONS
     from forestdata.models.report import collect
 
     work = out / study.name
@@ -341,26 +349,74 @@ def run_study(
                 options=Options(progress=progress))  # fmt: skip
         timings.add(f"{study.name}.convert", time.perf_counter() - t)
 
-    ds = load_episodes(dataset)
-    _, trajs = fold_trajectories(ds, study.eval_site)
+    _leave_one_out(dataset, results, study, study.models, scale.seeds, scale, jobs, timings,
+                   study.name, progress)  # fmt: skip
+    return collect(results)
+
+
+def run_faithful(
+    out: Path, scale: Scale, jobs: int, timings: Timings, progress: bool
+) -> dict[str, Any]:
+    """``FAITHFUL_MODEL`` under the scale's preset with the paper's 64 x 64 images and ELBO
+    terms (``FAITHFUL_CHANGES``: ``study`` becomes the ``faithful`` preset, docs/presets.md) on
+    the forest study's dataset and folds, with the first ``scale.faithful_seeds`` of its
+    training seeds, into ``out/forest/faithful``: beside the forest study's, what the
+    project's additions buy (issue 24 item 4). The collected results."""
+    from forestdata.models.config import FAITHFUL_CHANGES
+    from forestdata.models.report import collect
+
+    study = scale.forest
+    dataset = out / study.name / "dataset"
+    if not (dataset / "meta" / "info.json").is_file():
+        raise InputError(f"{dataset}: no forest dataset; the faithful run needs the forest study "
+                         "first (--study forest)")  # fmt: skip
+    results = out / study.name / "faithful"
+    faithful = {f"model.{k}": v for k, v in FAITHFUL_CHANGES.items()}
+    _leave_one_out(dataset, results, study, (FAITHFUL_MODEL,), scale.faithful_seeds, scale,
+                   jobs, timings, "faithful", progress, overrides=faithful)  # fmt: skip
+    return collect(results)
+
+
+def _leave_one_out(
+    dataset: Path,
+    results: Path,
+    study: Study,
+    models: tuple[str, ...],
+    seeds: int,
+    scale: Scale,
+    jobs: int,
+    timings: Timings,
+    stage: str,
+    progress: bool,
+    overrides: dict[str, Any] | None = None,
+) -> None:
+    """The folds of ``study`` not finished in ``results`` for ``models`` trained under the
+    scale's preset and ``overrides`` with ``seeds`` training seeds (finished models and folds
+    kept)."""
+    from forestdata.loader import load_episodes
+    from forestdata.models.config import CONDITIONS
+    from forestdata.models.folds import fold_keys, fold_trajectories, run_folds
+    from forestdata.models.metrics import HORIZONS
+
+    _, trajs = fold_trajectories(load_episodes(dataset), study.eval_site)
     n_folds = len(trajs) if study.folds is None else min(study.folds, len(trajs))
-    keys = fold_keys(study.models, scale.seeds)
+    keys = fold_keys(models, seeds)
     todo = [k for k in range(n_folds) if not _fold_done(results / "folds", k, keys)]
     t = _stage(
-        f"{study.name}: leave-one-trajectory-out over {study.eval_site} ({study.role} data, "
+        f"{stage}: leave-one-trajectory-out over {study.eval_site} ({study.role} data, "
         f"seed {study.seed}), folds 0-{n_folds - 1} of {len(trajs)} ({len(todo)} to run), "
-        f"{scale.seeds} training seed(s): {', '.join(study.models)}"
+        f"preset {scale.preset}{' + ' + str(overrides) if overrides else ''}, {seeds} "
+        f"training seed(s): {', '.join(models)}"
     )
     if todo:
         run_folds(
-            list(study.models), dataset, results, todo, jobs=jobs, site=study.eval_site,
+            list(models), dataset, results, todo, jobs=jobs, site=study.eval_site,
             preset=scale.preset, steps=scale.steps, stride=scale.stride, progress=progress,
-            seeds=scale.seeds,
+            seeds=seeds, overrides=overrides,
             conditions={c: CONDITIONS[c] for c in study.conditions},
             horizons={h: HORIZONS[h] for h in study.horizons},
         )  # fmt: skip
-        timings.add(f"{study.name}.evaluate", time.perf_counter() - t)
-    return collect(results)
+        timings.add(f"{stage}.evaluate", time.perf_counter() - t)
 
 
 def _fold_done(folds: Path, k: int, keys: list[str]) -> bool:
@@ -393,7 +449,7 @@ def run_reproduce(
     scale: str = "paper",
     jobs: int = 2,
     results_path: str | Path = Path("docs/results.md"),
-    studies: tuple[str, ...] = ("simulation", "forest"),
+    studies: tuple[str, ...] = ("simulation", "forest", "faithful"),
     progress: bool = True,
     steps: int | None = None,
     cuda: bool | None = None,
@@ -405,6 +461,11 @@ def run_reproduce(
     the scale and the steps it was started with."""
     if scale not in SCALES:
         raise UnknownNameError(f"unknown scale {scale!r}; scales: {sorted(SCALES)}")
+    unknown = set(studies) - {"simulation", "forest", "faithful"}
+    if unknown:
+        raise UnknownNameError(
+            f"unknown study {sorted(unknown)}; studies: simulation, forest, faithful"
+        )
     if cuda is None:
         import torch
 
@@ -434,6 +495,11 @@ def run_reproduce(
     for study in (sc.simulation, sc.forest):
         if study.name in studies:
             found[study.name] = run_study(out, study, sc, jobs, timings, progress)
+    if "faithful" in studies:
+        if sc.faithful_seeds:
+            found["faithful"] = run_faithful(out, sc, jobs, timings, progress)
+        else:
+            print(f"\n== faithful: the {scale} scale runs no faithful preset (faithful_seeds 0)")
     path = write_results(out, scale, sc, found, timings.seconds, Path(results_path))
     print(f"\nresults: {path}")
     return path

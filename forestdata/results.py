@@ -27,6 +27,7 @@ from forestdata.verdicts import (
     anticipation_met,
     anticipation_rows,
     entry,
+    faithful_rows,
     forest_rows,
     worst_learned_fold,
 )
@@ -227,6 +228,45 @@ def forest_section(res: dict) -> list[str]:
             f"every condition | worst {worst[0]:.2f}x ({worst[1]}) | {_verdict(ok)} |"
         )
     return lines
+
+
+def faithful_section(forest: dict, faithful: dict, seeds: int) -> list[str]:
+    """``mrssm-newelbo`` under the ``study`` preset beside the ``faithful`` preset on the same
+    test folds and training seeds (issue 24 item 4): what the project's additions buy."""
+    lines = [
+        f"`mrssm-newelbo` under the `faithful` preset (the paper's 64 x 64 images inside the "
+        "model and its ELBO terms only: no open-loop term, the gradient through the sub-sampled "
+        "KL, lambda_i = 1, velocity decoders without the command's residual; "
+        "[presets.md](presets.md)) against the `study` preset, on the forest study's folds with "
+        f"the same {seeds} training seed(s) a fold (the study's first). `study - faithful` "
+        "paired over folds: **better** where the interval lies below 0 (the project's "
+        "additions lower the error), **worse** above, **tie** where it holds 0.",
+    ]
+    for h in ("3s", "1s"):
+        rows = faithful_rows(forest, faithful, h)
+        if not rows:
+            continue
+        control = headline(forest, "control", "all", h)
+        lines += [
+            "",
+            f"Horizon {h} (`control` {_f(control)} m):",
+            "",
+            "| condition | `study` (m) | `faithful` (m) | `study - faithful` | verdict |",
+            "|---|---|---|---|---|",
+        ]
+        for cond, ours, theirs, diff in rows:
+            lines.append(
+                f"| {cond} | {_span(ours)} ({ours.value / control:.2f}x) | {_span(theirs)} "
+                f"({theirs.value / control:.2f}x) | {_estimate(diff)} | **{diff.verdict}** |"
+            )
+    return lines
+
+
+def _span(est) -> str:
+    """``0.087 [0.080, 0.095]`` of an estimate in m."""
+    if math.isnan(est.low):
+        return _f(est.value)
+    return f"{est.value:.3f} [{est.low:.3f}, {est.high:.3f}]"
 
 
 def ceiling_section(res: dict) -> list[str]:
@@ -439,6 +479,9 @@ def write_results(
                 lines += ["", f"![{h} errors per model and condition]({ref})"]
         lines += ["", *_model_figures(out / "forest", figures)]
         lines += ["", "## 3. The ceiling", "", *ceiling_section(res)]
+        if "faithful" in found:
+            lines += ["", "## 4. The paper-faithful configuration beside the `study` preset", "",
+                      *faithful_section(res, found["faithful"], sc.faithful_seeds)]  # fmt: skip
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     summary = path.with_name(path.stem + "-summary.md")
@@ -488,6 +531,12 @@ def summary_lines(scale: str, sc, found: dict[str, dict[str, Any]], path: Path) 
             lines += ["", "| the paper's comparison | measured | verdict |", "|---|---|---|"]
             lines += [f"| {r.label} | {_estimate(r.estimate, 'x' if r.ratio else 'mm')} "
                       f"| {r.verdict} |" for r in rows]  # fmt: skip
+    if "forest" in found and "faithful" in found:
+        for cond, ours, theirs, diff in faithful_rows(found["forest"], found["faithful"], "3s")[:1]:
+            lines += ["", f"The paper-faithful preset (64 x 64 images, the paper's ELBO terms), "
+                      f"{cond}, 3 s: {_f(theirs.value)} m against the `study` preset's "
+                      f"{_f(ours.value)} m on the same seed(s): `study - faithful` "
+                      f"{_estimate(diff)}, {diff.verdict}."]  # fmt: skip
     if "simulation" in found:
         for ratio_row, diff_row in anticipation_rows(found["simulation"], "1s", "ahead")[:1]:
             lines += ["", f"Anticipation at 1 s where the terrain changes ahead, "

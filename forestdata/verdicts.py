@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from forestdata.models.stats import Estimate, paired_difference, paired_ratio
+from forestdata.models.stats import Estimate, mean_interval, paired_difference, paired_ratio
 
 #: The paper's 3 s comparisons (issue 24 item 3): (label, A, B); A and B are (model, condition).
 FOREST_COMPARISONS: tuple[tuple[str, tuple[str, str], tuple[str, str]], ...] = (
@@ -112,6 +112,32 @@ def forest_rows(res: dict, h: str = "3s") -> list[Row]:
                 difference(res, ("mrssm-newelbo", c), ("mrssm-mvae", c), h),
             )
         )
+    return rows
+
+
+def faithful_rows(
+    study: dict, faithful: dict, h: str, model: str = "mrssm-newelbo"
+) -> list[tuple[str, Estimate, Estimate, Estimate]]:
+    """What the project's additions buy (issue 24 item 4): ``model`` under the ``study`` preset
+    (``study``: the forest study's results) against the ``faithful`` preset (``faithful``: the
+    same folds, its own results), paired over folds with the same training seeds (the study's
+    first seeds, as many as the faithful run has). Per condition both have: (condition, the
+    study preset's headline, the faithful preset's, study minus faithful: ``better`` where the
+    study preset is lower)."""
+    rows = []
+    for c in [c for c in faithful["models"].get(model, {}) if entry(study, model, c, h)]:
+        if entry(faithful, model, c, h) is None:
+            continue
+        ours, theirs = fold_values(study, model, c, h), fold_values(faithful, model, c, h)
+        ours = {f: ours[f][: len(v)] for f, v in theirs.items() if f in ours}
+        theirs = {f: v for f, v in theirs.items() if f in ours}
+        folds = sorted(ours)
+        rows.append((
+            c,
+            mean_interval([ours[f] for f in folds]),
+            mean_interval([theirs[f] for f in folds]),
+            paired_difference(ours, theirs),
+        ))  # fmt: skip
     return rows
 
 

@@ -279,6 +279,7 @@ FAITHFUL_CHANGES: dict[str, Any] = {
     "image_size": 64,
     "loss_weights": dict.fromkeys(MODALITY_NAMES, 1.0),
     "openloop_steps": 0,
+    "openloop_weight": 1.0,  # the default (no open-loop term to weigh)
     "sub_kl_posterior_grad": True,
     "command_residual": False,
 }
@@ -286,7 +287,7 @@ FAITHFUL_CHANGES: dict[str, Any] = {
 # `study` on the same folds, it shows what the project's additions buy
 PRESETS["faithful"] = {
     "model": {
-        **{k: v for k, v in PRESETS["study"]["model"].items() if k != "openloop_weight"},
+        **PRESETS["study"]["model"],
         **FAITHFUL_CHANGES,
     },
     "train": dict(PRESETS["study"]["train"]),

@@ -18,9 +18,9 @@ from forestdata.cli import app
 from forestdata.errors import InputError
 from forestdata.loader import load_episodes
 from forestdata.reproduce import SCALES, run_reproduce
-from forestdata.results import forest_section, summary_lines
+from forestdata.results import faithful_section, forest_section, summary_lines
 from forestdata.roles import DEVELOPMENT_SEEDS, SPENT, TEST_SEEDS, TEST_USE, role_of
-from forestdata.verdicts import forest_rows
+from forestdata.verdicts import faithful_rows, forest_rows
 
 torch.set_num_threads(1)
 FAST = {"train.batch_size": 4, "train.seq_len": 8, "train.log_every": 1, "train.threads": 1}
@@ -177,6 +177,29 @@ def test_the_verdicts_and_the_summary_from_constructed_results(constructed, tmp_
     summary = summary_lines("evidence", sc, {"forest": res}, tmp_path / "results.md")
     assert len(summary) <= 30 and "test data (seed 1004)" in "\n".join(summary)
     assert any("| mrssm-newelbo | 0.105 [" in line for line in summary)
+
+
+def test_the_faithful_preset_beside_the_study_on_the_same_seeds(constructed, tmp_path):
+    """Item 4 from known numbers: the study preset's model 0.5 c_f (seed 0) and 0.7 c_f (seed
+    1), the faithful preset's 0.8 c_f with one seed: paired with the study's seed 0 only, the
+    difference is -0.3 x mean c_f (not the two seeds' -0.2 x), **better**, in the section and
+    the README summary."""
+    study = collect(constructed)
+    study["models"]["mrssm-newelbo"] = study["models"].pop("model")
+    for k, c in enumerate([0.1, 0.2, 0.15, 0.25]):
+        _fold_file(tmp_path / "faithful" / "folds", k, {"mrssm-newelbo": [0.8 * c] * 5}, [2] * 5)
+    faithful = collect(tmp_path / "faithful")
+    ((cond, ours, theirs, diff),) = faithful_rows(study, faithful, "3s")
+    assert cond == "all" and ours.value == pytest.approx(0.5 * 0.175)
+    assert theirs.value == pytest.approx(0.8 * 0.175)
+    assert diff.value == pytest.approx(-0.3 * 0.175) and diff.verdict == "better"
+    assert faithful_rows(study, faithful, "1s") == []  # no 1 s results
+    text = "\n".join(faithful_section(study, faithful, 1))
+    assert "| all | 0.088 [0.050, 0.125] (0.50x) | 0.140 [0.080, 0.200] (0.80x) | -52.5 [" in text
+    sc = SCALES["evidence"]
+    found = {"forest": study, "faithful": faithful}
+    summary = "\n".join(summary_lines("evidence", sc, found, tmp_path / "results.md"))
+    assert "0.140 m against the `study` preset's 0.088 m" in summary and "better" in summary
 
 
 def test_eval_collect_compare_through_the_cli(constructed, toy_root):

@@ -13,9 +13,9 @@ from forestdata.models.data import episode_window
 from forestdata.models.predictor import load_model
 from forestdata.models.report import plot_decoded_images
 
-from forestdata.errors import InputError
+from forestdata.errors import InputError, UnknownNameError
 from forestdata.loader import load_episodes
-from forestdata.reproduce import SCALES, run_reproduce, simulate_study
+from forestdata.reproduce import SCALES, Timings, run_faithful, run_reproduce, simulate_study
 from forestdata.results import ceiling_section, headline, write_results
 
 
@@ -69,6 +69,36 @@ def test_rerun_keeps_finished_work(small_run):
     assert (out / "simulation" / "dataset" / "meta" / "info.json").stat().st_mtime_ns == dataset
     with pytest.raises(InputError, match="scale 'small'"):
         run_reproduce(out, "session", results_path=out / "x.md", studies=(), progress=False)
+
+
+def test_the_faithful_run_trains_the_papers_configuration_on_the_studys_folds(small_run):
+    """Item 4: ``run_faithful`` trains ``mrssm-newelbo`` with the paper's image size and ELBO
+    terms on the folds of the study it stands beside (here the small scale's simulation
+    study, one fold), into its own folder, resumably; results.md gets its section."""
+    from dataclasses import replace
+
+    out, _ = small_run
+    sc = SCALES["small"]
+    sc = replace(sc, faithful_seeds=1, forest=replace(sc.simulation, folds=1))
+    timings = Timings.load(out / "faithful-timings.json")
+    res = run_faithful(out, sc, jobs=1, timings=timings, progress=False)
+    assert list(res["models"]) == ["mrssm-newelbo"] and len(res["folds"]) == 1
+    folder = next((out / "simulation" / "faithful" / "folds").glob("0-*/mrssm-newelbo"))
+    model = json.loads((folder / "config.json").read_text())["model"]
+    assert model["image_size"] == 64 and model["openloop_steps"] == 0
+    assert model["sub_kl_posterior_grad"] and not model["command_residual"]
+    assert set(model["loss_weights"].values()) == {1.0}
+    assert model["belief_size"] == 32  # the scale's preset (tiny) otherwise
+    stamp = (folder / "model.safetensors").stat().st_mtime_ns
+    run_faithful(out, sc, jobs=1, timings=timings, progress=False)  # finished work kept
+    assert (folder / "model.safetensors").stat().st_mtime_ns == stamp
+    study = json.loads((out / "simulation" / "eval" / "results.json").read_text())
+    found = {"forest": study, "faithful": res}
+    text = write_results(out, "small", sc, found, {}, out / "docs" / "faithful.md").read_text()
+    assert "## 4. The paper-faithful configuration beside the `study` preset" in text
+    assert "| all | " in text and "| proprioception | " in text
+    with pytest.raises(UnknownNameError, match="unknown study"):
+        run_reproduce(out, "small", results_path=out / "x.md", studies=("fores",), progress=False)
 
 
 def test_a_cuda_machine_trains_longer_and_a_folder_keeps_its_steps(tmp_path):
