@@ -155,9 +155,12 @@ def _eval_folds(
     from forestdata.models.folds import fold_trajectories, run_folds
     from forestdata.models.report import collect as collect_folds
 
-    for spec in compare:  # a malformed pair fails before any training
-        parse_comparison(spec)
-    if not collect or fold is not None:
+    training_run = not collect or fold is not None
+    for spec in compare:  # a malformed pair, or one of a model never scored, fails before training
+        sides = parse_comparison(spec)
+        if training_run:
+            _check_compared_models(spec, sides, models, Path(out))
+    if training_run:
         from forestdata.loader import load_episodes
 
         _, trajs = fold_trajectories(load_episodes(data), site)
@@ -174,6 +177,25 @@ def _eval_folds(
     collect_folds(out, compare)
     typer.echo((Path(out) / "results.md").read_text())
     typer.echo(f"results: {Path(out) / 'results.json'}")
+
+
+def _check_compared_models(spec: str, sides, models: list[str], out: Path) -> None:
+    """Each model of a ``--compare`` pair is among ``models`` or has results in ``out``'s fold
+    files (an earlier run into the same folder): else an error before any training."""
+    import json
+
+    from forestdata.models.folder import split_seed_key
+
+    scored = set(models)
+    for path in (out / "folds").glob("*.json"):
+        keys = json.loads(path.read_text()).get("models", {})
+        scored |= {split_seed_key(k)[0] for k in keys}
+    for model, _ in sides:
+        if model not in scored:
+            raise typer.BadParameter(
+                f"--compare {spec!r}: {model!r} is neither a --model of this run nor scored in "
+                f"{out}/folds (models: {', '.join(sorted(scored))})"
+            )
 
 
 def _eval_checkpoint(

@@ -210,3 +210,9 @@ def test_eval_collect_compare_through_the_cli(constructed, toy_root):
     assert "## Comparisons (`--compare A:B`)" in r.output and "| better |" in r.output
     r = runner.invoke(app, [*base, "--collect", "--compare", "model-control"])
     assert r.exit_code != 0 and "expected A:B" in str(r.exception)
+    # a pair naming a model neither trained here nor scored in the folder: refused before
+    # any training (the folder's `model` is scored, so `model:control` would pass)
+    stamps = [p.stat().st_mtime_ns for p in sorted((constructed / "folds").glob("*.json"))]
+    r = runner.invoke(app, [*base, "--loo", "--compare", "control:ridge"])
+    assert r.exit_code != 0 and "'ridge' is neither a --model" in r.output, r.output
+    assert [p.stat().st_mtime_ns for p in sorted((constructed / "folds").glob("*.json"))] == stamps
