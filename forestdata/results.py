@@ -230,6 +230,15 @@ def forest_section(res: dict) -> list[str]:
     return lines
 
 
+#: What a verdict of ``study - faithful`` says of the project's additions.
+ADDITIONS = {
+    "better": "the project's additions lower the error",
+    "worse": "the project's additions raise the error",
+    "tie": "no difference shown",
+    "-": "no interval",
+}
+
+
 def faithful_section(forest: dict, faithful: dict, seeds: int) -> list[str]:
     """``mrssm-newelbo`` under the ``study`` preset beside the ``faithful`` preset on the same
     test folds and training seeds (issue 24 item 4): what the project's additions buy."""
@@ -536,7 +545,8 @@ def summary_lines(scale: str, sc, found: dict[str, dict[str, Any]], path: Path) 
             lines += ["", f"The paper-faithful preset (64 x 64 images, the paper's ELBO terms), "
                       f"{cond}, 3 s: {_f(theirs.value)} m against the `study` preset's "
                       f"{_f(ours.value)} m on the same seed(s): `study - faithful` "
-                      f"{_estimate(diff)}, {diff.verdict}."]  # fmt: skip
+                      f"{_estimate(diff)}, {diff.verdict} "
+                      f"({ADDITIONS[diff.verdict]})."]  # fmt: skip
     if "simulation" in found:
         for ratio_row, diff_row in anticipation_rows(found["simulation"], "1s", "ahead")[:1]:
             lines += ["", f"Anticipation at 1 s where the terrain changes ahead, "
