@@ -249,7 +249,9 @@ def faithful_section(forest: dict, faithful: dict, seeds: int) -> list[str]:
         "[presets.md](presets.md)) against the `study` preset, on the forest study's folds with "
         f"the same {seeds} training seed(s) a fold (the study's first). `study - faithful` "
         "paired over folds: **better** where the interval lies below 0 (the project's "
-        "additions lower the error), **worse** above, **tie** where it holds 0.",
+        "additions lower the error), **worse** above, **tie** where it holds 0. Each addition "
+        'alone, on the same folds: BENCHMARKS.md, "The `faithful` preset on the evidence '
+        'test folds".',
     ]
     for h in ("3s", "1s"):
         rows = faithful_rows(forest, faithful, h)
