@@ -135,6 +135,8 @@ FOREST_CONDITIONS = ("all", "vision", "proprioception", "lidar", "no-camera")
 EVIDENCE_MODELS = ("control", "constant-velocity", "ridge", "rssm-concat",
                    "rssm-concat-matched", "mrssm-mvae", "mrssm-newelbo")  # fmt: skip
 EVIDENCE_CONDITIONS = ("all", "vision", "proprioception", "lidar")
+#: What ``run_reproduce`` can run (``--study``).
+STUDIES = ("simulation", "forest", "faithful")
 #: The model the ``faithful`` preset trains beside the forest study (``run_faithful``).
 FAITHFUL_MODEL = "mrssm-newelbo"
 
@@ -449,7 +451,7 @@ def run_reproduce(
     scale: str = "paper",
     jobs: int = 2,
     results_path: str | Path = Path("docs/results.md"),
-    studies: tuple[str, ...] = ("simulation", "forest", "faithful"),
+    studies: tuple[str, ...] = STUDIES,
     progress: bool = True,
     steps: int | None = None,
     cuda: bool | None = None,
@@ -461,11 +463,9 @@ def run_reproduce(
     the scale and the steps it was started with."""
     if scale not in SCALES:
         raise UnknownNameError(f"unknown scale {scale!r}; scales: {sorted(SCALES)}")
-    unknown = set(studies) - {"simulation", "forest", "faithful"}
+    unknown = set(studies) - set(STUDIES)
     if unknown:
-        raise UnknownNameError(
-            f"unknown study {sorted(unknown)}; studies: simulation, forest, faithful"
-        )
+        raise UnknownNameError(f"unknown study {sorted(unknown)}; studies: {', '.join(STUDIES)}")
     if cuda is None:
         import torch
 

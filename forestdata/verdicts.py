@@ -125,8 +125,8 @@ def faithful_rows(
     study preset's headline, the faithful preset's, study minus faithful: ``better`` where the
     study preset is lower)."""
     rows = []
-    for c in [c for c in faithful["models"].get(model, {}) if entry(study, model, c, h)]:
-        if entry(faithful, model, c, h) is None:
+    for c in faithful["models"].get(model, {}):
+        if entry(study, model, c, h) is None or entry(faithful, model, c, h) is None:
             continue
         ours, theirs = fold_values(study, model, c, h), fold_values(faithful, model, c, h)
         ours = {f: ours[f][: len(v)] for f, v in theirs.items() if f in ours}

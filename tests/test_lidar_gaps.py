@@ -105,11 +105,8 @@ def test_lidar_gap_with_the_other_streams_lost_without_relocalization_restarts(
     assert read_meta(folder)["quality"]["pose_segments"] == 2
 
 
-def test_lidar_gap_with_a_wrong_prediction_is_relocalized(tmp_path, lidar_gap_bag, monkeypatch):
-    """The motion predicted across the gap turned by 90 degrees and moved 1 m forward: the
-    registration from that prediction ends in a wrong pose (further than the allowed
-    correction from it), the global registration finds the right one. Labels within target
-    after the gap, positions within 0.3 m and headings within 2 degrees of the truth."""
+def _turn_the_prediction_across_the_gap(monkeypatch) -> None:
+    """The motion predicted across the gap turned by 90 degrees and moved 1 m forward."""
     from forestdata.conversion import pipeline
 
     predict = pipeline.predict_motion
@@ -122,6 +119,14 @@ def test_lidar_gap_with_a_wrong_prediction_is_relocalized(tmp_path, lidar_gap_ba
         return motion, how
 
     monkeypatch.setattr(pipeline, "predict_motion", wrong_prediction)
+
+
+def test_lidar_gap_with_a_wrong_prediction_is_relocalized(tmp_path, lidar_gap_bag, monkeypatch):
+    """The motion predicted across the gap turned by 90 degrees and moved 1 m forward: the
+    registration from that prediction ends in a wrong pose (further than the allowed
+    correction from it), the global registration finds the right one. Labels within target
+    after the gap, positions within 0.3 m and headings within 2 degrees of the truth."""
+    _turn_the_prediction_across_the_gap(monkeypatch)
     folder = _convert_gap(lidar_gap_bag, tmp_path / "work", refine=True)
     _check_gap_episode(folder, 1, reacquisition="relocalized")
     _check_headings_follow_the_truth(folder)
@@ -132,15 +137,7 @@ def test_the_best_fitting_global_registration_is_kept(tmp_path, lidar_gap_bag, m
     anywhere; seen about once in 100 draws on this bag, fitness 0.86 against 0.99): the first
     draw is made such a one, 5 m off with fitness 0.86; every draw is made and the
     best-fitting kept, so the poses after the gap still follow the truth."""
-    from forestdata.conversion import pipeline
     from forestdata.conversion.odometry import Fit, LidarOdometry
-
-    predict = pipeline.predict_motion
-    error = make_transform(rot_z(np.pi / 2), np.array([1.0, 0.0, 0.0]))
-
-    def wrong_prediction(sources, t0, t1, R_map_base0, v0_base):
-        motion, how = predict(sources, t0, t1, R_map_base0, v0_base)
-        return (motion @ error if t1 - t0 > 1.0 else motion), how
 
     relocalize, draws = LidarOdometry._relocalize, []
 
@@ -151,7 +148,7 @@ def test_the_best_fitting_global_registration_is_kept(tmp_path, lidar_gap_bag, m
             return make_transform(np.eye(3), np.array([5.0, 0.0, 0.0])) @ pose, Fit(0.86, 0.19)
         return pose, fit
 
-    monkeypatch.setattr(pipeline, "predict_motion", wrong_prediction)
+    _turn_the_prediction_across_the_gap(monkeypatch)
     monkeypatch.setattr(LidarOdometry, "_relocalize", first_draw_off)
     folder = _convert_gap(lidar_gap_bag, tmp_path / "work", refine=True)
     assert len(draws) == 3, draws  # odometry.relocalize_attempts
