@@ -106,10 +106,11 @@ def reproduce(
         Path("docs/results.md"), "--results", help="Markdown written at the end."
     ),
     study: list[str] = typer.Option(
-        ["simulation", "forest", "faithful"],
+        ["simulation", "forest", "faithful", "additions"],
         "--study",
         help="Studies run (repeat): simulation, forest, faithful (the faithful preset on the "
-        "forest study's folds, where the scale runs it).",
+        "forest study's folds, where the scale runs it), additions (the study preset without "
+        "each of the project's additions alone, the same folds).",
     ),
     jobs: int = typer.Option(
         2, "--jobs", help="Parallel processes (simulation, conversion, folds)."

@@ -24,6 +24,9 @@ odometry labels, never the simulator's truth as labels), each stage resumable:
    images and ELBO terms (``FAITHFUL_CHANGES`` on the scale's preset: the ``faithful``
    preset) on the forest study's folds and first seeds, beside the study preset's model
    (``run_faithful``, issue 24 item 4).
+4. ``additions`` (the same seeds): ``mrssm-newelbo`` under the scale's preset without one of
+   the project's additions at a time (``ADDITIONS``) on the same folds: what each buys
+   (``run_additions``).
 
 ``SCALES`` sizes the runs: ``paper`` is the issue's (60 minutes of maple-grove), ``evidence``
 the verdicts with two training seeds in about 75 minutes on 2 cores, ``session`` what fits
@@ -110,8 +113,8 @@ class Scale:
     lidar_column_step: int = 2  # HDL-32E columns cast (2: half the azimuth resolution)
     gpu_steps: int | None = None  # training steps where a CUDA device trains (None: steps)
     seeds: int = 1  # training seeds per fold of each seeded model (models/folds.py)
-    # training seeds of FAITHFUL_MODEL under the `faithful` preset beside the forest study
-    # (issue 24 item 4; 0: not run at this scale)
+    # training seeds of FAITHFUL_MODEL under the `faithful` preset, and under the preset without
+    # each of the ADDITIONS, beside the forest study (issue 24 item 4; 0: not run at this scale)
     faithful_seeds: int = 0
 
     def on(self, cuda: bool) -> Scale:
@@ -136,7 +139,7 @@ EVIDENCE_MODELS = ("control", "constant-velocity", "ridge", "rssm-concat",
                    "rssm-concat-matched", "mrssm-mvae", "mrssm-newelbo")  # fmt: skip
 EVIDENCE_CONDITIONS = ("all", "vision", "proprioception", "lidar")
 #: What ``run_reproduce`` can run (``--study``).
-STUDIES = ("simulation", "forest", "faithful")
+STUDIES = ("simulation", "forest", "faithful", "additions")
 #: The model the ``faithful`` preset trains beside the forest study (``run_faithful``).
 FAITHFUL_MODEL = "mrssm-newelbo"
 
@@ -367,16 +370,58 @@ def run_faithful(
     from forestdata.models.config import FAITHFUL_CHANGES
     from forestdata.models.report import collect
 
+    results = out / scale.forest.name / "faithful"
+    _beside_the_forest_study(out, results, scale, FAITHFUL_CHANGES, jobs, timings, "faithful",
+                             progress)  # fmt: skip
+    return collect(results)
+
+
+def run_additions(
+    out: Path,
+    scale: Scale,
+    jobs: int,
+    timings: Timings,
+    progress: bool,
+    names: tuple[str, ...] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """``FAITHFUL_MODEL`` under the scale's preset without each of the project's ``ADDITIONS``
+    alone (``names``: default all), on the forest study's dataset and folds with its first
+    ``scale.faithful_seeds`` training seeds, into ``out/forest/additions/<name>``: beside the
+    forest study's, what each addition buys (issue 24 item 4). The collected results by
+    name."""
+    from forestdata.models.config import ADDITIONS
+    from forestdata.models.report import collect
+
+    found = {}
+    for name in ADDITIONS if names is None else names:
+        results = out / scale.forest.name / "additions" / name
+        _beside_the_forest_study(out, results, scale, ADDITIONS[name], jobs, timings,
+                                 f"additions.{name}", progress)  # fmt: skip
+        found[name] = collect(results)
+    return found
+
+
+def _beside_the_forest_study(
+    out: Path,
+    results: Path,
+    scale: Scale,
+    changes: dict[str, Any],
+    jobs: int,
+    timings: Timings,
+    stage: str,
+    progress: bool,
+) -> None:
+    """``FAITHFUL_MODEL`` under the scale's preset and the model settings ``changes`` on the
+    forest study's dataset and folds, ``scale.faithful_seeds`` training seeds, into
+    ``results`` (resumable)."""
     study = scale.forest
     dataset = out / study.name / "dataset"
     if not (dataset / "meta" / "info.json").is_file():
-        raise InputError(f"{dataset}: no forest dataset; the faithful run needs the forest study "
-                         "first (--study forest)")  # fmt: skip
-    results = out / study.name / "faithful"
-    faithful = {f"model.{k}": v for k, v in FAITHFUL_CHANGES.items()}
+        raise InputError(f"{dataset}: no forest dataset; the {stage.split('.')[0]} run needs "
+                         "the forest study first (--study forest)")  # fmt: skip
+    overrides = {f"model.{k}": v for k, v in changes.items()}
     _leave_one_out(dataset, results, study, (FAITHFUL_MODEL,), scale.faithful_seeds, scale,
-                   jobs, timings, "faithful", progress, overrides=faithful)  # fmt: skip
-    return collect(results)
+                   jobs, timings, stage, progress, overrides=overrides)  # fmt: skip
 
 
 def _leave_one_out(
@@ -495,11 +540,13 @@ def run_reproduce(
     for study in (sc.simulation, sc.forest):
         if study.name in studies:
             found[study.name] = run_study(out, study, sc, jobs, timings, progress)
-    if "faithful" in studies:
+    for name, run in (("faithful", run_faithful), ("additions", run_additions)):
+        if name not in studies:
+            continue
         if sc.faithful_seeds:
-            found["faithful"] = run_faithful(out, sc, jobs, timings, progress)
+            found[name] = run(out, sc, jobs, timings, progress)
         else:
-            print(f"\n== faithful: the {scale} scale runs no faithful preset (faithful_seeds 0)")
+            print(f"\n== {name}: the {scale} scale runs none (faithful_seeds 0)")
     path = write_results(out, scale, sc, found, timings.seconds, Path(results_path))
     print(f"\nresults: {path}")
     return path

@@ -250,8 +250,7 @@ def faithful_section(forest: dict, faithful: dict, seeds: int) -> list[str]:
         f"the same {seeds} training seed(s) a fold (the study's first). `study - faithful` "
         "paired over folds: **better** where the interval lies below 0 (the project's "
         "additions lower the error), **worse** above, **tie** where it holds 0. Each addition "
-        'alone, on the same folds: BENCHMARKS.md, "The `faithful` preset on the evidence '
-        'test folds".',
+        "alone: below.",
     ]
     for h in ("3s", "1s"):
         rows = faithful_rows(forest, faithful, h)
@@ -271,6 +270,51 @@ def faithful_section(forest: dict, faithful: dict, seeds: int) -> list[str]:
                 f"({theirs.value / control:.2f}x) | {_estimate(diff)} | **{diff.verdict}** |"
             )
     return lines
+
+
+def additions_section(forest: dict, additions: dict[str, dict], seeds: int) -> list[str]:
+    """``mrssm-newelbo`` under the ``study`` preset against the same preset without one of the
+    project's additions (``models.config.ADDITIONS``; ``additions``: the results by name), on
+    the same folds and training seeds: what each addition alone buys (issue 24 item 4)."""
+    from forestdata.models.config import ADDITIONS
+
+    lines = [
+        "Each addition alone: `mrssm-newelbo` under the `study` preset against the same preset "
+        "with one addition taken out (the settings named), the same folds and training seeds "
+        f"(the study's first; at least {seeds} a fold: the column seeds), 16 x 16 images. "
+        "`study - without it` "
+        "paired over folds (mm): **better** where the interval lies below 0 (the addition "
+        "lowers the error), **worse** above, **tie** where it holds 0.",
+    ]
+    for h in ("3s", "1s"):
+        rows = {name: faithful_rows(forest, res, h) for name, res in additions.items()}
+        conds = list(dict.fromkeys(c for r in rows.values() for c, *_ in r))
+        if not conds:
+            continue
+        lines += [
+            "",
+            f"Horizon {h}:",
+            "",
+            "| addition (taken out with) | seeds | " + " | ".join(conds) + " |",
+            "|---|---|" + "---|" * len(conds),
+        ]
+        for name, r in rows.items():
+            cells = {c: f"{_estimate(diff)} **{diff.verdict}**" for c, _, _, diff in r}
+            settings = ", ".join(f"`{k}` {_setting(v)}" for k, v in ADDITIONS[name].items())
+            n = entry(additions[name], "mrssm-newelbo", "all", h) or {}
+            lines.append(
+                f"| {name} ({settings}) | {n.get('seeds', '-')} | "
+                + " | ".join(cells.get(c, "") for c in conds)
+                + " |"
+            )
+    return lines
+
+
+def _setting(value: Any) -> str:
+    """A setting's value in a table: ``all 1.0`` for a dict of one value."""
+    if isinstance(value, dict) and len(set(value.values())) == 1:
+        return f"all {next(iter(value.values()))}"
+    return str(value).lower() if isinstance(value, bool) else str(value)
 
 
 def _span(est) -> str:
@@ -490,9 +534,12 @@ def write_results(
                 lines += ["", f"![{h} errors per model and condition]({ref})"]
         lines += ["", *_model_figures(out / "forest", figures)]
         lines += ["", "## 3. The ceiling", "", *ceiling_section(res)]
+        if "faithful" in found or "additions" in found:
+            lines += ["", "## 4. The paper-faithful configuration beside the `study` preset"]
         if "faithful" in found:
-            lines += ["", "## 4. The paper-faithful configuration beside the `study` preset", "",
-                      *faithful_section(res, found["faithful"], sc.faithful_seeds)]  # fmt: skip
+            lines += ["", *faithful_section(res, found["faithful"], sc.faithful_seeds)]
+        if "additions" in found:
+            lines += ["", *additions_section(res, found["additions"], sc.faithful_seeds)]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
     summary = path.with_name(path.stem + "-summary.md")

@@ -111,6 +111,10 @@ class ModelConfig:
     # log-density whose scale follows the residual), instead of unit variance
     learn_obs_std: bool = True
     obs_min_std: float = bounded(0.05, gt=0)  # floor of a learned sigma_i, normalised units
+    # initial learned sigma_i (and open-loop sigma_k), normalised units: Adam moves log sigma by
+    # about lr a step, so a short run ends near its start (800 steps at lr 3e-3 with the cosine
+    # schedule: within a factor of about 3), not at the error's scale
+    obs_std_init: float = bounded(1.0, gt=0)
     # vector modalities scaled by one std per modality (its components' RMS std), so that a
     # near-constant component (lateral, vertical velocity) does not weigh like the forward speed
     isotropic_vectors: bool = True
@@ -120,6 +124,11 @@ class ModelConfig:
     openloop_steps: int = bounded(30, ge=0)
     openloop_weight: float = bounded(1.0, ge=0)
     openloop_stride: int = bounded(4, ge=1)  # every k-th start frame of a window enters the term
+    # the open-loop term's likelihoods get their own learned scale per step k = 1..K (sigma_k of
+    # the linear velocity, Kendall's s_k of the rotation) instead of the reconstruction's one
+    # scale per modality: the error grows with k, and one shared scale, fitted mostly to the K
+    # open-loop steps, weighs the present velocity's reconstruction as loosely as a 3 s forecast
+    openloop_step_scales: bool = False
     # the velocity decoders also read the action that entered the step, p(v_t | h_t, s_t,
     # a_{t-1}) (the command that drove the robot over (t-1, t]): h_t holds a_{t-1} already,
     # through the GRU; the direct input makes slip (velocity as a function of command and
@@ -271,17 +280,24 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     # PlaNet sizes
     "paper": {"model": {}, "train": {}},
 }
+#: The project's additions to the paper's objective and decoders in ``study``, each named by what
+#: it adds and given as the model settings that take it out again: ``forestdata reproduce
+#: --study additions`` trains ``study`` without each one alone on the test folds (issue 24 item 4)
+ADDITIONS: dict[str, dict[str, Any]] = {
+    # lambda_i = 1: the paper names the weights but gives no values
+    "loss-weights": {"loss_weights": dict.fromkeys(MODALITY_NAMES, 1.0)},
+    "open-loop-term": {"openloop_steps": 0},
+    # the paper's gradient through the sub-sampled KL
+    "sub-kl-stop-gradient": {"sub_kl_posterior_grad": True},
+    # velocity decoders of the velocity itself
+    "command-residual": {"command_residual": False},
+}
 #: What the ``faithful`` preset changes in ``study``: the paper's 64 x 64 images inside the model
-#: and its ELBO terms only (no open-loop term, the paper's gradient through the sub-sampled KL,
-#: lambda_i = 1: the paper names the weights but gives no values) and decoders (the velocity
-#: itself, not its residual from the command); docs/presets.md, "faithful"
+#: and every one of the ``ADDITIONS`` taken out; docs/presets.md, "faithful"
 FAITHFUL_CHANGES: dict[str, Any] = {
     "image_size": 64,
-    "loss_weights": dict.fromkeys(MODALITY_NAMES, 1.0),
-    "openloop_steps": 0,
+    **{k: v for settings in ADDITIONS.values() for k, v in settings.items()},
     "openloop_weight": 1.0,  # the default (no open-loop term to weigh)
-    "sub_kl_posterior_grad": True,
-    "command_residual": False,
 }
 # the study preset's sizes, steps and schedule, the paper's image size and objective: beside
 # `study` on the same folds, it shows what the project's additions buy

@@ -18,7 +18,13 @@ from forestdata.cli import app
 from forestdata.errors import InputError
 from forestdata.loader import load_episodes
 from forestdata.reproduce import SCALES, run_reproduce
-from forestdata.results import faithful_section, forest_section, summary_lines
+from forestdata.results import (
+    additions_section,
+    faithful_section,
+    forest_section,
+    summary_lines,
+    write_results,
+)
 from forestdata.roles import DEVELOPMENT_SEEDS, SPENT, TEST_SEEDS, TEST_USE, role_of
 from forestdata.verdicts import faithful_rows, forest_rows
 
@@ -200,6 +206,31 @@ def test_the_faithful_preset_beside_the_study_on_the_same_seeds(constructed, tmp
     found = {"forest": study, "faithful": faithful}
     summary = "\n".join(summary_lines("evidence", sc, found, tmp_path / "results.md"))
     assert "0.140 m against the `study` preset's 0.088 m" in summary and "better" in summary
+
+
+def test_each_addition_alone_beside_the_study_on_the_same_seeds(constructed, tmp_path):
+    """Item 4, one addition at a time, from known numbers: the study preset's model 0.5 c_f
+    (seed 0); without the open-loop term 0.6 c_f (the addition lowers the error: better),
+    without the loss weights 0.4 c_f (worse): each paired with the study's seed 0, one row per
+    addition with the settings that take it out."""
+    study = collect(constructed)
+    study["models"]["mrssm-newelbo"] = study["models"].pop("model")
+    additions = {}
+    for name, factor in (("open-loop-term", 0.6), ("loss-weights", 0.4)):
+        for k, c in enumerate([0.1, 0.2, 0.15, 0.25]):
+            folds = tmp_path / name / "folds"
+            _fold_file(folds, k, {"mrssm-newelbo": [factor * c] * 5}, [2] * 5)
+        additions[name] = collect(tmp_path / name)
+    text = "\n".join(additions_section(study, additions, 1))
+    assert "| addition (taken out with) | seeds | all |" in text and "Horizon 1s" not in text
+    assert "| open-loop-term (`openloop_steps` 0) | 1 | -17.5 [" in text
+    assert "| loss-weights (`loss_weights` all 1.0) | 1 | +17.5 [" in text
+    rows = text.splitlines()
+    assert "**better**" in rows[-2] and "**worse**" in rows[-1]
+    found = {"forest": study, "additions": additions}
+    sc = SCALES["evidence"]
+    written = write_results(tmp_path, "evidence", sc, found, {}, tmp_path / "r.md").read_text()
+    assert "Each addition alone" in written and "| open-loop-term (" in written
 
 
 def test_eval_collect_compare_through_the_cli(constructed, toy_root):

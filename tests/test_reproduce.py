@@ -15,7 +15,14 @@ from forestdata.models.report import plot_decoded_images
 
 from forestdata.errors import InputError, UnknownNameError
 from forestdata.loader import load_episodes
-from forestdata.reproduce import SCALES, Timings, run_faithful, run_reproduce, simulate_study
+from forestdata.reproduce import (
+    SCALES,
+    Timings,
+    run_additions,
+    run_faithful,
+    run_reproduce,
+    simulate_study,
+)
 from forestdata.results import ceiling_section, headline, write_results
 
 
@@ -99,6 +106,33 @@ def test_the_faithful_run_trains_the_papers_configuration_on_the_studys_folds(sm
     assert "| all | " in text and "| proprioception | " in text
     with pytest.raises(UnknownNameError, match="unknown study"):
         run_reproduce(out, "small", results_path=out / "x.md", studies=("fores",), progress=False)
+
+
+def test_the_additions_run_takes_one_addition_out_at_a_time(small_run):
+    """Item 4, each addition alone: ``run_additions`` trains ``mrssm-newelbo`` under the
+    scale's preset with one addition's settings taken out, on the study's folds, into
+    ``additions/<name>``, resumably; results.md gets its table."""
+    from dataclasses import replace
+
+    out, _ = small_run
+    sc = SCALES["small"]
+    sc = replace(sc, faithful_seeds=1, forest=replace(sc.simulation, folds=1))
+    timings = Timings.load(out / "additions-timings.json")
+    found = run_additions(out, sc, 1, timings, False, names=("open-loop-term",))
+    assert list(found) == ["open-loop-term"]
+    res = found["open-loop-term"]
+    assert list(res["models"]) == ["mrssm-newelbo"] and len(res["folds"]) == 1
+    folder = next((out / "simulation" / "additions" / "open-loop-term" / "folds").glob("0-*/*"))
+    model = json.loads((folder / "config.json").read_text())["model"]
+    assert model["openloop_steps"] == 0  # taken out; the rest is the preset's (tiny)
+    assert model["image_size"] == 16 and model["belief_size"] == 32
+    stamp = (folder / "model.safetensors").stat().st_mtime_ns
+    run_additions(out, sc, 1, timings, False, names=("open-loop-term",))  # finished work kept
+    assert (folder / "model.safetensors").stat().st_mtime_ns == stamp
+    study = json.loads((out / "simulation" / "eval" / "results.json").read_text())
+    text = write_results(out, "small", sc, {"forest": study, "additions": found}, {},
+                         out / "docs" / "additions.md").read_text()  # fmt: skip
+    assert "| open-loop-term (`openloop_steps` 0) | " in text
 
 
 def test_a_cuda_machine_trains_longer_and_a_folder_keeps_its_steps(tmp_path):
