@@ -10,7 +10,9 @@ For each fold, the held-out trajectory's bags are replayed through
 scored on the held-out episode twice, with the labels and with the causal velocities and
 their flags in place of ``linear_velocity``, ``angular_velocity`` (scoring: the dataset's
 poses either way). Prints per model and condition the mean 3 s error over the folds with
-labels, with causal inputs, and the paired difference with its range over folds.
+labels, with causal inputs, and the paired difference with its range over folds; then the
+paper's velocity-reading comparisons (``PAIRS``) as paired differences of the fold medians with
+their intervals, with the labels and with causal inputs.
 """
 
 from __future__ import annotations
@@ -50,7 +52,7 @@ def study_rows(study: Path, models: list[str], stride: int) -> list[dict]:
     from forestdata.conversion.online import causal_velocities
     from forestdata.models.config import CONDITIONS
     from forestdata.models.data import episode_window
-    from forestdata.models.evaluate import get_predictor
+    from forestdata.models.evaluate import applicable, get_predictor
     from forestdata.models.metrics import pose_errors
 
     from forestdata.loader import load_episodes
@@ -81,14 +83,13 @@ def study_rows(study: Path, models: list[str], stride: int) -> list[dict]:
                 continue
             predictor = get_predictor(name, folder, "cpu")
             for cond in ("all", "proprioception"):
-                err = {
-                    inputs: float(
-                        np.mean(
-                            pose_errors(predictor, w, CONDITIONS[cond], 30, stride)["pose_error"]
-                        )
-                    )
-                    for inputs, w in (("labels", window), ("causal", online))
-                }
+                if not applicable(predictor, CONDITIONS[cond]):
+                    continue  # e.g. the concatenation RSSM needs every modality
+                err = {}
+                for inputs, w in (("labels", window), ("causal", online)):
+                    e = pose_errors(predictor, w, CONDITIONS[cond], 30, stride)["pose_error"]
+                    err[inputs] = float(np.mean(e))
+                    err[f"{inputs}_median"] = float(np.median(e))
                 rows.append(
                     {
                         "study": study.name,
@@ -128,6 +129,41 @@ def main() -> None:
             f"| {study} | {model} | {cond} | {len(sel)} | {lab.mean():.4f} | {cau.mean():.4f} | "
             f"{d.mean():+.4f} [{d.min():+.4f}, {d.max():+.4f}] |"
         )
+    print_pairs(rows)
+
+
+#: The paper's comparisons that read the velocities (issue 24 item 3): A against B.
+PAIRS = (
+    (("mrssm-newelbo", "proprioception"), ("ridge", "proprioception")),
+    (("mrssm-newelbo", "all"), ("ridge", "all")),
+    (("mrssm-newelbo", "all"), ("rssm-concat", "all")),
+    (("mrssm-newelbo", "proprioception"), ("mrssm-mvae", "proprioception")),
+)
+
+
+def print_pairs(rows: list[dict]) -> None:
+    """``A - B`` of the fold medians (the headline's statistic) paired over folds, with its
+    95 % interval and verdict (``models/stats.py``), with the labels and with causal inputs."""
+    from forestdata.models.stats import paired_difference
+
+    print("\n| study | A | B | folds | A - B, labels (mm) | A - B, causal inputs (mm) |")
+    print("|---|---|---|---|---|---|")
+    for study in sorted({r["study"] for r in rows}):
+        by = {(r["model"], r["condition"], r["fold"]): r for r in rows if r["study"] == study}
+        for a, b in PAIRS:
+            folds = sorted({f for (*k, f) in by if tuple(k) == a} & {f for (*k, f) in by
+                                                                    if tuple(k) == b})  # fmt: skip
+            if not folds:
+                continue
+            cells = []
+            for inputs in ("labels", "causal"):
+                key = f"{inputs}_median"
+                est = paired_difference({f: [by[(*a, f)][key]] for f in folds},
+                                        {f: [by[(*b, f)][key]] for f in folds})  # fmt: skip
+                cells.append(f"{1e3 * est.value:+.1f} [{1e3 * est.low:+.1f}, "
+                             f"{1e3 * est.high:+.1f}] {est.verdict}")  # fmt: skip
+            print(f"| {study} | {'/'.join(a)} | {'/'.join(b)} | {len(folds)} | "
+                  f"{cells[0]} | {cells[1]} |")  # fmt: skip
 
 
 if __name__ == "__main__":

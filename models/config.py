@@ -111,10 +111,6 @@ class ModelConfig:
     # log-density whose scale follows the residual), instead of unit variance
     learn_obs_std: bool = True
     obs_min_std: float = bounded(0.05, gt=0)  # floor of a learned sigma_i, normalised units
-    # initial learned sigma_i (and open-loop sigma_k), normalised units: Adam moves log sigma by
-    # about lr a step, so a short run ends near its start (800 steps at lr 3e-3 with the cosine
-    # schedule: within a factor of about 3), not at the error's scale
-    obs_std_init: float = bounded(1.0, gt=0)
     # vector modalities scaled by one std per modality (its components' RMS std), so that a
     # near-constant component (lateral, vertical velocity) does not weigh like the forward speed
     isotropic_vectors: bool = True
@@ -124,11 +120,6 @@ class ModelConfig:
     openloop_steps: int = bounded(30, ge=0)
     openloop_weight: float = bounded(1.0, ge=0)
     openloop_stride: int = bounded(4, ge=1)  # every k-th start frame of a window enters the term
-    # the open-loop term's likelihoods get their own learned scale per step k = 1..K (sigma_k of
-    # the linear velocity, Kendall's s_k of the rotation) instead of the reconstruction's one
-    # scale per modality: the error grows with k, and one shared scale, fitted mostly to the K
-    # open-loop steps, weighs the present velocity's reconstruction as loosely as a 3 s forecast
-    openloop_step_scales: bool = False
     # the velocity decoders also read the action that entered the step, p(v_t | h_t, s_t,
     # a_{t-1}) (the command that drove the robot over (t-1, t]): h_t holds a_{t-1} already,
     # through the GRU; the direct input makes slip (velocity as a function of command and

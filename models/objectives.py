@@ -69,27 +69,23 @@ def observation_nll(
     preds: dict[str, torch.Tensor],
     targets: dict[str, torch.Tensor],
     weights: dict[str, torch.Tensor],
-    scales: dict[str, torch.Tensor] | None = None,
 ) -> dict[str, torch.Tensor]:
     """Per-frame negative log-likelihood ``(B, T)`` of each predicted modality (unweighted by
-    ``lambda_i``, not masked). ``preds``/``targets`` ``(B, T, ...)`` in model space.
-    ``scales``: per-frame ``(B, T)`` learned scales that replace a modality's one scale (the
-    open-loop term's per-step scales): log sigma of a vector, Kendall's s of the rotation."""
+    ``lambda_i``, not masked). ``preds``/``targets`` ``(B, T, ...)`` in model space."""
     cfg = model.cfg
-    scales = scales or {}
     out = {}
     for m, pred in preds.items():
         target = targets[m]
         if m == "angular_velocity":
-            weight = scales.get(m, model.quaternion_log_weight)
-            out[m] = kendall_quaternion_loss(pred, target, weight, norm=cfg.kendall_norm)
+            out[m] = kendall_quaternion_loss(
+                pred, target, model.quaternion_log_weight, norm=cfg.kendall_norm
+            )
             continue
         err = (pred - target).pow(2)
         log_std = None
         if m in model.obs_log_std:
-            log_std = scales.get(m, model.obs_log_std[m]).clamp_min(math.log(cfg.obs_min_std))
-            # a vector's elements share their frame's scale: (B, T) -> (B, T, 1)
-            err = err * torch.exp(-2.0 * (log_std[..., None] if log_std.dim() else log_std))
+            log_std = model.obs_log_std[m].clamp_min(math.log(cfg.obs_min_std))
+            err = err * torch.exp(-2.0 * log_std)
         if m in weights:  # the heightmap's occupied cells only
             err = err * weights[m]
         flat = 0.5 * err.flatten(2)
@@ -173,7 +169,7 @@ def openloop_nll(
     # row i * nB + j is start starts[i] of filtered row j
     h = beliefs[:, starts].transpose(0, 1).reshape(len(starts) * nb, -1)
     s = states[:, starts].transpose(0, 1).reshape(len(starts) * nb, -1)
-    hs, ss, acts, frames, step_of_row = [], [], [], [], []
+    hs, ss, acts, frames = [], [], [], []
     for k in range(k_steps):
         alive = [t0 for t0 in starts if t0 + k + 1 < t]  # frame t0+k+1 inside the window
         if not alive:
@@ -185,7 +181,6 @@ def openloop_nll(
         ss.append(s)
         acts.append(a_k)
         frames += [t0 + k + 1 for t0 in alive]
-        step_of_row += [k] * rows
     preds = model.decode(
         torch.cat(hs)[None], torch.cat(ss)[None], tuple(wanted), torch.cat(acts)[None]
     )  # (1, R, .) for the R scored (start, step, row) triples
@@ -194,7 +189,7 @@ def openloop_nll(
         return x[:, frames].transpose(0, 1).reshape(1, len(frames) * nb, *x.shape[2:])
 
     targets = {m: rows_of(_tiled(inputs.targets[m], n)) for m in wanted}
-    nll = observation_nll(model, preds, targets, {}, openloop_scales(model, step_of_row))
+    nll = observation_nll(model, preds, targets, {})
     mask = torch.cat(masks)
     out: list[dict[str, torch.Tensor]] = [{} for _ in masks]
     for m in wanted:
@@ -204,18 +199,6 @@ def openloop_nll(
         counts = w.view(len(frames), n, b).sum((0, 2)).clamp_min(1.0)
         for i in range(n):
             out[i][m] = cfg.openloop_weight * cfg.loss_weights.get(m, 1.0) * sums[i] / counts[i]
-    return out
-
-
-def openloop_scales(model: MRSSM, step_of_row: list[int]) -> dict[str, torch.Tensor]:
-    """The open-loop term's per-step scales (``model.openloop_step_scales``) of the ``R``
-    scored rows, ``(1, R)`` each, row ``r`` at step ``step_of_row[r] + 1``; ``{}`` without."""
-    if model.openloop_quaternion_log_weight is None:
-        return {}
-    idx = torch.as_tensor(step_of_row, device=model.openloop_quaternion_log_weight.device)
-    out = {"angular_velocity": model.openloop_quaternion_log_weight[idx][None]}
-    for m, log_std in model.openloop_log_std.items():
-        out[m] = log_std[idx][None]
     return out
 
 
@@ -364,10 +347,6 @@ def collapse_diagnostics(
             if present.any():
                 share = (e_std[j].pow(-2) / total_precision).mean(-1)  # (B, T)
                 out[f"share_{m}"] = share[present].mean()
-    floor = math.log(model.cfg.obs_min_std)
     for m, log_std in model.obs_log_std.items():
-        out[f"obs_std_{m}"] = log_std.clamp_min(floor).exp()
-    for m, log_std in model.openloop_log_std.items():  # the open-loop scales' first and last
-        out[f"openloop_std_{m}_first"] = log_std[0].clamp_min(floor).exp()
-        out[f"openloop_std_{m}_last"] = log_std[-1].clamp_min(floor).exp()
+        out[f"obs_std_{m}"] = log_std.clamp_min(math.log(model.cfg.obs_min_std)).exp()
     return out

@@ -216,9 +216,9 @@ class DynamicsModel(
             and samples is not None
             and "linear_velocity" in self.model.obs_log_std
         ):
-            lin = lin + self._velocity_noise_std(horizon)[:, None] * torch.randn(
-                lin.shape, generator=gen, device=self.device
-            )
+            floor = math.log(self.config.model.obs_min_std)
+            sigma = self.model.obs_log_std["linear_velocity"].clamp_min(floor).exp()
+            lin = lin + sigma * torch.randn(lin.shape, generator=gen, device=self.device)
         out = {
             "linear_velocity": self.normalizer.denormalize("linear_velocity", lin),
             "angular_velocity": quaternion_normalize(dec["angular_velocity"]),
@@ -229,17 +229,6 @@ class DynamicsModel(
         if samples is None:
             return out
         return {m: v.view(k, n, *v.shape[1:]) for m, v in out.items()}
-
-    def _velocity_noise_std(self, horizon: int) -> torch.Tensor:
-        """The linear velocity decoder's learned sigma at steps ``1..horizon`` ``(H,)``,
-        normalised units: the open-loop term's per-step sigma_k where the model has them
-        (``model.openloop_step_scales``; steps past ``K`` take sigma_K), else its one sigma."""
-        floor = math.log(self.config.model.obs_min_std)
-        log_std = self.model.obs_log_std["linear_velocity"].expand(horizon)
-        if "linear_velocity" in self.model.openloop_log_std:
-            per_step = self.model.openloop_log_std["linear_velocity"]
-            log_std = per_step[torch.arange(horizon).clamp_max(len(per_step) - 1)]
-        return log_std.clamp_min(floor).exp()
 
     def _decoded(self, images: bool) -> tuple[str, ...]:
         """The decoders ``predict`` runs: both velocities, and the images with ``images``."""

@@ -10,7 +10,6 @@ One class serves every learned zoo entry; ``ModelConfig.fusion`` picks the poste
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
@@ -135,21 +134,10 @@ class MRSSM(nn.Module):
         # learned log sigma_i of the vector likelihoods (model.learn_obs_std), normalised units
         self.obs_log_std = nn.ParameterDict(
             {
-                m: nn.Parameter(torch.tensor(math.log(cfg.obs_std_init)))
+                m: nn.Parameter(torch.zeros(()))
                 for m in self.modalities
                 if cfg.learn_obs_std and m in VECTOR_SIZES and m != "angular_velocity"
             }
-        )
-        # the open-loop term's own scales, one per step k = 1..K (model.openloop_step_scales):
-        # log sigma_k of the linear velocity, Kendall's log-weight s_k of the rotation
-        steps = cfg.openloop_steps if cfg.openloop_step_scales else 0
-        self.openloop_log_std = nn.ParameterDict(
-            {"linear_velocity": nn.Parameter(torch.full((steps,), math.log(cfg.obs_std_init)))}
-            if steps and "linear_velocity" in self.obs_log_std
-            else {}
-        )
-        self.openloop_quaternion_log_weight = (
-            nn.Parameter(torch.full((steps,), float(cfg.kendall_init))) if steps else None
         )
         # the quaternion decoder's output is scaled by the training statistics of the feature
         self.register_buffer("quat_mean", torch.tensor([1.0, 0.0, 0.0, 0.0]))

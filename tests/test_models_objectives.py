@@ -146,45 +146,6 @@ def test_openloop_term_scores_the_prior_rolled_from_each_posterior():
     torch.testing.assert_close(terms["openloop_full_linear_velocity"], nll_sum / count)
 
 
-def test_openloop_step_scales_score_step_k_with_its_own_scale():
-    """``openloop_step_scales``: step k's linear velocity is scored with sigma_k and its rotation
-    with Kendall's s_k; the reconstruction keeps the one scale of each modality."""
-    settings = {"model.openloop_steps": 2, "model.openloop_stride": 1}
-    model = _model("elbo", **settings, **{"model.openloop_step_scales": True})
-    with torch.no_grad():
-        model.openloop_log_std["linear_velocity"].copy_(torch.tensor([-1.0, 0.5]))
-        model.openloop_quaternion_log_weight.copy_(torch.tensor([-3.0, -1.0]))
-    inputs = _inputs(model, _batch())
-    f = model.filter(inputs, sample=False)
-    lin_sum, rot_sum, count = 0.0, 0.0, 0
-    target_lin = inputs.targets["linear_velocity"]
-    target_rot = inputs.targets["angular_velocity"]
-    for t in range(T - 1):
-        h, s = model.imagine(f.beliefs[:, t], f.states[:, t], inputs.action[:, t : t + 2])
-        pred = model.decode(h, s, ("linear_velocity", "angular_velocity"))
-        for k in range(2):
-            if t + k + 1 >= T:
-                continue
-            log_std = model.openloop_log_std["linear_velocity"][k]
-            err = (pred["linear_velocity"][:, k] - target_lin[:, t + k + 1]) / log_std.exp()
-            lin_sum = lin_sum + (0.5 * err.pow(2).sum(-1) + 3 * log_std).sum()
-            q = torch.nn.functional.normalize(pred["angular_velocity"][:, k], dim=-1)
-            l1 = (target_rot[:, t + k + 1] - q).abs().sum(-1)
-            s_k = model.openloop_quaternion_log_weight[k]
-            rot_sum = rot_sum + (l1 * torch.exp(-s_k) + s_k).sum()
-            count += B
-    terms, _ = elbo_terms(model, f, inputs, inputs.available, None)
-    torch.testing.assert_close(terms["openloop_full_linear_velocity"], lin_sum / count)
-    torch.testing.assert_close(terms["openloop_full_angular_velocity"], rot_sum / count)
-    # the reconstruction is the same as without the setting (the same weights, its one scale)
-    plain = _model("elbo", **settings)
-    plain.load_state_dict(model.state_dict(), strict=False)
-    plain_terms, _ = elbo_terms(plain, f, inputs, inputs.available, None)
-    for m in ("linear_velocity", "angular_velocity"):
-        torch.testing.assert_close(terms[f"recon_full_{m}"], plain_terms[f"recon_full_{m}"])
-        assert terms[f"openloop_full_{m}"] != plain_terms[f"openloop_full_{m}"]
-
-
 def test_row_blocks_scored_together_equal_each_block_alone():
     """The two filters of mvae/newelbo are decoded and rolled out in one pass (row blocks):
     each block's terms equal those of the block scored on its own, with its own mask."""

@@ -100,20 +100,6 @@ def test_sample_shapes_seeds_and_poses():
             model.predict(state, actions, samples=bad)
 
 
-def test_observation_noise_follows_the_openloop_step_scales():
-    """With ``openloop_step_scales`` the linear velocity's noise at step k has sigma_k (steps
-    past K: sigma_K): tiny at the first step, large at the last ones."""
-    model = _model(**{"model.openloop_steps": 3, "model.openloop_step_scales": True})
-    with torch.no_grad():
-        model.model.openloop_log_std["linear_velocity"].copy_(torch.tensor([-2.5, 0.0, 1.0]))
-    state, actions = _state_and_actions(model, n=50, horizon=5)
-    plain = model.predict(state, actions, samples=20, seed=3)["linear_velocity"]
-    noisy = model.predict(state, actions, samples=20, seed=3, observation_noise=True)
-    spread = (noisy["linear_velocity"] - plain).std(dim=(0, 1, 3))  # (H,)
-    want = torch.tensor([math.exp(-2.5), 1.0, math.e, math.e, math.e])
-    torch.testing.assert_close(spread, want, rtol=0.1, atol=0.0)
-
-
 def test_samples_tend_to_the_mean_rollout_as_the_prior_spread_goes_to_zero():
     """With the prior's std pushed to ~0 (its softplus input at -40, the floor ``min_std`` at
     1e-7), every sample is the mean roll-out; at the trained floor they spread."""
