@@ -38,7 +38,8 @@ demo: $(STAMP)
 reproduce: $(STAMP)
 	$(BIN)/forestdata reproduce reproduce-output --scale paper --results docs/results.md
 
-# the verdicts with intervals on test seeds, 2 training seeds (about 75 min on 2 cores; resumable)
+# the verdicts with intervals on test seeds, 2 training seeds (about 101 min on 2 cores, then the
+# faithful preset 113 min and the four additions alone about 25 min; resumable)
 reproduce-evidence: $(STAMP)
 	$(BIN)/forestdata reproduce reproduce-evidence --scale evidence --results docs/results.md
 
