@@ -367,6 +367,23 @@ def _episode_summary(
     }
 
 
+@contextmanager
+def _scheduling_kept() -> Iterator[None]:
+    """The process's scheduling policy as it was before the block: lerobot's AV1 encoder
+    (SVT-AV1, for ``use_videos``) sets its threads' priority and leaves the calling process
+    under ``SCHED_FIFO``; the processes it spawns later inherit it and starve the threads they
+    wait on (a leave-one-out study's workers spun for minutes). A process may always go back."""
+    if not hasattr(os, "sched_getscheduler"):  # not Linux
+        yield
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        if os.sched_getscheduler(0) != policy:
+            os.sched_setscheduler(0, policy, param)
+
+
 class DatasetWriter:
     """Streaming writer: ``add_episode`` one trajectory at a time, then ``finalize``.
 
@@ -465,7 +482,7 @@ class DatasetWriter:
                 ds.add_frame(frame)
             del frames
             columns = {c: summary[c] for c in EPISODE_COLUMNS}
-            with _lerobot_episode_hooks(ds, stats, columns, self._saved):
+            with _lerobot_episode_hooks(ds, stats, columns, self._saved), _scheduling_kept():
                 ds.save_episode()
             self._episodes.append(summary)
             written.append(i)
@@ -480,7 +497,8 @@ class DatasetWriter:
             raise DatasetValidationError(f"{self.root}: no episode was added")
         from lerobot.datasets.utils import write_stats
 
-        self._dataset().finalize()
+        with _scheduling_kept():
+            self._dataset().finalize()
         write_stats(finished_stats(self._stats), self._tmp)  # lerobot's, without NaN
         meta = {
             "format": EPISODE_META_FORMAT,

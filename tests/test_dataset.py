@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -299,7 +300,10 @@ def test_video_option_reads_back_with_lerobot_pyav(tmp_path):
         ep.frames["observation.images.front"][t] = np.stack(
             [(xx * 4 + t) % 256, yy * 4, np.full_like(xx, 128)]
         ).astype(np.uint8)
+    policy = os.sched_getscheduler(0)
     root = write_dataset(tmp_path / "v", [ep], schema, use_videos=True)
+    # the encoder leaves its process under SCHED_FIFO; the writer puts the policy back
+    assert os.sched_getscheduler(0) == policy
     ds = LeRobotDataset("local/forestdata", root=root, video_backend="pyav")
     got = ds[7]["observation.images.front"].numpy()
     want = ep.frames["observation.images.front"][7] / 255.0
