@@ -39,7 +39,7 @@ reproduce: $(STAMP)
 	$(BIN)/forestdata reproduce reproduce-output --scale paper --results docs/results.md
 
 # the verdicts with intervals on test seeds, 2 training seeds (about 101 min on 2 cores, then the
-# faithful preset 113 min and the four additions alone about 25 min; resumable)
+# faithful preset 113 min and each addition alone 4-7 min; resumable)
 reproduce-evidence: $(STAMP)
 	$(BIN)/forestdata reproduce reproduce-evidence --scale evidence --results docs/results.md
 

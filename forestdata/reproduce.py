@@ -48,7 +48,7 @@ plus simulation and conversion of 8 minutes (about 4 min) and scoring (about 3 m
 about 27 min. In all about 75 min (65-85). The ``faithful`` run: a 64 x 64 step is about
 6.9 s a process, so 4 folds x 1 seed x 400 steps on two processes: measured 113 min more. The
 ``additions``: four runs of ``study``-sized trainings, 4 folds x 1 seed each, measured 4-7 min
-each (BENCHMARKS.md "The `faithful` preset on the evidence test folds"): about 25 min more.
+each for the three timed (BENCHMARKS.md "The `faithful` preset on the evidence test folds").
 ``--study forest`` alone: about 47 min; with
 ``rssm-concat-matched`` (about 250 s a fold and seed) measured 46 min of training and scoring,
 54 min with simulation and conversion (BENCHMARKS.md "The paper's two studies"). Where a

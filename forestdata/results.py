@@ -231,7 +231,7 @@ def forest_section(res: dict) -> list[str]:
 
 
 #: What a verdict of ``study - faithful`` says of the project's additions.
-ADDITIONS = {
+FAITHFUL_VERDICTS = {
     "better": "the project's additions lower the error",
     "worse": "the project's additions raise the error",
     "tie": "no difference shown",
@@ -595,7 +595,7 @@ def summary_lines(scale: str, sc, found: dict[str, dict[str, Any]], path: Path) 
                       f"{cond}, 3 s: {_f(theirs.value)} m against the `study` preset's "
                       f"{_f(ours.value)} m on the same seed(s): `study - faithful` "
                       f"{_estimate(diff)}, {diff.verdict} "
-                      f"({ADDITIONS[diff.verdict]})."]  # fmt: skip
+                      f"({FAITHFUL_VERDICTS[diff.verdict]})."]  # fmt: skip
     if "simulation" in found:
         for ratio_row, diff_row in anticipation_rows(found["simulation"], "1s", "ahead")[:1]:
             lines += ["", f"Anticipation at 1 s where the terrain changes ahead, "
