@@ -16,6 +16,7 @@ times ``forestdata.merge.merge_datasets`` on them in a fresh process (peak RSS o
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
 import resource
@@ -28,7 +29,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 os.environ["HF_HUB_OFFLINE"] = "1"
-os.environ.setdefault("HF_DATASETS_CACHE", tempfile.mkdtemp(prefix="bench-fleet-hf-"))
+if "HF_DATASETS_CACHE" not in os.environ:  # a cache of its own, removed at exit
+    os.environ["HF_DATASETS_CACHE"] = tempfile.mkdtemp(prefix="bench-fleet-hf-")
+    atexit.register(shutil.rmtree, os.environ["HF_DATASETS_CACHE"], True)
 
 WAYS = {
     "--jobs 1": ["--jobs", "1"],

@@ -9,9 +9,11 @@ the paper's training shape) through a torch DataLoader, and the platform.
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
 import platform
 import resource
+import shutil
 import sys
 import tempfile
 import time
@@ -19,7 +21,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 os.environ["HF_HUB_OFFLINE"] = "1"
-os.environ.setdefault("HF_DATASETS_CACHE", tempfile.mkdtemp())
+if "HF_DATASETS_CACHE" not in os.environ:  # a cache of its own, removed at exit
+    os.environ["HF_DATASETS_CACHE"] = tempfile.mkdtemp(prefix="bench-loader-hf-")
+    atexit.register(shutil.rmtree, os.environ["HF_DATASETS_CACHE"], True)
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402

@@ -12,10 +12,12 @@ memory after imports, and the write time.
 from __future__ import annotations
 
 import argparse
+import atexit
 import json
 import os
 import platform
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -24,7 +26,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 os.environ["HF_HUB_OFFLINE"] = "1"
-os.environ.setdefault("HF_DATASETS_CACHE", tempfile.mkdtemp(prefix="bench-writer-hf-"))
+if "HF_DATASETS_CACHE" not in os.environ:  # a cache of its own, removed at exit
+    os.environ["HF_DATASETS_CACHE"] = tempfile.mkdtemp(prefix="bench-writer-hf-")
+    atexit.register(shutil.rmtree, os.environ["HF_DATASETS_CACHE"], True)
 
 
 def _rss_mb() -> float:
