@@ -102,8 +102,8 @@ def evaluate(bags: Path, work: Path, profile: Profile) -> dict:
         frames, available, _ = label_frames(
             stamps, poses, segments, grid, streams, lidar_ok, camera_ok, prof
         )
-        linear = frames["observation.velocity.linear"]
-        angular = frames["observation.velocity.angular"]
+        linear = frames["label.velocity.linear"]
+        angular = frames["label.velocity.angular"]
         errors = (linear[:, 0] - true_forward, yaw_rate(angular, DT) - true_yaw)
         return errors, available[:, MODALITIES.index("velocity_linear")]
 

@@ -129,8 +129,8 @@ def _rmse(x: np.ndarray) -> float:
 
 
 LABEL_KEYS = (
-    "observation.velocity.linear",
-    "observation.velocity.angular",
+    "label.velocity.linear",
+    "label.velocity.angular",
     "pose.position",
     "observation.available",
 )
@@ -216,8 +216,8 @@ def field_metrics(folder: Path, arrays: dict[str, np.ndarray]) -> dict:
     def load(key: str) -> np.ndarray:
         return np.asarray(arrays[key], dtype=np.float64)
 
-    v, vt = load("observation.velocity.linear"), load("truth.velocity.linear")  # base, m/s
-    q, qt = load("observation.velocity.angular"), load("truth.velocity.angular")  # over DT
+    v, vt = load("label.velocity.linear"), load("truth.velocity.linear")  # base, m/s
+    q, qt = load("label.velocity.angular"), load("truth.velocity.angular")  # over DT
     p, pt = load("pose.position"), load("truth.pose.position")  # map frame, m
     ok = arrays["observation.available"][:, MODALITIES.index("velocity_linear")].copy()
     ok[0] = False  # frame 0 never has a label

@@ -169,8 +169,8 @@ def gap_figures(folder: Path, clean: Path) -> dict:
     out["position_error_after"] = float(error[after].max())
     for name, f in (("gap", folder), ("clean", clean)):
         ok = load(f, "observation.available")[:, 0]
-        v = load(f, "observation.velocity.linear")[:, 0]
-        w = yaw_rate(load(f, "observation.velocity.angular"), 0.1)
+        v = load(f, "label.velocity.linear")[:, 0]
+        w = yaw_rate(load(f, "label.velocity.angular"), 0.1)
         for part, sel in (("first", first), ("rest", rest)):
             s = sel & ok
             out[f"{name}_{part}_forward"] = _rmse(v[s] - vt[s])

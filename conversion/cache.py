@@ -164,7 +164,8 @@ def load_cache(folder: Path, schema: Schema):
     frames = {
         k: NpyFile(feature_path(folder, k))
         for k in schema.keys
-        if feature_path(folder, k).is_file() or schema.features[k].default is None
+        if feature_path(folder, k).is_file()
+        or (schema.features[k].default is None and schema.features[k].stand_in is None)
     }
     if not schema.with_truth:
         frames = {k: v for k, v in frames.items() if not k.startswith("truth.")}

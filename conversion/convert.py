@@ -36,6 +36,11 @@ def work_dir_for(out_root: Path) -> Path:
     return out_root.parent / f".{out_root.name}.work"
 
 
+#: The cache folders' format: 2 since ``observation.velocity.*`` are causal and
+#: ``label.velocity.*`` hold the smoothed labels (a cache of format 1 is converted again).
+CACHE_FORMAT = 2
+
+
 def fingerprint(traj, profile: Profile, options: Options, site: str) -> dict:
     """What a cache (or a shard) was made from: the source files (path, size, mtime), the
     profile, the options and the site; equal fingerprints, the same result."""
@@ -44,6 +49,7 @@ def fingerprint(traj, profile: Profile, options: Options, site: str) -> dict:
         st = p.stat() if p.is_file() else None
         files.append([str(p.absolute()), st.st_size if st else None, st.st_mtime if st else None])
     return {
+        "format": CACHE_FORMAT,
         "files": files,
         "profile": profile.to_dict(),
         "options": asdict(options) | {"progress": None},

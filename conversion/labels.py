@@ -18,12 +18,20 @@
    them, ``pose.valid`` is false too;
 4. the IMU mean over ``(t - dt, t]`` (base frame) and the command held over ``[t, t + dt)``;
 5. the availability flags, one column per ``schema.MODALITIES``.
+
+Two velocities per frame, with the same definition (``velocity_labels`` of grid poses) and the
+same flags: ``label.velocity.*`` from the label trajectory of step 2 (the smoother's backward
+pass reads the scans after ``t``: a training and scoring target), and ``observation.velocity.*``
+from its causal half (``causal_trajectory``: the forward filter over the scans up to the one
+after ``t``, as the online front end computes it on the robot: a model's input).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from forestdata.conversion.fusion import (
+    ForwardFusion,
+    Noise,
     fuse_attitude,
     integrated_gyro,
     interp_rows,
@@ -80,6 +88,12 @@ def label_frames(
         scan_stamps, scan_segments, grid, profile.lidar_timeout
     )
     linear, angular = velocity_labels(P, DT)
+    rule_failed = np.logical_or.reduce(list(reasons.values()))
+    causal, causal_bias = causal_trajectory(
+        scan_stamps, scan_poses, scan_segments, imu, rule_failed, profile
+    )
+    P_online = grid_poses(scan_stamps, scan_poses, causal, causal_bias, grid, imu, profile)
+    online_linear, online_angular = velocity_labels(P_online, DT)
     velocity_ok = velocity_available(scan_stamps, bad_scan, grid, profile.lidar_timeout)
     lost, failed = velocity_lost(scan_stamps, reasons, bad_scan, grid, profile.lidar_timeout)
     # a frame that lost its velocity label to a failed scan interval has no trusted pose either
@@ -98,8 +112,10 @@ def label_frames(
     available = np.stack([flags[m] for m in MODALITIES], axis=1)
     frames = {
         "action": action.astype(np.float32),
-        "observation.velocity.linear": linear.astype(np.float32),
-        "observation.velocity.angular": angular.astype(np.float32),
+        "observation.velocity.linear": online_linear.astype(np.float32),
+        "observation.velocity.angular": online_angular.astype(np.float32),
+        "label.velocity.linear": linear.astype(np.float32),
+        "label.velocity.angular": angular.astype(np.float32),
         "observation.imu.linear_acceleration": np.nan_to_num(imu_mean).astype(np.float32),
         "observation.available": available,
         "pose.position": P[:, :3, 3].astype(np.float32),
@@ -109,6 +125,46 @@ def label_frames(
     }
     quality.update(_frame_quality(grid, P, available, pose_valid, pose_segment, lost))
     return frames, available, quality
+
+
+def causal_trajectory(
+    stamps: np.ndarray,
+    poses: np.ndarray,
+    segments: np.ndarray,
+    imu: Imu,
+    exclude: np.ndarray,
+    profile: Profile,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The causal half of the label trajectory at the scan stamps: ``T_map_base`` (K, 4, 4)
+    of ``fusion.ForwardFusion`` run over the registered ``poses`` one scan at a time (a new
+    run at each new pose segment and each interval over ``lidar_timeout``, as the online front
+    end does), and its gyro bias (K, 3) rad/s at each scan (NaN without fusion). ``exclude``
+    (K,) bool: scans failed by ``scan_failures``' rules (their positions are not used). Without
+    ``labels.fusion`` or an IMU: the registered poses. Each pose reads the scans and IMU
+    samples up to its own stamp only."""
+    labels = profile.labels
+    if not labels.fusion or len(imu.t) <= 1:
+        return np.array(poses, dtype=np.float64), np.full((len(stamps), 3), np.nan)
+    noise = Noise(
+        labels.sigma_lidar, labels.sigma_acc, labels.sigma_bias, labels.gate, labels.sigma_still
+    )
+    lever_arm = imu.p_base_imu if labels.imu_lever_arm else None
+    fusion = ForwardFusion(noise, labels.tau, lever_arm)
+    out = np.empty((len(stamps), 4, 4))
+    bias = np.empty((len(stamps), 3))
+    for k in range(len(stamps)):
+        new_run = k == 0 or segments[k] != segments[k - 1]
+        if new_run or stamps[k] - stamps[k - 1] > profile.lidar_timeout:
+            fusion.reset()
+        # the IMU samples from the one before the previous scan to the one after this scan:
+        # the filter integrates over that interval only (the whole arrays: quadratic time)
+        a = max(int(np.searchsorted(imu.t, stamps[k - 1] if k else stamps[k])) - 1, 0)
+        b = int(np.searchsorted(imu.t, stamps[k], side="right")) + 1
+        out[k], _ = fusion.update(
+            stamps[k], poses[k], imu.t[a:b], imu.gyro[a:b], imu.acc[a:b], bool(exclude[k])
+        )
+        bias[k] = fusion.bias
+    return out, bias
 
 
 def trajectory_limits(profile: Profile, streams: Streams) -> DetectorLimits:

@@ -62,8 +62,8 @@ def label_errors(frames: dict, available: np.ndarray) -> dict:
     """Label error against truth over frames with available velocity labels: forward, lateral
     velocity RMSE (m/s), yaw-rate RMSE (rad/s), and end-point drift (% of true distance)."""
     ok = available[:, MODALITIES.index("velocity_linear")]
-    v, vt = frames["observation.velocity.linear"], frames["truth.velocity.linear"]
-    q, qt = frames["observation.velocity.angular"], frames["truth.velocity.angular"]
+    v, vt = frames["label.velocity.linear"], frames["truth.velocity.linear"]
+    q, qt = frames["label.velocity.angular"], frames["truth.velocity.angular"]
 
     def rmse(x):
         return float(np.sqrt(np.mean(x[ok] ** 2))) if ok.any() else float("nan")

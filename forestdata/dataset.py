@@ -111,8 +111,11 @@ def _check_structure(episode: Episode, schema: Schema, name: str) -> int:
     frames = episode.frames
     n = len(frames["action"]) if "action" in frames else 0
     for key in schema.keys:  # features added to the format later: their default when absent
-        if key not in frames and schema.features[key].default is not None:
-            frames[key] = schema.features[key].default_frames(n)
+        f = schema.features[key]
+        if key not in frames and f.default is not None:
+            frames[key] = f.default_frames(n)
+        if key not in frames and f.stand_in in frames:  # a source without separate labels
+            frames[key] = frames[f.stand_in]
     expected, got = set(schema.keys), set(frames) - {f.key for f in schema.derived}
     if expected - got:
         raise DatasetValidationError(f"{name}: missing key(s) {sorted(expected - got)}")

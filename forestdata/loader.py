@@ -49,6 +49,7 @@ from forestdata.schema import (
     EPISODE_META_FILE,
     FPS,
     HEIGHTMAP_CHANNELS,
+    LABEL_KEYS,
     MODALITIES,
     MODEL_MODALITIES,
     Schema,
@@ -177,6 +178,8 @@ class ForestDataset:
             for key, f in self.schema.features.items():
                 if f.components and key not in names:
                     continue  # a dataset written before the derived feature: computed below
+                if f.stand_in and key not in names:
+                    continue  # a dataset written before the feature: its stand-in's, below
                 if f.default is not None and key not in names:
                     # a dataset written before the feature (pose.valid: all valid, pose.segment:
                     # one segment)
@@ -187,6 +190,9 @@ class ForestDataset:
                     _decode_images(col) if f.dtype == "image" else _column_numpy(col, f.shape)
                 )
                 del col
+            for f in self.schema.features.values():
+                if f.stand_in and f.key not in columns:
+                    columns[f.key] = columns[f.stand_in]
             for f in self.schema.derived:
                 if f.key not in columns:
                     columns[f.key] = np.concatenate([columns[k] for k in f.components], axis=-1)
@@ -273,9 +279,11 @@ class WindowDataset:
 
     Keys: ``action`` (T, 2); the model modalities ``linear_velocity`` (T, 3),
     ``angular_velocity`` (T, 4), ``accelerometer`` (T, 3), ``lidar`` (T, 3, n, n) float32,
-    ``camera`` (T, 3, H, W) float32 in [0, 1]; ``lidar_mask`` (T, n, n) bool; ``available``
-    (T, 5) bool in ``MODALITIES`` order; ``pose_position`` (T, 3), ``pose_orientation`` (T, 4),
-    ``pose_valid`` (T,) bool, ``pose_segment`` (T,) int64; ``episode`` and ``start`` (ints).
+    ``camera`` (T, 3, H, W) float32 in [0, 1]; the velocity labels ``linear_velocity_label``
+    (T, 3), ``angular_velocity_label`` (T, 4) (``schema.LABEL_KEYS``); ``lidar_mask`` (T, n,
+    n) bool; ``available`` (T, 5) bool in ``MODALITIES`` order; ``pose_position`` (T, 3),
+    ``pose_orientation`` (T, 4), ``pose_valid`` (T,) bool, ``pose_segment`` (T,) int64;
+    ``episode`` and ``start`` (ints).
 
     Windows start every ``stride`` frames and never span a break of the pose's continuity
     (all ``T`` frames in one ``pose.segment``) unless ``across_breaks``.
@@ -314,6 +322,7 @@ class WindowDataset:
 
         picks = [self.index[i] for i in indices]
         keys = {name: key for name, (key, _) in MODEL_MODALITIES.items()}
+        keys.update({name: key for name, key in LABEL_KEYS.values()})
         keys.update(
             action="action",
             lidar_mask=HEIGHTMAP_MASK_KEY,
@@ -351,9 +360,13 @@ def window_of_frames(frames: list[dict[str, np.ndarray]], schema: Schema | None 
     if not frames:
         raise ValueError("a window needs at least one frame")
     arrays = {k: np.stack([f[k] for f in frames]) for k in frames[0]}
-    for f in (schema or Schema()).derived:
+    schema = schema or Schema()
+    for f in schema.derived:
         if f.key not in arrays and all(k in arrays for k in f.components):
             arrays[f.key] = np.concatenate([arrays[k] for k in f.components], axis=-1)
+    for f in schema.features.values():  # online frames hold no labels: their stand-ins
+        if f.stand_in and f.key not in arrays and f.stand_in in arrays:
+            arrays[f.key] = arrays[f.stand_in]
     windows = WindowDataset({0: arrays}, length=len(frames), across_breaks=True)
     return windows.batch([0], squeeze=True)
 

@@ -102,6 +102,11 @@ class Feature:
     #: A feature added to the format later: an input ``Episode`` may leave it out and a dataset
     #: written before it loads without it; both then hold this value in every frame.
     default: float | None = None
+    #: A feature added to the format later whose values were, before it, those of the feature
+    #: named here (``label.velocity.*``: before them ``observation.velocity.*`` held the
+    #: smoothed labels): an input ``Episode`` without it and a dataset written before it hold
+    #: that feature's values.
+    stand_in: str | None = None
 
     @property
     def stored_shape(self) -> tuple[int, ...]:
@@ -244,7 +249,9 @@ def _features(s: Schema) -> list[Feature]:
             xyz,
             "m/s",
             "base-frame linear velocity over (t-dt, t]: R(t-dt)^T (p(t) - p(t-dt)) / dt, "
-            "from lidar odometry",
+            "from lidar odometry, causal: the poses of the forward lidar-IMU filter over the "
+            "scans up to the first one after t (what the robot has online; the online front "
+            "end computes the same)",
             modality="velocity_linear",
         ),
         Feature(
@@ -253,9 +260,34 @@ def _features(s: Schema) -> list[Feature]:
             (4,),
             wxyz,
             "unit quaternion",
-            "relative rotation over (t-dt, t]: quaternion of R(t-dt)^T R(t)",
+            "relative rotation over (t-dt, t]: quaternion of R(t-dt)^T R(t), causal as "
+            "observation.velocity.linear",
             modality="velocity_angular",
             quaternion=True,
+        ),
+        Feature(
+            "label.velocity.linear",
+            "float32",
+            (3,),
+            xyz,
+            "m/s",
+            "the velocity label: observation.velocity.linear's definition on the label poses "
+            "pose.* (the lidar-IMU smoother over the whole recording: it reads the scans after "
+            "t); a training and scoring target, never a model input",
+            modality="velocity_linear",
+            stand_in="observation.velocity.linear",
+        ),
+        Feature(
+            "label.velocity.angular",
+            "float32",
+            (4,),
+            wxyz,
+            "unit quaternion",
+            "the rotation label: observation.velocity.angular's definition on the label poses "
+            "pose.*; a training and scoring target, never a model input",
+            modality="velocity_angular",
+            quaternion=True,
+            stand_in="observation.velocity.angular",
         ),
         Feature(
             "observation.imu.linear_acceleration",
@@ -401,6 +433,13 @@ def _features(s: Schema) -> list[Feature]:
         ]
     return feats
 
+
+#: The model zoo's velocity targets: the window key, for a velocity modality, of its label
+#: (``label.velocity.*``; the modality's own key is the causal input).
+LABEL_KEYS: dict[str, tuple[str, str]] = {
+    "linear_velocity": ("linear_velocity_label", "label.velocity.linear"),
+    "angular_velocity": ("angular_velocity_label", "label.velocity.angular"),
+}
 
 #: The model zoo's names for the five modalities, their schema feature, and availability flag.
 MODEL_MODALITIES: dict[str, tuple[str, str]] = {

@@ -3,8 +3,10 @@
 A window (``forestdata.loader``'s ``windows`` item, batched) is a dict of tensors ``(B, T, ...)``:
 ``action`` (2), ``linear_velocity`` (3), ``angular_velocity`` (4, quaternion w,x,y,z),
 ``accelerometer`` (3), ``lidar`` (3, n, n), ``lidar_mask`` (n, n) bool, ``camera`` (3, H, W)
-in [0, 1], ``available`` (5) bool in ``MODALITY_NAMES`` order, ``pose_position`` (3),
-``pose_orientation`` (4), ``pose_valid`` () bool, ``pose_segment`` () int64.
+in [0, 1], the velocity labels ``linear_velocity_label`` (3), ``angular_velocity_label`` (4)
+(the reconstruction targets of the two velocities: the inputs are causal, the labels smoothed;
+a window without them uses the inputs), ``available`` (5) bool in ``MODALITY_NAMES`` order,
+``pose_position`` (3), ``pose_orientation`` (4), ``pose_valid`` () bool, ``pose_segment`` () int64.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from forestdata.models.config import IMAGE_MODALITIES, MODALITY_NAMES
+
+from forestdata.schema import LABEL_KEYS
 
 #: Names with normalisation statistics (loader ``stats`` names).
 STAT_NAMES: tuple[str, ...] = ("action", *MODALITY_NAMES)
@@ -85,8 +89,9 @@ class ModelInputs:
 
     ``obs[m]``: encoder input of modality ``m`` (normalised; images avg-pooled to the model
     size; lidar with its pooled mask as a 4th channel). ``targets[m]``: reconstruction target
-    (the raw unit quaternion for ``angular_velocity``). ``weights[m]``: per-pixel weight of the
-    lidar target (pooled heightmap mask), absent for other modalities. ``available``: ``(B, T,
+    (normalised; the velocities' labels, ``angular_velocity``'s as the raw unit quaternion).
+    ``weights[m]``: per-pixel weight of the lidar target (pooled heightmap mask), absent for
+    other modalities. ``available``: ``(B, T,
     M)`` bool over the model's modalities. ``action``: normalised ``(B, T, 2)``.
     """
 
@@ -149,6 +154,13 @@ def episode_window(ds, episode: int) -> dict:
     return ds.windows([episode], length=n, stride=n, across_breaks=True).batch([0], squeeze=True)
 
 
+def label_of(window: dict, m: str) -> torch.Tensor:
+    """The target of vector modality ``m`` in a window: its velocity label
+    (``schema.LABEL_KEYS``) where the window has one, else the modality itself."""
+    label = LABEL_KEYS.get(m, (m,))[0]
+    return window[label] if label in window else window[m]
+
+
 def prepare_inputs(
     batch: dict[str, torch.Tensor],
     normalizer: Normalizer,
@@ -188,13 +200,15 @@ def prepare_inputs(
                 obs[m] = targets[m] = x
         else:
             keep = present.unsqueeze(-1)
-            xn = torch.where(keep, normalizer.normalize(m, x), torch.zeros_like(x))
-            obs[m] = xn
+            obs[m] = torch.where(keep, normalizer.normalize(m, x), torch.zeros_like(x))
+            # the target: the velocity label where the window has it (LABEL_KEYS), the input
+            # itself for the other vectors
+            y = label_of(batch, m).to(device).float()
             if m == "angular_velocity":
                 identity = torch.tensor([1.0, 0.0, 0.0, 0.0], device=x.device)
-                targets[m] = torch.where(keep, x, identity.expand_as(x))
+                targets[m] = torch.where(keep, y, identity.expand_as(y))
             else:
-                targets[m] = xn
+                targets[m] = torch.where(keep, normalizer.normalize(m, y), torch.zeros_like(y))
     action = normalizer.normalize("action", batch["action"].to(device).float())
     return ModelInputs(obs, targets, weights, available, action)
 

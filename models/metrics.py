@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 from forestdata.models.config import MODALITY_NAMES
+from forestdata.models.data import label_of
 from forestdata.models.distributions import integrate_poses
 from forestdata.models.protocol import Predictor
 
@@ -102,7 +103,7 @@ def pose_errors(
     pred, _ = integrate_poses(pos[idx], ori[idx], lin.double(), rot.double(), DT)
     err = (pred[:, -1] - pos[idx + horizon]).norm(dim=-1)
     future = idx[:, None] + 1 + torch.arange(horizon)[None]
-    vel_true = window["linear_velocity"].double()[future]
+    vel_true = label_of(window, "linear_velocity").double()[future]
     vel_ok = window["available"][future][..., MODALITY_NAMES.index("linear_velocity")]
     verr = ((lin.double() - vel_true).norm(dim=-1) * vel_ok).sum(1) / vel_ok.sum(1).clamp_min(1)
     return {

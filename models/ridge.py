@@ -42,7 +42,7 @@ from typing import IO
 import numpy as np
 import torch
 from forestdata.models.config import CONDITIONS, MODALITY_NAMES
-from forestdata.models.data import episode_window
+from forestdata.models.data import episode_window, label_of
 from forestdata.models.distributions import yaw_quaternion
 from forestdata.models.fitted import FittedModel
 from forestdata.models.protocol import OnlineModel, RecentFrames
@@ -161,8 +161,8 @@ def targets(window: dict, starts: np.ndarray, horizon: int) -> tuple[np.ndarray,
     target frames all have both velocity features available ``(S,)``."""
     t = np.asarray(starts, dtype=np.int64)[:, None] + np.arange(horizon)
     act = window["action"].double().numpy()[t]
-    lin = window["linear_velocity"].double().numpy()[t + 1]
-    yaw = rates(window["angular_velocity"].double().numpy()[t + 1])[..., 2]
+    lin = label_of(window, "linear_velocity").double().numpy()[t + 1]  # the labels
+    yaw = rates(label_of(window, "angular_velocity").double().numpy()[t + 1])[..., 2]
     res = np.stack([lin[..., 0] - act[..., 0], lin[..., 1], yaw - act[..., 1]], -1)
     avail = window["available"].bool().numpy()[t + 1]
     ok = avail[..., MODALITY_NAMES.index("linear_velocity")]

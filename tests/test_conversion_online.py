@@ -40,7 +40,8 @@ def _stack(frames, key):
 
 def test_frames_agree_with_the_converted_dataset(sim):
     """Flags, IMU, command, images, pose validity equal; heightmaps within the tolerance of a
-    map levelled from the past IMU only; the causal velocity close to the smoothed label."""
+    map levelled from the past IMU only; the causal velocity close to the smoothed label and
+    to the dataset's own (causal) velocity."""
     _, ds, frames, front = sim
     n = len(ds["action"])
     assert len(frames) == n and front.counts["scans"] == n
@@ -59,9 +60,18 @@ def test_frames_agree_with_the_converted_dataset(sim):
         assert np.abs(heightmap[:, c] - ds["observation.lidar.heightmap"][:, c])[both].mean() < atol
     ok = ds["observation.available"][:, 0]
     v = _stack(frames, "observation.velocity.linear")
-    for ref in (ds["observation.velocity.linear"], ds["truth.velocity.linear"]):
+    for ref in (ds["label.velocity.linear"], ds["truth.velocity.linear"]):
         rmse = np.sqrt(((v - ref)[ok] ** 2).sum(axis=1).mean())
         assert rmse < 0.08, rmse  # m/s: 0.045 to the label, 0.044 to the truth measured
+    # the dataset's inputs are the causal velocities the robot computes online, up to the
+    # registration's differences (the map levelled from the past IMU only)
+    for key, atol in (
+        ("observation.velocity.linear", 0.03),
+        ("observation.velocity.angular", 2e-3),
+    ):
+        rmse = np.sqrt(((_stack(frames, key) - ds[key])[ok] ** 2).sum(axis=1).mean())
+        print(key, rmse)
+        assert rmse < atol, (key, rmse)
     position, orientation = front.pose
     np.testing.assert_allclose(position, frames[-1]["pose.position"], atol=0.05)
     assert orientation.shape == (4,)

@@ -145,6 +145,11 @@ def test_imu_rotated_into_base_and_heightmap_levelled(converted):
     assert abs(np.median(z[:, 24:40, 24:40][m[:, 24:40, 24:40]])) < 0.06
 
 
+#: m/s: the causal velocity of a robot standing still (the forward filter has no zero-velocity
+#: updates: the registration's noise passes through)
+CAUSAL_STILL = 0.05
+
+
 def test_stationary_robot_gives_zero_velocity(tmp_path):
     bag = write_bag(tmp_path / "still.bag", Motion(v=0.0, w=0.0, duration=3.0), with_camera=False)
     folder = process_trajectory(
@@ -155,10 +160,12 @@ def test_stationary_robot_gives_zero_velocity(tmp_path):
         "still",
         Options(progress=False),
     )
-    v = np.load(folder / "observation.velocity.linear.npy")
+    v = np.load(folder / "label.velocity.linear.npy")
+    causal = np.load(folder / "observation.velocity.linear.npy")
     avail = np.load(folder / "observation.available.npy")
     assert avail[1:, 0].all()
-    assert np.abs(v).max() < 0.02
+    assert np.abs(v).max() < 0.02  # the label: zero-velocity updates of the smoother
+    assert np.abs(causal).max() < CAUSAL_STILL
     assert not avail[:, MODALITIES.index("camera")].any()  # no camera topic: never available
 
 
@@ -417,3 +424,39 @@ def test_nan_imu_samples_leave_the_labels_finite(tmp_path):
     holds_nan = ((t_nan > grid[:, None] - 0.1) & (t_nan <= grid[:, None])).any(axis=1)
     assert holds_nan.sum() == 6  # 3 frames over the run of NaNs, 1 per single sample
     np.testing.assert_array_equal(imu_ok, ~holds_nan)  # before, every frame after the first NaN
+
+
+def test_causal_trajectory_reads_only_the_past():
+    """``labels.causal_trajectory`` (the poses of ``observation.velocity.*``): its pose at a scan
+    is the same when the scans and IMU samples after it are cut off, and it follows a 0.5 m/s
+    drive; the smoother's label poses (``label.velocity.*``) are not causal."""
+    from forestdata.conversion.labels import causal_trajectory, label_trajectory
+    from forestdata.conversion.streams import Imu
+
+    profile = load_profile("simulator")
+    rng = np.random.default_rng(0)
+    stamps = np.arange(0.0, 10.0, 0.1)  # s, 10 Hz scans
+    poses = np.tile(np.eye(4), (len(stamps), 1, 1))
+    poses[:, 0, 3] = 0.5 * stamps + rng.normal(0.0, 0.005, len(stamps))  # m, 5 mm noise
+    t = np.arange(-0.1, 10.1, 0.005)  # s, 200 Hz IMU at rest but for the drive's noise-free 0
+    imu = Imu(
+        t,
+        np.tile([0.0, 0.0, 9.81], (len(t), 1)),
+        np.zeros((len(t), 3)),
+        np.tile([1.0, 0, 0, 0], (len(t), 1)),
+        np.eye(3),
+    )
+    segments, exclude = np.zeros(len(stamps), np.int64), np.zeros(len(stamps), bool)
+    full, bias = causal_trajectory(stamps, poses, segments, imu, exclude, profile)
+    k = 50
+    early = t <= stamps[k - 1] + 0.005  # the IMU up to the sample after scan k-1
+    cut = Imu(t[early], imu.acc[early], imu.gyro[early], imu.orientation[early], np.eye(3))
+    part, _ = causal_trajectory(stamps[:k], poses[:k], segments[:k], cut, exclude[:k], profile)
+    np.testing.assert_allclose(part, full[:k], atol=1e-12)
+    speed = np.diff(full[:, 0, 3]) / 0.1
+    assert abs(speed[20:].mean() - 0.5) < 0.01 and bias.shape == (len(stamps), 3)
+    smoothed, _, _ = label_trajectory(stamps, poses, t, imu.gyro, imu.acc, profile.labels)
+    smoothed_part, _, _ = label_trajectory(
+        stamps[:k], poses[:k], t[early], imu.gyro[early], imu.acc[early], profile.labels
+    )
+    assert np.abs(smoothed_part[:, 0, 3] - smoothed[:k, 0, 3]).max() > 1e-4

@@ -25,9 +25,14 @@ def sim_dataset(tmp_path_factory):
 #: angular-velocity quaternion, 4.2 mm in position, 8.1e-4 in the orientation quaternion, 4e-4
 #: in an image mean (0-255). Each bound is about 3x that and a third of the label target or
 #: less (forward 0.03 m/s), so a real change of the labels fails.
+#: The causal velocities (``observation.velocity.*``, newer than the rest of the reference) were
+#: added on the AMD EPYC VM; the forward filter passes a registration's millimetres on to the
+#: velocity without the smoother's averaging, so their bound is twice the labels'.
 FLOAT_ATOL = {
-    "observation.velocity.linear": 0.01,
-    "observation.velocity.angular": 5e-4,
+    "label.velocity.linear": 0.01,
+    "label.velocity.angular": 5e-4,
+    "observation.velocity.linear": 0.02,
+    "observation.velocity.angular": 1e-3,
     "pose.position": 0.015,
     "pose.orientation": 3e-3,
     "observation.images.front.mean": 0.01,
