@@ -1,5 +1,8 @@
 """The deployability gap: the leave-one-out 3 s error when the filter reads what a robot has
-online (the online front end's causal velocities) instead of the dataset's smoothed labels.
+online (the online front end's causal velocities) instead of the dataset's velocity inputs
+(``observation.velocity.*``: the smoothed labels in a dataset written before the causal
+velocities, cache format 1; the converter's own causal velocities since, when the two
+columns measure how far the offline forward filter is from the online front end's).
 
     python benchmarks/bench_deployability.py STUDY [STUDY ...] [--models mrssm-newelbo,ridge]
 
@@ -7,12 +10,12 @@ STUDY: a ``forestdata reproduce`` study folder (``STUDY/dataset``, ``STUDY/bags`
 ``STUDY/eval/folds/K-TRAJ/MODEL``: the models of fold K, trained without trajectory TRAJ).
 For each fold, the held-out trajectory's bags are replayed through
 ``conversion.online.causal_velocities`` (one row per dataset frame); the fold's models are
-scored on the held-out episode twice, with the labels and with the causal velocities and
+scored on the held-out episode twice, with the dataset's inputs and with the causal velocities and
 their flags in place of ``linear_velocity``, ``angular_velocity`` (scoring: the dataset's
 poses either way). Prints per model and condition the mean 3 s error over the folds with
-labels, with causal inputs, and the paired difference with its range over folds; then the
+dataset's inputs, with causal inputs, and the paired difference with its range over folds; then the
 paper's velocity-reading comparisons (``PAIRS``) as paired differences of the fold medians with
-their intervals, with the labels and with causal inputs.
+their intervals, with the dataset's inputs and with causal inputs.
 """
 
 from __future__ import annotations
@@ -86,7 +89,7 @@ def study_rows(study: Path, models: list[str], stride: int) -> list[dict]:
                 if not applicable(predictor, CONDITIONS[cond]):
                     continue  # e.g. the concatenation RSSM needs every modality
                 err = {}
-                for inputs, w in (("labels", window), ("causal", online)):
+                for inputs, w in (("dataset", window), ("causal", online)):
                     e = pose_errors(predictor, w, CONDITIONS[cond], 30, stride)["pose_error"]
                     err[inputs] = float(np.mean(e))
                     err[f"{inputs}_median"] = float(np.median(e))
@@ -117,12 +120,14 @@ def main() -> None:
         rows += study_rows(study, args.models.split(","), args.stride)
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
-    print("\n| study | model | condition | folds | labels (m) | causal (m) | causal - labels (m) |")
+    print(
+        "\n| study | model | condition | folds | dataset (m) | causal (m) | causal - dataset (m) |"
+    )
     print("|---|---|---|---|---|---|---|")
     keys = sorted({(r["study"], r["model"], r["condition"]) for r in rows})
     for study, model, cond in keys:
         sel = [r for r in rows if (r["study"], r["model"], r["condition"]) == (study, model, cond)]
-        lab = np.array([r["labels"] for r in sel])
+        lab = np.array([r["dataset"] for r in sel])
         cau = np.array([r["causal"] for r in sel])
         d = cau - lab
         print(
@@ -143,10 +148,10 @@ PAIRS = (
 
 def print_pairs(rows: list[dict]) -> None:
     """``A - B`` of the fold medians (the headline's statistic) paired over folds, with its
-    95 % interval and verdict (``models/stats.py``), with the labels and with causal inputs."""
+    95 % interval and verdict (``models/stats.py``), with the dataset's and with causal inputs."""
     from forestdata.models.stats import paired_difference
 
-    print("\n| study | A | B | folds | A - B, labels (mm) | A - B, causal inputs (mm) |")
+    print("\n| study | A | B | folds | A - B, dataset inputs (mm) | A - B, causal inputs (mm) |")
     print("|---|---|---|---|---|---|")
     for study in sorted({r["study"] for r in rows}):
         by = {(r["model"], r["condition"], r["fold"]): r for r in rows if r["study"] == study}
@@ -156,7 +161,7 @@ def print_pairs(rows: list[dict]) -> None:
             if not folds:
                 continue
             cells = []
-            for inputs in ("labels", "causal"):
+            for inputs in ("dataset", "causal"):
                 key = f"{inputs}_median"
                 est = paired_difference({f: [by[(*a, f)][key]] for f in folds},
                                         {f: [by[(*b, f)][key]] for f in folds})  # fmt: skip

@@ -32,18 +32,21 @@ TEST_SEEDS: tuple[int, ...] = tuple(range(1000, 1010))
 
 #: Which reproduction scale and study simulates its evaluated site at which test seed.
 TEST_USE: dict[tuple[str, str], int] = {
-    ("evidence", "forest"): 1004,  # maple-grove 4 x 2 min
-    ("evidence", "simulation"): 1005,  # terrain-transitions 4 x 2 min
+    ("evidence", "forest"): 1006,  # maple-grove 4 x 2 min
+    ("evidence", "simulation"): 1007,  # terrain-transitions 4 x 2 min
     ("paper", "forest"): 1002,  # maple-grove 8 x 7.5 min
     ("paper", "simulation"): 1003,  # terrain-transitions 6 x 4 min
 }
 
-#: Test seeds a scale used before and no longer does: a preset changed (on development data)
+#: Test seeds a scale used before and no longer does: a preset or the dataset's inputs changed
 #: after their verdicts, so the next verdicts went to fresh seeds; their results are
-#: docs/results-evidence-1.md. Never reused.
+#: docs/results-evidence-1.md (1000, 1001) and docs/results-evidence-2.md (1004, 1005). Never
+#: reused.
 SPENT: dict[int, str] = {
     1000: "`evidence` scale, forest study, before `model.command_residual`",
     1001: "`evidence` scale, simulation study, before `model.command_residual`",
+    1004: "`evidence` scale, forest study, with the smoothed velocity labels as inputs",
+    1005: "`evidence` scale, simulation study, with the smoothed velocity labels as inputs",
 }
 
 #: The seed of the sites a study trains on beside its evaluated site (development data: they

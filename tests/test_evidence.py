@@ -181,7 +181,7 @@ def test_the_verdicts_and_the_summary_from_constructed_results(constructed, tmp_
     assert worst in text
     sc = SCALES["evidence"]
     summary = summary_lines("evidence", sc, {"forest": res}, tmp_path / "results.md")
-    assert len(summary) <= 30 and "test data (seed 1004)" in "\n".join(summary)
+    assert len(summary) <= 30 and "test data (seed 1006)" in "\n".join(summary)
     assert any("| mrssm-newelbo | 0.105 [" in line for line in summary)
 
 

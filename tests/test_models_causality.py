@@ -431,3 +431,37 @@ def test_traction_data_follows_the_integration_convention(toy_ds):
         assert ori_err[shift] > 1e-4 and pos_err[shift] > 1.5 * pos_err[1], (ori_err, pos_err)
     # the response: within the velocity noise (0.01 m/s) when aligned, off at command changes
     assert lag[0] < 0.06 and lag[1] > 3 * lag[0], lag
+
+
+def test_velocity_labels_are_targets_never_inputs(toy):
+    """The smoothed labels (``label.velocity.*``: ``linear_velocity_label``,
+    ``angular_velocity_label``) read the future of the recording: they are the MRSSM's
+    reconstruction targets and ``ridge``'s regression targets, and no prediction reads them;
+    the causal inputs are what the encoders and ``ridge``'s features read."""
+    from forestdata.models import ridge
+
+    from forestdata.schema import LABEL_KEYS
+
+    window, normalizer = toy
+    labels = [key for key, _ in LABEL_KEYS.values()]
+    assert all(k in window for k in labels)
+    g = torch.Generator().manual_seed(5)
+    relabelled = _perturbed(window, slice(0, None), labels, g)
+    model, cfg = _model("poe")
+    dm = DynamicsModel(model, normalizer, cfg, "random", "cpu")
+    for t in (10, 30):
+        ref = _predict(dm, window, CONDITIONS["all"], t, 8)
+        for a, b in zip(ref, _predict(dm, relabelled, CONDITIONS["all"], t, 8), strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=SAME, msg="a prediction reads a label")
+    before, after = _inputs(model, window, normalizer), _inputs(model, relabelled, normalizer)
+    for m in ("linear_velocity", "angular_velocity"):
+        torch.testing.assert_close(before.obs[m], after.obs[m], rtol=0, atol=0)
+        assert _diff(before.targets[m], after.targets[m]) > CHANGED, f"{m}: target not the label"
+    starts, h = np.arange(0, 40, 5), 10
+    groups = ridge.groups_for(CONDITIONS["all"])
+    x = ridge.design_matrix(window, starts, h, groups)
+    np.testing.assert_array_equal(x, ridge.design_matrix(relabelled, starts, h, groups))
+    y, _ = ridge.targets(window, starts, h)
+    assert np.abs(y - ridge.targets(relabelled, starts, h)[0]).max() > CHANGED
+    moved = _perturbed(window, slice(None), ["linear_velocity", "angular_velocity"], g)
+    np.testing.assert_array_equal(y, ridge.targets(moved, starts, h)[0])
