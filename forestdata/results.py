@@ -473,7 +473,10 @@ def write_results(
         "Numbers are headlines: the average over leave-one-trajectory-out folds of the median "
         "final translation error (m; a fold's seeds averaged), with 95 % intervals (an "
         "expanded percentile bootstrap over folds, the seeds inside: `models/stats.py`). With "
-        "F folds no bootstrap interval covers more than 1 - 2^(1-F) (4 folds: 87.5 %).",
+        "F folds no bootstrap interval covers more than 1 - 2^(1-F) (4 folds: 87.5 %). The "
+        "models read the causal velocities `observation.velocity.*` (the forward lidar-IMU "
+        "filter: what the robot has online); the smoothed labels `label.velocity.*` are their "
+        "training targets and the poses `pose.*` the scoring reference.",
         "",
         "## Data roles",
         "",
