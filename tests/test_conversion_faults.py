@@ -20,7 +20,13 @@ from forestdata.conversion.pipeline import Options, process_trajectory
 from forestdata.conversion.profile import load_profile
 
 SECONDS = 3.0  # of each simulated trajectory
-LABELS = ("observation.velocity.linear", "observation.velocity.angular", "pose.position")
+LABELS = (
+    "label.velocity.linear",
+    "label.velocity.angular",
+    "observation.velocity.linear",
+    "observation.velocity.angular",
+    "pose.position",
+)
 
 
 def simulate(out: Path, *faults: str) -> Path:
@@ -365,8 +371,8 @@ def _check_gap_episode(
     assert not ok[inside].any()
     after = grid > stamps[k + 2] + 1e-6
     assert ok[after].mean() > 0.9, ok[after].mean()
-    v, vt = load("observation.velocity.linear"), load("truth.velocity.linear")
-    w = yaw_rate(load("observation.velocity.angular"), 0.1)
+    v, vt = load("label.velocity.linear"), load("truth.velocity.linear")
+    w = yaw_rate(load("label.velocity.angular"), 0.1)
     wt = yaw_rate(load("truth.velocity.angular"), 0.1)
     sel = after & ok
     forward = np.sqrt(np.mean((v[sel, 0] - vt[sel, 0]) ** 2))

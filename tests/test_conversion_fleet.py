@@ -37,7 +37,13 @@ from forestdata.merge import MergeError, merge_datasets
 QUIET = Options(progress=False)
 NAMES = ("oak_00", "oak_01", "oak_02")
 FLAGS = ("observation.available", "pose.valid", "observation.lidar.heightmap_mask")
-LABELS = ("observation.velocity.linear", "observation.velocity.angular", "pose.position")
+LABELS = (
+    "label.velocity.linear",
+    "label.velocity.angular",
+    "observation.velocity.linear",
+    "observation.velocity.angular",
+    "pose.position",
+)
 
 
 def _profile():

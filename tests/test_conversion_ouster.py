@@ -132,9 +132,9 @@ def test_convert_labels_the_known_velocity(bag, tmp_path, forestdata_cli):
     )
     assert code == 0, err
     table = pq.read_table(next((out / "data").rglob("*.parquet")))
-    v = np.stack(table.column("observation.velocity.linear").to_numpy(zero_copy_only=False))
+    v = np.stack(table.column("label.velocity.linear").to_numpy(zero_copy_only=False))
     # the relative rotation over each frame interval, a unit quaternion (w, x, y, z)
-    q = np.stack(table.column("observation.velocity.angular").to_numpy(zero_copy_only=False))
+    q = np.stack(table.column("label.velocity.angular").to_numpy(zero_copy_only=False))
     assert len(v) == N_SCANS
     # m/s in base (= the sensor frame): straight ahead along x, no rotation. The bag starts
     # in motion: the first scan is not deskewed (no motion yet) and each scan is deskewed by

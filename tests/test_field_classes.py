@@ -63,8 +63,8 @@ def errors(folder: Path) -> dict[str, np.ndarray]:
         :, MODALITIES.index("velocity_linear")
     ]
     ok[0] = False
-    v, vt = load("observation.velocity.linear"), load("truth.velocity.linear")  # base, m/s
-    q, qt = load("observation.velocity.angular"), load("truth.velocity.angular")
+    v, vt = load("label.velocity.linear"), load("truth.velocity.linear")  # base, m/s
+    q, qt = load("label.velocity.angular"), load("truth.velocity.angular")
     yaw_t = yaw_rate(qt, DT)
     still = (np.linalg.norm(vt, axis=1) < STILL_SPEED) & (np.abs(yaw_t) < STILL_RATE)
     w_true = so3_log(quat_to_matrix(qt)) / DT  # rad/s about base x, y, z
