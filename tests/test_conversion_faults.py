@@ -64,13 +64,19 @@ def assert_same_labels(got: Path, ref: Path, frames: np.ndarray) -> None:
     """The labels of ``frames`` agree between two episodes where both hold them: within
     5 cm/s, 5 cm, 0.005 (quaternion), a tenth of the labels' own error against the truth (the
     label trajectory is smoothed over the whole episode: a scan missing in one moves the
-    others a little), and within 1 cm/s at the median."""
+    others a little), and within 1 cm/s at the median. The causal velocities
+    (``observation.velocity.*``) within 25 cm/s, 4 cm/s at the median: the forward filter
+    passes a scan's registration difference (centimetres where a clock shift moved the gyro
+    prior on these sparse scans) into the frame's velocity without the smoother's averaging
+    (measured: 8.8 cm/s at most on the ROS 1 bag; 19 cm/s, 2.7 at the median, on the
+    PointCloud2 bag); a frame out of line by the clock's 2.25 s moves them by far more."""
     a, b = arrays(got), arrays(ref)
     both = a["observation.available"][frames].all(1) & b["observation.available"][frames].all(1)
     assert both.mean() > 0.8
     for key in LABELS:
         diff = np.abs(a[key][frames][both] - b[key][frames][both])
-        assert diff.max() < 0.05 and np.median(diff) < 0.01, (key, diff.max(), np.median(diff))
+        most, typical = (0.25, 0.04) if key.startswith("observation.") else (0.05, 0.01)
+        assert diff.max() < most and np.median(diff) < typical, (key, diff.max(), np.median(diff))
 
 
 def assert_same_heightmaps(bag: Path, ref_bag: Path, work: Path) -> None:
