@@ -537,8 +537,11 @@ def write_results(
                 lines += ["", f"![{h} errors per model and condition]({ref})"]
         lines += ["", *_model_figures(out / "forest", figures)]
         lines += ["", "## 3. The ceiling", "", *ceiling_section(res)]
-        if "faithful" in found or "additions" in found:
-            lines += ["", "## 4. The paper-faithful configuration beside the `study` preset"]
+        lines += ["", "## 4. The paper-faithful configuration beside the `study` preset"]
+        if "faithful" not in found and "additions" not in found:
+            lines += ["", f"Not run in this work folder: `forestdata reproduce {out} --scale "
+                      f"{scale} --study faithful --study additions` adds it (about two hours "
+                      "on 2 cores at the `evidence` scale)."]  # fmt: skip
         if "faithful" in found:
             lines += ["", *faithful_section(res, found["faithful"], sc.faithful_seeds)]
         if "additions" in found:
