@@ -8,6 +8,7 @@ an interrupted demo resumes where it stopped.
 
 from __future__ import annotations
 
+import shutil
 import time
 from pathlib import Path
 
@@ -43,9 +44,16 @@ def run_demo(
     over all ``trajectories``, each fold trained on the others). ``progress``: progress bars on
     stderr (simulation, conversion, training and scoring; with ``jobs`` > 1 the folds report
     when they finish)."""
+    from forestdata.loader import written_before_causal_inputs
+
     out = Path(out)
     bags, dataset, results = out / "bags", out / "dataset", out / "eval"
     _simulate(bags, site, trajectories, minutes, seed, jobs, progress)
+    if (dataset / "meta" / "info.json").is_file() and written_before_causal_inputs(dataset):
+        for stale in (dataset, results):  # its models read the smoothed labels as inputs
+            if stale.exists():
+                print(f"   {stale} was written before the causal velocity inputs: removed")
+                shutil.rmtree(stale)
     _convert(bags, dataset, jobs, progress)
     folds = min(folds, trajectories)
     t = _stage(

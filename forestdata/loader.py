@@ -371,6 +371,14 @@ def window_of_frames(frames: list[dict[str, np.ndarray]], schema: Schema | None 
     return windows.batch([0], squeeze=True)
 
 
+def written_before_causal_inputs(root: str | os.PathLike) -> bool:
+    """Whether the dataset at ``root`` lacks ``label.velocity.*``: written before the causal
+    velocities (cache format 1), its ``observation.velocity.*`` are the smoothed labels, so a
+    model trained on it reads information from after each frame."""
+    info = json.loads((Path(root) / "meta" / "info.json").read_text())
+    return "label.velocity.linear" not in info.get("features", {})
+
+
 def load_episodes(root: str | os.PathLike) -> ForestDataset:
     """Open a forestdata dataset root (written by ``forestdata.dataset``)."""
     root = resolve_dataset(root)  # a folder, or a hub repo id through the hub cache

@@ -71,6 +71,7 @@ from typing import Any
 import yaml
 
 from forestdata.errors import InputError, UnknownNameError
+from forestdata.loader import written_before_causal_inputs
 from forestdata.models.zoo import ZOO
 from forestdata.results import write_results
 from forestdata.roles import TEST_USE, TRAINING_SITES_SEED, role_of
@@ -342,10 +343,14 @@ def run_study(
     t = _stage(f"{study.name}: simulate {study.data} -> {work / 'bags'}")
     bags, changed = simulate_study(work, study, scale, jobs, progress)
     timings.add(f"{study.name}.simulate", time.perf_counter() - t)
-    if changed:  # what was converted and trained from the bags before is out of date
+    old_inputs = (dataset / "meta" / "info.json").is_file() and written_before_causal_inputs(
+        dataset
+    )
+    if changed or old_inputs:  # what was converted and trained before is out of date
+        why = "the bags changed since" if changed else "the smoothed labels were the inputs of"
         for stale in (dataset, results):
             if stale.exists():
-                print(f"   the bags changed since {stale} was written: removed")
+                print(f"   {why} {stale}: removed")
                 shutil.rmtree(stale)
 
     t = _stage(f"{study.name}: convert {bags} -> {dataset}")

@@ -394,3 +394,31 @@ def test_missing_part_is_an_error(tmp_path):
     entries = json.loads((root / "meta" / EPISODE_META_FILE).read_text())["episodes"]
     with pytest.raises(ValueError, match="parts of trajectory 't' are incomplete"):
         join_parts([entries[0], entries[2]], root)
+
+
+def test_labels_stand_in_and_a_dataset_before_them_is_recognised(tmp_path):
+    """An episode without ``label.velocity.*`` is written with its velocities as the labels
+    (``Feature.stand_in``); a dataset whose ``meta/info.json`` has no label features (written
+    before the causal velocities) is recognised, and loads with its velocities as the labels."""
+    import pyarrow.parquet as pq
+
+    from forestdata.loader import written_before_causal_inputs
+
+    ep = make_episode(SCHEMA, 12, seed=5, trajectory="t")
+    for key in ("label.velocity.linear", "label.velocity.angular"):
+        ep.frames.pop(key, None)
+    root = write_dataset(tmp_path / "new", [ep], SCHEMA)
+    a = load_episodes(root).arrays(0)
+    np.testing.assert_array_equal(a["label.velocity.linear"], a["observation.velocity.linear"])
+    assert not written_before_causal_inputs(root)
+    info_path = root / "meta" / "info.json"
+    info = json.loads(info_path.read_text())
+    for key in ("label.velocity.linear", "label.velocity.angular"):
+        del info["features"][key]
+    info_path.write_text(json.dumps(info))
+    for f in (root / "data").rglob("*.parquet"):  # the columns of an older writer
+        table = pq.read_table(f)
+        pq.write_table(table.drop(["label.velocity.linear", "label.velocity.angular"]), f)
+    assert written_before_causal_inputs(root)
+    old = load_episodes(root).arrays(0)
+    np.testing.assert_array_equal(old["label.velocity.angular"], a["observation.velocity.angular"])
