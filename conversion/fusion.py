@@ -137,6 +137,13 @@ class Noise:
     gate: float  # sigmas: a larger innovation rejects the lidar position
     sigma_still: float  # m/s, std of a zero-velocity update
 
+    @classmethod
+    def of(cls, labels) -> Noise:
+        """The noise model of a profile's ``labels`` settings (``profile.LabelsConfig``)."""
+        return cls(
+            labels.sigma_lidar, labels.sigma_acc, labels.sigma_bias, labels.gate, labels.sigma_still
+        )
+
 
 @dataclass
 class _Filtered:

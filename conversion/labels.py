@@ -145,11 +145,8 @@ def causal_trajectory(
     labels = profile.labels
     if not labels.fusion or len(imu.t) <= 1:
         return np.array(poses, dtype=np.float64), np.full((len(stamps), 3), np.nan)
-    noise = Noise(
-        labels.sigma_lidar, labels.sigma_acc, labels.sigma_bias, labels.gate, labels.sigma_still
-    )
     lever_arm = imu.p_base_imu if labels.imu_lever_arm else None
-    fusion = ForwardFusion(noise, labels.tau, lever_arm)
+    fusion = ForwardFusion(Noise.of(labels), labels.tau, lever_arm)
     out = np.empty((len(stamps), 4, 4))
     bias = np.empty((len(stamps), 3))
     for k in range(len(stamps)):

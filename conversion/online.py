@@ -128,10 +128,7 @@ class OnlineFrontEnd:
         self.decoder = None
         self.memory = _MemoryFrames()
         labels = self.profile.labels
-        noise = Noise(
-            labels.sigma_lidar, labels.sigma_acc, labels.sigma_bias, labels.gate, labels.sigma_still
-        )
-        self.fusion = ForwardFusion(noise, labels.tau)
+        self.fusion = ForwardFusion(Noise.of(labels), labels.tau)
         self.scans: deque[_ScanState] = deque(maxlen=SCAN_WINDOW)
         self.images: dict[int, np.ndarray] = {}  # frame -> its latest image so far
         self.early_images: deque = deque()  # (stamp s, image) before the first scan

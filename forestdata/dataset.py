@@ -114,8 +114,7 @@ def _check_structure(episode: Episode, schema: Schema, name: str) -> int:
         f = schema.features[key]
         if key not in frames and f.default is not None:
             frames[key] = f.default_frames(n)
-        if key not in frames and f.stand_in in frames:  # a source without separate labels
-            frames[key] = frames[f.stand_in]
+    schema.fill_stand_ins(frames)  # a source without separate labels
     expected, got = set(schema.keys), set(frames) - {f.key for f in schema.derived}
     if expected - got:
         raise DatasetValidationError(f"{name}: missing key(s) {sorted(expected - got)}")

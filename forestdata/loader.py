@@ -190,9 +190,7 @@ class ForestDataset:
                     _decode_images(col) if f.dtype == "image" else _column_numpy(col, f.shape)
                 )
                 del col
-            for f in self.schema.features.values():
-                if f.stand_in and f.key not in columns:
-                    columns[f.key] = columns[f.stand_in]
+            self.schema.fill_stand_ins(columns)
             for f in self.schema.derived:
                 if f.key not in columns:
                     columns[f.key] = np.concatenate([columns[k] for k in f.components], axis=-1)
@@ -364,9 +362,7 @@ def window_of_frames(frames: list[dict[str, np.ndarray]], schema: Schema | None 
     for f in schema.derived:
         if f.key not in arrays and all(k in arrays for k in f.components):
             arrays[f.key] = np.concatenate([arrays[k] for k in f.components], axis=-1)
-    for f in schema.features.values():  # online frames hold no labels: their stand-ins
-        if f.stand_in and f.key not in arrays and f.stand_in in arrays:
-            arrays[f.key] = arrays[f.stand_in]
+    schema.fill_stand_ins(arrays)  # online frames hold no labels
     windows = WindowDataset({0: arrays}, length=len(frames), across_breaks=True)
     return windows.batch([0], squeeze=True)
 

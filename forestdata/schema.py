@@ -165,6 +165,13 @@ class Schema:
         """The heightmap grid of this dataset (``heightmap_cells`` over ``heightmap_size_m``)."""
         return HeightmapGeometry(cells=self.heightmap_cells, size_m=self.heightmap_size_m)
 
+    def fill_stand_ins(self, arrays: dict) -> None:
+        """Give ``arrays`` (feature key -> per-frame values) each feature it lacks whose
+        ``stand_in`` it holds: that feature's values (an older dataset, an online frame)."""
+        for f in self.features.values():
+            if f.stand_in and f.key not in arrays and f.stand_in in arrays:
+                arrays[f.key] = arrays[f.stand_in]
+
     def modality_features(self, modality: str) -> list[Feature]:
         return [f for f in self.features.values() if f.modality == modality]
 

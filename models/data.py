@@ -91,8 +91,8 @@ class ModelInputs:
     size; lidar with its pooled mask as a 4th channel). ``targets[m]``: reconstruction target
     (normalised; the velocities' labels, ``angular_velocity``'s as the raw unit quaternion).
     ``weights[m]``: per-pixel weight of the lidar target (pooled heightmap mask), absent for
-    other modalities. ``available``: ``(B, T,
-    M)`` bool over the model's modalities. ``action``: normalised ``(B, T, 2)``.
+    other modalities. ``available``: ``(B, T, M)`` bool over the model's modalities.
+    ``action``: normalised ``(B, T, 2)``.
     """
 
     obs: dict[str, torch.Tensor]

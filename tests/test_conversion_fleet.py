@@ -27,6 +27,7 @@ from forestdata.conversion.fleet import (
 )
 from forestdata.conversion.pipeline import Options
 from forestdata.conversion.profile import load_profile
+from test_conversion_faults import LABELS
 from test_conversion_synthetic import Motion, write_bag
 
 from forestdata.executors import SlurmSettings
@@ -37,13 +38,6 @@ from forestdata.merge import MergeError, merge_datasets
 QUIET = Options(progress=False)
 NAMES = ("oak_00", "oak_01", "oak_02")
 FLAGS = ("observation.available", "pose.valid", "observation.lidar.heightmap_mask")
-LABELS = (
-    "label.velocity.linear",
-    "label.velocity.angular",
-    "observation.velocity.linear",
-    "observation.velocity.angular",
-    "pose.position",
-)
 
 
 def _profile():
