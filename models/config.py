@@ -111,6 +111,14 @@ class ModelConfig:
     # log-density whose scale follows the residual), instead of unit variance
     learn_obs_std: bool = True
     obs_min_std: float = bounded(0.05, gt=0)  # floor of a learned sigma_i, normalised units
+    # sigma_i of those vector likelihoods is the maximum-likelihood one of each batch, the RMS
+    # of its scored residuals (detached; Rybkin et al. 2021, "calibrated decoders"), one per
+    # term (one-step reconstruction, open loop) instead of a learned parameter: Adam moves a
+    # learned log sigma about lr per step, so in a short run it stays near its start and the
+    # velocity terms weigh too little against the KL (BENCHMARKS.md "Why the MRSSM loses to
+    # `ridge` at 1 s"). The reconstruction's sigma is kept in obs_log_std (not trained) for
+    # the predictor's observation noise. Needs learn_obs_std.
+    optimal_obs_std: bool = False
     # vector modalities scaled by one std per modality (its components' RMS std), so that a
     # near-constant component (lateral, vertical velocity) does not weigh like the forward speed
     isotropic_vectors: bool = True
@@ -152,6 +160,11 @@ class ModelConfig:
                     "model.fusion",
                     "fusion 'concat' needs all modalities: only objective 'elbo' fits, "
                     f"got objective {self.objective!r}",
+                )
+            if self.optimal_obs_std and not self.learn_obs_std:
+                raise Invalid(
+                    "model.optimal_obs_std",
+                    "the batch's sigma_i replaces the learned one: needs model.learn_obs_std",
                 )
             if self.image_size & (self.image_size - 1):
                 raise Invalid("model.image_size", f"must be a power of two, got {self.image_size}")

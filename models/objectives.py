@@ -17,7 +17,8 @@ Terms (each averaged over the ``B x T`` frames, zero where a modality is absent)
 ``recon_full_<modality>``, ``kl_full``, and for ``mvae``/``newelbo`` ``recon_sub_<modality>``,
 ``kl_sub``. Reconstruction terms are negative log-likelihoods times ``lambda_i``
 (``loss_weights``), constants dropped: Gaussian in normalised units, with unit variance or a
-learned per-modality ``sigma_i`` (``learn_obs_std``), summed over an observation's elements
+learned per-modality ``sigma_i`` (``learn_obs_std``; or each term's maximum-likelihood
+``sigma_i`` of the batch, ``optimal_obs_std``), summed over an observation's elements
 (``recon_reduction="sum"``, PlaNet) or averaged over an image's pixels (``"mean"``); the
 quaternion term is Kendall & Cipolla's loss with a learned weight.
 
@@ -64,14 +65,27 @@ def sample_subsets(
     return chosen
 
 
+def optimal_log_std(err: torch.Tensor, scored: torch.Tensor, floor: float) -> torch.Tensor:
+    """``log sigma``, the maximum-likelihood scale of a Gaussian with squared residuals ``err``
+    ``(B, T, D)`` over the frames where ``scored`` ``(B, T)`` is true: ``sigma^2`` the mean of
+    ``err`` over them and the ``D`` elements, floored at ``floor``; detached (its gradient
+    through the log-density is zero at the optimum)."""
+    w = scored.to(err.dtype)
+    mean = (err.detach().flatten(2).mean(-1) * w).sum() / w.sum().clamp_min(1.0)
+    return 0.5 * mean.clamp_min(floor**2).log()
+
+
 def observation_nll(
     model: MRSSM,
     preds: dict[str, torch.Tensor],
     targets: dict[str, torch.Tensor],
     weights: dict[str, torch.Tensor],
+    scored: dict[str, torch.Tensor] | None = None,
 ) -> dict[str, torch.Tensor]:
     """Per-frame negative log-likelihood ``(B, T)`` of each predicted modality (unweighted by
-    ``lambda_i``, not masked). ``preds``/``targets`` ``(B, T, ...)`` in model space."""
+    ``lambda_i``, not masked). ``preds``/``targets`` ``(B, T, ...)`` in model space.
+    ``scored``: the frames ``(B, T)`` each modality is scored on, where
+    ``model.optimal_obs_std`` takes its ``sigma_i`` from them (all frames when absent)."""
     cfg = model.cfg
     out = {}
     for m, pred in preds.items():
@@ -83,7 +97,13 @@ def observation_nll(
             continue
         err = (pred - target).pow(2)
         log_std = None
-        if m in model.obs_log_std:
+        if m in model.obs_log_std and cfg.optimal_obs_std:
+            where = torch.ones(err.shape[:2], dtype=torch.bool, device=err.device)
+            if scored is not None and m in scored:
+                where = scored[m]
+            log_std = optimal_log_std(err, where, cfg.obs_min_std)
+            err = err * torch.exp(-2.0 * log_std)
+        elif m in model.obs_log_std:
             log_std = model.obs_log_std[m].clamp_min(math.log(cfg.obs_min_std))
             err = err * torch.exp(-2.0 * log_std)
         if m in weights:  # the heightmap's occupied cells only
@@ -128,8 +148,14 @@ def reconstruction_nll(
     )
     targets = {m: _tiled(x, n) for m, x in inputs.targets.items()}
     weights = {m: _tiled(x, n) for m, x in inputs.weights.items()}
-    nll = observation_nll(model, preds, targets, weights)
     mask = torch.cat(masks)
+    scored = {m: mask[..., j] for j, m in enumerate(model.modalities)}
+    nll = observation_nll(model, preds, targets, weights, scored)
+    if model.cfg.optimal_obs_std:  # the one-step sigma_i, for the predictor's noise
+        with torch.no_grad():
+            for m, log_std in model.obs_log_std.items():
+                err = (preds[m] - targets[m]).pow(2)
+                log_std.copy_(optimal_log_std(err, scored[m], model.cfg.obs_min_std))
     out: list[dict[str, torch.Tensor]] = [{} for _ in masks]
     for j, m in enumerate(model.modalities):
         w = mask[..., j].to(nll[m].dtype)
@@ -189,11 +215,12 @@ def openloop_nll(
         return x[:, frames].transpose(0, 1).reshape(1, len(frames) * nb, *x.shape[2:])
 
     targets = {m: rows_of(_tiled(inputs.targets[m], n)) for m in wanted}
-    nll = observation_nll(model, preds, targets, {})
     mask = torch.cat(masks)
+    scored = {m: rows_of(mask[..., model.modalities.index(m)]) for m in wanted}  # (1, R)
+    nll = observation_nll(model, preds, targets, {}, scored)
     out: list[dict[str, torch.Tensor]] = [{} for _ in masks]
     for m in wanted:
-        w = rows_of(mask[..., model.modalities.index(m)]).to(nll[m].dtype)  # (1, R)
+        w = scored[m].to(nll[m].dtype)
         # (frames, n, B): sums over each block's scored pairs
         sums = (nll[m] * w).view(len(frames), n, b).sum((0, 2))
         counts = w.view(len(frames), n, b).sum((0, 2)).clamp_min(1.0)

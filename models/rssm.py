@@ -131,10 +131,11 @@ class MRSSM(nn.Module):
             self.posterior_net = mlp(b + sum(embed_sizes.values()), hid, 2 * s, layers=1)
         # Kendall & Cipolla's learned log-weight of the quaternion loss
         self.quaternion_log_weight = nn.Parameter(torch.tensor(float(cfg.kendall_init)))
-        # learned log sigma_i of the vector likelihoods (model.learn_obs_std), normalised units
+        # learned log sigma_i of the vector likelihoods (model.learn_obs_std), normalised units;
+        # with model.optimal_obs_std not trained: the last batch's reconstruction sigma_i
         self.obs_log_std = nn.ParameterDict(
             {
-                m: nn.Parameter(torch.zeros(()))
+                m: nn.Parameter(torch.zeros(()), requires_grad=not cfg.optimal_obs_std)
                 for m in self.modalities
                 if cfg.learn_obs_std and m in VECTOR_SIZES and m != "angular_velocity"
             }
