@@ -16,10 +16,13 @@ from forestdata.models.objectives import (
     elbo_terms,
     kl_term,
     openloop_nll,
+    optimal_log_std,
     reconstruction_nll,
     sample_subsets,
 )
 from forestdata.models.rssm import MRSSM, Filtered
+
+from forestdata.settings import SettingsError
 
 torch.set_num_threads(1)
 B, T = 3, 5
@@ -119,6 +122,36 @@ def test_likelihoods_are_log_densities_summed_over_elements():
     terms, _ = elbo_terms(model, f, inputs, inputs.available, None)
     torch.testing.assert_close(terms["recon_full_camera"], cam / (3 * 16 * 16))
     assert model.quaternion_log_weight.item() == pytest.approx(model.cfg.kendall_init)
+
+
+def test_optimal_obs_std_is_the_batch_rms_residual_of_the_scored_frames():
+    """model.optimal_obs_std: sigma^2 = the mean squared residual over the scored frames and
+    elements, so recon = lambda * mean over scored frames of [0.5 D + D log sigma] (each
+    frame's own residual over sigma); an absent frame does not change sigma; sigma is not a
+    trained parameter, and the reconstruction's is kept for the predictor."""
+    model = _model("elbo", **{"model.optimal_obs_std": True, "model.openloop_steps": 0})
+    batch = _batch()
+    batch["available"][0, :5, LIN] = False
+    inputs = _inputs(model, batch)
+    f = model.filter(inputs, sample=False)
+    terms, _ = elbo_terms(model, f, inputs, inputs.available, None)
+    preds = model.decode(f.beliefs, f.states)
+    err = (preds["linear_velocity"] - inputs.targets["linear_velocity"]).pow(2)  # (B, T, 3)
+    scored = inputs.available[..., LIN]
+    sigma2 = err[scored].mean()
+    frame = 0.5 * err.sum(-1) / sigma2 + 1.5 * sigma2.log()  # D log sigma = 1.5 log sigma^2
+    expected = (frame * scored).sum() / scored.numel()  # frames averaged, absent ones zero
+    torch.testing.assert_close(terms["recon_full_linear_velocity"], expected)
+    stored = model.obs_log_std["linear_velocity"]
+    torch.testing.assert_close(stored.detach(), 0.5 * sigma2.detach().log())
+    assert not stored.requires_grad
+    terms["recon_full_linear_velocity"].backward()
+    assert stored.grad is None
+    # the floor: a perfect fit gives sigma = obs_min_std, not zero
+    tiny = optimal_log_std(torch.zeros(2, 3, 4), torch.ones(2, 3, dtype=torch.bool), 0.05)
+    assert float(tiny) == pytest.approx(math.log(0.05))
+    with pytest.raises(SettingsError, match="learn_obs_std"):
+        make_config("tiny", {"model.optimal_obs_std": True, "model.learn_obs_std": False})
 
 
 def test_openloop_term_scores_the_prior_rolled_from_each_posterior():
