@@ -100,6 +100,12 @@ class ModelConfig:
             "camera": 1.0,
         }
     )
+    # likelihood of the per-frame rotation quaternion: "kendall" (Kendall & Cipolla's loss with
+    # a learned weight, below) or "gaussian" (the unit quaternion as a vector modality:
+    # N(q; q_hat / |q_hat|, sigma^2 I) in units of the quaternion's RMS std, sigma learned or
+    # optimal_obs_std's, so that the rotation's pull grows with its error as the linear
+    # velocity's does; L1's stays constant)
+    rotation_likelihood: Literal["kendall", "gaussian"] = "kendall"
     kendall_norm: int = bounded(1, ge=1)  # norm of the quaternion error (Kendall & Cipolla: L1)
     # initial Kendall log-weight s of the quaternion loss; its optimum is log E|q - q_hat|,
     # about -3 to -5 for 0.1 s rotations (a 0 start under-weights yaw for a whole short run)

@@ -37,7 +37,11 @@ import math
 import torch
 from forestdata.models.config import IMAGE_MODALITIES, ModelConfig
 from forestdata.models.data import ModelInputs
-from forestdata.models.distributions import kendall_quaternion_loss, kl_gaussian
+from forestdata.models.distributions import (
+    kendall_quaternion_loss,
+    kl_gaussian,
+    quaternion_normalize,
+)
 from forestdata.models.rssm import MRSSM, VELOCITY_MODALITIES, Filtered, previous_actions
 
 
@@ -81,20 +85,26 @@ def observation_nll(
     targets: dict[str, torch.Tensor],
     weights: dict[str, torch.Tensor],
     scored: dict[str, torch.Tensor] | None = None,
+    record: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Per-frame negative log-likelihood ``(B, T)`` of each predicted modality (unweighted by
     ``lambda_i``, not masked). ``preds``/``targets`` ``(B, T, ...)`` in model space.
     ``scored``: the frames ``(B, T)`` each modality is scored on, where
-    ``model.optimal_obs_std`` takes its ``sigma_i`` from them (all frames when absent)."""
+    ``model.optimal_obs_std`` takes its ``sigma_i`` from them (all frames when absent);
+    ``record``: that ``sigma_i`` is kept in ``model.obs_log_std`` (the one-step
+    reconstruction's, for the predictor's observation noise)."""
     cfg = model.cfg
     out = {}
     for m, pred in preds.items():
         target = targets[m]
-        if m == "angular_velocity":
+        if m == "angular_velocity" and cfg.rotation_likelihood == "kendall":
             out[m] = kendall_quaternion_loss(
                 pred, target, model.quaternion_log_weight, norm=cfg.kendall_norm
             )
             continue
+        if m == "angular_velocity":  # gaussian: the unit quaternion in its RMS std's units
+            scale = model.rotation_scale()
+            pred, target = quaternion_normalize(pred) / scale, target / scale
         err = (pred - target).pow(2)
         log_std = None
         if m in model.obs_log_std and cfg.optimal_obs_std:
@@ -102,6 +112,9 @@ def observation_nll(
             if scored is not None and m in scored:
                 where = scored[m]
             log_std = optimal_log_std(err, where, cfg.obs_min_std)
+            if record:
+                with torch.no_grad():
+                    model.obs_log_std[m].copy_(log_std)
             err = err * torch.exp(-2.0 * log_std)
         elif m in model.obs_log_std:
             log_std = model.obs_log_std[m].clamp_min(math.log(cfg.obs_min_std))
@@ -150,12 +163,7 @@ def reconstruction_nll(
     weights = {m: _tiled(x, n) for m, x in inputs.weights.items()}
     mask = torch.cat(masks)
     scored = {m: mask[..., j] for j, m in enumerate(model.modalities)}
-    nll = observation_nll(model, preds, targets, weights, scored)
-    if model.cfg.optimal_obs_std:  # the one-step sigma_i, for the predictor's noise
-        with torch.no_grad():
-            for m, log_std in model.obs_log_std.items():
-                err = (preds[m] - targets[m]).pow(2)
-                log_std.copy_(optimal_log_std(err, scored[m], model.cfg.obs_min_std))
+    nll = observation_nll(model, preds, targets, weights, scored, record=True)
     out: list[dict[str, torch.Tensor]] = [{} for _ in masks]
     for j, m in enumerate(model.modalities):
         w = mask[..., j].to(nll[m].dtype)

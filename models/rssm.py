@@ -137,7 +137,9 @@ class MRSSM(nn.Module):
             {
                 m: nn.Parameter(torch.zeros(()), requires_grad=not cfg.optimal_obs_std)
                 for m in self.modalities
-                if cfg.learn_obs_std and m in VECTOR_SIZES and m != "angular_velocity"
+                if cfg.learn_obs_std
+                and m in VECTOR_SIZES
+                and (m != "angular_velocity" or cfg.rotation_likelihood == "gaussian")
             }
         )
         # the quaternion decoder's output is scaled by the training statistics of the feature
@@ -164,6 +166,11 @@ class MRSSM(nn.Module):
             for name, key in (("action", "action"), ("linear", "linear_velocity")):
                 getattr(self, f"{name}_mean").copy_(torch.as_tensor(stats[key]["mean"]))
                 getattr(self, f"{name}_std").copy_(torch.as_tensor(stats[key]["std"]))
+
+    def rotation_scale(self) -> torch.Tensor:
+        """The unit of the ``gaussian`` rotation likelihood: the RMS of the quaternion
+        components' training stds (``model.rotation_likelihood``)."""
+        return self.quat_std.pow(2).mean().sqrt()
 
     def command_kinematics(self, modality: str, actions: torch.Tensor) -> torch.Tensor:
         """What ``control`` predicts for ``modality`` from normalised commands ``(..., 2)``:
