@@ -154,6 +154,27 @@ def test_optimal_obs_std_is_the_batch_rms_residual_of_the_scored_frames():
         make_config("tiny", {"model.optimal_obs_std": True, "model.learn_obs_std": False})
 
 
+def test_gaussian_rotation_likelihood_scores_the_unit_quaternion_in_rms_std_units():
+    """model.rotation_likelihood gaussian: recon = lambda * mean over frames of
+    [0.5 |(q_hat / |q_hat| - q) / (c sigma)|^2 + 4 log sigma] (q_hat on the dataset's
+    hemisphere, w >= 0), c the RMS of the quaternion stds; Kendall's weight is then unused."""
+    model = _model("elbo", **{"model.rotation_likelihood": "gaussian"})
+    with torch.no_grad():
+        model.set_quaternion_statistics(torch.zeros(4), torch.tensor([0.001, 0.01, 0.01, 0.02]))
+        model.obs_log_std["angular_velocity"].fill_(math.log(0.5))
+    inputs = _inputs(model, _batch())
+    f = model.filter(inputs, sample=False)
+    terms, _ = elbo_terms(model, f, inputs, inputs.available, None)
+    q = model.decode(f.beliefs, f.states)["angular_velocity"]
+    q_hat = q / q.norm(dim=-1, keepdim=True) * q[..., :1].sign()
+    c = math.sqrt((0.001**2 + 0.01**2 + 0.01**2 + 0.02**2) / 4)
+    err = (q_hat - inputs.targets["angular_velocity"]) / (c * 0.5)
+    expected = (0.5 * err.pow(2).sum(-1) + 4 * math.log(0.5)).mean()
+    torch.testing.assert_close(terms["recon_full_angular_velocity"], expected)
+    terms["recon_full_angular_velocity"].backward()
+    assert model.quaternion_log_weight.grad is None
+
+
 def test_openloop_term_scores_the_prior_rolled_from_each_posterior():
     """K = 2, stride 1: start t predicts frames t+1, t+2 with a_t, a_{t+1} from (h_t, s_t);
     pairs past the window and unavailable targets are not scored."""
