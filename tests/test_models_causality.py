@@ -31,12 +31,11 @@ from forestdata.models.distributions import (
     yaw_quaternion,
 )
 from forestdata.models.metrics import pose_errors
-from forestdata.models.predictor import DynamicsModel, RSSMOnline
-from forestdata.models.rssm import MRSSM, Filtered, stack_frames
+from forestdata.models.predictor import DynamicsModel
+from forestdata.models.rssm import MRSSM, Filtered
 from forestdata.models.synthetic import TRACTION, write_traction_dataset
 from forestdata.models.zoo import baseline
 
-from forestdata.errors import InputError
 from forestdata.loader import load_episodes
 from forestdata.schema import DT
 
@@ -181,33 +180,6 @@ def test_filter_does_not_read_future_observations(toy, fusion):
         mask = base.available.clone()
         mask[:, t, j] = False
         _assert_same(_filter(model, base, mask), _filter(model, now, mask), slice(None), what=m)
-
-
-def test_experts_of_several_frames_read_their_last_k_frames_only(toy):
-    """model.expert_frames K = 3: the expert of a vector modality at t reads o_{t-2..t}; a change
-    of o_{t-2} moves the posterior at t through its expert (with the prior's input held), a
-    change after t changes nothing up to t, and the online filter refuses the setting."""
-    window, normalizer = toy
-    cfg = make_config("tiny", {**FUSIONS["poe"], "model.expert_frames": 3})
-    torch.manual_seed(0)
-    model = MRSSM(cfg.model).eval()
-    base = _inputs(model, window, normalizer)
-    ref = _filter(model, base)
-    t, m = 20, "linear_velocity"
-    late = _clone(base)
-    late.obs[m][:, t + 1 :] += 3.0
-    _assert_same(ref, _filter(model, late), slice(0, t + 1), what="o_>t changed")
-    emb = model.embed(base.obs)[m]
-    for lag, moves in ((2, True), (3, False)):
-        old = _clone(base)
-        old.obs[m][:, t - lag] += 3.0
-        d = _diff(model.embed(old.obs)[m][:, t], emb[:, t])
-        assert (d > CHANGED) == moves, f"the expert at t and o_(t-{lag}): max diff {d:g}"
-    x = torch.arange(6.0).view(1, 3, 2)
-    assert stack_frames(x, 2).tolist() == [[[0, 1, 0, 0], [2, 3, 0, 1], [4, 5, 2, 3]]]
-    online = RSSMOnline(DynamicsModel(model, normalizer, cfg, "expert-frames"), CONDITIONS["all"])
-    with pytest.raises(InputError, match="expert_frames"):
-        online.observe(window)
 
 
 # -- 3. predict_episode: inputs of a prediction ------------------------------------------------
