@@ -153,11 +153,6 @@ class ModelConfig:
     # o^i_t) (as PlaNet's posterior and the concat baseline's read h_t), instead of the
     # paper's q_i(s_t | o^i_t); the fusion stays the product of the prior and the experts
     expert_belief: bool = False
-    # poe only: each vector modality's expert reads its last K frames o^i_{t-K+1..t} (frames
-    # before the window or absent are zeros), q_i(s_t | o^i_{t-K+1..t}): a short causal
-    # history, as ridge reads; 1 is the paper's expert of one frame. Offline filtering only
-    # (the online filter raises for K > 1)
-    expert_frames: int = bounded(1, ge=1)
 
     def validate(self, source: str = "model config") -> None:
         """The ranges and choices of the fields, the modality names and the rules across fields;

@@ -442,11 +442,6 @@ class RSSMOnline(OnlineModel):
 
     @torch.no_grad()
     def observe(self, window: dict) -> None:
-        if self.model.config.model.expert_frames > 1:
-            raise InputError(
-                f"{self.model.name}: experts of several frames (model.expert_frames) "
-                "filter offline only"
-            )
         inp = self.model.inputs(window, self.condition)
         start = None if self.state is None else (self.state.belief, self.state.state)
         f = self.model.model.filter(

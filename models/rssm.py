@@ -30,12 +30,6 @@ def previous_actions(action: torch.Tensor) -> torch.Tensor:
     return F.pad(action[:, :-1], (0, 0, 1, 0))
 
 
-def stack_frames(x: torch.Tensor, k: int) -> torch.Tensor:
-    """``(B, T, D)`` -> ``(B, T, k D)``: frame ``t`` followed by ``t-1 .. t-k+1`` (zeros before
-    the window's first frame; ``model.expert_frames``)."""
-    return torch.cat([F.pad(x, (0, 0, j, 0))[:, : x.shape[1]] for j in range(k)], -1)
-
-
 @dataclass
 class Filtered:
     """Output of ``MRSSM.filter`` for ``T`` steps, each ``(B, T, ...)``."""
@@ -124,8 +118,7 @@ class MRSSM(nn.Module):
                 )
                 embed_sizes[m] = emb
             else:
-                size = VECTOR_SIZES[m] * cfg.expert_frames
-                self.encoders[m] = nn.Sequential(mlp(size, hid, hid, layers=1), nn.ELU())
+                self.encoders[m] = nn.Sequential(mlp(VECTOR_SIZES[m], hid, hid, layers=1), nn.ELU())
                 extra = 2 if m in self.action_decoders else 0
                 self.decoders[m] = mlp(b + s + extra, hid, VECTOR_SIZES[m], layers=2)
                 embed_sizes[m] = hid
@@ -213,8 +206,6 @@ class MRSSM(nn.Module):
         out = {}
         for m in self.modalities:
             x = obs[m]
-            if m not in IMAGE_MODALITIES and self.cfg.expert_frames > 1:
-                x = stack_frames(x, self.cfg.expert_frames)
             b, t = x.shape[:2]
             flat = x.reshape(b * t, *x.shape[2:])
             feats = [self.encoders[m](flat[i : i + chunk]) for i in range(0, b * t, chunk)]
