@@ -49,7 +49,7 @@ def run_demo(
     out = Path(out)
     bags, dataset, results = out / "bags", out / "dataset", out / "eval"
     _simulate(bags, site, trajectories, minutes, seed, jobs, progress)
-    if (dataset / "meta" / "info.json").is_file() and written_before_causal_inputs(dataset):
+    if written_before_causal_inputs(dataset):
         for stale in (dataset, results):  # its models read the smoothed labels as inputs
             if stale.exists():
                 print(f"   {stale} was written before the causal velocity inputs: removed")

@@ -370,8 +370,12 @@ def window_of_frames(frames: list[dict[str, np.ndarray]], schema: Schema | None 
 def written_before_causal_inputs(root: str | os.PathLike) -> bool:
     """Whether the dataset at ``root`` lacks ``label.velocity.*``: written before the causal
     velocities (cache format 1), its ``observation.velocity.*`` are the smoothed labels, so a
-    model trained on it reads information from after each frame."""
-    info = json.loads((Path(root) / "meta" / "info.json").read_text())
+    model trained on it reads information from after each frame. False where no dataset is
+    written at ``root`` yet."""
+    path = Path(root) / "meta" / "info.json"
+    if not path.is_file():
+        return False
+    info = json.loads(path.read_text())
     return "label.velocity.linear" not in info.get("features", {})
 
 

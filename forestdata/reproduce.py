@@ -343,9 +343,7 @@ def run_study(
     t = _stage(f"{study.name}: simulate {study.data} -> {work / 'bags'}")
     bags, changed = simulate_study(work, study, scale, jobs, progress)
     timings.add(f"{study.name}.simulate", time.perf_counter() - t)
-    old_inputs = (dataset / "meta" / "info.json").is_file() and written_before_causal_inputs(
-        dataset
-    )
+    old_inputs = written_before_causal_inputs(dataset)
     if changed or old_inputs:  # what was converted and trained before is out of date
         why = "the bags changed since" if changed else "the smoothed labels were the inputs of"
         for stale in (dataset, results):

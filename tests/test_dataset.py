@@ -420,5 +420,6 @@ def test_labels_stand_in_and_a_dataset_before_them_is_recognised(tmp_path):
         table = pq.read_table(f)
         pq.write_table(table.drop(["label.velocity.linear", "label.velocity.angular"]), f)
     assert written_before_causal_inputs(root)
+    assert not written_before_causal_inputs(tmp_path / "nothing written")
     old = load_episodes(root).arrays(0)
     np.testing.assert_array_equal(old["label.velocity.angular"], a["observation.velocity.angular"])
