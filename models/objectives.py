@@ -84,13 +84,13 @@ def observation_nll(
     preds: dict[str, torch.Tensor],
     targets: dict[str, torch.Tensor],
     weights: dict[str, torch.Tensor],
-    scored: dict[str, torch.Tensor] | None = None,
+    scored: dict[str, torch.Tensor],
     record: bool = False,
 ) -> dict[str, torch.Tensor]:
     """Per-frame negative log-likelihood ``(B, T)`` of each predicted modality (unweighted by
     ``lambda_i``, not masked). ``preds``/``targets`` ``(B, T, ...)`` in model space.
     ``scored``: the frames ``(B, T)`` each modality is scored on, where
-    ``model.optimal_obs_std`` takes its ``sigma_i`` from them (all frames when absent);
+    ``model.optimal_obs_std`` takes its ``sigma_i`` from them;
     ``record``: that ``sigma_i`` is kept in ``model.obs_log_std`` (the one-step
     reconstruction's, for the predictor's observation noise)."""
     cfg = model.cfg
@@ -107,17 +107,14 @@ def observation_nll(
             pred, target = quaternion_normalize(pred) / scale, target / scale
         err = (pred - target).pow(2)
         log_std = None
-        if m in model.obs_log_std and cfg.optimal_obs_std:
-            where = torch.ones(err.shape[:2], dtype=torch.bool, device=err.device)
-            if scored is not None and m in scored:
-                where = scored[m]
-            log_std = optimal_log_std(err, where, cfg.obs_min_std)
-            if record:
-                with torch.no_grad():
-                    model.obs_log_std[m].copy_(log_std)
-            err = err * torch.exp(-2.0 * log_std)
-        elif m in model.obs_log_std:
-            log_std = model.obs_log_std[m].clamp_min(math.log(cfg.obs_min_std))
+        if m in model.obs_log_std:
+            if cfg.optimal_obs_std:
+                log_std = optimal_log_std(err, scored[m], cfg.obs_min_std)
+                if record:
+                    with torch.no_grad():
+                        model.obs_log_std[m].copy_(log_std)
+            else:
+                log_std = model.obs_log_std[m].clamp_min(math.log(cfg.obs_min_std))
             err = err * torch.exp(-2.0 * log_std)
         if m in weights:  # the heightmap's occupied cells only
             err = err * weights[m]
